@@ -1,0 +1,268 @@
+"""Every parameter of the KnOTS preprocessing and transfer, typed, with the `paper` and `default` presets.
+
+Sizes come in two forms: pixels (the paper's values, tied to its 1500 x 512 Gemini frames) and
+physical units (metres along range, degrees across bearing) which hold across sonar resolutions.
+A physical value, when set (not ``None``), wins over its pixel twin; see :meth:`TransferParams.rows`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal
+
+from app.core.errors import InputError, Problem
+
+Mapping = Literal["linear", "geometric"]
+Conduction = Literal["exp", "rational"]
+DiffusionMethod = Literal["reference", "fast"]
+ClusterChoice = Literal["nearest", "range_prior"]
+PresetName = Literal["paper", "default"]
+
+# Largest extent of each class in metres (pot 0.4 x 0.4 x 0.3 m, pan 0.5 x 0.3 x 0.1 m, a diver ~1.7 m).
+CLASS_SIZES_M: dict[str, float] = {"pot": 0.4, "pan": 0.5, "person": 1.7}
+
+
+@dataclass(frozen=True)
+class TransferParams:
+    """All knobs of preprocessing (paper III.B) and transfer (paper III.C)."""
+
+    # Brightness and contrast (paper: "each by 50%"); see docs/engine.md for the formula.
+    brightness_gain: float = 0.5
+    contrast_gain: float = 0.5
+    # Perona-Malik diffusion: the paper gives none of these values.
+    diffusion_iterations: int = 10
+    diffusion_kappa: float = 30.0  # grey levels (0-255 scale)
+    diffusion_step: float = 0.15  # explicit time step (gamma); stable for <= 0.25
+    diffusion_conduction: Conduction = "exp"
+    diffusion_method: DiffusionMethod = "fast"
+    # Deringing and binarisation.
+    background_range_m: float = 0.4
+    row_sigma: float = 11.0
+    pixel_sigma: float = 1.5
+    # Morphological closing (square kernel in the paper).
+    closing_px: int = 18
+    closing_range_m: float | None = None
+    closing_bearing_deg: float | None = None
+    # Range clusters: runs of MORE than this many consecutive nonzero rows.
+    min_run_rows: int = 6
+    min_run_m: float | None = None
+    # A cluster is rejected when its occupancy reaches farther than this outside the band.
+    outside_px: int = 10
+    outside_deg: float | None = None
+    # Share of a cluster's rows that may reach outside before it is rejected (0: any row rejects).
+    outside_row_fraction: float = 0.0
+    # Optical -> sonar columns.
+    mapping: Mapping = "linear"
+    # Which surviving cluster becomes the object.
+    cluster_choice: ClusterChoice = "nearest"
+    class_sizes_m: dict[str, float] = field(default_factory=lambda: dict(CLASS_SIZES_M))
+    # With the range prior, clusters nearer than this fraction of the expected range are distrusted.
+    prior_tolerance: float = 0.5
+    # Trim the chosen component to the band widened by this many degrees (None: keep the whole component).
+    trim_bearing_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        problems = self.problems()
+        if problems:
+            raise InputError(problems)
+
+    def problems(self) -> list[Problem]:
+        """Every value out of its valid range, named."""
+        out: list[Problem] = []
+
+        def bad(name: str, message: str) -> None:
+            out.append(Problem(message, field=name))
+
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                bad(f.name, f"must be a finite number, got {value}")
+        if out:
+            return out
+        if not 0 <= self.brightness_gain <= 10:
+            bad("brightness_gain", "must be in [0, 10]")
+        if not 0 <= self.contrast_gain <= 10:
+            bad("contrast_gain", "must be in [0, 10]")
+        if not 0 <= self.diffusion_iterations <= 500:
+            bad("diffusion_iterations", "must be an integer in [0, 500]")
+        if self.diffusion_kappa <= 0:
+            bad("diffusion_kappa", "must be positive (grey levels)")
+        if not 0 < self.diffusion_step <= 0.25:
+            bad("diffusion_step", "must be in (0, 0.25]; larger steps make the explicit scheme unstable")
+        if self.background_range_m <= 0:
+            bad("background_range_m", "must be positive (metres)")
+        if self.row_sigma < 0 or self.pixel_sigma < 0:
+            bad("row_sigma" if self.row_sigma < 0 else "pixel_sigma", "must not be negative")
+        if self.closing_px < 1:
+            bad("closing_px", "must be at least 1")
+        for name in (
+            "closing_range_m",
+            "closing_bearing_deg",
+            "min_run_m",
+            "outside_deg",
+            "trim_bearing_deg",
+        ):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                bad(name, "must not be negative")
+        if self.min_run_rows < 0 or self.outside_px < 0:
+            bad("min_run_rows" if self.min_run_rows < 0 else "outside_px", "must not be negative")
+        if not 0 <= self.outside_row_fraction <= 1:
+            bad("outside_row_fraction", "must be in [0, 1]")
+        if not 0 < self.prior_tolerance <= 1:
+            bad("prior_tolerance", "must be in (0, 1]")
+        if any((not isinstance(v, int | float)) or v <= 0 for v in self.class_sizes_m.values()):
+            bad("class_sizes_m", "sizes must be positive metres")
+        for name, allowed in (
+            ("mapping", ("linear", "geometric")),
+            ("diffusion_conduction", ("exp", "rational")),
+            ("diffusion_method", ("reference", "fast")),
+            ("cluster_choice", ("nearest", "range_prior")),
+        ):
+            if getattr(self, name) not in allowed:
+                bad(name, f"must be one of {', '.join(allowed)}")
+        return out
+
+    # Sizes resolved to pixels for a given grid (range step in metres, beam step in degrees).
+    def closing_kernel(self, range_step_m: float, beam_step_deg: float) -> tuple[int, int]:
+        """(rows, cols) of the closing kernel."""
+        rows = (
+            self.closing_px
+            if self.closing_range_m is None
+            else _at_least_one(self.closing_range_m / range_step_m)
+        )
+        cols = (
+            self.closing_px
+            if self.closing_bearing_deg is None
+            else _at_least_one(self.closing_bearing_deg / beam_step_deg)
+        )
+        return rows, cols
+
+    def min_run(self, range_step_m: float) -> int:
+        return self.min_run_rows if self.min_run_m is None else int(round(self.min_run_m / range_step_m))
+
+    def outside(self, beam_step_deg: float) -> int:
+        return self.outside_px if self.outside_deg is None else int(round(self.outside_deg / beam_step_deg))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            f.name: (dict(v) if isinstance(v := getattr(self, f.name), dict) else v) for f in fields(self)
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, base: TransferParams | None = None) -> TransferParams:
+        """Build from a dict (as stored with a job); unknown names and wrong types raise, named."""
+        if not isinstance(data, dict):
+            raise InputError("parameters must be a JSON object", field="params")
+        known = {f.name: f for f in fields(cls)}
+        hints = typing.get_type_hints(cls)
+        values = (base or cls()).to_dict()
+        problems: list[Problem] = []
+        for name, value in data.items():
+            if name not in known:
+                problems.append(Problem(f"unknown parameter; known: {', '.join(sorted(known))}", field=name))
+                continue
+            try:
+                values[name] = _coerce(value, hints[name])
+            except ValueError as exc:
+                problems.append(Problem(str(exc), field=name))
+        if problems:
+            raise InputError(problems)
+        return cls(**values)
+
+    def with_overrides(self, overrides: dict[str, str]) -> TransferParams:
+        """Apply ``NAME=VALUE`` strings (from ``--param``); values are parsed by the field's type."""
+        parsed: dict[str, Any] = {}
+        for name, text in overrides.items():
+            parsed[name] = _parse_text(text)
+        return TransferParams.from_dict(parsed, base=self)
+
+
+def _at_least_one(value: float) -> int:
+    return max(1, int(round(value)))
+
+
+def _parse_text(text: Any) -> Any:
+    if not isinstance(text, str):
+        return text
+    stripped = text.strip()
+    if stripped.lower() in ("none", "null"):
+        return None
+    try:
+        return json.loads(stripped)
+    except json.JSONDecodeError:
+        return stripped
+
+
+def _coerce(value: Any, hint: Any) -> Any:
+    """Check a value against a field's type hint, converting int -> float where harmless."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError(errors[0] if errors else f"bad value {value!r}")
+    if origin is Literal:
+        allowed = typing.get_args(hint)
+        if value not in allowed:
+            raise ValueError(f"must be one of {', '.join(map(str, allowed))}, got {value!r}")
+        return value
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise ValueError(f"must be true or false, got {value!r}")
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int | float) or float(value) != int(value):
+            raise ValueError(f"must be an integer, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ValueError(f"must be a finite number, got {value!r}")
+        return float(value)
+    if origin is dict:
+        if not isinstance(value, dict) or not all(
+            isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
+            for k, v in value.items()
+        ):
+            raise ValueError('must be an object of class name -> metres, e.g. {"pot": 0.4}')
+        return {k: float(v) for k, v in value.items()}
+    raise ValueError(f"unsupported type {hint}")
+
+
+_PAPER = TransferParams()
+
+# `default`: measured on simulated surveys against truth (docs/engine.md lists the numbers).
+_DEFAULT = dataclasses.replace(
+    _PAPER,
+    diffusion_iterations=4,
+    diffusion_step=0.25,
+    closing_range_m=0.24,
+    closing_bearing_deg=2.5,
+    min_run_m=0.08,
+    outside_deg=1.5,
+    outside_row_fraction=0.3,
+    mapping="geometric",
+    cluster_choice="range_prior",
+)
+
+
+def preset(name: PresetName | str) -> TransferParams:
+    """The named parameter set: ``paper`` (every value the paper gives) or ``default`` (best measured)."""
+    if name == "paper":
+        return _PAPER
+    if name == "default":
+        return _DEFAULT
+    raise InputError(f"unknown preset {name!r}; use 'paper' or 'default'", field="preset")

@@ -1,0 +1,316 @@
+"""Optical-to-sonar box transfer of paper III.C (connected component analysis).
+
+Each optical box gives a band of sonar columns through its azimuth; in the preprocessed (closed)
+frame the rows with occupancy inside the band form range clusters; a cluster is kept when it runs
+for more than ``min_run`` rows and does not spill far outside the band; one cluster is chosen
+(the nearest, as in the paper, or the one matching the range the optical box size implies) and
+the connected component that best covers band x cluster becomes the sonar box, with the class.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.core.boxes import Box
+from app.core.errors import InputError
+from app.core.geometry import SonarGeometry
+from app.core.optics import CameraModel
+from app.core.params import TransferParams
+from app.core.preprocess import Stages, _beam_step_deg, _segments, check_sonar_image, preprocess
+
+
+@dataclass
+class SonarDetection:
+    box: Box
+    optical_index: int
+    col_range: tuple[float, float]
+    range_m: tuple[float, float]
+    bearing_deg: tuple[float, float]
+
+    def as_dict(self) -> dict[str, object]:
+        out = self.box.as_dict()
+        out.update(
+            optical_index=self.optical_index,
+            col_range=list(self.col_range),
+            range_m=list(self.range_m),
+            bearing_deg=list(self.bearing_deg),
+        )
+        return out
+
+
+@dataclass
+class Miss:
+    optical_index: int
+    label: str
+    reason: str
+    col_range: tuple[float, float] | None
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "optical_index": self.optical_index,
+            "class": self.label,
+            "reason": self.reason,
+            "col_range": list(self.col_range) if self.col_range is not None else None,
+        }
+
+
+@dataclass
+class TransferResult:
+    boxes: list[SonarDetection]
+    misses: list[Miss]
+    bands: list[tuple[float, float]]  # per optical box (or azimuth), the sonar column band searched
+    stages: Stages
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "boxes": [b.as_dict() for b in self.boxes],
+            "misses": [m.as_dict() for m in self.misses],
+            "bands": [list(b) for b in self.bands],
+        }
+
+
+@dataclass
+class _Request:
+    label: str
+    band: tuple[float, float]  # column edges, unclipped
+    expected_range_m: float | None
+    score: float | None
+
+
+def optical_band(
+    box: Box, camera: CameraModel, geometry: SonarGeometry, params: TransferParams
+) -> tuple[float, float]:
+    """Sonar column edges [c0, c1) covered by an optical box (raw distorted pixels)."""
+    if params.mapping == "linear":
+        # Paper: normalised x of the undistorted box times the sonar image width.
+        ux0, _, ux1, _ = camera.undistort_box(box.xyxy)
+        ux0, ux1 = min(max(ux0, 0.0), camera.width), min(max(ux1, 0.0), camera.width)
+        return ux0 / camera.width * geometry.n_beams, ux1 / camera.width * geometry.n_beams
+    az0, az1 = camera.box_azimuth_deg(box.xyxy)
+    return bearing_band(az0, az1, geometry)
+
+
+def bearing_band(az0_deg: float, az1_deg: float, geometry: SonarGeometry) -> tuple[float, float]:
+    """Column edges of a camera-azimuth interval; yaw_offset_deg = sonar boresight - camera boresight."""
+    lo, hi = sorted((az0_deg, az1_deg))
+    c0 = float(geometry.x_at_bearing(lo - geometry.yaw_offset_deg))
+    c1 = float(geometry.x_at_bearing(hi - geometry.yaw_offset_deg))
+    return c0, c1
+
+
+def expected_range_m(box: Box, camera: CameraModel, class_sizes_m: dict[str, float]) -> float | None:
+    """Range at which an object of the class's size subtends the optical box (None if size unknown)."""
+    size = class_sizes_m.get(box.label)
+    if size is None:
+        return None
+    x0, y0, x1, y1 = box.xyxy
+    corners = camera.normalised(
+        np.array(
+            [
+                [x0, y0],
+                [x1, y0],
+                [x0, y1],
+                [x1, y1],
+                [(x0 + x1) / 2, y0],
+                [(x0 + x1) / 2, y1],
+                [x0, (y0 + y1) / 2],
+                [x1, (y0 + y1) / 2],
+            ]
+        )
+    )
+    az = np.arctan(corners[:, 0])
+    el = np.arctan(corners[:, 1])
+    extent_rad = max(float(az.max() - az.min()), float(el.max() - el.min()))
+    if extent_rad <= 1e-6:
+        return None
+    return size / (2.0 * math.tan(extent_rad / 2.0))
+
+
+def transfer(
+    image: np.ndarray,
+    geometry: SonarGeometry,
+    optical_boxes: list[Box],
+    camera: CameraModel,
+    params: TransferParams,
+    *,
+    stages: Stages | None = None,
+) -> TransferResult:
+    """Sonar boxes for the optical boxes of the paired frame."""
+    requests: list[_Request] = []
+    for index, box in enumerate(optical_boxes):
+        values = box.xyxy
+        if not all(math.isfinite(v) for v in values):
+            raise InputError(
+                f"optical box #{index}: coordinates must be finite numbers, got {values}",
+                field="optical_boxes",
+            )
+        if box.x1 <= box.x0 or box.y1 <= box.y0:
+            raise InputError(
+                f"optical box #{index}: reversed or empty box {values}; need x0 < x1 and y0 < y1",
+                field="optical_boxes",
+            )
+        if box.x1 <= 0 or box.y1 <= 0 or box.x0 >= camera.width or box.y0 >= camera.height:
+            raise InputError(
+                f"optical box #{index}: {values} lies outside the {camera.width}x{camera.height} "
+                "optical frame",
+                field="optical_boxes",
+            )
+        clipped = Box(
+            max(box.x0, 0.0),
+            max(box.y0, 0.0),
+            min(box.x1, float(camera.width)),
+            min(box.y1, float(camera.height)),
+            box.label,
+            box.score,
+        )
+        prior = (
+            expected_range_m(clipped, camera, params.class_sizes_m)
+            if params.cluster_choice == "range_prior"
+            else None
+        )
+        requests.append(
+            _Request(box.label, optical_band(clipped, camera, geometry, params), prior, box.score)
+        )
+    return _run(image, geometry, requests, params, stages)
+
+
+def transfer_azimuths(
+    image: np.ndarray,
+    geometry: SonarGeometry,
+    azimuths: list[tuple[str, float, float]],
+    params: TransferParams,
+    *,
+    stages: Stages | None = None,
+) -> TransferResult:
+    """Sonar boxes for explicit camera-azimuth intervals ``(class, deg0, deg1)``; no range prior."""
+    requests = []
+    for index, (label, deg0, deg1) in enumerate(azimuths):
+        if not (math.isfinite(deg0) and math.isfinite(deg1)):
+            raise InputError(f"azimuth #{index}: degrees must be finite numbers", field="azimuth")
+        if deg1 <= deg0:
+            raise InputError(f"azimuth #{index}: need DEG0 < DEG1, got {deg0} and {deg1}", field="azimuth")
+        requests.append(_Request(label, bearing_band(deg0, deg1, geometry), None, None))
+    return _run(image, geometry, requests, params, stages)
+
+
+def _run(
+    image: np.ndarray,
+    geometry: SonarGeometry,
+    requests: list[_Request],
+    params: TransferParams,
+    stages: Stages | None,
+) -> TransferResult:
+    if stages is None:
+        stages = preprocess(image, geometry, params)
+    else:
+        check_sonar_image(stages.closed, geometry, name="closed stage")
+    finder = _ComponentFinder(stages.closed)
+    boxes: list[SonarDetection] = []
+    misses: list[Miss] = []
+    bands = [r.band for r in requests]
+    for index, request in enumerate(requests):
+        found = _find(stages, geometry, request, params, finder)
+        if isinstance(found, str):
+            misses.append(Miss(index, request.label, found, request.band))
+            continue
+        x0, y0, x1, y1 = found
+        box = Box(float(x0), float(y0), float(x1), float(y1), request.label, request.score)
+        range_m = (max(float(geometry.range_m_at(y0)), 0.0), float(geometry.range_m_at(y1)))
+        bearing_deg = (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1)))
+        boxes.append(SonarDetection(box, index, request.band, range_m, bearing_deg))
+    return TransferResult(boxes, misses, bands, stages)
+
+
+class _ComponentFinder:
+    """Connected components of the closed frame, labelled once, on first need."""
+
+    def __init__(self, closed: np.ndarray) -> None:
+        self.closed = closed
+        self.labels: np.ndarray | None = None
+        self.stats: np.ndarray | None = None
+
+    def get(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.labels is None or self.stats is None:
+            _, labels, stats, _ = cv2.connectedComponentsWithStats(
+                self.closed, connectivity=8, ltype=cv2.CV_32S
+            )
+            self.labels, self.stats = labels, stats
+        return self.labels, self.stats
+
+
+def _find(
+    stages: Stages,
+    geometry: SonarGeometry,
+    request: _Request,
+    params: TransferParams,
+    finder: _ComponentFinder,
+) -> tuple[int, int, int, int] | str:
+    """Box (integer pixel edges) for one band, or the reason there is none."""
+    closed = stages.closed
+    n_rows, n_cols = closed.shape
+    c0, c1 = request.band
+    col0 = int(math.floor(max(c0, 0.0)))
+    col1 = int(math.ceil(min(c1, float(n_cols))))
+    if c1 <= 0 or c0 >= n_cols or col1 <= col0:
+        return "outside the sonar field of view"
+    if stages.note and not np.any(stages.binarised):
+        return stages.note
+    band = closed[:, col0:col1]
+    nonzero_rows = band.max(axis=1) > 0
+    if not nonzero_rows.any():
+        return "no occupied pixels in the azimuth band"
+    range_step = geometry.range_step_m
+    beam_step = _beam_step_deg(geometry)
+    min_run = params.min_run(range_step)
+    runs = [(a, b) for a, b in _segments(nonzero_rows) if b - a > min_run]
+    if not runs:
+        return f"no range cluster longer than {min_run} rows in the azimuth band"
+    outside = params.outside(beam_step)
+    kept: list[tuple[int, int]] = []
+    for start, end in runs:
+        spill = np.zeros(end - start, dtype=bool)
+        left_lo = col0 - outside - 1
+        if left_lo >= 0:
+            spill |= np.all(closed[start:end, left_lo:col0] == 255, axis=1)
+        right_hi = col1 + outside + 1
+        if right_hi <= n_cols:
+            spill |= np.all(closed[start:end, col1:right_hi] == 255, axis=1)
+        if np.count_nonzero(spill) <= params.outside_row_fraction * (end - start) and not (
+            params.outside_row_fraction == 0 and spill.any()
+        ):
+            kept.append((start, end))
+    if not kept:
+        return f"every range cluster extends more than {outside} columns outside the azimuth band"
+    chosen = _choose(kept, geometry, request, params)
+    start, end = chosen
+    labels, stats = finder.get()
+    counts = np.bincount(labels[start:end, col0:col1].ravel(), minlength=stats.shape[0])
+    counts[0] = 0
+    component = int(np.argmax(counts))
+    x, y, w, h = (int(v) for v in stats[component, :4])
+    x0, y0, x1, y1 = x, y, x + w, y + h
+    if params.trim_bearing_deg is not None:
+        margin = int(round(params.trim_bearing_deg / beam_step))
+        x0, x1 = max(x0, col0 - margin), min(x1, col1 + margin)
+        if x1 <= x0:
+            x0, x1 = col0, col1
+    return x0, y0, x1, y1
+
+
+def _choose(
+    runs: list[tuple[int, int]], geometry: SonarGeometry, request: _Request, params: TransferParams
+) -> tuple[int, int]:
+    """The nearest cluster (paper), or the one closest in log-range to the optical size prior."""
+    if params.cluster_choice == "nearest" or request.expected_range_m is None:
+        return runs[0]
+    expected = request.expected_range_m
+    centres_m = [float(geometry.range_m_at((a + b) / 2)) for a, b in runs]
+    plausible = [i for i, r in enumerate(centres_m) if r >= params.prior_tolerance * expected]
+    if not plausible:
+        return runs[0]
+    best = min(plausible, key=lambda i: abs(math.log(max(centres_m[i], 1e-3) / expected)))
+    return runs[best]
