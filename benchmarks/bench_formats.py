@@ -1,0 +1,57 @@
+"""Reading speed of the native sonar readers: prints frames/s (one process, one core).
+
+Target (issue 7): >= 300 frames/s for a 512-beam x 1500-range Gemini .glf log.
+Run: .venv/bin/python benchmarks/bench_formats.py [--frames N] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.core.formats import open_sonar_log  # noqa: E402
+from tests.core.formats.writers import GlfPing, sine_bearings_deg, sonar_like_image, write_glf  # noqa: E402
+
+
+def bench_glf(n_frames: int, n_beams: int = 512, n_ranges: int = 1500, repeats: int = 3) -> dict[str, float]:
+    """Write a Gemini log of speckled frames, then time reading every frame (best of ``repeats``)."""
+    bearings = sine_bearings_deg(n_beams, 120.0)
+    images = [sonar_like_image(n_ranges, n_beams, seed=i) for i in range(8)]
+    pings = [GlfPing(images[i % len(images)], bearings, 1.4e9 + i / 10) for i in range(n_frames)]
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "bench.glf"
+        write_glf(log, pings, status_every=10)
+        size_mb = log.stat().st_size / 1e6
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.perf_counter()
+            count = sum(1 for _ in open_sonar_log(log))
+            best = min(best, time.perf_counter() - start)
+        assert count == n_frames
+    return {"frames": n_frames, "beams": n_beams, "ranges": n_ranges, "file_mb": round(size_mb, 1),
+            "seconds": round(best, 3), "frames_per_s": round(n_frames / best, 1)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    result = {"glf_512x1500": bench_glf(args.frames)}
+    if args.json:
+        print(json.dumps(result))
+    else:
+        r = result["glf_512x1500"]
+        print(f"glf 512 beams x 1500 ranges: {r['frames_per_s']} frames/s "
+              f"({r['frames']} frames, {r['file_mb']} MB, {r['seconds']} s)")
+
+
+if __name__ == "__main__":
+    main()
