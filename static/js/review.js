@@ -278,8 +278,10 @@ function renderSide() {
     tr.className = `src-${b.source}${b.key === state.sel ? " selected" : ""}`;
     tr.dataset.key = b.key;
     const flag = unmatchedAuto.includes(b) ? "no manual" : unmatchedManual.includes(b) ? "no auto" : "";
-    const cells = [b.modality, b.source, b.cls, iouOf.has(b.key) ? iouOf.get(b.key).toFixed(2) : flag,
-      `${fmt(b.x0)},${fmt(b.y0)}–${fmt(b.x1)},${fmt(b.y1)}`, store.blocked.has(b.key) ? "conflict" : store.inflight.has(b.key) ? "saving" : store.errors.has(b.key) ? "error" : b.id ? "saved" : "…"];
+    const src = b.modality === "optical" ? "optical" : b.source;
+    const saved = store.blocked.has(b.key) ? "conflict" : store.inflight.has(b.key) ? "saving" : store.errors.has(b.key) ? "error" : b.id ? "✓" : "…";
+    const cells = [src, b.cls, iouOf.has(b.key) ? iouOf.get(b.key).toFixed(2) : flag,
+      `${fmt(b.x0)},${fmt(b.y0)}–${fmt(b.x1)},${fmt(b.y1)}`, saved];
     for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.append(td); }
     tr.addEventListener("click", () => { select(b.key); panes[b.modality === "optical" ? "optical" : "sonar"].canvas.focus(); });
     return tr;
@@ -988,7 +990,18 @@ function bindControls() {
 bindPane("sonar");
 bindPane("optical");
 bindControls();
-window.knotsReview.api = { go, showPair, select, setView, setStage, serverTimings, settle: () => Promise.all([...state.stores].map((s) => s.settle())) };
+/** Page coordinates of a point in box space (stored pixels) of a pane: lets tests aim the mouse. */
+function pagePoint(name, x, y) {
+  const pane = panes[name];
+  const r = pane.canvas.getBoundingClientRect();
+  const [sx, sy] = pane.boxToScreen(x, y);
+  return [r.left + sx, r.top + sy];
+}
+window.knotsReview.api = { go, showPair, select, setView, setStage, serverTimings, pagePoint,
+  boxes: () => state.store.list().map(({ key, id, modality, source, cls, x0, y0, x1, y1, version }) => ({ key, id, modality, source, cls, x0, y0, x1, y1, version })),
+  selected: () => (state.sel ? state.store.get(state.sel) : null), edge: () => state.edge,
+  pending: () => [...state.stores].reduce((n, s) => n + s.pending(), 0),
+  settle: () => Promise.all([...state.stores].map((s) => s.settle())) };
 showPair(DATA.pair_id, { push: false }).then(() => {
   history.replaceState({ id: DATA.pair_id }, "", location.href);
   window.knotsReview.ready = true;
