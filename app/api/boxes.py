@@ -1,0 +1,50 @@
+"""Boxes: edit and delete with optimistic concurrency (stale version -> 409 with `current`), accept."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response, status
+
+from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.models import BoxPublic, BoxUpdate, Modality
+from app.services.autolabel import retransfer_pair
+from app.services.boxes import accept_box, box_public, delete_box, get_box, update_box, user_names
+from app.services.pairs import pair_detail
+from app.store import ImageStore
+
+router = APIRouter(prefix="/api/boxes", tags=["boxes"])
+
+
+@router.get("/{box_id}", response_model=BoxPublic)
+def read_box(box_id: int, session: SessionDep) -> BoxPublic:
+    box = get_box(session=session, box_id=box_id)
+    return box_public(box, user_names(session, [box]))
+
+
+@router.patch("/{box_id}")
+def edit_box(box_id: int, body: BoxUpdate, session: WriteSessionDep, settings: SettingsDep,
+             user_id: UserIdDep) -> dict[str, Any]:
+    """Change a box at `version`; an optical box re-runs the transfer (`retransfer` in the answer)."""
+    box = update_box(session=session, box_id=box_id, data=body, user_id=user_id)
+    out = box_public(box, user_names(session, [box])).model_dump(mode="json")
+    if box.modality == Modality.optical:
+        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
+        out["retransfer"] = pair_detail(session=session, pair_id=box.pair_id)
+    return out
+
+
+@router.delete("/{box_id}", status_code=status.HTTP_204_NO_CONTENT)
+def remove_box(box_id: int, version: int, session: WriteSessionDep, settings: SettingsDep,
+               user_id: UserIdDep) -> Response:
+    box = delete_box(session=session, box_id=box_id, version=version, user_id=user_id)
+    if box.modality == Modality.optical:
+        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/{box_id}/accept", response_model=BoxPublic, status_code=status.HTTP_201_CREATED)
+def accept(box_id: int, session: WriteSessionDep, user_id: UserIdDep) -> BoxPublic:
+    """Copy an automatic box into a manual one (the automatic box stays for the IOU comparison)."""
+    box = accept_box(session=session, box_id=box_id, user_id=user_id)
+    return box_public(box, user_names(session, [box]))

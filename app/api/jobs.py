@@ -1,0 +1,89 @@
+"""Jobs: submit, list, read, follow as server-sent events, cancel."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+
+from fastapi import APIRouter, Request, status
+from fastapi.responses import StreamingResponse
+from sqlmodel import Session, select
+
+from app.db import get_engine
+from app.deps import ExecutorDep, SessionDep, UserIdDep, WriteSessionDep
+from app.jobs.runner import FINISHED, request_cancel
+from app.jobs.tasks import get_task
+from app.models import Job, JobCreate, JobPublic, JobsPublic
+from app.services.errors import NotFoundError
+
+router = APIRouter(prefix="/api/jobs", tags=["jobs"])
+EVENT_POLL_S = 0.5
+
+
+def _get_job(session: Session, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFoundError(f"job {job_id} not found; list jobs at GET /api/jobs")
+    return job
+
+
+@router.post("", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED)
+def submit_job(body: JobCreate, session: WriteSessionDep, executor: ExecutorDep, user_id: UserIdDep) -> Job:
+    """Queue a job; its parameters are checked now (422 naming the field) and stored with it."""
+    params = get_task(body.kind).validate(session=session, survey_id=body.survey_id, params=dict(body.params))
+    job = Job(kind=body.kind, survey_id=body.survey_id, params=params, user_id=user_id)
+    session.add(job)
+    session.commit()
+    session.refresh(job)
+    if executor is not None:
+        executor.submit(job.id)  # type: ignore[arg-type]
+    return job
+
+
+@router.get("", response_model=JobsPublic)
+def list_jobs(session: SessionDep, survey_id: int | None = None) -> JobsPublic:
+    stmt = select(Job).order_by(Job.id.desc())  # type: ignore[union-attr]
+    if survey_id is not None:
+        stmt = stmt.where(Job.survey_id == survey_id)
+    jobs = session.exec(stmt).all()
+    return JobsPublic(data=[JobPublic.model_validate(j) for j in jobs], count=len(jobs))
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def read_job(job_id: int, session: SessionDep) -> Job:
+    return _get_job(session, job_id)
+
+
+@router.get("/{job_id}/events", response_class=StreamingResponse)
+async def job_events(job_id: int, request: Request) -> StreamingResponse:
+    """Server-sent events: one JobPublic JSON per `data:` line whenever it changes, until the job ends."""
+    def snapshot() -> str:
+        with Session(get_engine()) as session:
+            return JobPublic.model_validate(_get_job(session, job_id)).model_dump_json()
+
+    first = await asyncio.to_thread(snapshot)  # a 404 before the stream starts
+
+    async def events() -> AsyncIterator[str]:
+        last = first
+        yield f"data: {first}\n\n"
+        while json.loads(last)["status"] not in [s.value for s in FINISHED]:
+            if await request.is_disconnected():
+                return
+            await asyncio.sleep(EVENT_POLL_S)
+            current = await asyncio.to_thread(snapshot)
+            if current != last:
+                last = current
+                yield f"data: {current}\n\n"
+
+    return StreamingResponse(events(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.post("/{job_id}/cancel", response_model=JobPublic)
+def cancel_job(job_id: int, session: WriteSessionDep, executor: ExecutorDep) -> Job:
+    """Cancel: a queued job at once, a running one after the chunks in progress commit."""
+    job = request_cancel(session, _get_job(session, job_id))
+    if executor is not None:
+        executor.cancel(job_id)
+    return job

@@ -1,0 +1,80 @@
+"""Pairs: filtered keyset pages, detail, review status, retransfer, and boxes drawn on a pair."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Query, status
+from pydantic import BaseModel, Field
+
+from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.models import BoxCreate, Modality, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
+from app.services.autolabel import retransfer_pair
+from app.services.boxes import box_public, create_box
+from app.services.pairs import PairFilters, get_pair, list_pairs, pair_detail, set_review
+from app.store import ImageStore
+
+router = APIRouter(tags=["pairs"])
+
+
+class RetransferRequest(BaseModel):
+    preset: str | None = Field(default=None, description="paper or default; omitted: the pair's last parameters")
+    params: dict[str, Any] = Field(default_factory=dict, description="parameter overrides")
+
+
+@router.get("/api/surveys/{survey_id}/pairs", response_model=PairsPublic)
+def read_pairs(
+    survey_id: int,
+    session: SessionDep,
+    status: ReviewStatus | None = None,
+    cls: str | None = None,
+    has_auto: bool | None = None,
+    has_manual: bool | None = None,
+    iou_below: float | None = Query(default=None, ge=0, le=1),
+    disagree: bool | None = None,
+    t_from: float | None = None,
+    t_to: float | None = None,
+    limit: int = Query(default=100, ge=1, le=1000),
+    cursor: str | None = None,
+) -> PairsPublic:
+    filters = PairFilters(status=status, cls=cls, has_auto=has_auto, has_manual=has_manual, iou_below=iou_below,
+                          disagree=disagree, t_from=t_from, t_to=t_to)
+    data, next_cursor, count = list_pairs(session=session, survey_id=survey_id, filters=filters, limit=limit,
+                                          cursor=cursor)
+    return PairsPublic(data=data, next_cursor=next_cursor, count=count)
+
+
+@router.get("/api/pairs/{pair_id}")
+def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
+    """PairDetail: both frames, every box, IOU matches, misses and azimuth bands, review state."""
+    return pair_detail(session=session, pair_id=pair_id)
+
+
+@router.put("/api/pairs/{pair_id}/review", response_model=ReviewPublic)
+def update_review(pair_id: int, body: ReviewUpdate, session: WriteSessionDep, user_id: UserIdDep) -> ReviewPublic:
+    pair = set_review(session=session, pair_id=pair_id, data=body, user_id=user_id)
+    detail = pair_detail(session=session, pair_id=pair.id)  # type: ignore[arg-type]
+    return ReviewPublic(**detail["review"])
+
+
+@router.post("/api/pairs/{pair_id}/retransfer")
+def retransfer(pair_id: int, body: RetransferRequest, session: WriteSessionDep,
+               settings: SettingsDep) -> dict[str, Any]:
+    """Re-run the transfer for this pair from its current optical boxes; answers the new PairDetail."""
+    get_pair(session=session, pair_id=pair_id)
+    retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=pair_id,
+                    preset_name=body.preset, overrides=body.params or None)
+    return pair_detail(session=session, pair_id=pair_id)
+
+
+@router.post("/api/pairs/{pair_id}/boxes", status_code=status.HTTP_201_CREATED)
+def add_box(pair_id: int, body: BoxCreate, session: WriteSessionDep, settings: SettingsDep,
+            user_id: UserIdDep) -> dict[str, Any]:
+    """Draw a box; an optical box re-runs the transfer and the answer carries `retransfer` (PairDetail)."""
+    pair = get_pair(session=session, pair_id=pair_id)
+    box = create_box(session=session, pair=pair, data=body, user_id=user_id)
+    out = box_public(box).model_dump(mode="json")
+    if box.modality == Modality.optical:
+        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=pair_id)
+        out["retransfer"] = pair_detail(session=session, pair_id=pair_id)
+    return out

@@ -1,0 +1,58 @@
+"""Server settings, read from the environment (`KNOTS_*`) through pydantic-settings."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every setting has an environment variable `KNOTS_<NAME>`."""
+
+    model_config = SettingsConfigDict(env_prefix="KNOTS_", extra="ignore")
+
+    data_dir: Path = Field(default=Path("./knots-data"), description="images, cache and the database")
+    database_url: str | None = Field(default=None, description="default: sqlite in data_dir/knots.db")
+    upload_max_bytes: int = Field(default=4 * 1024**3, description="largest accepted upload")
+    unzip_max_bytes: int = Field(default=16 * 1024**3, description="largest total size a zip may expand to")
+    unzip_max_files: int = Field(default=500_000, description="most entries a zip may hold")
+    workers: int = Field(default_factory=lambda: os.cpu_count() or 1, description="job worker processes")
+    chunk_pairs: int = Field(default=25, description="pairs per job chunk (one commit each)")
+    max_gap_s: float = Field(default=0.05, description="largest sonar-optical timestamp gap for a pair")
+    busy_timeout_ms: int = Field(default=30_000, description="SQLite busy timeout")
+    run_jobs: bool = Field(default=True, description="run the job dispatcher inside the server")
+
+    @property
+    def db_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'knots.db').resolve()}"
+
+    @property
+    def store_dir(self) -> Path:
+        return self.data_dir / "store"
+
+    @property
+    def cache_dir(self) -> Path:
+        return self.data_dir / "cache"
+
+    @property
+    def staging_dir(self) -> Path:
+        return self.data_dir / "staging"
+
+    @property
+    def models_dir(self) -> Path:
+        return self.data_dir / "models"
+
+    def ensure_dirs(self) -> None:
+        for path in (self.data_dir, self.store_dir, self.cache_dir, self.staging_dir, self.models_dir):
+            path.mkdir(parents=True, exist_ok=True)
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,80 @@
+"""What a job kind provides, and what every chunk gets: plain ids, paths and parameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from sqlalchemy import insert, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlmodel import Session
+
+from app.models import Job, JobChunk, JobStatus, utcnow
+
+
+@dataclass(frozen=True)
+class ChunkSpec:
+    """Everything a chunk needs; picklable, shares no memory with the web process."""
+
+    db_url: str
+    data_dir: str
+    job_id: int
+    chunk: int
+    item_ids: list[int]
+    context: dict[str, Any] = field(default_factory=dict)
+
+
+class Task(Protocol):
+    """A job kind: plans its items, prepares shared context, runs chunks, sums up."""
+
+    def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
+        """Check the parameters at submission (raise InputError); returns them normalised."""
+        ...
+
+    def plan(self, *, session: Session, job: Job) -> list[int]:
+        """The item ids (e.g. pair ids) in processing order, fixed at first start."""
+        ...
+
+    def prepare(self, *, session: Session, job: Job) -> dict[str, Any]:
+        """Context shared by every chunk of this run (JSON-able)."""
+        ...
+
+    def run_chunk(self, spec: ChunkSpec) -> None:
+        """Compute one chunk and commit its results with `commit_chunk`; runs in a worker process."""
+        ...
+
+    def finish(self, *, session: Session, job: Job) -> dict[str, Any]:
+        """The job's result once every chunk is committed."""
+        ...
+
+
+class ChunkSkipped(Exception):
+    """The chunk was already committed by another worker, or the job is no longer running."""
+
+
+def chunk_may_run(session: Session, job_id: int) -> bool:
+    row = session.execute(select(Job.status, Job.cancel_requested).where(Job.id == job_id)).first()
+    return row is not None and row[0] == JobStatus.running and not row[1]
+
+
+def claim_chunk(session: Session, spec: ChunkSpec) -> None:
+    """First write of a chunk's transaction: marks it done, or raises ChunkSkipped if it already is."""
+    try:
+        session.execute(insert(JobChunk).values(job_id=spec.job_id, chunk=spec.chunk, n_items=len(spec.item_ids),
+                                                committed_at=utcnow()))
+    except IntegrityError:
+        session.rollback()
+        raise ChunkSkipped(f"chunk {spec.chunk} of job {spec.job_id} is already committed") from None
+
+
+def record_progress(session: Session, job_id: int, n_items: int) -> None:
+    """Add the chunk's items to the job's progress, with rate and ETA (same transaction as the results)."""
+    session.execute(update(Job).where(Job.id == job_id).values(done=Job.done + n_items, cursor=Job.cursor + 1))
+    done, total, run_start_done, run_started_at = session.execute(
+        select(Job.done, Job.total, Job.run_start_done, Job.run_started_at).where(Job.id == job_id)).one()
+    if run_started_at is None:
+        return
+    elapsed_s = max((utcnow() - run_started_at).total_seconds(), 1e-6)
+    rate = (done - run_start_done) / elapsed_s
+    eta = (total - done) / rate if rate > 0 else None
+    session.execute(update(Job).where(Job.id == job_id).values(rate_per_s=rate, eta_s=eta))

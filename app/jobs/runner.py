@@ -1,0 +1,236 @@
+"""The executor interface and its local implementation: a dispatcher thread feeding a process pool.
+
+Every chunk is a plain function call on a `ChunkSpec` (ids, paths, parameters) that opens its own
+database session and commits its results together with the job's progress. Nothing here assumes
+that the workers share memory with the web server, so another executor (a distributed queue with
+the same chunk functions) can replace this one.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import threading
+import traceback
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Protocol
+
+from sqlalchemy import select, update
+from sqlmodel import Session
+
+from app.config import Settings
+from app.core.errors import KnotsError
+from app.db import engine_for
+from app.jobs.base import ChunkSkipped, ChunkSpec
+from app.jobs.tasks import get_task
+from app.models import Job, JobChunk, JobStatus, utcnow
+
+log = logging.getLogger("knots.jobs")
+
+ACTIVE = (JobStatus.queued, JobStatus.running, JobStatus.interrupted)
+FINISHED = (JobStatus.done, JobStatus.failed, JobStatus.cancelled)
+
+
+class Executor(Protocol):
+    """Runs jobs whose rows say `queued` or `interrupted`; the Job table is the only shared state."""
+
+    def start(self) -> None: ...
+
+    def submit(self, job_id: int) -> None: ...
+
+    def cancel(self, job_id: int) -> None: ...
+
+    def shutdown(self) -> None: ...
+
+
+def run_chunk(kind: str, spec: ChunkSpec) -> int:
+    """Worker entry point: run one chunk; returns the number of items it committed (0 if skipped)."""
+    try:
+        get_task(kind).run_chunk(spec)
+    except ChunkSkipped:
+        return 0
+    return len(spec.item_ids)
+
+
+def mark_interrupted(session: Session) -> int:
+    """On start: jobs left `running` by a dead server become `interrupted` (and are resumed)."""
+    result = session.execute(update(Job).where(Job.status == JobStatus.running)
+                             .values(status=JobStatus.interrupted))
+    session.commit()
+    return int(result.rowcount)  # type: ignore[attr-defined]
+
+
+def request_cancel(session: Session, job: Job) -> Job:
+    """Cancel a job: a queued one at once, a running one between chunks."""
+    if job.status in FINISHED:
+        return job
+    if job.status in (JobStatus.queued, JobStatus.interrupted):
+        job.status = JobStatus.cancelled
+        job.finished_at = utcnow()
+    job.cancel_requested = True
+    session.add(job)
+    session.commit()
+    session.refresh(job)
+    return job
+
+
+class LocalExecutor:
+    """One dispatcher thread in the server process; chunks run in a pool of worker processes."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.db_url = settings.db_url
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _engine(self):  # type: ignore[no-untyped-def]
+        return engine_for(self.db_url, self.settings.busy_timeout_ms, immediate=True)
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        with Session(self._engine()) as session:
+            count = mark_interrupted(session)
+        if count:
+            log.warning("%d job(s) were interrupted by a restart; resuming them", count)
+        self._thread = threading.Thread(target=self._loop, name="knots-jobs", daemon=True)
+        self._thread.start()
+
+    def submit(self, job_id: int) -> None:
+        self._wake.set()
+
+    def cancel(self, job_id: int) -> None:
+        self._wake.set()
+
+    def shutdown(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+            self._thread = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def _get_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            # spawn: workers start clean (no copy of the server's threads, sockets or sessions).
+            self._pool = ProcessPoolExecutor(max_workers=max(1, self.settings.workers),
+                                             mp_context=multiprocessing.get_context("spawn"))
+        return self._pool
+
+    def _next_job_id(self) -> int | None:
+        with Session(self._engine()) as session:
+            return session.execute(select(Job.id).where(Job.status.in_([JobStatus.queued, JobStatus.interrupted]))
+                                   .order_by(Job.id).limit(1)).scalar()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            job_id = self._next_job_id()
+            if job_id is None:
+                self._wake.wait(timeout=1.0)
+                self._wake.clear()
+                continue
+            try:
+                self._run(job_id)
+            except Exception as exc:  # a job's failure must not stop the dispatcher
+                log.exception("job %s failed", job_id)
+                self._finish(job_id, JobStatus.failed, error=_describe(exc))
+
+    def _finish(self, job_id: int, status: JobStatus, *, error: str | None = None,
+                result: dict | None = None) -> None:  # type: ignore[type-arg]
+        with Session(self._engine()) as session:
+            values: dict = {"status": status, "finished_at": utcnow(), "eta_s": None}  # type: ignore[type-arg]
+            if error is not None:
+                values["error"] = error
+            if result is not None:
+                values["result"] = result
+            session.execute(update(Job).where(Job.id == job_id).values(**values))
+            session.commit()
+
+    def _run(self, job_id: int) -> None:
+        with Session(self._engine()) as session:
+            job = session.get(Job, job_id)
+            if job is None or job.status not in (JobStatus.queued, JobStatus.interrupted):
+                return
+            if job.cancel_requested:
+                job.status, job.finished_at = JobStatus.cancelled, utcnow()
+                session.commit()
+                return
+            task = get_task(job.kind)
+            job.status = JobStatus.running
+            job.error = None
+            now = utcnow()
+            job.started_at = job.started_at or now
+            if job.plan is None:
+                job.plan = task.plan(session=session, job=job)
+                job.total = len(job.plan)
+            job.run_started_at, job.run_start_done = now, job.done
+            session.commit()
+            session.refresh(job)
+            context = task.prepare(session=session, job=job)
+            session.commit()
+            plan = list(job.plan or [])
+            done_chunks = set(session.execute(select(JobChunk.chunk).where(JobChunk.job_id == job_id)).scalars())
+            kind = job.kind.value
+        size = max(1, int(job.params.get("chunk_pairs") or self.settings.chunk_pairs))
+        pending = [ChunkSpec(self.db_url, str(self.settings.data_dir.resolve()), job_id, index,
+                             plan[start:start + size], context)
+                   for index, start in enumerate(range(0, len(plan), size)) if index not in done_chunks]
+        outcome = self._run_chunks(kind, job_id, pending)
+        if outcome == "cancelled":
+            self._finish(job_id, JobStatus.cancelled)
+            return
+        if outcome == "stopped":
+            return  # the server is shutting down; the job stays running and resumes on the next start
+        with Session(self._engine()) as session:
+            job = session.get(Job, job_id)
+            assert job is not None
+            result = task.finish(session=session, job=job)
+            session.commit()
+        self._finish(job_id, JobStatus.done, result=result)
+
+    def _cancel_requested(self, job_id: int) -> bool:
+        with Session(self._engine()) as session:
+            return bool(session.execute(select(Job.cancel_requested).where(Job.id == job_id)).scalar())
+
+    def _run_chunks(self, kind: str, job_id: int, pending: list[ChunkSpec]) -> str:
+        pool = self._get_pool()
+        max_in_flight = max(1, self.settings.workers) * 2
+        in_flight: set[Future[int]] = set()
+        queue = list(reversed(pending))
+        stopping = False
+        while queue or in_flight:
+            if not stopping and (self._stop.is_set() or self._cancel_requested(job_id)):
+                stopping = True
+                queue.clear()
+            while queue and len(in_flight) < max_in_flight:
+                in_flight.add(pool.submit(run_chunk, kind, queue.pop()))
+            if not in_flight:
+                break
+            finished, in_flight = wait(in_flight, timeout=1.0, return_when=FIRST_COMPLETED)
+            for future in finished:
+                try:
+                    future.result()
+                except BrokenProcessPool:
+                    self._pool = None
+                    for other in in_flight:
+                        other.cancel()
+                    raise RuntimeError("a worker process died (out of memory?); start the job again") from None
+                except Exception:
+                    for other in in_flight:
+                        other.cancel()
+                    raise
+        if stopping:
+            return "stopped" if self._stop.is_set() else "cancelled"
+        return "done"
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, KnotsError):
+        return str(exc)
+    text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+    return f"{text} (see the server log for details)"

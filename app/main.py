@@ -1,0 +1,78 @@
+"""The FastAPI app: settings, migrations, the job executor, routers and the one error handler."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from app.config import Settings, get_settings
+from app.core.errors import InputError, KnotsError
+from app.routes import include_routers
+from app.services.errors import ConflictError, NotFoundError, TooLargeError, UnsupportedError
+
+log = logging.getLogger("knots")
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+
+
+def error_response(exc: KnotsError) -> JSONResponse:
+    """Domain errors to HTTP, in one place: every answer is {"detail": ...} saying what to fix."""
+    if isinstance(exc, InputError):
+        located = any(p.file or p.line is not None for p in exc.problems)
+        if located or len(exc.problems) > 1:
+            return JSONResponse({"detail": [p.as_dict() for p in exc.problems]}, status_code=422)
+        return JSONResponse({"detail": str(exc.problems[0])}, status_code=422)
+    if isinstance(exc, NotFoundError):
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+    if isinstance(exc, ConflictError):
+        return JSONResponse({"detail": str(exc), "current": exc.current}, status_code=409)
+    if isinstance(exc, TooLargeError):
+        return JSONResponse({"detail": str(exc)}, status_code=413)
+    if isinstance(exc, UnsupportedError):
+        return JSONResponse({"detail": str(exc)}, status_code=415)
+    return JSONResponse({"detail": str(exc)}, status_code=422)
+
+
+def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        from app.migrate import upgrade_head
+
+        settings.ensure_dirs()
+        upgrade_head(settings.db_url)
+        executor = None
+        if settings.run_jobs if run_jobs is None else run_jobs:
+            from app.jobs.runner import LocalExecutor
+
+            executor = LocalExecutor(settings)
+            executor.start()
+        app.state.executor = executor
+        try:
+            yield
+        finally:
+            if executor is not None:
+                executor.shutdown()
+
+    app = FastAPI(title="KnOTS Studio", version="0.1.0", lifespan=lifespan,
+                  description="Auto-label forward-looking sonar from paired optical frames; review and export.")
+
+    @app.exception_handler(KnotsError)
+    async def handle_domain_error(_request: Request, exc: KnotsError) -> JSONResponse:
+        return error_response(exc)
+
+    include_routers(app)
+    if STATIC_DIR.is_dir():
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+def app_factory() -> FastAPI:
+    """For `uvicorn --factory app.main:app_factory`."""
+    return create_app()

@@ -1,0 +1,242 @@
+"""Ingest of a survey bundle: validate everything, store the images, create the survey in one transaction."""
+
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+import tempfile
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from hashlib import sha256
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from sqlalchemy import insert
+from sqlmodel import Session
+
+from app.config import Settings
+from app.core.boxes import Box as CoreBox
+from app.core.bundle import Bundle, FrameRecord, load_bundle, pair_bundle, safe_extract_zip
+from app.core.errors import InputError, ProblemList
+from app.models import (
+    Box,
+    BoxSource,
+    LabelClass,
+    Modality,
+    OpticalFrame,
+    Pair,
+    SonarFrame,
+    Survey,
+    utcnow,
+)
+from app.services.boxes import pair_stats, sonar_extents
+from app.store import ImageStore
+
+log = logging.getLogger("knots.ingest")
+
+
+@dataclass(frozen=True)
+class StoredImage:
+    sha256: str
+    ext: str
+    width: int
+    height: int
+    size_bytes: int
+
+
+def _hash_and_decode(path: Path, rel: str, shape: tuple[int, int], grey: bool) -> StoredImage | str:
+    """Hash the bytes and decode them once, so a truncated file is caught before anything is stored."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return f"cannot read the file ({exc.strerror})"
+    digest = sha256(data).hexdigest()
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if image is None:
+        return "cannot decode the image (truncated or not an image); export it again"
+    if image.dtype != np.uint8:
+        return f"pixels are {image.dtype}, not 8-bit; convert the frame to 8-bit"
+    if image.shape[:2] != shape:
+        what = "the survey's sonar frames" if grey else "camera.json"
+        return f"image is {image.shape[1]}x{image.shape[0]}, but {what} say {shape[1]}x{shape[0]}"
+    return StoredImage(digest, path.suffix.lower(), image.shape[1], image.shape[0], len(data))
+
+
+def _check_images(bundle: Bundle, workers: int) -> tuple[list[StoredImage], list[StoredImage]]:
+    """Decode and hash every frame in parallel threads (OpenCV and hashlib release the GIL)."""
+    sonar_shape = bundle.sonar_shape
+    optical_shape = (bundle.optical_size[1], bundle.optical_size[0])
+    jobs: list[tuple[Path, str, tuple[int, int], bool]] = (
+        [(bundle.sonar_path(r), f"sonar/{r.file}", sonar_shape, True) for r in bundle.sonar_frames]
+        + [(bundle.optical_path(r), f"optical/{r.file}", optical_shape, False) for r in bundle.optical_frames]
+    )
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        results = list(pool.map(lambda job: _hash_and_decode(*job), jobs))
+    problems = ProblemList()
+    for (_, rel, _, _), result in zip(jobs, results, strict=True):
+        if isinstance(result, str):
+            problems.add(result, file=rel)
+    problems.raise_if_any()
+    stored = [r for r in results if isinstance(r, StoredImage)]
+    n_sonar = len(bundle.sonar_frames)
+    return stored[:n_sonar], stored[n_sonar:]
+
+
+def _labels(bundle: Bundle, folder_method: str, records: list[FrameRecord]) -> dict[int, list[CoreBox]]:
+    problems = ProblemList()
+    out: dict[int, list[CoreBox]] = {}
+    reader = getattr(bundle, folder_method)
+    for index, rec in enumerate(records):
+        try:
+            boxes = reader(rec)
+        except InputError as exc:
+            problems.problems.extend(exc.problems)
+            continue
+        if boxes:
+            out[index] = boxes
+    problems.raise_if_any()
+    return out
+
+
+def _calibrate(bundle: Bundle) -> dict[str, Any] | None:
+    """Run the engine's checkerboard calibration when the bundle has calibration images."""
+    if not bundle.calibration_images or bundle.board is None:
+        return None
+    try:
+        from app.core import calibration
+    except ImportError:
+        log.warning("calibration images present, but this build has no calibration module")
+        return None
+    result = calibration.calibrate_bundle(bundle)
+    return {"rms_px": float(result.rms_px), "n_views": int(result.n_views), "camera": result.camera.to_json()}
+
+
+def ingest_bundle(*, session: Session, settings: Settings, path: Path, name: str | None = None,
+                  max_gap_s: float | None = None) -> Survey:
+    """Validate a bundle folder or .zip and create its survey; on any failure nothing is left behind."""
+    settings.ensure_dirs()
+    staging = Path(tempfile.mkdtemp(prefix="ingest-", dir=settings.staging_dir))
+    store = ImageStore(settings.store_dir)
+    added: list[Path] = []
+    try:
+        path = Path(path)
+        if path.is_file():
+            if path.suffix.lower() != ".zip":
+                raise InputError("expected a bundle folder or a .zip archive", file=path.name)
+            safe_extract_zip(path, staging / "bundle", max_total_bytes=settings.unzip_max_bytes,
+                             max_files=settings.unzip_max_files)
+            root = staging / "bundle"
+        elif path.is_dir():
+            root = path
+        else:
+            raise InputError("not found: give a bundle folder or a .zip", file=str(path))
+        bundle = load_bundle(root, check_images=True)
+        gap_limit_s = settings.max_gap_s if max_gap_s is None else max_gap_s
+        if not math.isfinite(gap_limit_s) or gap_limit_s < 0:
+            raise InputError("max_gap_s must be a non-negative number of seconds", field="max_gap_s")
+        sonar_images, optical_images = _check_images(bundle, settings.workers)
+        optical_labels = _labels(bundle, "optical_boxes", bundle.optical_frames)
+        sonar_labels = _labels(bundle, "manual_sonar_boxes", bundle.sonar_frames)
+        calibration = _calibrate(bundle)
+        pairing = pair_bundle(bundle, gap_limit_s)
+
+        for rel_dir, records, images in (("sonar", bundle.sonar_frames, sonar_images),
+                                         ("optical", bundle.optical_frames, optical_images)):
+            for rec, image in zip(records, images, strict=True):
+                digest, new = store.put(bundle.root / rel_dir / rec.file, sha256=image.sha256)
+                if new:
+                    added.append(store.path(digest, image.ext))
+        survey = _write_survey(session=session, bundle=bundle, name=name or bundle.name, max_gap_s=gap_limit_s,
+                               sonar_images=sonar_images, optical_images=optical_images, pairing=pairing,
+                               optical_labels=optical_labels, sonar_labels=sonar_labels, calibration=calibration,
+                               source_name=path.name)
+        return survey
+    except BaseException:
+        session.rollback()
+        for stored in added:
+            stored.unlink(missing_ok=True)
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _write_survey(*, session: Session, bundle: Bundle, name: str, max_gap_s: float,
+                  sonar_images: list[StoredImage], optical_images: list[StoredImage], pairing: Any,
+                  optical_labels: dict[int, list[CoreBox]], sonar_labels: dict[int, list[CoreBox]],
+                  calibration: dict[str, Any] | None, source_name: str) -> Survey:
+    """One transaction: the survey is invisible until everything is written."""
+    geometry = bundle.geometry()
+    rows, cols = bundle.sonar_shape
+    optical_w, optical_h = bundle.optical_size
+    mean_gap = float(pairing.mean_gap_s) if math.isfinite(pairing.mean_gap_s) else None
+    survey = Survey(name=name, max_gap_s=max_gap_s, sonar=bundle.sonar.to_json() | {"n_ranges": rows},
+                    camera=bundle.camera.to_json(), calibration=calibration,
+                    sensor=dict(getattr(bundle, "sensor", None) or {}), sonar_width=cols, sonar_height=rows,
+                    optical_width=optical_w, optical_height=optical_h, mean_gap_s=mean_gap,
+                    n_unpaired_sonar=int(pairing.n_unpaired), source_name=source_name)
+    session.add(survey)
+    session.flush()
+    survey_id = survey.id
+    session.execute(insert(LabelClass), [{"survey_id": survey_id, "position": i, "name": c}
+                                         for i, c in enumerate(bundle.classes)])
+
+    def frame_rows(records: list[FrameRecord], images: list[StoredImage]) -> list[dict[str, Any]]:
+        return [{"survey_id": survey_id, "position": i, "file": rec.file, "sha256": img.sha256, "ext": img.ext,
+                 "timestamp_s": rec.timestamp_s, "width": img.width, "height": img.height,
+                 "size_bytes": img.size_bytes} for i, (rec, img) in enumerate(zip(records, images, strict=True))]
+
+    sonar_ids = list(session.execute(insert(SonarFrame).returning(SonarFrame.id, sort_by_parameter_order=True),
+                                     frame_rows(bundle.sonar_frames, sonar_images)).scalars())
+    optical_ids = list(session.execute(
+        insert(OpticalFrame).returning(OpticalFrame.id, sort_by_parameter_order=True),
+        frame_rows(bundle.optical_frames, optical_images)).scalars())
+
+    paired = [i for i in range(len(bundle.sonar_frames)) if pairing.optical_index[i] >= 0]
+    paired.sort(key=lambda i: (bundle.sonar_frames[i].timestamp_s, i))
+    now = utcnow()
+    pair_rows = []
+    for index, sonar_index in enumerate(paired):
+        manual = sonar_labels.get(sonar_index, [])
+        stats = pair_stats([], [_stat_box(b) for b in manual])
+        pair_rows.append({"survey_id": survey_id, "index": index, "sonar_frame_id": sonar_ids[sonar_index],
+                          "optical_frame_id": optical_ids[int(pairing.optical_index[sonar_index])],
+                          "timestamp_s": bundle.sonar_frames[sonar_index].timestamp_s,
+                          "gap_s": float(pairing.gap_s[sonar_index]), "status": "unreviewed", "no_object": False,
+                          "version": 1, **stats})
+    pair_ids = list(session.execute(insert(Pair).returning(Pair.id, sort_by_parameter_order=True),
+                                    pair_rows).scalars()) if pair_rows else []
+
+    box_rows: list[dict[str, Any]] = []
+    for pair_id, sonar_index in zip(pair_ids, paired, strict=True):
+        base = {"pair_id": pair_id, "survey_id": survey_id, "version": 1, "created_at": now, "updated_at": now}
+        for box in optical_labels.get(int(pairing.optical_index[sonar_index]), []):
+            box_rows.append(base | _box_values(box) | {"modality": Modality.optical, "source": BoxSource.imported})
+        for box in sonar_labels.get(sonar_index, []):
+            box_rows.append(base | _box_values(box) | sonar_extents(box.xyxy, geometry)
+                            | {"modality": Modality.sonar, "source": BoxSource.manual})
+    if box_rows:
+        # Same keys in every row, so SQLAlchemy can batch the insert.
+        keys = set().union(*box_rows)
+        session.execute(insert(Box), [{k: row.get(k) for k in keys} for row in box_rows])
+    session.commit()
+    session.refresh(survey)
+    return survey
+
+
+def _box_values(box: CoreBox) -> dict[str, Any]:
+    return {"label": box.label, "x0": float(box.x0), "y0": float(box.y0), "x1": float(box.x1), "y1": float(box.y1),
+            "score": None if box.score is None else float(box.score)}
+
+
+def _stat_box(box: CoreBox) -> Box:
+    return Box(pair_id=0, survey_id=0, modality=Modality.sonar, source=BoxSource.manual, label=box.label,
+               x0=box.x0, y0=box.y0, x1=box.x1, y1=box.y1)
+
+
+def staging_upload_path(settings: Settings) -> Path:
+    settings.ensure_dirs()
+    return settings.staging_dir / f"upload-{uuid.uuid4().hex}.zip"

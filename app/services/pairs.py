@@ -1,0 +1,290 @@
+"""Surveys and pairs as the API shows them: counts, filtered keyset pages, pair detail, review status."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import and_, delete, exists, func, or_, select, update
+from sqlmodel import Session
+
+from app.config import Settings
+from app.core.errors import InputError
+from app.core.geometry import fan_layout
+from app.models import (
+    Box,
+    BoxSource,
+    DetectionModel,
+    LabelClass,
+    Modality,
+    OpticalFrame,
+    Pair,
+    PairSummary,
+    ReviewStatus,
+    ReviewUpdate,
+    SonarFrame,
+    Survey,
+    SurveyCounts,
+    SurveyPublic,
+    TransferOutcome,
+    User,
+    utcnow,
+)
+from app.services.boxes import box_public, sonar_matches, survey_geometry, user_names
+from app.services.errors import ConflictError, NotFoundError
+from app.store import ImageStore
+
+MAX_LIMIT = 1000
+
+
+@dataclass(frozen=True)
+class PairFilters:
+    """The list filters of GET /api/surveys/{id}/pairs (and of jobs over a filtered set of pairs)."""
+
+    status: ReviewStatus | None = None
+    cls: str | None = None
+    has_auto: bool | None = None
+    has_manual: bool | None = None
+    iou_below: float | None = None
+    disagree: bool | None = None
+    t_from: float | None = None
+    t_to: float | None = None
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> PairFilters:
+        data = dict(data or {})
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise InputError(f"unknown filter(s) {', '.join(unknown)}; use {', '.join(sorted(known))}",
+                             field="filters")
+        try:
+            if data.get("status") is not None:
+                data["status"] = ReviewStatus(data["status"])
+            for name in ("iou_below", "t_from", "t_to"):
+                if data.get(name) is not None:
+                    data[name] = float(data[name])
+        except ValueError as exc:
+            raise InputError(f"bad filter value: {exc}", field="filters") from None
+        return cls(**data)
+
+    def conditions(self, survey_id: int) -> list[Any]:
+        where: list[Any] = [Pair.survey_id == survey_id]
+        if self.status is not None:
+            where.append(Pair.status == self.status)
+        if self.cls is not None:
+            where.append(exists().where(Box.pair_id == Pair.id, Box.label == self.cls, Box.modality == Modality.sonar))
+        if self.has_auto is not None:
+            where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
+        if self.has_manual is not None:
+            where.append(Pair.n_manual > 0 if self.has_manual else Pair.n_manual == 0)
+        if self.iou_below is not None:
+            where.append(Pair.min_iou < self.iou_below)
+        if self.disagree is not None:
+            # Disagreement: the reviewer's boxes exist and not every box on both sides is matched at IOU >= 0.5.
+            differs = and_(Pair.n_manual > 0, or_(Pair.n_agree < Pair.n_auto, Pair.n_agree < Pair.n_manual))
+            where.append(differs if self.disagree else ~differs)
+        if self.t_from is not None:
+            where.append(Pair.timestamp_s >= self.t_from)
+        if self.t_to is not None:
+            where.append(Pair.timestamp_s <= self.t_to)
+        return where
+
+
+def get_survey(*, session: Session, survey_id: int) -> Survey:
+    survey = session.get(Survey, survey_id)
+    if survey is None:
+        raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
+    return survey
+
+
+def get_pair(*, session: Session, pair_id: int) -> Pair:
+    pair = session.get(Pair, pair_id)
+    if pair is None:
+        raise NotFoundError(f"pair {pair_id} not found; list pairs at GET /api/surveys/{{id}}/pairs")
+    return pair
+
+
+def survey_classes(*, session: Session, survey_id: int) -> list[str]:
+    return list(session.execute(select(LabelClass.name).where(LabelClass.survey_id == survey_id)
+                                .order_by(LabelClass.position)).scalars())
+
+
+def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
+    sid = survey.id
+
+    def count(stmt: Any) -> int:
+        return int(session.execute(stmt).scalar() or 0)
+
+    status_counts = dict(session.execute(select(Pair.status, func.count()).where(Pair.survey_id == sid)
+                                         .group_by(Pair.status)).all())
+    box_counts = {(m, s): n for m, s, n in session.execute(
+        select(Box.modality, Box.source, func.count()).where(Box.survey_id == sid)
+        .group_by(Box.modality, Box.source)).all()}
+    return SurveyCounts(
+        pairs=sum(status_counts.values()),
+        optical_frames=count(select(func.count()).select_from(OpticalFrame).where(OpticalFrame.survey_id == sid)),
+        sonar_frames=count(select(func.count()).select_from(SonarFrame).where(SonarFrame.survey_id == sid)),
+        unpaired_sonar=survey.n_unpaired_sonar,
+        reviewed=status_counts.get(ReviewStatus.reviewed, 0),
+        skipped=status_counts.get(ReviewStatus.skipped, 0),
+        auto_boxes=box_counts.get((Modality.sonar, BoxSource.auto), 0),
+        manual_boxes=box_counts.get((Modality.sonar, BoxSource.manual), 0),
+        optical_boxes=sum(n for (m, _), n in box_counts.items() if m == Modality.optical),
+    )
+
+
+def survey_public(*, session: Session, survey: Survey) -> SurveyPublic:
+    return SurveyPublic(
+        id=survey.id, name=survey.name, created_at=survey.created_at, max_gap_s=survey.max_gap_s,  # type: ignore[arg-type]
+        classes=survey_classes(session=session, survey_id=survey.id),  # type: ignore[arg-type]
+        counts=survey_counts(session=session, survey=survey), mean_gap_s=survey.mean_gap_s,
+        sonar=survey.sonar, camera=survey.camera, calibration=survey.calibration, sensor=survey.sensor,
+    )
+
+
+def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> None:
+    """Delete a survey with everything it owns; stored images no other survey uses are removed too."""
+    survey = get_survey(session=session, survey_id=survey_id)
+    files = set()
+    for frame_table in (SonarFrame, OpticalFrame):
+        files |= set(session.execute(select(frame_table.sha256, frame_table.ext)
+                                     .where(frame_table.survey_id == survey_id)).all())
+    model_paths = list(session.execute(select(DetectionModel.path).where(DetectionModel.survey_id == survey_id))
+                       .scalars())
+    session.execute(delete(Survey).where(Survey.id == survey.id))
+    session.commit()
+    store = ImageStore(settings.store_dir)
+    for sha, ext in files:
+        still_used = any(session.execute(select(exists().where(t.sha256 == sha))).scalar()
+                         for t in (SonarFrame, OpticalFrame))
+        if not still_used:
+            store.remove(sha, ext)
+    for path in model_paths:
+        settings.models_dir.joinpath(path).unlink(missing_ok=True)
+
+
+def encode_cursor(index: int, pair_id: int) -> str:
+    return base64.urlsafe_b64encode(f"{index}:{pair_id}".encode()).decode().rstrip("=")
+
+
+def decode_cursor(cursor: str) -> tuple[int, int]:
+    try:
+        text = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
+        index_text, id_text = text.split(":")
+        return int(index_text), int(id_text)
+    except (ValueError, binascii.Error, UnicodeDecodeError):
+        raise InputError("bad cursor; pass the next_cursor of the previous page unchanged", field="cursor") from None
+
+
+def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters) -> list[int]:
+    """Every pair id matching the filters, in time order (for jobs over a filtered set)."""
+    stmt = select(Pair.id).where(*filters.conditions(survey_id)).order_by(Pair.index, Pair.id)
+    return list(session.execute(stmt).scalars())
+
+
+def list_pairs(*, session: Session, survey_id: int, filters: PairFilters, limit: int = 100,
+               cursor: str | None = None) -> tuple[list[PairSummary], str | None, int]:
+    """One keyset page on (index, id): as fast at the last page of 100k pairs as at the first."""
+    get_survey(session=session, survey_id=survey_id)
+    if not 1 <= limit <= MAX_LIMIT:
+        raise InputError(f"limit must be between 1 and {MAX_LIMIT}", field="limit")
+    where = filters.conditions(survey_id)
+    total = int(session.execute(select(func.count()).select_from(Pair).where(*where)).scalar() or 0)
+    page_where = list(where)
+    if cursor:
+        after_index, after_id = decode_cursor(cursor)
+        page_where.append(or_(Pair.index > after_index, and_(Pair.index == after_index, Pair.id > after_id)))
+    rows = session.execute(select(Pair).where(*page_where).order_by(Pair.index, Pair.id).limit(limit + 1)
+                           ).scalars().all()
+    more = len(rows) > limit
+    rows = rows[:limit]
+    summaries = summarise(session=session, survey_id=survey_id, pairs=list(rows))
+    next_cursor = encode_cursor(rows[-1].index, rows[-1].id) if more and rows else None  # type: ignore[arg-type]
+    return summaries, next_cursor, total
+
+
+def summarise(*, session: Session, survey_id: int, pairs: list[Pair]) -> list[PairSummary]:
+    if not pairs:
+        return []
+    ids = [p.id for p in pairs]
+    classes: dict[int, list[str]] = {pid: [] for pid in ids}  # type: ignore[misc]
+    for pid, cls in session.execute(select(Box.pair_id, Box.label).where(Box.pair_id.in_(ids),
+                                                                       Box.modality == Modality.sonar)
+                                    .group_by(Box.pair_id, Box.label).order_by(Box.pair_id, Box.label)):
+        classes[pid].append(cls)
+    lo, hi = min(p.index for p in pairs) - 1, max(p.index for p in pairs) + 1
+    by_index = dict(session.execute(select(Pair.index, Pair.id).where(Pair.survey_id == survey_id,
+                                                                      Pair.index.between(lo, hi))).all())
+    return [PairSummary(id=p.id, index=p.index, sonar_frame_id=p.sonar_frame_id,  # type: ignore[arg-type]
+                        optical_frame_id=p.optical_frame_id, timestamp_s=p.timestamp_s, gap_s=p.gap_s,
+                        status=p.status, n_auto=p.n_auto, n_manual=p.n_manual, min_iou=p.min_iou,
+                        classes=classes[p.id], prev_id=by_index.get(p.index - 1),  # type: ignore[index]
+                        next_id=by_index.get(p.index + 1)) for p in pairs]
+
+
+def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
+    """Everything the review page needs for one pair, in one answer."""
+    pair = get_pair(session=session, pair_id=pair_id)
+    survey = session.get(Survey, pair.survey_id)
+    assert survey is not None and pair.id is not None
+    summary = summarise(session=session, survey_id=survey.id, pairs=[pair])[0]  # type: ignore[arg-type]
+    boxes = session.execute(select(Box).where(Box.pair_id == pair_id).order_by(Box.id)).scalars().all()
+    names = user_names(session, boxes)
+    auto = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.auto]
+    manual = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.manual]
+    matches = [{"auto_id": auto[m.auto_index].id if m.auto_index is not None else None,
+                "manual_id": manual[m.ref_index].id if m.ref_index is not None else None,
+                "iou": round(m.iou, 4), "cls": m.label} for m in sonar_matches(auto, manual)]
+    outcomes = session.execute(select(TransferOutcome).where(TransferOutcome.pair_id == pair_id)
+                               .order_by(TransferOutcome.id)).scalars().all()
+    geometry = survey_geometry(survey)
+    layout = fan_layout(geometry)
+    reviewer = session.get(User, pair.reviewer_id) if pair.reviewer_id is not None else None
+    base = f"/api/pairs/{pair_id}"
+    return summary.model_dump() | {
+        "survey_id": survey.id,
+        "sonar": {"width": survey.sonar_width, "height": survey.sonar_height,
+                  "url_polar": f"{base}/image/sonar?view=polar", "url_fan": f"{base}/image/sonar?view=fan",
+                  "url_stage": f"{base}/image/stage/{{stage}}",
+                  "geometry": {"range_min_m": geometry.range_min_m, "range_max_m": geometry.range_max_m,
+                               "bearings_deg": [float(b) for b in geometry.bearings_deg],
+                               "yaw_offset_deg": geometry.yaw_offset_deg},
+                  "fan": {"px_per_m": layout.px_per_m, "width_px": layout.width_px, "height_px": layout.height_px,
+                          "x_left_m": layout.x_left_m, "y_top_m": layout.y_top_m}},
+        "optical": {"width": survey.optical_width, "height": survey.optical_height,
+                    "url_raw": f"{base}/image/optical?undistort=0",
+                    "url_undistorted": f"{base}/image/optical?undistort=1"},
+        "camera": survey.camera,
+        "boxes": [box_public(b, names).model_dump(mode="json") for b in boxes],
+        "matches": matches,
+        "misses": [{"optical_box_id": o.optical_box_id, "reason": o.reason, "cls": o.label}
+                   for o in outcomes if o.reason is not None],
+        "azimuth_bands": [{"optical_box_id": o.optical_box_id, "class": o.label, "col0": o.col0, "col1": o.col1,
+                           "bearing_deg0": o.bearing_deg0, "bearing_deg1": o.bearing_deg1,
+                           "sonar_box_id": o.sonar_box_id} for o in outcomes],
+        "review": {"status": pair.status, "reviewer": reviewer.name if reviewer else None,
+                   "reviewed_at": pair.reviewed_at, "version": pair.version, "no_object": pair.no_object},
+    }
+
+
+def set_review(*, session: Session, pair_id: int, data: ReviewUpdate, user_id: int | None) -> Pair:
+    """Set the review status if `data.version` is current (compare-and-set; stale -> ConflictError)."""
+    pair = get_pair(session=session, pair_id=pair_id)
+    result = session.execute(
+        update(Pair).where(Pair.id == pair_id, Pair.version == data.version)
+        .values(status=data.status, no_object=data.no_object, reviewer_id=user_id,
+                reviewed_at=None if data.status == ReviewStatus.unreviewed else utcnow(), version=Pair.version + 1)
+    )
+    if result.rowcount != 1:  # type: ignore[attr-defined]
+        session.rollback()
+        session.refresh(pair)
+        current = {"status": pair.status, "no_object": pair.no_object, "version": pair.version,
+                   "reviewed_at": pair.reviewed_at.isoformat() if pair.reviewed_at else None}
+        raise ConflictError(f"pair {pair_id}'s review was changed by someone else (your version {data.version}, "
+                            f"current {pair.version}); reload the pair", current)
+    session.commit()
+    session.refresh(pair)
+    return pair
