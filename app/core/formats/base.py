@@ -246,3 +246,34 @@ def ascending_columns(image: np.ndarray, bearings_deg: np.ndarray, *, file: str 
             file=Path(file).name if file else None, field="bearings",
         )
     return np.ascontiguousarray(image), np.ascontiguousarray(bearings)
+
+
+def resample_rows(image: np.ndarray, src_ranges_m: np.ndarray, dst_ranges_m: np.ndarray) -> np.ndarray:
+    """Linear interpolation of image rows from one (ascending) range axis onto another; 0 outside."""
+    src = np.asarray(src_ranges_m, dtype=np.float64)
+    pos = np.interp(np.asarray(dst_ranges_m, dtype=np.float64), src, np.arange(src.size, dtype=np.float64),
+                    left=-1.0, right=-1.0)
+    return _resample_axis(image, pos, axis=0)
+
+
+def resample_columns(image: np.ndarray, src_bearings_deg: np.ndarray, dst_bearings_deg: np.ndarray) -> np.ndarray:
+    """Linear interpolation of image columns from one (ascending) bearing table onto another; 0 outside."""
+    src = np.asarray(src_bearings_deg, dtype=np.float64)
+    pos = np.interp(np.asarray(dst_bearings_deg, dtype=np.float64), src, np.arange(src.size, dtype=np.float64),
+                    left=-1.0, right=-1.0)
+    return _resample_axis(image, pos, axis=1)
+
+
+def _resample_axis(image: np.ndarray, pos: np.ndarray, axis: int) -> np.ndarray:
+    n = image.shape[axis]
+    inside = pos >= 0
+    lo = np.clip(np.floor(pos).astype(np.int64), 0, n - 1)
+    hi = np.clip(lo + 1, 0, n - 1)
+    frac = np.where(inside, pos - lo, 0.0)
+    a = np.take(image, lo, axis=axis).astype(np.float32)
+    b = np.take(image, hi, axis=axis).astype(np.float32)
+    shape = [1, 1]
+    shape[axis] = -1
+    out = a + (b - a) * frac.reshape(shape).astype(np.float32)
+    out *= inside.reshape(shape)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)

@@ -119,5 +119,200 @@ def sonar_like_image(n_ranges: int, n_beams: int, seed: int = 0) -> np.ndarray:
     return np.clip(base, 0, 255).astype(np.uint8)
 
 
+# ---------------------------------------------------------------------------------------------
+# Blueprint Oculus
+
+
+@dataclass
+class OculusPing:
+    """One Oculus SimplePingResult in project conventions."""
+
+    image: np.ndarray  # uint8 or uint16, rows = range, columns ascending bearing
+    bearings_deg: np.ndarray  # multiples of 0.01 degree (the message's unit)
+    time_s: float  # UTC epoch seconds
+    range_resolution_m: float = 0.01
+    ping_id: int = 1
+    version: int = 1  # SimplePingResult V1 or V2
+    gains: np.ndarray | None = None  # one u32 per range row
+    frequency_hz: float = 1.2e6
+    sos_m_s: float = 1500.0
+    gain_percent: float = 50.0
+    image_offset: int | None = None  # default: right after the bearings
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def oculus_ping_message(ping: OculusPing) -> bytes:
+    """An Oculus network message (header + SimplePingResult V1/V2 + bearings + image)."""
+    n_ranges, n_beams = ping.image.shape
+    wide = ping.image.dtype == np.uint16
+    sample_bytes = 2 if wide else 1
+    v2 = ping.version == 2
+    bearings_at = 202 if v2 else 122
+    image_offset = ping.image_offset or bearings_at + 2 * n_beams
+    rows = ping.image.astype("<u2" if wide else "u1").view(np.uint8).reshape(n_ranges, n_beams * sample_bytes)
+    if ping.gains is not None:
+        gains = np.asarray(ping.gains, dtype="<u4").view(np.uint8).reshape(n_ranges, 4)
+        rows = np.concatenate([gains, rows], axis=1)
+    image_bytes = rows.tobytes()
+    size = image_offset + len(image_bytes)
+    msg = bytearray(size)
+    flags = 0x19 | (0x02 if wide else 0) | (0x04 if ping.gains is not None else 0)
+    struct.pack_into("<HHHHHIH", msg, 0, 0x4F53, 0x1ED4, 0, 0x23, 2 if v2 else 0, size - 16, 0)
+    struct.pack_into("<BBBBBdddd", msg, 16, 2, 0, 0, 0, flags, n_ranges * ping.range_resolution_m,
+                     ping.gain_percent, ping.sos_m_s, 0.0)
+    if v2:
+        struct.pack_into("<II", msg, 89, ping.ping_id, 0)
+        struct.pack_into("<ddddddd", msg, 97, ping.frequency_hz, 12.5, 1.0, 10.0, 1.0, -2.0, ping.sos_m_s)
+        struct.pack_into("<dBdHH", msg, 153, 123.0, 1 if wide else 0, ping.range_resolution_m, n_ranges, n_beams)
+        struct.pack_into("<III", msg, 190, image_offset, len(image_bytes), size)
+    else:
+        struct.pack_into("<IIddddI", msg, 53, ping.ping_id, 0, ping.frequency_hz, 12.5, 1.0, ping.sos_m_s, 123)
+        struct.pack_into("<BdHH", msg, 97, 1 if wide else 0, ping.range_resolution_m, n_ranges, n_beams)
+        struct.pack_into("<III", msg, 110, image_offset, len(image_bytes), size)
+    centi = np.rint(np.asarray(ping.bearings_deg) * 100).astype("<i2")
+    msg[bearings_at:bearings_at + 2 * n_beams] = centi.tobytes()
+    msg[image_offset:] = image_bytes
+    return bytes(msg)
+
+
+def write_oculus_v1(path: Path, pings: list[OculusPing], *, compress: list[bool] | None = None,
+                    stamps: bool = False, truncate_last: int = 0) -> bytes:
+    """A v1 (ViewPoint binary) .oculus log; each ping as an rt_oculusSonar item (type 10)."""
+    out = io.BytesIO()
+    out.write(struct.pack("<2I16s2H4xqd", 0x11223344, 48, b"Oculus", 1, 0, 0, pings[0].time_s if pings else 0.0))
+
+    def item(item_type: int, time_s: float, payload: bytes, compressed: bool) -> None:
+        original = len(payload)
+        if compressed:
+            payload = struct.pack(">I", original) + zlib.compress(payload)
+        out.write(struct.pack("<2I2H4xdH2x2I4x", 0xAABBCCDD, 40, item_type, 1, time_s, 1 if compressed else 0,
+                              original, len(payload)))
+        out.write(payload)
+
+    item(1, pings[0].time_s if pings else 0.0, b"<settings/>", False)
+    for i, ping in enumerate(pings):
+        item(10, ping.time_s, oculus_ping_message(ping), bool(compress and compress[i]))
+        if stamps:
+            seconds = int(ping.time_s)
+            item(1010, ping.time_s - 5.0, struct.pack("<QQ", seconds, round((ping.time_s - seconds) * 1e9)), False)
+        item(30, ping.time_s, b"\x00" * 17, False)  # another sensor's item, to be skipped
+    data = out.getvalue()
+    if truncate_last:
+        data = data[:-truncate_last]
+    path.write_bytes(data)
+    return data
+
+
+def write_oculus_v2(path: Path, pings: list[OculusPing], *, compress: list[bool] | None = None) -> None:
+    """A v2 (SQLite) .oculus log with the tables Oculus ViewPoint writes."""
+    db = sqlite3.connect(path)
+    db.executescript("""
+        CREATE TABLE metadata(key TEXT, value TEXT);
+        CREATE TABLE dataSources(dataSourceId INTEGER, dataSourceType INTEGER, dataSourceName TEXT);
+        CREATE TABLE dataSourceProperties(dataSourceId INTEGER, key TEXT, value TEXT);
+        CREATE TABLE data(entryId INTEGER PRIMARY KEY, timestamp INT, type INTEGER, dataSourceId INTEGER,
+                          length INTEGER, payload BLOB);
+        CREATE TABLE resources(id INTEGER); CREATE TABLE bookmarks(id INTEGER);
+    """)
+    db.execute("INSERT INTO dataSources VALUES (1, 10, 'Oculus M1200d')")
+    db.execute("INSERT INTO data(timestamp, type, dataSourceId, length, payload) VALUES (?, 1, 1, 3, ?)",
+               (round(pings[0].time_s * 1000), b"cfg"))
+    for i, ping in enumerate(pings):
+        message = oculus_ping_message(ping)
+        payload = struct.pack(">I", len(message)) + zlib.compress(message) if compress and compress[i] else message
+        db.execute("INSERT INTO data(timestamp, type, dataSourceId, length, payload) VALUES (?, 10, 1, ?, ?)",
+                   (round(ping.time_s * 1000), len(message), payload))
+    db.commit()
+    db.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# ROS bags
+
+
+def _ros_time(store: Any, t: float) -> Any:
+    sec = int(t)
+    return store.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
+
+
+def _header(store: Any, t: float, frame_id: str, ros1: bool) -> Any:
+    header_type = store.types["std_msgs/msg/Header"]
+    if ros1:
+        return header_type(seq=0, stamp=_ros_time(store, t), frame_id=frame_id)
+    return header_type(stamp=_ros_time(store, t), frame_id=frame_id)
+
+
+def projected_sonar_message(store: Any, image: np.ndarray, bearings_deg: np.ndarray, ranges_m: np.ndarray,
+                            t: float, *, ros1: bool = False, dtype: int = 0) -> Any:
+    """marine_acoustic_msgs/ProjectedSonarImage with rows = range, APL beam directions."""
+    vec = store.types["geometry_msgs/msg/Vector3"]
+    az = np.radians(bearings_deg)
+    directions = [vec(x=0.0, y=float(-np.sin(a)), z=float(np.cos(a))) for a in az]
+    samples = image.astype({0: "u1", 2: "<u2", 8: "<f4"}[dtype])
+    data = np.frombuffer(samples.tobytes(), dtype=np.uint8)
+    info = store.types["marine_acoustic_msgs/msg/PingInfo"](
+        frequency=np.float32(900e3), sound_speed=np.float32(1490.0),
+        tx_beamwidths=np.zeros(0, np.float32), rx_beamwidths=np.zeros(0, np.float32))
+    img = store.types["marine_acoustic_msgs/msg/SonarImageData"](is_bigendian=False, dtype=dtype,
+                                                                  beam_count=image.shape[1], data=data)
+    return store.types["marine_acoustic_msgs/msg/ProjectedSonarImage"](
+        header=_header(store, t, "sonar", ros1), ping_info=info, beam_directions=directions,
+        ranges=np.asarray(ranges_m, dtype=np.float32), image=img)
+
+
+def legacy_sonar_message(store: Any, image: np.ndarray, bearings_deg: np.ndarray, ranges_m: np.ndarray,
+                         t: float, *, ros1: bool = True) -> Any:
+    """acoustic_msgs/SonarImage (radians, 1-byte samples, rows = range)."""
+    return store.types["acoustic_msgs/msg/SonarImage"](
+        header=_header(store, t, "sonar", ros1), frequency=np.float32(720e3), sound_speed=np.float32(1500.0),
+        azimuth_beamwidth=np.float32(0.01), elevation_beamwidth=np.float32(0.3),
+        azimuth_angles=np.radians(bearings_deg).astype(np.float32), elevation_angles=np.zeros(0, np.float32),
+        ranges=np.asarray(ranges_m, dtype=np.float32), is_bigendian=False, data_size=1,
+        intensities=np.frombuffer(image.astype(np.uint8).tobytes(), dtype=np.uint8))
+
+
+def camera_message(store: Any, image_bgr: np.ndarray, t: float, *, ros1: bool = False,
+                   compressed: bool = False) -> Any:
+    if compressed:
+        ok, png = cv2_imencode(".png", image_bgr)
+        return store.types["sensor_msgs/msg/CompressedImage"](header=_header(store, t, "camera", ros1),
+                                                               format="png", data=png)
+    height, width = image_bgr.shape[:2]
+    return store.types["sensor_msgs/msg/Image"](
+        header=_header(store, t, "camera", ros1), height=height, width=width, encoding="bgr8", is_bigendian=0,
+        step=width * 3, data=np.frombuffer(image_bgr.tobytes(), dtype=np.uint8))
+
+
+def cv2_imencode(ext: str, image: np.ndarray) -> tuple[bool, np.ndarray]:
+    import cv2
+
+    ok, buf = cv2.imencode(ext, image)
+    return ok, buf.reshape(-1)
+
+
+def write_bag(path: Path, messages: list[tuple[str, str, float, Any]], *, ros1: bool) -> None:
+    """Write (topic, msgtype, time_s, message) tuples as a ROS 1 .bag or a ROS 2 bag folder."""
+    from app.core.formats.rosbag import sonar_typestore
+
+    store = sonar_typestore(ros1)
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        with Writer1(path) as writer:
+            connections: dict[str, Any] = {}
+            for topic, msgtype, t, msg in messages:
+                if topic not in connections:
+                    connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
+                writer.write(connections[topic], round(t * 1e9), store.serialize_ros1(msg, msgtype))
+    else:
+        from rosbags.rosbag2 import Writer as Writer2
+
+        with Writer2(path, version=8) as writer:
+            connections = {}
+            for topic, msgtype, t, msg in messages:
+                if topic not in connections:
+                    connections[topic] = writer.add_connection(topic, msgtype, typestore=store)
+                writer.write(connections[topic], round(t * 1e9), store.serialize_cdr(msg, msgtype))
+
+
 __all__ = [name for name in dir() if not name.startswith("_")]
-_unused: list[Any] = [sqlite3, field]
