@@ -1,0 +1,1 @@
+"""Machine learning (Ultralytics YOLO, torch). Import submodules lazily: they are heavy."""
