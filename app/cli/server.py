@@ -1,0 +1,150 @@
+"""`knots serve`, `knots demo` and `knots ingest`."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import typer
+
+from app.cli.base import cli, friendly_errors
+
+DEMO_PAIRS = 200
+DEMO_SEED = 7
+
+
+def _settings():  # type: ignore[no-untyped-def]
+    from app.config import get_settings
+
+    settings = get_settings()
+    settings.ensure_dirs()
+    return settings
+
+
+def _serve(host: str, port: int) -> None:
+    import uvicorn
+
+    typer.echo(f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs; Ctrl+C stops)")
+    uvicorn.run("app.main:app_factory", factory=True, host=host, port=port, log_level="warning")
+
+
+@cli.command()
+@friendly_errors
+def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
+          port: int = typer.Option(8000, help="port to listen on")) -> None:
+    """Apply the database migrations and serve the app (pages, API, jobs)."""
+    from app.migrate import upgrade_head
+
+    settings = _settings()
+    upgrade_head(settings.db_url)
+    _serve(host, port)
+
+
+@cli.command()
+@friendly_errors
+def ingest(path: Path = typer.Argument(..., help="a survey bundle folder or .zip"),
+           name: str | None = typer.Option(None, help="survey name (default: survey.json's name)"),
+           max_gap_s: float | None = typer.Option(None, help="largest sonar-optical timestamp gap for a pair")) -> None:
+    """Validate a survey bundle and add it to the database (nothing is kept if anything is wrong)."""
+    from sqlmodel import Session
+
+    from app.db import get_engine
+    from app.migrate import upgrade_head
+    from app.services.ingest import ingest_bundle
+    from app.services.pairs import survey_public
+
+    settings = _settings()
+    upgrade_head(settings.db_url)
+    start_s = time.perf_counter()
+    with Session(get_engine(write=True)) as session:
+        survey = ingest_bundle(session=session, settings=settings, path=path, name=name, max_gap_s=max_gap_s)
+        public = survey_public(session=session, survey=survey)
+    elapsed_s = time.perf_counter() - start_s
+    counts = public.counts
+    gap = f"{public.mean_gap_s * 1000:.1f} ms" if public.mean_gap_s is not None else "n/a"
+    typer.echo(f"survey {public.id} {public.name!r}: {counts.pairs} pairs ({counts.unpaired_sonar} sonar frames "
+               f"unpaired, mean gap {gap}), {counts.optical_boxes} optical boxes, {counts.manual_boxes} manual "
+               f"sonar boxes, in {elapsed_s:.1f} s ({counts.pairs / max(elapsed_s, 1e-9):.0f} pairs/s)")
+    if public.calibration:
+        typer.echo(f"calibration: RMS {public.calibration['rms_px']:.3f} px over {public.calibration['n_views']} views")
+
+
+def run_job_with_progress(job_id: int, label: str) -> dict:  # type: ignore[type-arg]
+    """Run a queued job in this process (one worker per core) with a progress bar; returns the job row."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from sqlmodel import Session
+
+    from app.db import get_engine
+    from app.jobs.runner import FINISHED, LocalExecutor
+    from app.models import Job, JobPublic
+
+    settings = _settings()
+    executor = LocalExecutor(settings)
+    executor.start()
+    executor.submit(job_id)
+    try:
+        with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                      TimeRemainingColumn()) as bar:
+            task = bar.add_task(label, total=None, rate="")
+            while True:
+                with Session(get_engine()) as session:
+                    job = session.get(Job, job_id)
+                    assert job is not None
+                    row = JobPublic.model_validate(job).model_dump(mode="json")
+                rate = f"{row['rate_per_s']:.0f} pairs/s" if row["rate_per_s"] else ""
+                bar.update(task, total=row["total"] or None, completed=row["done"], rate=rate)
+                if row["status"] in [s.value for s in FINISHED]:
+                    return row
+                time.sleep(0.3)
+    finally:
+        executor.shutdown()
+
+
+@cli.command()
+@friendly_errors
+def demo(host: str = typer.Option("127.0.0.1", help="address to listen on"),
+         port: int = typer.Option(8000, help="port to listen on"),
+         pairs: int = typer.Option(DEMO_PAIRS, help="pairs to simulate on the first run")) -> None:
+    """First run: simulate a survey, ingest it and auto-label it; every run: serve it."""
+    from sqlmodel import Session, select
+
+    from app.core.sim.config import SimConfig
+    from app.core.sim.survey import simulate_survey
+    from app.db import get_engine
+    from app.migrate import upgrade_head
+    from app.models import Job, JobKind, Survey
+    from app.services.ingest import ingest_bundle
+
+    settings = _settings()
+    upgrade_head(settings.db_url)
+    with Session(get_engine()) as session:
+        has_survey = session.exec(select(Survey.id).limit(1)).first() is not None
+    if has_survey:
+        typer.echo(f"reusing the data in {settings.data_dir.resolve()}")
+    else:
+        bundle = settings.staging_dir / "demo-bundle"
+        shutil.rmtree(bundle, ignore_errors=True)
+        try:
+            from rich.progress import Progress
+
+            with Progress() as bar:
+                task = bar.add_task("simulating the demo survey", total=None)
+                simulate_survey(bundle, SimConfig(pairs=pairs, seed=DEMO_SEED, name="demo survey"),
+                                progress=lambda done, total: bar.update(task, completed=done, total=total))
+            typer.echo("ingesting ...")
+            with Session(get_engine(write=True)) as session:
+                survey = ingest_bundle(session=session, settings=settings, path=bundle, name="demo survey")
+                job = Job(kind=JobKind.autolabel, survey_id=survey.id,
+                          params={"preset": "default", "params": {}})
+                session.add(job)
+                session.commit()
+                job_id = job.id
+        finally:
+            shutil.rmtree(bundle, ignore_errors=True)
+        row = run_job_with_progress(job_id, "auto-labelling")  # type: ignore[arg-type]
+        if row["status"] != "done":
+            typer.echo(f"error: the auto-label job ended {row['status']}: {row['error']}", err=True)
+            raise typer.Exit(2)
+        typer.echo(f"auto-labelled {row['done']} pairs: {row['result']['auto_boxes']} automatic sonar boxes")
+    _serve(host, port)
