@@ -44,16 +44,19 @@ def static_url(rel: str) -> str:
 
 def import_map() -> dict[str, Any]:
     """Import map giving every ES module its hashed URL (imports inside modules use plain paths)."""
-    imports = {f"/static/{p.relative_to(STATIC_DIR).as_posix()}": static_url(p.relative_to(STATIC_DIR).as_posix())
-               for p in sorted((STATIC_DIR / "js").glob("*.js"))}
+    imports = {
+        f"/static/{p.relative_to(STATIC_DIR).as_posix()}": static_url(p.relative_to(STATIC_DIR).as_posix())
+        for p in sorted((STATIC_DIR / "js").glob("*.js"))
+    }
     return {"imports": imports}
 
 
 templates.env.globals["static_url"] = static_url
 
 
-def render(request: Request, name: str, data: dict[str, Any], *, nav: str = "", status_code: int = 200,
-           **extra: Any) -> HTMLResponse:
+def render(
+    request: Request, name: str, data: dict[str, Any], *, nav: str = "", status_code: int = 200, **extra: Any
+) -> HTMLResponse:
     context = {"request": request, "data": data, "nav": nav, "import_map": import_map(), **extra}
     response = templates.TemplateResponse(request, name, context, status_code=status_code)
     response.headers["Cache-Control"] = "no-cache"
@@ -65,8 +68,9 @@ def error_page(request: Request, status_code: int, title: str, message: str) -> 
 
 
 def survey_classes(session: Session, survey_id: int) -> list[str]:
-    rows = session.exec(select(LabelClass).where(LabelClass.survey_id == survey_id)
-                        .order_by(LabelClass.position)).all()  # type: ignore[arg-type]
+    rows = session.exec(
+        select(LabelClass).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
+    ).all()  # type: ignore[arg-type]
     return [r.name for r in rows]
 
 
@@ -85,11 +89,16 @@ def surveys_page(request: Request) -> HTMLResponse:
 def survey_page(request: Request, survey_id: int, session: Session = Depends(get_session)) -> HTMLResponse:
     survey = session.get(Survey, survey_id)
     if survey is None:
-        return error_page(request, 404, "Survey not found", f"There is no survey {survey_id}; it may have been deleted.")
-    data = {"survey_id": survey_id, "survey_name": survey.name, "classes": survey_classes(session, survey_id),
-            "filter_query": filter_query(request)}
-    return render(request, "survey.html", data, nav="surveys",
-                  filters=dict(request.query_params))
+        return error_page(
+            request, 404, "Survey not found", f"There is no survey {survey_id}; it may have been deleted."
+        )
+    data = {
+        "survey_id": survey_id,
+        "survey_name": survey.name,
+        "classes": survey_classes(session, survey_id),
+        "filter_query": filter_query(request),
+    }
+    return render(request, "survey.html", data, nav="surveys", filters=dict(request.query_params))
 
 
 @router.get("/pairs/{pair_id}", response_class=HTMLResponse)
@@ -98,9 +107,15 @@ def review_page(request: Request, pair_id: int, session: Session = Depends(get_s
     if pair is None:
         return error_page(request, 404, "Pair not found", f"There is no pair {pair_id}.")
     survey = session.get(Survey, pair.survey_id)
-    data = {"pair_id": pair_id, "pair_index": pair.index, "survey_id": pair.survey_id,
-            "survey_name": survey.name if survey else "", "classes": survey_classes(session, pair.survey_id),
-            "filter_query": filter_query(request), "preset": request.query_params.get("preset", "default")}
+    data = {
+        "pair_id": pair_id,
+        "pair_index": pair.index,
+        "survey_id": pair.survey_id,
+        "survey_name": survey.name if survey else "",
+        "classes": survey_classes(session, pair.survey_id),
+        "filter_query": filter_query(request),
+        "preset": request.query_params.get("preset", "default"),
+    }
     return render(request, "review.html", data, nav="surveys")
 
 
@@ -111,13 +126,19 @@ def dashboard_all(request: Request, session: Session = Depends(get_session)) -> 
 
 
 @router.get("/surveys/{survey_id}/dashboard", response_class=HTMLResponse)
-def dashboard_survey(request: Request, survey_id: int, session: Session = Depends(get_session)) -> HTMLResponse:
+def dashboard_survey(
+    request: Request, survey_id: int, session: Session = Depends(get_session)
+) -> HTMLResponse:
     survey = session.get(Survey, survey_id)
     if survey is None:
         return error_page(request, 404, "Survey not found", f"There is no survey {survey_id}.")
     surveys = [{"id": s.id, "name": s.name} for s in session.exec(select(Survey).order_by(Survey.id)).all()]  # type: ignore[arg-type]
-    data = {"survey_id": survey_id, "survey_name": survey.name, "surveys": surveys,
-            "classes": survey_classes(session, survey_id)}
+    data = {
+        "survey_id": survey_id,
+        "survey_name": survey.name,
+        "surveys": surveys,
+        "classes": survey_classes(session, survey_id),
+    }
     return render(request, "dashboard.html", data, nav="dashboard")
 
 
@@ -129,12 +150,13 @@ def static_file(rel: str, request: Request) -> Response:
         return Response("not found", status_code=404, media_type="text/plain")
     digest = file_hash(path)
     etag = f'"{digest}"'
-    if request.query_params.get("v") == digest:
-        cache = "public, max-age=31536000, immutable"
-    else:
-        cache = "no-cache"
+    cache = "public, max-age=31536000, immutable" if request.query_params.get("v") == digest else "no-cache"
     headers = {"ETag": etag, "Cache-Control": cache}
     if request.headers.get("if-none-match") == etag:
         return Response(status_code=304, headers=headers)
-    media_type = "text/javascript" if path.suffix == ".js" else mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    media_type = (
+        "text/javascript"
+        if path.suffix == ".js"
+        else mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    )
     return Response(path.read_bytes(), media_type=media_type, headers=headers)

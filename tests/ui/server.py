@@ -1,0 +1,98 @@
+"""A real KnOTS Studio server on a free loopback port with a simulated, auto-labelled survey."""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import subprocess
+import sys
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def zip_folder(folder: Path) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                zf.write(path, path.relative_to(folder).as_posix())
+    return buf.getvalue()
+
+
+@dataclass
+class Server:
+    url: str
+    process: subprocess.Popen[bytes]
+    survey_id: int
+    client: httpx.Client
+
+    def stop(self) -> None:
+        self.client.close()
+        self.process.terminate()
+        try:
+            self.process.wait(10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+
+
+def start_server(workdir: Path, *, pairs: int = 6, seed: int = 3, n_beams: int = 256, n_ranges: int = 600) -> Server:
+    """Simulate a survey, start the server on it, upload the bundle and auto-label it."""
+    from app.core.sim.config import SimConfig
+    from app.core.sim.survey import simulate_survey
+
+    bundle = simulate_survey(workdir / "bundle", SimConfig(pairs=pairs, seed=seed, n_beams=n_beams,
+                                                           n_ranges=n_ranges, optical_width=480,
+                                                           optical_height=360, name="ui test survey"))
+    port = free_port()
+    env = {**os.environ, "KNOTS_DATA_DIR": str(workdir / "data"), "KNOTS_WORKERS": "1"}
+    log = open(workdir / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "uvicorn", "--factory", "app.main:app_factory", "--host", "127.0.0.1",
+         "--port", str(port), "--log-level", "warning"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    client = httpx.Client(base_url=url, timeout=60)
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if client.get("/api/surveys").status_code == 200:
+                break
+        except httpx.TransportError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"server did not start: {(workdir / 'server.log').read_text()[-2000:]}")
+        time.sleep(0.2)
+    server = Server(url, process, 0, client)
+    try:
+        resp = client.post("/api/surveys", content=zip_folder(bundle), headers={"Content-Type": "application/zip"})
+        resp.raise_for_status()
+        server.survey_id = resp.json()["id"]
+        job = client.post("/api/jobs", json={"kind": "autolabel", "survey_id": server.survey_id,
+                                             "params": {"preset": "default"}}).json()
+        deadline = time.monotonic() + 120
+        while job["status"] not in ("done", "failed", "cancelled", "interrupted"):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"autolabel job did not finish: {job}")
+            time.sleep(0.2)
+            job = client.get(f"/api/jobs/{job['id']}").json()
+        if job["status"] != "done":
+            raise RuntimeError(f"autolabel job ended {job['status']}: {job.get('error')}")
+    except BaseException:
+        server.stop()
+        raise
+    return server
