@@ -6,7 +6,7 @@ from pathlib import Path
 
 import cv2
 import pytest
-from conftest import CLASSES, no_network
+from yolo_helpers import CLASSES, no_network
 
 from app.core.errors import InputError
 from app.core.metrics import detection_metrics

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CLASSES, assert_same_boxes, frames_of
+from exchange_helpers import CLASSES, assert_same_boxes, frames_of
 
 from app.core.boxes import Box
 from app.core.errors import InputError

@@ -8,7 +8,7 @@ from pathlib import Path
 from xml.etree import ElementTree
 
 import pytest
-from conftest import CLASSES, assert_same_boxes, frames_of
+from exchange_helpers import CLASSES, assert_same_boxes, frames_of
 
 from app.core.boxes import Box
 from app.core.errors import InputError

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import pytest
 import yaml
-from conftest import CLASSES, assert_same_boxes, frames_of, make_items
+from exchange_helpers import CLASSES, assert_same_boxes, frames_of, make_items
 
 from app.core.boxes import Box
 from app.core.errors import InputError
