@@ -1,0 +1,262 @@
+"""Forward-looking-sonar image formation (see docs/simulator.md for the model and its sources).
+
+Rays fan out over every beam and a set of elevations; the first hit of each ray returns an echo
+whose strength depends on material, incidence and the vertical beam pattern. Echoes of all
+elevations add up in their (range, beam) cell, the pulse spreads them along range, the beam
+pattern's sidelobes spread them across beams at the same range, then speckle and a
+range-dependent noise floor make the 8-bit polar frame. The near field holds noise only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import scipy.fft
+
+from app.core.geometry import SonarGeometry
+from app.core.sim.config import SimConfig
+from app.core.sim.raycast import Primitive, cast
+from app.core.sim.scene import CLUTTER_ID, Snapshot
+from app.core.sim.sensors import SensorPose
+
+BedValue = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+SEABED_REFLECTIVITY = 0.10
+SURFACE_REFLECTIVITY = 0.25
+# Vertical sidelobes never vanish completely; the surface and nadir seabed arrive through them.
+VERTICAL_FLOOR_DB = -30.0
+ABSORPTION_DB_PER_M = 0.1
+# Chosen so that a pot broadside at 3 m peaks near intensity 1 (see calibrate_object_gain in the tests).
+OBJECT_GAIN = 2.2
+DISPLAY_GAIN = 190.0
+REFERENCE_RANGE_M = 3.0
+
+
+@dataclass(frozen=True)
+class SonarView:
+    """A labelled object's own returns: its truth box and how strongly it shows."""
+
+    object_id: int
+    box: tuple[float, float, float, float]
+    cells: int
+    peak_snr_db: float
+    range_m: tuple[float, float]
+    bearing_deg: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class SonarFrame:
+    image: np.ndarray
+    views: list[SonarView]
+    signal: np.ndarray | None = None
+
+
+def noise_floor(ranges_m: np.ndarray, snr_db: float, range_max_m: float) -> np.ndarray:
+    """Mean noise intensity per range: low in the near field, growing with range (as after TVG)."""
+    reference = 0.3 + (REFERENCE_RANGE_M / 10.0) ** 2
+    level = 10 ** (-snr_db / 10) / reference
+    return level * (0.3 + (ranges_m / 10.0) ** 2) * (1.0 + 0.0 * range_max_m)
+
+
+@lru_cache(maxsize=8)
+def elevation_grid(config: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Elevation cell edges (deg), each cell's weight for its width, and which cells are in the main lobe."""
+    half = config.vertical_aperture_deg / 2
+    extent = 2.5 * half
+    main = np.linspace(-extent, extent, config.elevation_samples + 1)
+    side_count = max(4, config.elevation_samples // 8)
+    lower = np.linspace(-80.0, -extent, side_count + 1)
+    upper = np.linspace(extent, 80.0, side_count + 1)
+    edges = np.concatenate([lower[:-1], main, upper[1:]])
+    widths = np.diff(edges)
+    weights = widths / (main[1] - main[0])
+    inside = np.zeros(widths.size, dtype=bool)
+    inside[side_count : side_count + config.elevation_samples] = True
+    return edges, weights, inside
+
+
+def vertical_pattern(elevation_deg: np.ndarray, aperture_deg: float) -> np.ndarray:
+    """Two-way intensity weight of the vertical beam: sinc^2 with HPBW = aperture, over a floor."""
+    arg = 0.884 * np.sin(np.radians(elevation_deg)) / math.sin(math.radians(aperture_deg))
+    return np.maximum(np.sinc(arg) ** 2, 10 ** (VERTICAL_FLOOR_DB / 10))
+
+
+@lru_cache(maxsize=8)
+def azimuth_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
+    """Spectrum of the across-beam point-spread function: main lobe plus sidelobes (the ringing)."""
+    beams = config.n_beams
+    if config.spacing == "sine":
+        step = 2 * math.sin(math.radians(config.sonar_fov_deg / 2)) / (beams - 1)
+        width_cols = math.sin(math.radians(config.beamwidth_deg)) / step
+    else:
+        width_cols = config.beamwidth_deg / (config.sonar_fov_deg / (beams - 1))
+    width_cols = max(width_cols, 1.0)
+    offsets = np.arange(-(beams - 1), beams)
+    x = 0.886 * offsets / width_cols
+    kernel = np.sinc(x) ** 2
+    # A uniform aperture's first sidelobe is -13.3 dB; sidelobe_db rescales all of them.
+    kernel[np.abs(x) > 1.0] *= 10 ** ((config.sidelobe_db + 13.26) / 10)
+    kernel /= kernel.sum()
+    padded = np.zeros(n_fft)
+    padded[: beams] = kernel[beams - 1 :]
+    padded[n_fft - beams + 1 :] = kernel[: beams - 1]
+    return scipy.fft.rfft(padded).astype(np.complex64)
+
+
+def beam_window(pose: SensorPose, prim: Primitive, bearings_deg: np.ndarray, elevation_edges: np.ndarray
+                ) -> tuple[int, int, int, int] | None:
+    """Elevation rows and beam columns of the ray grid that can hit the primitive."""
+    points = pose.to_sensor(prim.corners())
+    ranges = np.linalg.norm(points, axis=1)
+    if np.all(points[:, 1] <= 0):
+        return None
+    if np.any(points[:, 1] <= 0.05) or ranges.min() < 2 * prim.bounding_radius:
+        return (0, elevation_edges.size - 1, 0, bearings_deg.size)
+    bearing = np.degrees(np.arctan2(points[:, 0], points[:, 1]))
+    elevation = np.degrees(np.arcsin(np.clip(points[:, 2] / ranges, -1, 1)))
+    margin = 1.0 + 0.1 * (bearing.max() - bearing.min())
+    c0 = int(np.searchsorted(bearings_deg, bearing.min() - margin)) - 1
+    c1 = int(np.searchsorted(bearings_deg, bearing.max() + margin)) + 1
+    e_margin = 0.5 + 0.1 * (elevation.max() - elevation.min())
+    r0 = int(np.searchsorted(elevation_edges, elevation.min() - e_margin)) - 1
+    r1 = int(np.searchsorted(elevation_edges, elevation.max() + e_margin)) + 1
+    c0, c1 = max(c0, 0), min(c1, bearings_deg.size)
+    r0, r1 = max(r0, 0), min(r1, elevation_edges.size - 1)
+    if c1 <= c0 or r1 <= r0:
+        return None
+    return (r0, r1, c0, c1)
+
+
+def render_sonar(snapshot: Snapshot, pose: SensorPose, geometry: SonarGeometry, config: SimConfig,
+                 rng: np.random.Generator, bed_value: BedValue, *, snr_db: float | None = None,
+                 keep_signal: bool = False) -> SonarFrame:
+    """Render one 8-bit polar frame (row 0 = range_min_m) and each labelled object's truth box."""
+    snr_db = config.snr_db if snr_db is None else snr_db
+    n_rows, n_beams = geometry.shape
+    bearings = geometry.bearings_deg
+    edges, width_weights, inside_main = elevation_grid(config)
+    n_elev = edges.size - 1
+
+    # Stratified jitter: each ray falls somewhere inside its elevation cell and its beam.
+    elevation = edges[:-1, None] + rng.random((n_elev, n_beams)) * np.diff(edges)[:, None]
+    beam_width = np.gradient(bearings)
+    bearing = bearings[None, :] + (rng.random((n_elev, n_beams)) - 0.5) * beam_width[None, :]
+    el_rad, be_rad = np.radians(elevation), np.radians(bearing)
+    dirs_sensor = np.stack([np.cos(el_rad) * np.sin(be_rad), np.cos(el_rad) * np.cos(be_rad), np.sin(el_rad)],
+                           axis=-1)
+    dirs = dirs_sensor @ pose.rotation.T
+    prims = list(snapshot.primitives)
+    windows = [beam_window(pose, p, bearings, edges) for p in prims]
+    hits = cast(pose.origin, dirs, prims, windows, seabed_z=-config.water_depth_m)
+
+    range_m = hits.t
+    valid = np.isfinite(range_m) & (range_m >= config.near_field_m) & (range_m <= geometry.range_max_m)
+    cos_inc = np.clip(-np.einsum("...i,...i->...", dirs, hits.normal), 0.0, 1.0)
+    strength = np.zeros_like(range_m)
+    bed = valid & (hits.object_id == -1)
+    points = pose.origin + dirs * np.where(np.isfinite(range_m), range_m, 0.0)[..., None]
+    bed_mu = SEABED_REFLECTIVITY * (1.0 + config.clutter)
+    strength[bed] = bed_mu * bed_value(points[..., 0][bed], points[..., 1][bed]) * cos_inc[bed] ** 2
+    surface = valid & (hits.object_id == -2)
+    strength[surface] = SURFACE_REFLECTIVITY * cos_inc[surface]
+    on_prim = valid & (hits.prim_index >= 0)
+    prim_mu = np.array([p.sonar_reflectivity for p in prims] + [0.0])
+    prim_spec = np.array([p.specular for p in prims] + [0.0])
+    index = hits.prim_index[on_prim]
+    cos_p = cos_inc[on_prim]
+    # Diffuse (Lambert) part plus a specular glint where a facet faces the sonar.
+    strength[on_prim] = OBJECT_GAIN * prim_mu[index] * (0.6 * cos_p + prim_spec[index] * cos_p**40)
+
+    weight = vertical_pattern(elevation, config.vertical_aperture_deg) * width_weights[:, None]
+    gain = np.where(valid, range_m / REFERENCE_RANGE_M, 0.0)  # residual TVG for cell-summed returns
+    gain *= 10 ** (-2 * ABSORPTION_DB_PER_M * np.where(valid, range_m, 0.0) / 10)
+    energy = strength * weight * gain
+
+    row_f = np.where(valid, (range_m - geometry.range_min_m) / geometry.range_step_m, 0.0)
+    row0 = np.floor(row_f).astype(np.int64)
+    frac = row_f - row0
+    cols = np.broadcast_to(np.arange(n_beams), range_m.shape)
+    deposit = valid & (energy > 0)
+    flat0 = (np.clip(row0, 0, n_rows - 1) * n_beams + cols)[deposit]
+    flat1 = (np.clip(row0 + 1, 0, n_rows - 1) * n_beams + cols)[deposit]
+    e = energy[deposit]
+    f = frac[deposit]
+    cells = n_rows * n_beams
+    signal = (np.bincount(flat0, weights=e * (1 - f), minlength=cells)
+              + np.bincount(flat1, weights=e * f, minlength=cells)).reshape(n_rows, n_beams)
+    object_ids = hits.object_id[deposit]
+    main_lobe = np.broadcast_to(inside_main[:, None], range_m.shape)[deposit]
+
+    # Range spread by the pulse (Gaussian with FWHM = pulse length).
+    sigma_rows = config.pulse_m / 2.355 / geometry.range_step_m
+    signal = signal.astype(np.float32)
+    if sigma_rows > 0.3:
+        ksize = 2 * int(math.ceil(3 * sigma_rows)) + 1
+        signal = cv2.GaussianBlur(signal, (1, ksize), sigmaX=0, sigmaY=sigma_rows, borderType=cv2.BORDER_CONSTANT)
+    pulsed = signal
+    # Across-beam point-spread function with sidelobes, applied to the rows that hold echoes.
+    busy = np.flatnonzero(signal.max(axis=1) > 1e-7)
+    spread = np.zeros_like(signal)
+    if busy.size:
+        n_fft = int(2 ** math.ceil(math.log2(2 * n_beams)))
+        spectrum = scipy.fft.rfft(signal[busy], n=n_fft, axis=1) * azimuth_kernel_fft(config, n_fft)[None, :]
+        spread[busy] = np.maximum(scipy.fft.irfft(spectrum, n=n_fft, axis=1)[:, :n_beams], 0.0)
+
+    ranges = geometry.ranges_m().astype(np.float32)
+    floor = noise_floor(ranges, snr_db, geometry.range_max_m).astype(np.float32)
+    # Fully developed speckle: the coherent sum of echo and noise has exponentially distributed intensity.
+    speckle = rng.standard_exponential((n_rows, n_beams), dtype=np.float32)
+    intensity = (spread + floor[:, None]) * speckle
+    amplitude = cv2.sqrt(intensity)
+    image = np.clip(amplitude * DISPLAY_GAIN + 0.5, 0, 255).astype(np.uint8)
+
+    views = truth_views(snapshot, geometry, config, flat0, e, object_ids, main_lobe, pulsed, floor)
+    return SonarFrame(image, views, spread if keep_signal else None)
+
+
+def truth_views(snapshot: Snapshot, geometry: SonarGeometry, config: SimConfig, flat: np.ndarray,
+                energy: np.ndarray, object_ids: np.ndarray, main_lobe: np.ndarray, pulsed: np.ndarray,
+                floor: np.ndarray) -> list[SonarView]:
+    """Truth boxes from each object's own hits: cells of its main-lobe returns that rise above the noise.
+
+    This is the geometry of the echo (which ranges and beams the object's surface returns from),
+    not a threshold on the rendered image: sidelobes, seabed and speckle never enter it.
+    """
+    n_rows, n_beams = geometry.shape
+    views: list[SonarView] = []
+    for obj in snapshot.objects:
+        if obj.object_id >= CLUTTER_ID:
+            continue
+        mine = (object_ids == obj.object_id) & main_lobe
+        if not mine.any():
+            continue
+        cell_energy = np.bincount(flat[mine], weights=energy[mine], minlength=n_rows * n_beams)
+        used = np.flatnonzero(cell_energy)
+        rows, cols = used // n_beams, used % n_beams
+        values = cell_energy[used]
+        peak = float(values.max())
+        visible = (values >= floor[rows] * 0.5) & (values >= peak * 10 ** (-25 / 10))
+        if visible.sum() < 3:
+            continue
+        rows, cols = rows[visible], cols[visible]
+        if cols.max() - cols.min() < 1:
+            continue
+        # Peak SNR of the object as it shows after the pulse spreads it along range.
+        window = pulsed[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+        snr = float(window.max() / floor[rows.min() : rows.max() + 1].mean())
+        if snr < 2.0:
+            continue
+        pad = max(0, int(round(config.pulse_m / 2 / geometry.range_step_m)))
+        y0 = max(int(rows.min()) - pad, 0)
+        y1 = min(int(rows.max()) + 1 + pad, n_rows)
+        x0, x1 = int(cols.min()), int(cols.max()) + 1
+        box = (float(x0), float(y0), float(x1), float(y1))
+        views.append(SonarView(obj.object_id, box, int(visible.sum()), 10 * math.log10(snr),
+                               (float(geometry.range_m_at(y0)), float(geometry.range_m_at(y1))),
+                               (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1)))))
+    return views
