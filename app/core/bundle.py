@@ -231,6 +231,15 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
         root = _find_root(path)
     else:
         raise InputError("not found: give a bundle folder or a .zip", file=str(path))
+    # Native sonar logs and optical video become frames first; a user's own folder is never
+    # written: it is expanded in a staging copy (an extracted .zip is already ours).
+    from app.core.formats.convert import expand_native_sources, has_native_sources, stage_native_bundle
+
+    if has_native_sources(root):
+        if tmp is not None:
+            expand_native_sources(root)
+        else:
+            tmp, root = stage_native_bundle(root)
 
     problems = ProblemList()
     survey: dict[str, Any] = {}

@@ -157,3 +157,27 @@ def test_cli_convert_writes_a_bundle_and_reports_bad_input(tmp_path: Path) -> No
     junk.write_bytes(b"nope" * 10)
     bad = runner.invoke(cli, ["convert", str(junk), "--out", str(tmp_path / "b2")])
     assert bad.exit_code == 2 and "error: junk.aris" in bad.output and "Traceback" not in bad.output
+
+
+def test_load_bundle_reads_a_native_bundle_without_touching_it(tmp_path: Path) -> None:
+    from app.core.bundle import load_bundle
+
+    root = _bundle(tmp_path / "user")
+    pings = _glf(root / "sonar" / "log.glf", n=5)
+    _video(root / "optical" / "cam.avi", n=8)
+    (root / "optical" / "video.json").write_text(json.dumps({"start_time_s": 315_532_800 + T0_1980, "fps": 20}))
+    before = sorted((str(p.relative_to(root)), p.stat().st_size) for p in root.rglob("*"))
+    bundle = load_bundle(root)
+    assert sorted((str(p.relative_to(root)), p.stat().st_size) for p in root.rglob("*")) == before
+    assert len(bundle.sonar_frames) == 5 and len(bundle.optical_frames) == 8
+    np.testing.assert_array_equal(bundle.read_sonar(bundle.sonar_frames[2]), pings[2].image)
+    np.testing.assert_allclose(bundle.geometry().bearings_deg, pings[0].bearings_deg, atol=1e-8)
+    assert json.loads((bundle.root / "sensor.json").read_text())["sonar"]["model"] == "Gemini 720is"
+    # The sonar's 1980-epoch times (UTC here) line up with the video's UTC start.
+    assert bundle.sonar_frames[0].timestamp_s == pytest.approx(bundle.optical_frames[0].timestamp_s)
+    # The same bundle uploaded as a .zip expands inside the extraction folder.
+    import shutil
+
+    archive = Path(shutil.make_archive(str(tmp_path / "upload"), "zip", root))
+    zipped = load_bundle(archive)
+    assert len(zipped.sonar_frames) == 5 and len(zipped.optical_frames) == 8
