@@ -2,8 +2,8 @@
 
 Frames are sorted by timestamp and cut into groups wherever two neighbours are at least
 ``group_gap_s`` apart. A continuous recording would otherwise be one group, so a group is
-also cut into pieces of at most ``max_group_s`` seconds (shortened so that there are at
-least ``min_groups`` pieces when the recording is short); only those cuts can put two
+also cut into pieces of at most ``max_group_s`` seconds, and the longest groups are halved in
+time when there are fewer than ``min_groups`` of them; only those cuts can put two
 neighbouring frames on different sides, and the report counts them. Whole groups are then
 shuffled with the seed and dealt, one at a time, to the split that is furthest below its
 target share of frames.
@@ -39,7 +39,7 @@ class SplitResult:
 
 
 def time_groups(timestamps_s: Sequence[float], group_gap_s: float = 2.0, max_group_s: float = 30.0,
-                min_groups: int = 20) -> tuple[list[list[int]], int]:
+                min_groups: int = 10) -> tuple[list[list[int]], int]:
     """Indices grouped by time (see module doc); returns (groups, number of forced cuts)."""
     if group_gap_s < 0 or not math.isfinite(group_gap_s):
         raise InputError(f"group_gap_s must be a finite number >= 0, got {group_gap_s}", field="group_gap_s")
@@ -49,10 +49,6 @@ def time_groups(timestamps_s: Sequence[float], group_gap_s: float = 2.0, max_gro
     if ts.size and not np.all(np.isfinite(ts)):
         raise InputError("every frame needs a finite timestamp to be split by time", field="timestamp")
     order = np.argsort(ts, kind="stable")
-    if ts.size > 1:
-        span_s = float(ts.max() - ts.min())
-        if span_s > 0:
-            max_group_s = min(max_group_s, span_s / max(min_groups, 1))
     groups: list[list[int]] = []
     forced = 0
     start_t = -math.inf
@@ -69,12 +65,26 @@ def time_groups(timestamps_s: Sequence[float], group_gap_s: float = 2.0, max_gro
         else:
             groups[-1].append(i)
         prev_t = t
+    # Too few groups to split well (a short recording): halve the longest group in time until
+    # there are twice the minimum, so the shares come out close to the fractions asked for.
+    # Each halving is a forced cut between two neighbouring frames.
+    target = 2 * min_groups if len(groups) < min_groups else 0
+    while len(groups) < target:
+        spans = [ts[g[-1]] - ts[g[0]] if len(g) > 1 else -1.0 for g in groups]
+        k = int(np.argmax(spans))
+        if spans[k] <= 0:
+            break
+        g = groups[k]
+        middle = (ts[g[0]] + ts[g[-1]]) / 2
+        cut = next(j for j in range(1, len(g)) if ts[g[j]] >= middle)
+        groups[k:k + 1] = [g[:cut], g[cut:]]
+        forced += 1
     return groups, forced
 
 
 def split_by_time(timestamps_s: Sequence[float], fractions: Sequence[float] = (0.75, 0.25),
                   names: Sequence[str] = ("train", "val"), *, seed: int = 0, group_gap_s: float = 2.0,
-                  max_group_s: float = 30.0, min_groups: int = 20) -> SplitResult:
+                  max_group_s: float = 30.0, min_groups: int = 10) -> SplitResult:
     """Assign each frame to one of ``names`` in about the given fractions, whole groups at a time.
 
     With at least two groups every split with a positive fraction gets at least one group
