@@ -35,8 +35,14 @@ def bench_glf(n_frames: int, n_beams: int = 512, n_ranges: int = 1500, repeats: 
             count = sum(1 for _ in open_sonar_log(log))
             best = min(best, time.perf_counter() - start)
         assert count == n_frames
-    return {"frames": n_frames, "beams": n_beams, "ranges": n_ranges, "file_mb": round(size_mb, 1),
-            "seconds": round(best, 3), "frames_per_s": round(n_frames / best, 1)}
+    return {
+        "frames": n_frames,
+        "beams": n_beams,
+        "ranges": n_ranges,
+        "file_mb": round(size_mb, 1),
+        "seconds": round(best, 3),
+        "frames_per_s": round(n_frames / best, 1),
+    }
 
 
 def main() -> None:
@@ -49,8 +55,10 @@ def main() -> None:
         print(json.dumps(result))
     else:
         r = result["glf_512x1500"]
-        print(f"glf 512 beams x 1500 ranges: {r['frames_per_s']} frames/s "
-              f"({r['frames']} frames, {r['file_mb']} MB, {r['seconds']} s)")
+        print(
+            f"glf 512 beams x 1500 ranges: {r['frames_per_s']} frames/s "
+            f"({r['frames']} frames, {r['file_mb']} MB, {r['seconds']} s)"
+        )
 
 
 if __name__ == "__main__":

@@ -14,10 +14,13 @@ from app.cli.base import cli, friendly_errors
 @cli.command("convert")
 @friendly_errors
 def convert(
-    log: Path = typer.Argument(..., help="Sonar log (.glf, .dat, .aris, .oculus, ROS .bag or bag folder) or a video"),
+    log: Path = typer.Argument(
+        ..., help="Sonar log (.glf, .dat, .aris, .oculus, ROS .bag or bag folder) or a video"
+    ),
     out: Path = typer.Option(..., "--out", help="Bundle folder to write sonar/ (and optical/) into"),
-    timezone: str | None = typer.Option(None, help="IANA time zone of the PC that logged a Gemini .glf "
-                                                   "(its times are local); default UTC"),
+    timezone: str | None = typer.Option(
+        None, help="IANA time zone of the PC that logged a Gemini .glf (its times are local); default UTC"
+    ),
     topic: str | None = typer.Option(None, help="Sonar topic of a ROS bag (needed when it has several)"),
     camera_topic: str | None = typer.Option(None, help="Camera topic of a ROS bag to write into optical/"),
     video: Path | None = typer.Option(None, help="Optical video to write into optical/"),
@@ -54,23 +57,31 @@ def convert(
     for folder in targets:
         if (folder / "frames.csv").exists():
             if not force:
-                raise InputError("already holds converted frames; use --force to replace them",
-                                 file=str(folder / "frames.csv"))
+                raise InputError(
+                    "already holds converted frames; use --force to replace them",
+                    file=str(folder / "frames.csv"),
+                )
             from app.core.formats.convert import remove_converted_frames
 
             remove_converted_frames(folder)
     sensor: dict[str, Any] = {}
     console = Console(stderr=True)
-    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TextColumn("{task.completed} frames"),
-                  console=console, transient=True) as bar:
+    with Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        TextColumn("{task.completed} frames"),
+        console=console,
+        transient=True,
+    ) as bar:
         task = bar.add_task("reading", total=None)
 
         def progress(stage: str, done: int, total: int | None) -> None:
             bar.update(task, description=stage, completed=done, total=total)
 
         if log is not None:
-            spec, sensor["sonar"] = convert_sonar_logs([log], out / "sonar", timezone=timezone, topic=topic,
-                                                       format=fmt, progress=progress)
+            spec, sensor["sonar"] = convert_sonar_logs(
+                [log], out / "sonar", timezone=timezone, topic=topic, format=fmt, progress=progress
+            )
             sonar_json = out / "sonar.json"
             if sonar_json.is_file():
                 try:
@@ -83,12 +94,23 @@ def convert(
         if video is not None:
             stamps = read_timestamps_csv(video_timestamps) if video_timestamps is not None else None
             if stamps is None and video_start is None:
-                raise InputError("give --video-start (UTC seconds of the first frame) or --video-timestamps",
-                                 field="video_start")
-            sensor["optical"] = convert_video(video, out / "optical", timestamps=stamps, start_time_s=video_start,
-                                              fps=fps, timestamps_name=str(video_timestamps or ""), progress=progress)
+                raise InputError(
+                    "give --video-start (UTC seconds of the first frame) or --video-timestamps",
+                    field="video_start",
+                )
+            sensor["optical"] = convert_video(
+                video,
+                out / "optical",
+                timestamps=stamps,
+                start_time_s=video_start,
+                fps=fps,
+                timestamps_name=str(video_timestamps or ""),
+                progress=progress,
+            )
         elif camera_topic is not None and log is not None:
-            sensor["optical"] = convert_bag_camera(log, out / "optical", topic=camera_topic, progress=progress)
+            sensor["optical"] = convert_bag_camera(
+                log, out / "optical", topic=camera_topic, progress=progress
+            )
     path = out / "sensor.json"
     merged: dict[str, Any] = {}
     if path.is_file():

@@ -90,35 +90,61 @@ def read_aris(path: Path, **_: Any) -> Iterator[SonarFrame]:
                 n_beams = beams_for_ping_mode(ping_mode)
                 n_samples = _u32(header, 468)
                 if n_beams is None:
-                    raise damaged(path, start + 436, f"frame {n_frames + 1} has unknown PingMode {ping_mode}",
-                                  n_frames)
+                    raise damaged(
+                        path, start + 436, f"frame {n_frames + 1} has unknown PingMode {ping_mode}", n_frames
+                    )
                 if not 2 <= n_samples <= 1 << 16:
-                    raise damaged(path, start + 468, f"frame {n_frames + 1} has implausible SamplesPerBeam "
-                                                     f"{n_samples}", n_frames)
+                    raise damaged(
+                        path,
+                        start + 468,
+                        f"frame {n_frames + 1} has implausible SamplesPerBeam {n_samples}",
+                        n_frames,
+                    )
                 samples = stream.read(n_beams * n_samples, f"frame {n_frames + 1} samples")
             except Truncated as exc:
-                raise damaged(path, exc.offset, f"frame {n_frames + 1} is cut short: {exc}", n_frames) from None
+                raise damaged(
+                    path, exc.offset, f"frame {n_frames + 1} is cut short: {exc}", n_frames
+                ) from None
             frame = _frame(path, header, samples, n_beams, n_samples, serial, start, n_frames)
             n_frames += 1
             yield frame
 
 
-def _frame(path: Path, header: bytes, samples: bytes, n_beams: int, n_samples: int, serial: int,
-           start: int, index: int) -> SonarFrame:
+def _frame(
+    path: Path,
+    header: bytes,
+    samples: bytes,
+    n_beams: int,
+    n_samples: int,
+    serial: int,
+    start: int,
+    index: int,
+) -> SonarFrame:
     sound_speed = _f32(header, 464)
     sample_period_us = _u32(header, 452)
     start_delay_us = _u32(header, 476)
     large_lens = bool(_u32(header, 480))
     if not 1000 < sound_speed < 2000 or sample_period_us == 0:
-        raise damaged(path, start + 464, f"frame {index + 1} has implausible SoundSpeed {sound_speed} or "
-                                         f"SamplePeriod {sample_period_us}", index)
+        raise damaged(
+            path,
+            start + 464,
+            f"frame {index + 1} has implausible SoundSpeed {sound_speed} or SamplePeriod {sample_period_us}",
+            index,
+        )
     if _u32(header, 516) == 0:
-        raise InputError(f"frame {index + 1} holds samples in the sonar's raw order (ReorderedSamples = 0); "
-                         "re-export it with ARIScope", file=path.name, field=f"offset {start + 516}")
+        raise InputError(
+            f"frame {index + 1} holds samples in the sonar's raw order (ReorderedSamples = 0); "
+            "re-export it with ARIScope",
+            file=path.name,
+            field=f"offset {start + 516}",
+        )
     bearings = bearings_deg_for(n_beams, large_lens)
     if bearings is None:
-        raise InputError(f"no beam table is known for {n_beams} beams with the telephoto lens",
-                         file=path.name, field=f"offset {start + 480}")
+        raise InputError(
+            f"no beam table is known for {n_beams} beams with the telephoto lens",
+            file=path.name,
+            field=f"offset {start + 480}",
+        )
     window_start_m = start_delay_us * 1e-6 * sound_speed / 2.0
     sample_m = sample_period_us * 1e-6 * sound_speed / 2.0
     data = np.frombuffer(samples, dtype=np.uint8).reshape(n_samples, n_beams)
@@ -149,8 +175,9 @@ def _frame(path: Path, header: bytes, samples: bytes, n_beams: int, n_samples: i
         "intensity_db_per_count": 80.0 / 255.0,
     }
     timestamp_s = struct.unpack_from("<Q", header, 4)[0] * 1e-6
-    return SonarFrame(image, bearings, window_start_m, window_start_m + sample_m * (n_samples - 1),
-                      float(timestamp_s), meta)
+    return SonarFrame(
+        image, bearings, window_start_m, window_start_m + sample_m * (n_samples - 1), float(timestamp_s), meta
+    )
 
 
 def _sniff(path: Path, head: bytes) -> bool:

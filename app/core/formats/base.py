@@ -203,7 +203,8 @@ def damaged(file: Path | str, offset: int, message: str, n_frames: int) -> Input
     """The error a reader raises when the data stops making sense."""
     name = Path(file).name
     return InputError(
-        f"{message} (damaged or truncated at byte offset {offset}; the {n_frames} frame(s) before it were read)",
+        f"{message} (damaged or truncated at byte offset {offset}; "
+        f"the {n_frames} frame(s) before it were read)",
         file=name,
         field=f"offset {offset}",
     )
@@ -225,7 +226,7 @@ def to_uint8(values: np.ndarray) -> np.ndarray:
         return (values >> (bits - 8)).astype(np.uint8)
     if kind == "i":
         if bits == 8:
-            return (np.clip(values, 0, None).astype(np.uint8) << 1)
+            return np.clip(values, 0, None).astype(np.uint8) << 1
         return (np.clip(values, 0, None) >> (bits - 9)).astype(np.uint8)
     if kind == "f":
         clipped = np.clip(np.nan_to_num(values, nan=0.0), 0.0, 1.0)
@@ -233,8 +234,9 @@ def to_uint8(values: np.ndarray) -> np.ndarray:
     raise InputError(f"cannot map sonar samples of type {values.dtype} to 8 bits")
 
 
-def ascending_columns(image: np.ndarray, bearings_deg: np.ndarray, *, file: str | Path = "",
-                      offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def ascending_columns(
+    image: np.ndarray, bearings_deg: np.ndarray, *, file: str | Path = "", offset: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Put columns in ascending bearing order (vendors store either order)."""
     bearings = np.asarray(bearings_deg, dtype=np.float64)
     if bearings.size >= 2 and bearings[0] > bearings[-1]:
@@ -243,7 +245,8 @@ def ascending_columns(image: np.ndarray, bearings_deg: np.ndarray, *, file: str 
     if not np.all(np.isfinite(bearings)) or not np.all(np.diff(bearings) > 0):
         raise InputError(
             f"the bearing table is not strictly monotonic (at byte offset {offset})",
-            file=Path(file).name if file else None, field="bearings",
+            file=Path(file).name if file else None,
+            field="bearings",
         )
     return np.ascontiguousarray(image), np.ascontiguousarray(bearings)
 
@@ -251,16 +254,28 @@ def ascending_columns(image: np.ndarray, bearings_deg: np.ndarray, *, file: str 
 def resample_rows(image: np.ndarray, src_ranges_m: np.ndarray, dst_ranges_m: np.ndarray) -> np.ndarray:
     """Linear interpolation of image rows from one (ascending) range axis onto another; 0 outside."""
     src = np.asarray(src_ranges_m, dtype=np.float64)
-    pos = np.interp(np.asarray(dst_ranges_m, dtype=np.float64), src, np.arange(src.size, dtype=np.float64),
-                    left=-1.0, right=-1.0)
+    pos = np.interp(
+        np.asarray(dst_ranges_m, dtype=np.float64),
+        src,
+        np.arange(src.size, dtype=np.float64),
+        left=-1.0,
+        right=-1.0,
+    )
     return _resample_axis(image, pos, axis=0)
 
 
-def resample_columns(image: np.ndarray, src_bearings_deg: np.ndarray, dst_bearings_deg: np.ndarray) -> np.ndarray:
+def resample_columns(
+    image: np.ndarray, src_bearings_deg: np.ndarray, dst_bearings_deg: np.ndarray
+) -> np.ndarray:
     """Linear interpolation of image columns from one (ascending) bearing table onto another; 0 outside."""
     src = np.asarray(src_bearings_deg, dtype=np.float64)
-    pos = np.interp(np.asarray(dst_bearings_deg, dtype=np.float64), src, np.arange(src.size, dtype=np.float64),
-                    left=-1.0, right=-1.0)
+    pos = np.interp(
+        np.asarray(dst_bearings_deg, dtype=np.float64),
+        src,
+        np.arange(src.size, dtype=np.float64),
+        left=-1.0,
+        right=-1.0,
+    )
     return _resample_axis(image, pos, axis=1)
 
 

@@ -39,8 +39,21 @@ from app.core.geometry import read_json
 
 Progress = Callable[[str, int, int | None], None]
 # Per-ping fields that say nothing about the survey as a whole.
-PER_PING_META = {"ping_id", "ping_index", "frame_index", "row_gains", "message_index", "pitch_deg", "roll_deg",
-                 "heading_deg", "depth_m", "latitude_deg", "longitude_deg", "temperature_c", "pressure"}
+PER_PING_META = {
+    "ping_id",
+    "ping_index",
+    "frame_index",
+    "row_gains",
+    "message_index",
+    "pitch_deg",
+    "roll_deg",
+    "heading_deg",
+    "depth_m",
+    "latitude_deg",
+    "longitude_deg",
+    "temperature_c",
+    "pressure",
+}
 GRID_TOLERANCE_DEG = 1e-6
 GRID_TOLERANCE_M = 1e-6
 
@@ -53,8 +66,18 @@ def native_sonar_logs(sonar_dir: Path) -> list[Path]:
     for entry in sorted(sonar_dir.iterdir()):
         if entry.name.startswith(".") or entry.name == "frames.csv":
             continue
-        if entry.is_file() and entry.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".csv",
-                                                        ".json", ".txt", ".cfg"):
+        if entry.is_file() and entry.suffix.lower() in (
+            ".png",
+            ".jpg",
+            ".jpeg",
+            ".bmp",
+            ".tif",
+            ".tiff",
+            ".csv",
+            ".json",
+            ".txt",
+            ".cfg",
+        ):
             continue
         try:
             if detect_format(entry) is not None:
@@ -74,8 +97,12 @@ def videos(optical_dir: Path) -> list[Path]:
 def has_native_sources(bundle_dir: Path) -> bool:
     """Whether the bundle needs :func:`expand_native_sources` before it can be loaded."""
     bundle_dir = Path(bundle_dir)
-    sonar_native = not (bundle_dir / "sonar" / "frames.csv").exists() and bool(native_sonar_logs(bundle_dir / "sonar"))
-    optical_video = not (bundle_dir / "optical" / "frames.csv").exists() and bool(videos(bundle_dir / "optical"))
+    sonar_native = not (bundle_dir / "sonar" / "frames.csv").exists() and bool(
+        native_sonar_logs(bundle_dir / "sonar")
+    )
+    optical_video = not (bundle_dir / "optical" / "frames.csv").exists() and bool(
+        videos(bundle_dir / "optical")
+    )
     return sonar_native or optical_video
 
 
@@ -132,10 +159,13 @@ class _GridFitter:
 
     def fit(self, frame: SonarFrame) -> np.ndarray:
         same_beams = frame.bearings_deg.shape == self.bearings_deg.shape and np.allclose(
-            frame.bearings_deg, self.bearings_deg, rtol=0, atol=GRID_TOLERANCE_DEG)
-        same_ranges = frame.n_ranges == self.n_ranges and math.isclose(
-            frame.range_min_m, self.range_min_m, abs_tol=GRID_TOLERANCE_M) and math.isclose(
-            frame.range_max_m, self.range_max_m, abs_tol=GRID_TOLERANCE_M)
+            frame.bearings_deg, self.bearings_deg, rtol=0, atol=GRID_TOLERANCE_DEG
+        )
+        same_ranges = (
+            frame.n_ranges == self.n_ranges
+            and math.isclose(frame.range_min_m, self.range_min_m, abs_tol=GRID_TOLERANCE_M)
+            and math.isclose(frame.range_max_m, self.range_max_m, abs_tol=GRID_TOLERANCE_M)
+        )
         if same_beams and same_ranges:
             return frame.image
         self.resampled += 1
@@ -149,13 +179,24 @@ class _GridFitter:
         return image
 
     def sonar_json(self) -> dict[str, Any]:
-        return {"range_min_m": float(self.range_min_m), "range_max_m": float(self.range_max_m),
-                "n_ranges": int(self.n_ranges), "bearings_deg": [round(float(b), 9) for b in self.bearings_deg]}
+        return {
+            "range_min_m": float(self.range_min_m),
+            "range_max_m": float(self.range_max_m),
+            "n_ranges": int(self.n_ranges),
+            "bearings_deg": [round(float(b), 9) for b in self.bearings_deg],
+        }
 
 
-def convert_sonar_logs(logs: list[Path], sonar_dir: Path, *, timezone: str | None = None, topic: str | None = None,
-                       format: str | None = None, progress: Progress | None = None,
-                       png_compression: int = 1) -> tuple[dict[str, Any], dict[str, Any]]:
+def convert_sonar_logs(
+    logs: list[Path],
+    sonar_dir: Path,
+    *,
+    timezone: str | None = None,
+    topic: str | None = None,
+    format: str | None = None,
+    progress: Progress | None = None,
+    png_compression: int = 1,
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Write the frames of ``logs`` into ``sonar_dir`` (PNGs + frames.csv).
 
     Returns (sonar.json contents, sensor metadata). Raises InputError if no frame can be read.
@@ -214,8 +255,11 @@ def convert_sonar_logs(logs: list[Path], sonar_dir: Path, *, timezone: str | Non
         "range_max_m": fitter.range_max_m,
         "bearing_min_deg": float(fitter.bearings_deg[0]),
         "bearing_max_deg": float(fitter.bearings_deg[-1]),
-        "bearings_uniform": bool(np.allclose(np.diff(fitter.bearings_deg), np.diff(fitter.bearings_deg).mean(),
-                                             rtol=1e-3, atol=1e-6)),
+        "bearings_uniform": bool(
+            np.allclose(
+                np.diff(fitter.bearings_deg), np.diff(fitter.bearings_deg).mean(), rtol=1e-3, atol=1e-6
+            )
+        ),
         "resampled_frames": fitter.resampled,
         "sound_speed_m_s": float(np.median(sound_speeds)) if sound_speeds else None,
         "meta": first_meta,
@@ -224,9 +268,17 @@ def convert_sonar_logs(logs: list[Path], sonar_dir: Path, *, timezone: str | Non
     return fitter.sonar_json(), sensor
 
 
-def convert_video(video: Path, optical_dir: Path, *, timestamps: list[float] | None = None,
-                  start_time_s: float | None = None, fps: float | None = None, timestamps_name: str = "timestamps",
-                  progress: Progress | None = None, jpeg_quality: int = 95) -> dict[str, Any]:
+def convert_video(
+    video: Path,
+    optical_dir: Path,
+    *,
+    timestamps: list[float] | None = None,
+    start_time_s: float | None = None,
+    fps: float | None = None,
+    timestamps_name: str = "timestamps",
+    progress: Progress | None = None,
+    jpeg_quality: int = 95,
+) -> dict[str, Any]:
     """Write the frames of a video into ``optical_dir`` (JPEGs + frames.csv); returns its metadata."""
     info = video_info(video)
     staging = _Staging(optical_dir)
@@ -234,8 +286,9 @@ def convert_video(video: Path, optical_dir: Path, *, timestamps: list[float] | N
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
     total = info["frame_count"] if info["frame_count"] > 0 else None
     try:
-        for frame in read_video(video, timestamps=timestamps, start_time_s=start_time_s, fps=fps,
-                                timestamps_name=timestamps_name):
+        for frame in read_video(
+            video, timestamps=timestamps, start_time_s=start_time_s, fps=fps, timestamps_name=timestamps_name
+        ):
             name = f"{video.stem}_{frame.index:06d}.jpg"
             if not cv2.imwrite(str(staging.dir / name), frame.image, params):
                 raise InputError("could not write a frame image", file=str(optical_dir / name))
@@ -247,14 +300,28 @@ def convert_video(video: Path, optical_dir: Path, *, timestamps: list[float] | N
     except BaseException:
         staging.abort()
         raise
-    return {"source": f"optical/{video.name}" if video.parent == optical_dir else str(video), "format": "video",
-            "n_frames": len(rows), "width": info["width"], "height": info["height"], "fps": fps or info["fps"],
-            "codec": info["codec"], "first_timestamp_s": rows[0][1], "last_timestamp_s": rows[-1][1],
-            "timing": "timestamps.csv" if timestamps is not None else "start_time_s + index / fps"}
+    return {
+        "source": f"optical/{video.name}" if video.parent == optical_dir else str(video),
+        "format": "video",
+        "n_frames": len(rows),
+        "width": info["width"],
+        "height": info["height"],
+        "fps": fps or info["fps"],
+        "codec": info["codec"],
+        "first_timestamp_s": rows[0][1],
+        "last_timestamp_s": rows[-1][1],
+        "timing": "timestamps.csv" if timestamps is not None else "start_time_s + index / fps",
+    }
 
 
-def convert_bag_camera(bag: Path, optical_dir: Path, *, topic: str | None = None,
-                       progress: Progress | None = None, jpeg_quality: int = 95) -> dict[str, Any]:
+def convert_bag_camera(
+    bag: Path,
+    optical_dir: Path,
+    *,
+    topic: str | None = None,
+    progress: Progress | None = None,
+    jpeg_quality: int = 95,
+) -> dict[str, Any]:
     """Write a bag's camera topic into ``optical_dir`` (JPEGs + frames.csv)."""
     from app.core.formats.rosbag import iter_bag_images
 
@@ -277,15 +344,25 @@ def convert_bag_camera(bag: Path, optical_dir: Path, *, topic: str | None = None
     except BaseException:
         staging.abort()
         raise
-    return {"source": str(bag.name), "format": "rosbag", "topic": topic, "n_frames": len(rows), "width": size[0],
-            "height": size[1], "first_timestamp_s": rows[0][1], "last_timestamp_s": rows[-1][1]}
+    return {
+        "source": str(bag.name),
+        "format": "rosbag",
+        "topic": topic,
+        "n_frames": len(rows),
+        "width": size[0],
+        "height": size[1],
+        "first_timestamp_s": rows[0][1],
+        "last_timestamp_s": rows[-1][1],
+    }
 
 
 def _video_timing(optical_dir: Path) -> dict[str, Any]:
     sidecar = optical_dir / "timestamps.csv"
     if sidecar.is_file():
-        return {"timestamps": read_timestamps_csv(sidecar, name="optical/timestamps.csv"),
-                "timestamps_name": "optical/timestamps.csv"}
+        return {
+            "timestamps": read_timestamps_csv(sidecar, name="optical/timestamps.csv"),
+            "timestamps_name": "optical/timestamps.csv",
+        }
     settings = optical_dir / "video.json"
     if settings.is_file():
         data = read_json(settings)
@@ -294,13 +371,21 @@ def _video_timing(optical_dir: Path) -> dict[str, Any]:
         start = data.get("start_time_s")
         fps = data.get("fps")
         if isinstance(start, bool) or not isinstance(start, int | float) or not math.isfinite(start):
-            raise InputError(f"'start_time_s' must be UTC seconds, got {start!r}", file="optical/video.json",
-                             field="start_time_s")
+            raise InputError(
+                f"'start_time_s' must be UTC seconds, got {start!r}",
+                file="optical/video.json",
+                field="start_time_s",
+            )
         if fps is not None and (isinstance(fps, bool) or not isinstance(fps, int | float) or not fps > 0):
-            raise InputError(f"'fps' must be a positive number, got {fps!r}", file="optical/video.json", field="fps")
+            raise InputError(
+                f"'fps' must be a positive number, got {fps!r}", file="optical/video.json", field="fps"
+            )
         return {"start_time_s": float(start), "fps": float(fps) if fps is not None else None}
-    raise InputError("the video needs its timing: add optical/timestamps.csv (one UTC timestamp per frame) or "
-                     'optical/video.json ({"start_time_s": .., "fps": ..})', file="optical/frames.csv")
+    raise InputError(
+        "the video needs its timing: add optical/timestamps.csv (one UTC timestamp per frame) or "
+        'optical/video.json ({"start_time_s": .., "fps": ..})',
+        file="optical/frames.csv",
+    )
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -321,8 +406,9 @@ def _survey_timezone(bundle_dir: Path) -> str | None:
     return value if isinstance(value, str) else None
 
 
-def expand_native_sources(bundle_dir: Path, *, timezone: str | None = None,
-                          progress: Progress | None = None) -> dict[str, Any]:
+def expand_native_sources(
+    bundle_dir: Path, *, timezone: str | None = None, progress: Progress | None = None
+) -> dict[str, Any]:
     """Convert a bundle's native sonar logs and optical video in place (see the module docstring).
 
     ``timezone`` is the recording PC's zone for Gemini logs (default: survey.json's "timezone",
@@ -350,9 +436,13 @@ def expand_native_sources(bundle_dir: Path, *, timezone: str | None = None,
         found = videos(optical_dir)
         if found:
             if len(found) > 1:
-                raise InputError(f"optical/ holds several videos ({', '.join(p.name for p in found)}); keep one",
-                                 file="optical")
-            sensor["optical"] = convert_video(found[0], optical_dir, progress=progress, **_video_timing(optical_dir))
+                raise InputError(
+                    f"optical/ holds several videos ({', '.join(p.name for p in found)}); keep one",
+                    file="optical",
+                )
+            sensor["optical"] = convert_video(
+                found[0], optical_dir, progress=progress, **_video_timing(optical_dir)
+            )
         else:
             bags = [p for p in logs if detect_format(p) is not None and detect_format(p).name == "rosbag"]  # type: ignore[union-attr]
             if len(bags) == 1:
@@ -360,7 +450,9 @@ def expand_native_sources(bundle_dir: Path, *, timezone: str | None = None,
 
                 cameras = [t for t, kind in bag_topics(bags[0]).items() if kind in IMAGE_TYPES]
                 if len(cameras) == 1:
-                    sensor["optical"] = convert_bag_camera(bags[0], optical_dir, topic=cameras[0], progress=progress)
+                    sensor["optical"] = convert_bag_camera(
+                        bags[0], optical_dir, topic=cameras[0], progress=progress
+                    )
     if sensor:
         path = bundle_dir / "sensor.json"
         merged: dict[str, Any] = {}
@@ -375,8 +467,9 @@ def expand_native_sources(bundle_dir: Path, *, timezone: str | None = None,
     return sensor
 
 
-def stage_native_bundle(root: Path, *, timezone: str | None = None,
-                        progress: Progress | None = None) -> tuple[tempfile.TemporaryDirectory[str], Path]:
+def stage_native_bundle(
+    root: Path, *, timezone: str | None = None, progress: Progress | None = None
+) -> tuple[tempfile.TemporaryDirectory[str], Path]:
     """Copy a bundle folder that holds native sources into a temporary folder and expand it there.
 
     The user's folder is never written. Native logs and videos are not copied: they are read from
@@ -387,6 +480,7 @@ def stage_native_bundle(root: Path, *, timezone: str | None = None,
     staged = Path(tmp.name) / root.name
     sources = {p.resolve() for p in native_sonar_logs(root / "sonar") + videos(root / "optical")}
     try:
+
         def skip(folder: str, names: list[str]) -> list[str]:
             return [n for n in names if (Path(folder) / n).resolve() in sources]
 

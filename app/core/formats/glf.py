@@ -31,16 +31,26 @@ except ImportError:  # pragma: no cover - isal is a dependency, but the reader w
 INFLATE_ERRORS: tuple[type[Exception], ...] = (zlib.error, fast_zlib.error)
 
 CI_HEADER = struct.Struct("<cBIdBHHH")  # '*', version, length, time, dataType, deviceId, nodeId, spare
-IMAGE_HEAD = struct.Struct("<HHHIIHII")  # type, 0xEFEF, imageVersion, start/endRange, rangeComp, start/endBearing
+IMAGE_HEAD = struct.Struct(
+    "<HHHIIHII"
+)  # type, 0xEFEF, imageVersion, start/endRange, rangeComp, start/endBearing
 IMAGE_TAIL = struct.Struct("<IIfdHfhBBBBH")  # stateFlags .. spare, 0xDEDE
 GLF_EPOCH = datetime(1980, 1, 1)
 # The start of an image record: '*', 13 bytes, dataType 0, 6 bytes, record type 1, 0xEFEF.
 IMAGE_RECORD_START = re.compile(rb"\*.{13}\x00.{6}\x01\x00\xef\xef", re.DOTALL)
 
 PLATFORMS = {
-    0: "none", 1: "Gemini 720is", 2: "Gemini 720ik", 3: "Micron Gemini 720im", 4: "Gemini 1200ik",
-    5: "Gemini 720ik 360 sector 1", 6: "Gemini 720ik 360 sector 2", 7: "Gemini 720ik 360 sector 3",
-    8: "Gemini 1200ik NBI", 9: "Gemini 1200id", 10: "Micron Gemini 1200d",
+    0: "none",
+    1: "Gemini 720is",
+    2: "Gemini 720ik",
+    3: "Micron Gemini 720im",
+    4: "Gemini 1200ik",
+    5: "Gemini 720ik 360 sector 1",
+    6: "Gemini 720ik 360 sector 2",
+    7: "Gemini 720ik 360 sector 3",
+    8: "Gemini 1200ik NBI",
+    9: "Gemini 1200id",
+    10: "Micron Gemini 1200d",
 }
 COMPRESSION_ZLIB, COMPRESSION_NONE, COMPRESSION_H264 = 0, 1, 2
 
@@ -52,8 +62,9 @@ def resolve_timezone(name: str | None) -> tzinfo:
     try:
         return ZoneInfo(name)
     except (ZoneInfoNotFoundError, ValueError):
-        raise InputError(f"unknown time zone {name!r}; use an IANA name such as 'Europe/London'",
-                         field="timezone") from None
+        raise InputError(
+            f"unknown time zone {name!r}; use an IANA name such as 'Europe/London'", field="timezone"
+        ) from None
 
 
 def glf_time_to_utc(seconds: float, tz: tzinfo) -> float:
@@ -122,8 +133,11 @@ def open_dat_stream(path: Path) -> Iterator[BinaryIO]:
             yield raw
             return
         if magic != b"PK\x03\x04":
-            raise InputError("not a Gemini log: neither a zip archive nor a .dat record stream",
-                             file=path.name, field="offset 0")
+            raise InputError(
+                "not a Gemini log: neither a zip archive nor a .dat record stream",
+                file=path.name,
+                field="offset 0",
+            )
         try:
             archive = zipfile.ZipFile(raw)
         except zipfile.BadZipFile:
@@ -135,12 +149,17 @@ def open_dat_stream(path: Path) -> Iterator[BinaryIO]:
                     raise InputError("the .glf archive holds no .dat member", file=path.name)
                 info = infos[0]
             if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
-                raise InputError(f"zip compression method {info.compress_type} is not supported", file=path.name)
+                raise InputError(
+                    f"zip compression method {info.compress_type} is not supported", file=path.name
+                )
             raw.seek(info.header_offset)
             head = raw.read(LOCAL_HEADER.size)
             if len(head) < LOCAL_HEADER.size or head[:4] != b"PK\x03\x04":
-                raise InputError("the .glf archive is damaged: bad local header of the .dat member",
-                                 file=path.name, field=f"offset {info.header_offset}")
+                raise InputError(
+                    "the .glf archive is damaged: bad local header of the .dat member",
+                    file=path.name,
+                    field=f"offset {info.header_offset}",
+                )
             name_len, extra_len = LOCAL_HEADER.unpack(head)[-2:]
             raw.seek(info.header_offset + LOCAL_HEADER.size + name_len + extra_len)
             yield _InflateStream(raw, info.compress_type, info.compress_size, info.CRC)  # type: ignore[misc]
@@ -150,8 +169,11 @@ def open_dat_stream(path: Path) -> Iterator[BinaryIO]:
         while True:
             head = raw.read(LOCAL_HEADER.size)
             if len(head) < LOCAL_HEADER.size or head[:4] != b"PK\x03\x04":
-                raise InputError("the .glf archive is damaged and no .dat member could be found",
-                                 file=path.name, field=f"offset {raw.tell() - len(head)}")
+                raise InputError(
+                    "the .glf archive is damaged and no .dat member could be found",
+                    file=path.name,
+                    field=f"offset {raw.tell() - len(head)}",
+                )
             _, _, flags, method, _, _, _, csize, _, name_len, extra_len = LOCAL_HEADER.unpack(head)
             name = raw.read(name_len).decode("utf-8", "replace")
             raw.read(extra_len)
@@ -179,7 +201,7 @@ def _skip_to_next_image(stream: ByteStream) -> bool:
         window = tail + chunk
         match = IMAGE_RECORD_START.search(window)
         if match:
-            stream.unread(window[match.start():])
+            stream.unread(window[match.start() :])
             return True
         tail = window[-24:]  # the signature is 25 bytes long
 
@@ -198,9 +220,13 @@ def read_glf(path: Path, *, timezone: str | None = None, **_: Any) -> Iterator[S
             try:
                 frame = _next_frame(stream, tz, n_frames, path)
             except Truncated as exc:
-                raise damaged(path, exc.offset, f"record {n_frames + 1} is cut short: {exc}", n_frames) from None
+                raise damaged(
+                    path, exc.offset, f"record {n_frames + 1} is cut short: {exc}", n_frames
+                ) from None
             except (*INFLATE_ERRORS, zipfile.BadZipFile, EOFError, OSError) as exc:
-                raise damaged(path, stream.offset, f"record {n_frames + 1} is corrupt: {exc}", n_frames) from None
+                raise damaged(
+                    path, stream.offset, f"record {n_frames + 1} is corrupt: {exc}", n_frames
+                ) from None
             if frame is None:
                 return
             n_frames += 1
@@ -227,10 +253,12 @@ def _next_frame(stream: ByteStream, tz: tzinfo, index: int, path: Path) -> Sonar
         return frame
 
 
-def _read_image_record(stream: ByteStream, tz: tzinfo, index: int, path: Path, start: int,
-                       header_time: float, device_id: int) -> SonarFrame:
-    (rec_type, rec_version, image_version, start_range, end_range, range_comp, start_bearing,
-     end_bearing) = stream.unpack(IMAGE_HEAD, "image record header")
+def _read_image_record(
+    stream: ByteStream, tz: tzinfo, index: int, path: Path, start: int, header_time: float, device_id: int
+) -> SonarFrame:
+    (rec_type, rec_version, image_version, start_range, end_range, range_comp, start_bearing, end_bearing) = (
+        stream.unpack(IMAGE_HEAD, "image record header")
+    )
     if rec_type != 1 or rec_version != 0xEFEF:
         raise damaged(path, start, f"bad image record signature {rec_type}/0x{rec_version:04X}", index)
     n_beams = end_bearing - start_bearing
@@ -246,28 +274,54 @@ def _read_image_record(stream: ByteStream, tz: tzinfo, index: int, path: Path, s
     data_offset = stream.offset
     data = stream.read(data_size, "image data")
     bearings_rad = np.frombuffer(stream.read(8 * n_beams, "bearing table"), dtype="<f8")
-    (state_flags, mod_freq_hz, aperture, tx_time, ping_flags, sos_m_s, gain_pct, chirp, sonar_type,
-     platform, zoom_flag, end_tag) = stream.unpack(IMAGE_TAIL, "image record tail")
+    (
+        state_flags,
+        mod_freq_hz,
+        aperture,
+        tx_time,
+        ping_flags,
+        sos_m_s,
+        gain_pct,
+        chirp,
+        sonar_type,
+        platform,
+        zoom_flag,
+        end_tag,
+    ) = stream.unpack(IMAGE_TAIL, "image record tail")
     if end_tag != 0xDEDE:
         if not zoom_flag:
-            raise damaged(path, stream.offset - 2, f"image record ends with 0x{end_tag:04X}, not 0xDEDE", index)
+            raise damaged(
+                path, stream.offset - 2, f"image record ends with 0x{end_tag:04X}, not 0xDEDE", index
+            )
         # An acoustic-zoom block follows; its layout is undocumented, so skip to the next image.
         stream.unread(struct.pack("<H", end_tag))
         _skip_to_next_image(stream)
     if compression == COMPRESSION_H264:
-        raise InputError(f"record {index + 1} holds an H.264 image, which is not supported; export the log "
-                         "with zlib compression", file=path.name, field=f"offset {data_offset}")
+        raise InputError(
+            f"record {index + 1} holds an H.264 image, which is not supported; export the log "
+            "with zlib compression",
+            file=path.name,
+            field=f"offset {data_offset}",
+        )
     zipped = compression == COMPRESSION_ZLIB if compression is not None else data_size != n_beams * n_lines
     if compression is not None and compression not in (COMPRESSION_ZLIB, COMPRESSION_NONE):
         raise damaged(path, data_offset, f"unknown image compression type {compression}", index)
     pixels = fast_zlib.decompress(data, bufsize=n_beams * n_lines) if zipped else data
     if len(pixels) % n_beams or len(pixels) // n_beams < 2:
-        raise damaged(path, data_offset, f"image of {len(pixels)} bytes is not a whole number of "
-                                         f"{n_beams}-beam rows", index)
+        raise damaged(
+            path,
+            data_offset,
+            f"image of {len(pixels)} bytes is not a whole number of {n_beams}-beam rows",
+            index,
+        )
     n_ranges = len(pixels) // n_beams
     if not (np.all(np.isfinite(bearings_rad)) and 1000 < sos_m_s < 2000 and mod_freq_hz > 0):
-        raise damaged(path, start, f"implausible sound speed {sos_m_s} m/s, modulation frequency "
-                                   f"{mod_freq_hz} Hz or bearing table", index)
+        raise damaged(
+            path,
+            start,
+            f"implausible sound speed {sos_m_s} m/s, modulation frequency {mod_freq_hz} Hz or bearing table",
+            index,
+        )
     image = np.frombuffer(pixels, dtype=np.uint8).reshape(n_ranges, n_beams)
     bearings = np.degrees(bearings_rad)
     if bearings[0] > bearings[-1]:
@@ -300,8 +354,14 @@ def _read_image_record(stream: ByteStream, tz: tzinfo, index: int, path: Path, s
         "max_range_m": end_range * metres_per_line,
         "zoom": bool(zoom_flag),
     }
-    return SonarFrame(np.ascontiguousarray(image), np.ascontiguousarray(bearings), float(range_min_m),
-                      float(range_max_m), glf_time_to_utc(time_1980, tz), meta)
+    return SonarFrame(
+        np.ascontiguousarray(image),
+        np.ascontiguousarray(bearings),
+        float(range_min_m),
+        float(range_max_m),
+        glf_time_to_utc(time_1980, tz),
+        meta,
+    )
 
 
 def _sniff(path: Path, head: bytes) -> bool:

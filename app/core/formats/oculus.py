@@ -49,7 +49,13 @@ class PingLayout:
         self.version = version
         if version == 2:
             self.ping_id, self.frequency, self.temperature, self.pressure = 89, 97, 105, 113
-            self.sos_used, self.data_size, self.range_res, self.n_ranges, self.n_beams = 145, 161, 162, 170, 172
+            self.sos_used, self.data_size, self.range_res, self.n_ranges, self.n_beams = (
+                145,
+                161,
+                162,
+                170,
+                172,
+            )
             self.image_offset, self.image_size, self.message_size, self.bearings = 190, 194, 198, 202
             self.heading = 121
         else:
@@ -69,8 +75,9 @@ def is_simple_ping(message: bytes) -> bool:
     return oculus_id == OCULUS_ID and msg_id == MSG_SIMPLE_PING_RESULT
 
 
-def parse_simple_ping(message: bytes, timestamp_s: float, *, file: str = "", offset: int = 0,
-                      index: int = 0) -> SonarFrame:
+def parse_simple_ping(
+    message: bytes, timestamp_s: float, *, file: str = "", offset: int = 0, index: int = 0
+) -> SonarFrame:
     """Decode one SimplePingResult network message (V1 or V2) into a frame."""
 
     def bad(reason: str) -> InputError:
@@ -95,7 +102,9 @@ def parse_simple_ping(message: bytes, timestamp_s: float, *, file: str = "", off
         raise bad(f"implausible image {n_beams} beams x {n_ranges} ranges at {range_res_m} m")
     if len(message) < lay.bearings + 2 * n_beams:
         raise bad("the bearing table runs past the end of the message")
-    bearings = np.frombuffer(message, dtype="<i2", count=n_beams, offset=lay.bearings).astype(np.float64) / 100.0
+    bearings = (
+        np.frombuffer(message, dtype="<i2", count=n_beams, offset=lay.bearings).astype(np.float64) / 100.0
+    )
     row_plain = n_beams * sample_bytes
     # The GainSend flag is unreliable: gain words are present exactly when the rows are 4 bytes longer.
     if image_size == n_ranges * (row_plain + 4):
@@ -103,12 +112,18 @@ def parse_simple_ping(message: bytes, timestamp_s: float, *, file: str = "", off
     elif image_size == n_ranges * row_plain:
         row_bytes, has_gain = row_plain, False
     else:
-        raise bad(f"image size {image_size} fits neither {n_ranges} rows of {row_plain} bytes nor rows with gain "
-                  "words")
+        raise bad(
+            f"image size {image_size} fits neither {n_ranges} rows of {row_plain} bytes nor rows with gain "
+            "words"
+        )
     if image_offset + image_size > len(message):
-        raise bad(f"the image ({image_size} bytes at {image_offset}) runs past the end of the message "
-                  f"({len(message)} bytes)")
-    rows = np.frombuffer(message, dtype=np.uint8, count=image_size, offset=image_offset).reshape(n_ranges, row_bytes)
+        raise bad(
+            f"the image ({image_size} bytes at {image_offset}) runs past the end of the message "
+            f"({len(message)} bytes)"
+        )
+    rows = np.frombuffer(message, dtype=np.uint8, count=image_size, offset=image_offset).reshape(
+        n_ranges, row_bytes
+    )
     gains = None
     if has_gain:
         gains = rows[:, :4].copy().view("<u4").reshape(-1)
@@ -118,7 +133,7 @@ def parse_simple_ping(message: bytes, timestamp_s: float, *, file: str = "", off
     elif sample_bytes == 3:
         wide = np.zeros((n_ranges, n_beams, 4), dtype=np.uint8)
         wide[:, :, :3] = rows.reshape(n_ranges, n_beams, 3)
-        image = to_uint8((wide.view("<u4").reshape(n_ranges, n_beams) << 8))
+        image = to_uint8(wide.view("<u4").reshape(n_ranges, n_beams) << 8)
     else:
         samples = np.ascontiguousarray(rows).view(f"<u{sample_bytes}").reshape(n_ranges, n_beams)
         image = to_uint8(samples)
@@ -147,7 +162,9 @@ def parse_simple_ping(message: bytes, timestamp_s: float, *, file: str = "", off
     if gains is not None:
         meta["row_gains"] = gains.tolist()
     del payload_size
-    return SonarFrame(image, bearings, 0.5 * range_res_m, (n_ranges - 0.5) * range_res_m, float(timestamp_s), meta)
+    return SonarFrame(
+        image, bearings, 0.5 * range_res_m, (n_ranges - 0.5) * range_res_m, float(timestamp_s), meta
+    )
 
 
 def q_uncompress(data: bytes) -> bytes:
@@ -193,14 +210,19 @@ def _read_v1(path: Path) -> Iterator[SonarFrame]:
     with path.open("rb") as fh:
         stream = ByteStream(fh)
         try:
-            magic, header_size, _source, _version, encryption, _key, _created = stream.unpack(LOG_HEADER, "log header")
+            magic, header_size, _source, _version, encryption, _key, _created = stream.unpack(
+                LOG_HEADER, "log header"
+            )
         except Truncated as exc:
             raise damaged(path, exc.offset, f"the log header is cut short: {exc}", 0) from None
         if magic != LOG_FILE_MAGIC:
             raise InputError("not an Oculus log (no 0x11223344 header)", file=path.name, field="offset 0")
         if encryption:
-            raise InputError("the Oculus log is encrypted; export it unencrypted from Oculus ViewPoint",
-                             file=path.name, field="offset 26")
+            raise InputError(
+                "the Oculus log is encrypted; export it unencrypted from Oculus ViewPoint",
+                file=path.name,
+                field="offset 26",
+            )
         stream.skip(max(0, header_size - LOG_HEADER.size), "log header")
         pending: SonarFrame | None = None
         while True:
@@ -208,11 +230,13 @@ def _read_v1(path: Path) -> Iterator[SonarFrame]:
             try:
                 if stream.at_end():
                     break
-                (item_magic, item_size, item_type, _ver, item_time, compression, _orig, payload_size
-                 ) = stream.unpack(LOG_ITEM, "log item header")
+                (item_magic, item_size, item_type, _ver, item_time, compression, _orig, payload_size) = (
+                    stream.unpack(LOG_ITEM, "log item header")
+                )
                 if item_magic != LOG_ITEM_MAGIC:
-                    raise damaged(path, start, f"expected a log item (0xAABBCCDD), found 0x{item_magic:08X}",
-                                  n_frames)
+                    raise damaged(
+                        path, start, f"expected a log item (0xAABBCCDD), found 0x{item_magic:08X}", n_frames
+                    )
                 stream.skip(max(0, item_size - LOG_ITEM.size), "log item header")
                 payload_offset = stream.offset
                 payload = stream.read(payload_size, f"log item payload ({payload_size} bytes)")
@@ -233,10 +257,14 @@ def _read_v1(path: Path) -> Iterator[SonarFrame]:
                 if pending is not None:
                     yield pending
                     n_frames += 1
-                raise damaged(path, payload_offset, f"compressed ping payload is corrupt: {exc}", n_frames) from None
+                raise damaged(
+                    path, payload_offset, f"compressed ping payload is corrupt: {exc}", n_frames
+                ) from None
             if not is_simple_ping(message):
                 continue
-            frame = parse_simple_ping(message, item_time, file=str(path), offset=payload_offset, index=n_frames)
+            frame = parse_simple_ping(
+                message, item_time, file=str(path), offset=payload_offset, index=n_frames
+            )
             if pending is not None:
                 yield pending
                 n_frames += 1
@@ -262,13 +290,18 @@ def _read_v2(path: Path) -> Iterator[SonarFrame]:
                         continue
                     if not is_simple_ping(message):
                         continue
-                yield parse_simple_ping(message, float(timestamp_ms) / 1000.0, file=f"{path.name} entry {entry}",
-                                        index=n_frames)
+                yield parse_simple_ping(
+                    message, float(timestamp_ms) / 1000.0, file=f"{path.name} entry {entry}", index=n_frames
+                )
                 n_frames += 1
     except sqlite3.DatabaseError as exc:
         where = f"after entry {entry}" if entry is not None else "at the start"
-        raise InputError(f"the Oculus v2 (SQLite) log is damaged {where}: {exc}; the {n_frames} frame(s) before "
-                         "it were read", file=path.name, field="data") from None
+        raise InputError(
+            f"the Oculus v2 (SQLite) log is damaged {where}: {exc}; the {n_frames} frame(s) before "
+            "it were read",
+            file=path.name,
+            field="data",
+        ) from None
 
 
 def _sniff(path: Path, head: bytes) -> bool:

@@ -18,7 +18,14 @@ import cv2
 import numpy as np
 
 from app.core.errors import InputError
-from app.core.formats.base import ReaderInfo, SonarFrame, ascending_columns, register_reader, resample_rows, to_uint8
+from app.core.formats.base import (
+    ReaderInfo,
+    SonarFrame,
+    ascending_columns,
+    register_reader,
+    resample_rows,
+    to_uint8,
+)
 
 PROJECTED_SONAR_IMAGE = "marine_acoustic_msgs/msg/ProjectedSonarImage"
 LEGACY_SONAR_IMAGE = "acoustic_msgs/msg/SonarImage"
@@ -107,7 +114,11 @@ def _open(path: Path) -> Any:
 
 
 def _bag_path(path: Path) -> Path:
-    if path.is_file() and path.suffix.lower() in (".db3", ".mcap") and (path.parent / "metadata.yaml").exists():
+    if (
+        path.is_file()
+        and path.suffix.lower() in (".db3", ".mcap")
+        and (path.parent / "metadata.yaml").exists()
+    ):
         return path.parent
     return path
 
@@ -118,16 +129,21 @@ def _choose(reader: Any, path: Path, topic: str | None, kinds: tuple[str, ...], 
         chosen = [c for c in connections if c.topic == topic]
         if not chosen:
             found = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
-            raise InputError(f"the bag has no {what} topic {topic!r}; its topics: {found}", file=path.name,
-                             field="topic")
+            raise InputError(
+                f"the bag has no {what} topic {topic!r}; its topics: {found}", file=path.name, field="topic"
+            )
         return chosen
     topics = sorted({c.topic for c in connections})
     if not topics:
-        raise InputError(f"the bag has no {what} topic (looked for {', '.join(kinds)})", file=path.name,
-                         field="topic")
+        raise InputError(
+            f"the bag has no {what} topic (looked for {', '.join(kinds)})", file=path.name, field="topic"
+        )
     if len(topics) > 1:
-        raise InputError(f"the bag has several {what} topics ({', '.join(topics)}); choose one", file=path.name,
-                         field="topic")
+        raise InputError(
+            f"the bag has several {what} topics ({', '.join(topics)}); choose one",
+            file=path.name,
+            field="topic",
+        )
     return [c for c in connections if c.topic == topics[0]]
 
 
@@ -138,7 +154,9 @@ def _stamp_s(msg: Any, log_time_ns: int) -> float:
     return log_time_ns * 1e-9
 
 
-def _messages(path: Path, topic: str | None, kinds: tuple[str, ...], what: str) -> Iterator[tuple[Any, Any, int]]:
+def _messages(
+    path: Path, topic: str | None, kinds: tuple[str, ...], what: str
+) -> Iterator[tuple[Any, Any, int]]:
     reader = _open(path)
     count = 0
     try:
@@ -153,8 +171,12 @@ def _messages(path: Path, topic: str | None, kinds: tuple[str, ...], what: str) 
             except InputError:
                 raise
             except Exception as exc:  # a damaged chunk or message surfaces as various rosbags errors
-                raise InputError(f"{what} message {count + 1} is damaged ({exc}); the {count} message(s) before "
-                                 "it were read", file=path.name, field=f"message {count + 1}") from None
+                raise InputError(
+                    f"{what} message {count + 1} is damaged ({exc}); the {count} message(s) before "
+                    "it were read",
+                    file=path.name,
+                    field=f"message {count + 1}",
+                ) from None
             count += 1
             yield connection, msg, log_time_ns
     finally:
@@ -169,8 +191,11 @@ def read_rosbag(path: Path, *, topic: str | None = None, **_: Any) -> Iterator[S
         try:
             frame = decode(msg)
         except (ValueError, IndexError) as exc:
-            raise InputError(f"sonar message {index + 1} on {connection.topic} is malformed: {exc}", file=path.name,
-                             field=f"message {index + 1}") from None
+            raise InputError(
+                f"sonar message {index + 1} on {connection.topic} is malformed: {exc}",
+                file=path.name,
+                field=f"message {index + 1}",
+            ) from None
         frame.timestamp_s = _stamp_s(msg, log_time_ns)
         frame.meta.update(topic=connection.topic, message_index=index)
         yield frame
@@ -208,9 +233,14 @@ def _projected(msg: Any) -> SonarFrame:
     image = _samples(msg.image.data, dtype, bool(msg.image.is_bigendian), ranges.size, n_beams)
     image, bearings = ascending_columns(image, bearings)
     image, r0, r1, resampled = _uniform_rows(image, ranges)
-    meta = {"format": "rosbag", "message_type": PROJECTED_SONAR_IMAGE,
-            "frequency_hz": float(msg.ping_info.frequency), "sound_speed_m_s": float(msg.ping_info.sound_speed),
-            "frame_id": msg.header.frame_id, "ranges_resampled": resampled}
+    meta = {
+        "format": "rosbag",
+        "message_type": PROJECTED_SONAR_IMAGE,
+        "frequency_hz": float(msg.ping_info.frequency),
+        "sound_speed_m_s": float(msg.ping_info.sound_speed),
+        "frame_id": msg.header.frame_id,
+        "ranges_resampled": resampled,
+    }
     return SonarFrame(image, bearings, r0, r1, 0.0, meta)
 
 
@@ -224,9 +254,14 @@ def _legacy(msg: Any) -> SonarFrame:
     image = _samples(msg.intensities, kinds[size], bool(msg.is_bigendian), ranges.size, bearings.size)
     image, bearings = ascending_columns(image, bearings)
     image, r0, r1, resampled = _uniform_rows(image, ranges)
-    meta = {"format": "rosbag", "message_type": LEGACY_SONAR_IMAGE, "frequency_hz": float(msg.frequency),
-            "sound_speed_m_s": float(msg.sound_speed), "frame_id": msg.header.frame_id,
-            "ranges_resampled": resampled}
+    meta = {
+        "format": "rosbag",
+        "message_type": LEGACY_SONAR_IMAGE,
+        "frequency_hz": float(msg.frequency),
+        "sound_speed_m_s": float(msg.sound_speed),
+        "frame_id": msg.header.frame_id,
+        "ranges_resampled": resampled,
+    }
     return SonarFrame(image, bearings, r0, r1, 0.0, meta)
 
 
@@ -237,8 +272,11 @@ def iter_bag_images(path: Path, *, topic: str | None = None) -> Iterator[tuple[f
         try:
             image = _decode_image(msg, connection.msgtype)
         except ValueError as exc:
-            raise InputError(f"camera message {index + 1} on {connection.topic}: {exc}", file=path.name,
-                             field=f"message {index + 1}") from None
+            raise InputError(
+                f"camera message {index + 1} on {connection.topic}: {exc}",
+                file=path.name,
+                field=f"message {index + 1}",
+            ) from None
         yield _stamp_s(msg, log_time_ns), image
 
 
@@ -250,8 +288,17 @@ def _decode_image(msg: Any, msgtype: str) -> np.ndarray:
             raise ValueError(f"cannot decode the {msg.format!r} image")
         return image
     height, width, step, encoding = int(msg.height), int(msg.width), int(msg.step), str(msg.encoding).lower()
-    channels = {"mono8": 1, "8uc1": 1, "bgr8": 3, "rgb8": 3, "8uc3": 3, "bgra8": 4, "rgba8": 4, "mono16": 1,
-                "16uc1": 1}
+    channels = {
+        "mono8": 1,
+        "8uc1": 1,
+        "bgr8": 3,
+        "rgb8": 3,
+        "8uc3": 3,
+        "bgra8": 4,
+        "rgba8": 4,
+        "mono16": 1,
+        "16uc1": 1,
+    }
     if encoding not in channels:
         raise ValueError(f"unsupported image encoding {encoding!r}")
     depth = 2 if "16" in encoding else 1

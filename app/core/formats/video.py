@@ -35,8 +35,9 @@ def _capture(path: Path) -> cv2.VideoCapture:
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         capture.release()
-        raise InputError("cannot open the video (unknown codec, or the file is damaged or cut short)",
-                         file=path.name)
+        raise InputError(
+            "cannot open the video (unknown codec, or the file is damaged or cut short)", file=path.name
+        )
     return capture
 
 
@@ -77,8 +78,9 @@ def read_timestamps_csv(path: Path, *, name: str | None = None) -> list[float]:
         try:
             value = float(cell)
         except ValueError:
-            problems.add(f"timestamp {cell!r} is not a number (UTC seconds)", file=rel, line=line_no,
-                         field="timestamp")
+            problems.add(
+                f"timestamp {cell!r} is not a number (UTC seconds)", file=rel, line=line_no, field="timestamp"
+            )
             continue
         if not math.isfinite(value):
             problems.add(f"timestamp {cell!r} is not finite", file=rel, line=line_no, field="timestamp")
@@ -90,18 +92,29 @@ def read_timestamps_csv(path: Path, *, name: str | None = None) -> list[float]:
     return values
 
 
-def read_video(path: Path, *, timestamps: Sequence[float] | None = None, start_time_s: float | None = None,
-               fps: float | None = None, timestamps_name: str = "timestamps") -> Iterator[VideoFrame]:
+def read_video(
+    path: Path,
+    *,
+    timestamps: Sequence[float] | None = None,
+    start_time_s: float | None = None,
+    fps: float | None = None,
+    timestamps_name: str = "timestamps",
+) -> Iterator[VideoFrame]:
     """Stream the frames of a video with their UTC timestamps."""
     path = Path(path)
     if timestamps is None and start_time_s is None:
-        raise InputError("a video needs its timing: a per-frame timestamp CSV, or a start time (and frame rate)",
-                         file=path.name, field="start_time_s")
+        raise InputError(
+            "a video needs its timing: a per-frame timestamp CSV, or a start time (and frame rate)",
+            file=path.name,
+            field="start_time_s",
+        )
     capture = _capture(path)
     try:
         rate = fps if fps is not None else float(capture.get(cv2.CAP_PROP_FPS))
         if timestamps is None and not (rate and math.isfinite(rate) and rate > 0):
-            raise InputError("the video does not state its frame rate; give 'fps'", file=path.name, field="fps")
+            raise InputError(
+                "the video does not state its frame rate; give 'fps'", file=path.name, field="fps"
+            )
         index = 0
         while True:
             ok, image = capture.read()
@@ -109,8 +122,10 @@ def read_video(path: Path, *, timestamps: Sequence[float] | None = None, start_t
                 break
             if timestamps is not None:
                 if index >= len(timestamps):
-                    raise InputError(f"the video has more frames than the {len(timestamps)} timestamps listed",
-                                     file=timestamps_name)
+                    raise InputError(
+                        f"the video has more frames than the {len(timestamps)} timestamps listed",
+                        file=timestamps_name,
+                    )
                 stamp = float(timestamps[index])
             else:
                 stamp = float(start_time_s) + index / rate  # type: ignore[arg-type]
@@ -119,7 +134,8 @@ def read_video(path: Path, *, timestamps: Sequence[float] | None = None, start_t
         if index == 0:
             raise InputError("the video holds no readable frame", file=path.name)
         if timestamps is not None and index != len(timestamps):
-            raise InputError(f"lists {len(timestamps)} timestamps but the video has {index} frames",
-                             file=timestamps_name)
+            raise InputError(
+                f"lists {len(timestamps)} timestamps but the video has {index} frames", file=timestamps_name
+            )
     finally:
         capture.release()

@@ -24,7 +24,9 @@ T0_1980 = 1.4e9
 
 def _glf(path: Path, n: int = 4, n_ranges: int = 80, n_beams: int = 48, **kw) -> list[GlfPing]:
     bearings = sine_bearings_deg(n_beams, 120.0)
-    pings = [GlfPing(sonar_like_image(n_ranges, n_beams, seed=i), bearings, T0_1980 + i * 0.1) for i in range(n)]
+    pings = [
+        GlfPing(sonar_like_image(n_ranges, n_beams, seed=i), bearings, T0_1980 + i * 0.1) for i in range(n)
+    ]
     write_glf(path, pings, **kw)
     return pings
 
@@ -44,10 +46,22 @@ def _bundle(root: Path) -> Path:
     (root / "sonar").mkdir(parents=True)
     (root / "optical").mkdir()
     (root / "survey.json").write_text(json.dumps({"name": "native", "classes": ["pot"], "timezone": "UTC"}))
-    (root / "camera.json").write_text(json.dumps({"width": 64, "height": 48, "fx": 40.0, "fy": 40.0, "cx": 32.0,
-                                                  "cy": 24.0, "dist": [0, 0, 0, 0, 0]}))
-    (root / "sonar.json").write_text(json.dumps({"range_max_m": 1.0, "fov_deg": 90, "n_beams": 4,
-                                                 "yaw_offset_deg": 1.5}))
+    (root / "camera.json").write_text(
+        json.dumps(
+            {
+                "width": 64,
+                "height": 48,
+                "fx": 40.0,
+                "fy": 40.0,
+                "cx": 32.0,
+                "cy": 24.0,
+                "dist": [0, 0, 0, 0, 0],
+            }
+        )
+    )
+    (root / "sonar.json").write_text(
+        json.dumps({"range_max_m": 1.0, "fov_deg": 90, "n_beams": 4, "yaw_offset_deg": 1.5})
+    )
     return root
 
 
@@ -67,7 +81,9 @@ def test_expand_converts_glf_and_video_in_place(tmp_path: Path) -> None:
     rows = _csv(root / "sonar" / "frames.csv")
     assert [name for name, _ in rows] == [f"log_{i:06d}.png" for i in range(4)]
     for ping, (name, _) in zip(pings, rows, strict=True):
-        np.testing.assert_array_equal(cv2.imread(str(root / "sonar" / name), cv2.IMREAD_UNCHANGED), ping.image)
+        np.testing.assert_array_equal(
+            cv2.imread(str(root / "sonar" / name), cv2.IMREAD_UNCHANGED), ping.image
+        )
     spec = SonarSpec.load(root / "sonar.json")
     np.testing.assert_allclose(spec.bearings_deg, pings[0].bearings_deg, atol=1e-8)
     assert spec.n_ranges == 80 and spec.yaw_offset_deg == 1.5  # the user's mounting offset is kept
@@ -165,7 +181,9 @@ def test_load_bundle_reads_a_native_bundle_without_touching_it(tmp_path: Path) -
     root = _bundle(tmp_path / "user")
     pings = _glf(root / "sonar" / "log.glf", n=5)
     _video(root / "optical" / "cam.avi", n=8)
-    (root / "optical" / "video.json").write_text(json.dumps({"start_time_s": 315_532_800 + T0_1980, "fps": 20}))
+    (root / "optical" / "video.json").write_text(
+        json.dumps({"start_time_s": 315_532_800 + T0_1980, "fps": 20})
+    )
     before = sorted((str(p.relative_to(root)), p.stat().st_size) for p in root.rglob("*"))
     bundle = load_bundle(root)
     assert sorted((str(p.relative_to(root)), p.stat().st_size) for p in root.rglob("*")) == before

@@ -23,8 +23,16 @@ def _pings(n: int = 4, n_ranges: int = 120, n_beams: int = 64) -> list[GlfPing]:
     bearings = sine_bearings_deg(n_beams, 120.0)
     pings = []
     for i in range(n):
-        pings.append(GlfPing(sonar_like_image(n_ranges, n_beams, seed=i), bearings, T0_1980 + i / 10,
-                             gain_percent=40 + i, compression=i % 2, start_range=0))
+        pings.append(
+            GlfPing(
+                sonar_like_image(n_ranges, n_beams, seed=i),
+                bearings,
+                T0_1980 + i / 10,
+                gain_percent=40 + i,
+                compression=i % 2,
+                start_range=0,
+            )
+        )
     return pings
 
 
@@ -116,7 +124,7 @@ def test_corrupt_record_signature_is_reported_not_crashed(tmp_path: Path) -> Non
     pings = _pings(2)
     dat = bytearray(write_glf(tmp_path / "x.dat", pings, as_zip=False, status_every=0))
     second = len(glf_image_record(pings[0]))
-    assert dat[second:second + 1] == b"*"
+    assert dat[second : second + 1] == b"*"
     dat[second + 23] = 0x00
     bad = tmp_path / "bad.dat"
     bad.write_bytes(bytes(dat))

@@ -46,8 +46,11 @@ def _pings(n: int = 4, version: int = 1, wide: bool = False, gains: bool = False
         else:
             image = rng.integers(0, 256, (n_ranges, n_beams), dtype=np.uint8)
         row_gains = rng.integers(1, 2**20, n_ranges).astype(np.uint32) if gains else None
-        pings.append(OculusPing(image, bearings, 1.7e9 + i * 0.1, 0.005, ping_id=100 + i, version=version,
-                                gains=row_gains))
+        pings.append(
+            OculusPing(
+                image, bearings, 1.7e9 + i * 0.1, 0.005, ping_id=100 + i, version=version, gains=row_gains
+            )
+        )
     return pings
 
 
@@ -99,7 +102,7 @@ def test_v1_corrupt_compressed_payload(tmp_path: Path) -> None:
     log = tmp_path / "bad.oculus"
     data = bytearray(write_oculus_v1(log, pings, compress=[False, True]))
     zlib_at = data.rindex(b"\x78\x9c")
-    data[zlib_at + 10: zlib_at + 40] = b"\xff" * 30
+    data[zlib_at + 10 : zlib_at + 40] = b"\xff" * 30
     log.write_bytes(bytes(data))
     got = []
     with pytest.raises(InputError, match="corrupt"):

@@ -36,12 +36,30 @@ def test_projected_sonar_and_camera_topics(tmp_path: Path, ros1: bool) -> None:
     messages = []
     for i, image in enumerate(images):
         t = 1.7e9 + i * 0.1
-        messages.append(("/oculus/sonar_image", PROJECTED_SONAR_IMAGE, t,
-                         projected_sonar_message(store, image, BEARINGS, RANGES, t, ros1=ros1)))
-        messages.append(("/camera/image_raw", "sensor_msgs/msg/Image", t + 0.01,
-                         camera_message(store, camera[i], t + 0.01, ros1=ros1)))
-        messages.append(("/camera/compressed", "sensor_msgs/msg/CompressedImage", t + 0.02,
-                         camera_message(store, camera[i], t + 0.02, ros1=ros1, compressed=True)))
+        messages.append(
+            (
+                "/oculus/sonar_image",
+                PROJECTED_SONAR_IMAGE,
+                t,
+                projected_sonar_message(store, image, BEARINGS, RANGES, t, ros1=ros1),
+            )
+        )
+        messages.append(
+            (
+                "/camera/image_raw",
+                "sensor_msgs/msg/Image",
+                t + 0.01,
+                camera_message(store, camera[i], t + 0.01, ros1=ros1),
+            )
+        )
+        messages.append(
+            (
+                "/camera/compressed",
+                "sensor_msgs/msg/CompressedImage",
+                t + 0.02,
+                camera_message(store, camera[i], t + 0.02, ros1=ros1, compressed=True),
+            )
+        )
     bag = tmp_path / ("run.bag" if ros1 else "run_ros2")
     write_bag(bag, messages, ros1=ros1)
     frames = list(open_sonar_log(bag))
@@ -68,10 +86,24 @@ def test_legacy_sonar_image_and_16_bit_projected(tmp_path: Path) -> None:
     image = _images(1)[0]
     wide = (image.astype(np.uint16) << 8) | 0x7F
     bag = tmp_path / "legacy.bag"
-    write_bag(bag, [("/sonar/legacy", LEGACY_SONAR_IMAGE, 5.0,
-                     legacy_sonar_message(store, image, BEARINGS[::-1], RANGES, 5.0)),
-                    ("/sonar/wide", PROJECTED_SONAR_IMAGE, 5.1,
-                     projected_sonar_message(store, wide, BEARINGS, RANGES, 5.1, ros1=True, dtype=2))], ros1=True)
+    write_bag(
+        bag,
+        [
+            (
+                "/sonar/legacy",
+                LEGACY_SONAR_IMAGE,
+                5.0,
+                legacy_sonar_message(store, image, BEARINGS[::-1], RANGES, 5.0),
+            ),
+            (
+                "/sonar/wide",
+                PROJECTED_SONAR_IMAGE,
+                5.1,
+                projected_sonar_message(store, wide, BEARINGS, RANGES, 5.1, ros1=True, dtype=2),
+            ),
+        ],
+        ros1=True,
+    )
     with pytest.raises(InputError, match="several sonar topics"):
         list(open_sonar_log(bag))
     (legacy,) = open_sonar_log(bag, topic="/sonar/legacy")
@@ -87,8 +119,11 @@ def test_non_uniform_ranges_are_resampled_to_an_even_axis(tmp_path: Path) -> Non
     ranges = np.geomspace(0.5, 10.0, 60)
     image = np.tile(np.linspace(0, 250, 60).astype(np.uint8)[:, None], (1, BEARINGS.size))
     bag = tmp_path / "uneven"
-    write_bag(bag, [("/s", PROJECTED_SONAR_IMAGE, 1.0, projected_sonar_message(store, image, BEARINGS, ranges, 1.0))],
-              ros1=False)
+    write_bag(
+        bag,
+        [("/s", PROJECTED_SONAR_IMAGE, 1.0, projected_sonar_message(store, image, BEARINGS, ranges, 1.0))],
+        ros1=False,
+    )
     (frame,) = open_sonar_log(bag)
     assert frame.meta["ranges_resampled"] is True
     assert frame.range_min_m == pytest.approx(0.5) and frame.range_max_m == pytest.approx(10.0)
@@ -100,9 +135,15 @@ def test_non_uniform_ranges_are_resampled_to_an_even_axis(tmp_path: Path) -> Non
 def test_missing_topic_and_damaged_bag(tmp_path: Path) -> None:
     store = sonar_typestore(True)
     bag = tmp_path / "x.bag"
-    messages = [("/s", PROJECTED_SONAR_IMAGE, 1.0 + i,
-                 projected_sonar_message(store, img, BEARINGS, RANGES, 1.0 + i, ros1=True))
-                for i, img in enumerate(_images(4))]
+    messages = [
+        (
+            "/s",
+            PROJECTED_SONAR_IMAGE,
+            1.0 + i,
+            projected_sonar_message(store, img, BEARINGS, RANGES, 1.0 + i, ros1=True),
+        )
+        for i, img in enumerate(_images(4))
+    ]
     write_bag(bag, messages, ros1=True)
     with pytest.raises(InputError, match="no sonar topic '/nope'"):
         list(open_sonar_log(bag, topic="/nope"))

@@ -59,15 +59,40 @@ def glf_image_record(ping: GlfPing) -> bytes:
     compressed = ping.compression == 0 if ping.image_version == 3 else True
     data = zlib.compress(raw, 1) if compressed else raw
     body = io.BytesIO()
-    body.write(struct.pack("<HHHIIHII", 1, 0xEFEF, ping.image_version, ping.start_range, ping.end_range,
-                           ping.range_compression, 0, n_beams))
+    body.write(
+        struct.pack(
+            "<HHHIIHII",
+            1,
+            0xEFEF,
+            ping.image_version,
+            ping.start_range,
+            ping.end_range,
+            ping.range_compression,
+            0,
+            n_beams,
+        )
+    )
     if ping.image_version == 3:
         body.write(struct.pack("<H", ping.compression))
     body.write(struct.pack("<I", len(data)))
     body.write(data)
     body.write(vendor_bearings_rad.astype("<f8").tobytes())
-    body.write(struct.pack("<IIfdHfhBBBB", 0, ping.modulation_frequency_hz, 1.0, ping.time_1980, ping.ping_flags,
-                           ping.sos_m_s, ping.gain_percent, 0, 2, ping.platform, 1 if ping.zoom_block else 0))
+    body.write(
+        struct.pack(
+            "<IIfdHfhBBBB",
+            0,
+            ping.modulation_frequency_hz,
+            1.0,
+            ping.time_1980,
+            ping.ping_flags,
+            ping.sos_m_s,
+            ping.gain_percent,
+            0,
+            2,
+            ping.platform,
+            1 if ping.zoom_block else 0,
+        )
+    )
     body.write(ping.zoom_block)
     body.write(struct.pack("<H", 0xDEDE))
     payload = body.getvalue()
@@ -81,8 +106,15 @@ def glf_status_record(time_1980: float, seed: int = 0) -> bytes:
     return glf_ci_header(time_1980, 3, length=7) + b"**" + junk + struct.pack("<H", 0xDEDE)
 
 
-def write_glf(path: Path, pings: list[GlfPing], *, as_zip: bool = True, status_every: int = 2,
-              truncate_last: int = 0, end_tag: bool = True) -> bytes:
+def write_glf(
+    path: Path,
+    pings: list[GlfPing],
+    *,
+    as_zip: bool = True,
+    status_every: int = 2,
+    truncate_last: int = 0,
+    end_tag: bool = True,
+) -> bytes:
     """Write a .glf (zip with .dat and .cfg) or a bare .dat; returns the .dat bytes."""
     dat = io.BytesIO()
     for i, ping in enumerate(pings):
@@ -115,7 +147,7 @@ def sonar_like_image(n_ranges: int, n_beams: int, seed: int = 0) -> np.ndarray:
     base = rng.exponential(12.0, size=(n_ranges, n_beams))
     for _ in range(3):
         r, b = rng.integers(0, n_ranges - 40), rng.integers(0, n_beams - 20)
-        base[r:r + 30, b:b + 15] += rng.exponential(120.0, size=(30, 15))
+        base[r : r + 30, b : b + 15] += rng.exponential(120.0, size=(30, 15))
     return np.clip(base, 0, 255).astype(np.uint8)
 
 
@@ -158,35 +190,70 @@ def oculus_ping_message(ping: OculusPing) -> bytes:
     msg = bytearray(size)
     flags = 0x19 | (0x02 if wide else 0) | (0x04 if ping.gains is not None else 0)
     struct.pack_into("<HHHHHIH", msg, 0, 0x4F53, 0x1ED4, 0, 0x23, 2 if v2 else 0, size - 16, 0)
-    struct.pack_into("<BBBBBdddd", msg, 16, 2, 0, 0, 0, flags, n_ranges * ping.range_resolution_m,
-                     ping.gain_percent, ping.sos_m_s, 0.0)
+    struct.pack_into(
+        "<BBBBBdddd",
+        msg,
+        16,
+        2,
+        0,
+        0,
+        0,
+        flags,
+        n_ranges * ping.range_resolution_m,
+        ping.gain_percent,
+        ping.sos_m_s,
+        0.0,
+    )
     if v2:
         struct.pack_into("<II", msg, 89, ping.ping_id, 0)
         struct.pack_into("<ddddddd", msg, 97, ping.frequency_hz, 12.5, 1.0, 10.0, 1.0, -2.0, ping.sos_m_s)
-        struct.pack_into("<dBdHH", msg, 153, 123.0, 1 if wide else 0, ping.range_resolution_m, n_ranges, n_beams)
+        struct.pack_into(
+            "<dBdHH", msg, 153, 123.0, 1 if wide else 0, ping.range_resolution_m, n_ranges, n_beams
+        )
         struct.pack_into("<III", msg, 190, image_offset, len(image_bytes), size)
     else:
-        struct.pack_into("<IIddddI", msg, 53, ping.ping_id, 0, ping.frequency_hz, 12.5, 1.0, ping.sos_m_s, 123)
+        struct.pack_into(
+            "<IIddddI", msg, 53, ping.ping_id, 0, ping.frequency_hz, 12.5, 1.0, ping.sos_m_s, 123
+        )
         struct.pack_into("<BdHH", msg, 97, 1 if wide else 0, ping.range_resolution_m, n_ranges, n_beams)
         struct.pack_into("<III", msg, 110, image_offset, len(image_bytes), size)
     centi = np.rint(np.asarray(ping.bearings_deg) * 100).astype("<i2")
-    msg[bearings_at:bearings_at + 2 * n_beams] = centi.tobytes()
+    msg[bearings_at : bearings_at + 2 * n_beams] = centi.tobytes()
     msg[image_offset:] = image_bytes
     return bytes(msg)
 
 
-def write_oculus_v1(path: Path, pings: list[OculusPing], *, compress: list[bool] | None = None,
-                    stamps: bool = False, truncate_last: int = 0) -> bytes:
+def write_oculus_v1(
+    path: Path,
+    pings: list[OculusPing],
+    *,
+    compress: list[bool] | None = None,
+    stamps: bool = False,
+    truncate_last: int = 0,
+) -> bytes:
     """A v1 (ViewPoint binary) .oculus log; each ping as an rt_oculusSonar item (type 10)."""
     out = io.BytesIO()
-    out.write(struct.pack("<2I16s2H4xqd", 0x11223344, 48, b"Oculus", 1, 0, 0, pings[0].time_s if pings else 0.0))
+    out.write(
+        struct.pack("<2I16s2H4xqd", 0x11223344, 48, b"Oculus", 1, 0, 0, pings[0].time_s if pings else 0.0)
+    )
 
     def item(item_type: int, time_s: float, payload: bytes, compressed: bool) -> None:
         original = len(payload)
         if compressed:
             payload = struct.pack(">I", original) + zlib.compress(payload)
-        out.write(struct.pack("<2I2H4xdH2x2I4x", 0xAABBCCDD, 40, item_type, 1, time_s, 1 if compressed else 0,
-                              original, len(payload)))
+        out.write(
+            struct.pack(
+                "<2I2H4xdH2x2I4x",
+                0xAABBCCDD,
+                40,
+                item_type,
+                1,
+                time_s,
+                1 if compressed else 0,
+                original,
+                len(payload),
+            )
+        )
         out.write(payload)
 
     item(1, pings[0].time_s if pings else 0.0, b"<settings/>", False)
@@ -194,7 +261,12 @@ def write_oculus_v1(path: Path, pings: list[OculusPing], *, compress: list[bool]
         item(10, ping.time_s, oculus_ping_message(ping), bool(compress and compress[i]))
         if stamps:
             seconds = int(ping.time_s)
-            item(1010, ping.time_s - 5.0, struct.pack("<QQ", seconds, round((ping.time_s - seconds) * 1e9)), False)
+            item(
+                1010,
+                ping.time_s - 5.0,
+                struct.pack("<QQ", seconds, round((ping.time_s - seconds) * 1e9)),
+                False,
+            )
         item(30, ping.time_s, b"\x00" * 17, False)  # another sensor's item, to be skipped
     data = out.getvalue()
     if truncate_last:
@@ -215,13 +287,19 @@ def write_oculus_v2(path: Path, pings: list[OculusPing], *, compress: list[bool]
         CREATE TABLE resources(id INTEGER); CREATE TABLE bookmarks(id INTEGER);
     """)
     db.execute("INSERT INTO dataSources VALUES (1, 10, 'Oculus M1200d')")
-    db.execute("INSERT INTO data(timestamp, type, dataSourceId, length, payload) VALUES (?, 1, 1, 3, ?)",
-               (round(pings[0].time_s * 1000), b"cfg"))
+    db.execute(
+        "INSERT INTO data(timestamp, type, dataSourceId, length, payload) VALUES (?, 1, 1, 3, ?)",
+        (round(pings[0].time_s * 1000), b"cfg"),
+    )
     for i, ping in enumerate(pings):
         message = oculus_ping_message(ping)
-        payload = struct.pack(">I", len(message)) + zlib.compress(message) if compress and compress[i] else message
-        db.execute("INSERT INTO data(timestamp, type, dataSourceId, length, payload) VALUES (?, 10, 1, ?, ?)",
-                   (round(ping.time_s * 1000), len(message), payload))
+        payload = (
+            struct.pack(">I", len(message)) + zlib.compress(message) if compress and compress[i] else message
+        )
+        db.execute(
+            "INSERT INTO data(timestamp, type, dataSourceId, length, payload) VALUES (?, 10, 1, ?, ?)",
+            (round(ping.time_s * 1000), len(message), payload),
+        )
     db.commit()
     db.close()
 
@@ -242,8 +320,16 @@ def _header(store: Any, t: float, frame_id: str, ros1: bool) -> Any:
     return header_type(stamp=_ros_time(store, t), frame_id=frame_id)
 
 
-def projected_sonar_message(store: Any, image: np.ndarray, bearings_deg: np.ndarray, ranges_m: np.ndarray,
-                            t: float, *, ros1: bool = False, dtype: int = 0) -> Any:
+def projected_sonar_message(
+    store: Any,
+    image: np.ndarray,
+    bearings_deg: np.ndarray,
+    ranges_m: np.ndarray,
+    t: float,
+    *,
+    ros1: bool = False,
+    dtype: int = 0,
+) -> Any:
     """marine_acoustic_msgs/ProjectedSonarImage with rows = range, APL beam directions."""
     vec = store.types["geometry_msgs/msg/Vector3"]
     az = np.radians(bearings_deg)
@@ -251,36 +337,66 @@ def projected_sonar_message(store: Any, image: np.ndarray, bearings_deg: np.ndar
     samples = image.astype({0: "u1", 2: "<u2", 8: "<f4"}[dtype])
     data = np.frombuffer(samples.tobytes(), dtype=np.uint8)
     info = store.types["marine_acoustic_msgs/msg/PingInfo"](
-        frequency=np.float32(900e3), sound_speed=np.float32(1490.0),
-        tx_beamwidths=np.zeros(0, np.float32), rx_beamwidths=np.zeros(0, np.float32))
-    img = store.types["marine_acoustic_msgs/msg/SonarImageData"](is_bigendian=False, dtype=dtype,
-                                                                  beam_count=image.shape[1], data=data)
+        frequency=np.float32(900e3),
+        sound_speed=np.float32(1490.0),
+        tx_beamwidths=np.zeros(0, np.float32),
+        rx_beamwidths=np.zeros(0, np.float32),
+    )
+    img = store.types["marine_acoustic_msgs/msg/SonarImageData"](
+        is_bigendian=False, dtype=dtype, beam_count=image.shape[1], data=data
+    )
     return store.types["marine_acoustic_msgs/msg/ProjectedSonarImage"](
-        header=_header(store, t, "sonar", ros1), ping_info=info, beam_directions=directions,
-        ranges=np.asarray(ranges_m, dtype=np.float32), image=img)
+        header=_header(store, t, "sonar", ros1),
+        ping_info=info,
+        beam_directions=directions,
+        ranges=np.asarray(ranges_m, dtype=np.float32),
+        image=img,
+    )
 
 
-def legacy_sonar_message(store: Any, image: np.ndarray, bearings_deg: np.ndarray, ranges_m: np.ndarray,
-                         t: float, *, ros1: bool = True) -> Any:
+def legacy_sonar_message(
+    store: Any,
+    image: np.ndarray,
+    bearings_deg: np.ndarray,
+    ranges_m: np.ndarray,
+    t: float,
+    *,
+    ros1: bool = True,
+) -> Any:
     """acoustic_msgs/SonarImage (radians, 1-byte samples, rows = range)."""
     return store.types["acoustic_msgs/msg/SonarImage"](
-        header=_header(store, t, "sonar", ros1), frequency=np.float32(720e3), sound_speed=np.float32(1500.0),
-        azimuth_beamwidth=np.float32(0.01), elevation_beamwidth=np.float32(0.3),
-        azimuth_angles=np.radians(bearings_deg).astype(np.float32), elevation_angles=np.zeros(0, np.float32),
-        ranges=np.asarray(ranges_m, dtype=np.float32), is_bigendian=False, data_size=1,
-        intensities=np.frombuffer(image.astype(np.uint8).tobytes(), dtype=np.uint8))
+        header=_header(store, t, "sonar", ros1),
+        frequency=np.float32(720e3),
+        sound_speed=np.float32(1500.0),
+        azimuth_beamwidth=np.float32(0.01),
+        elevation_beamwidth=np.float32(0.3),
+        azimuth_angles=np.radians(bearings_deg).astype(np.float32),
+        elevation_angles=np.zeros(0, np.float32),
+        ranges=np.asarray(ranges_m, dtype=np.float32),
+        is_bigendian=False,
+        data_size=1,
+        intensities=np.frombuffer(image.astype(np.uint8).tobytes(), dtype=np.uint8),
+    )
 
 
-def camera_message(store: Any, image_bgr: np.ndarray, t: float, *, ros1: bool = False,
-                   compressed: bool = False) -> Any:
+def camera_message(
+    store: Any, image_bgr: np.ndarray, t: float, *, ros1: bool = False, compressed: bool = False
+) -> Any:
     if compressed:
         ok, png = cv2_imencode(".png", image_bgr)
-        return store.types["sensor_msgs/msg/CompressedImage"](header=_header(store, t, "camera", ros1),
-                                                               format="png", data=png)
+        return store.types["sensor_msgs/msg/CompressedImage"](
+            header=_header(store, t, "camera", ros1), format="png", data=png
+        )
     height, width = image_bgr.shape[:2]
     return store.types["sensor_msgs/msg/Image"](
-        header=_header(store, t, "camera", ros1), height=height, width=width, encoding="bgr8", is_bigendian=0,
-        step=width * 3, data=np.frombuffer(image_bgr.tobytes(), dtype=np.uint8))
+        header=_header(store, t, "camera", ros1),
+        height=height,
+        width=width,
+        encoding="bgr8",
+        is_bigendian=0,
+        step=width * 3,
+        data=np.frombuffer(image_bgr.tobytes(), dtype=np.uint8),
+    )
 
 
 def cv2_imencode(ext: str, image: np.ndarray) -> tuple[bool, np.ndarray]:
