@@ -114,7 +114,7 @@ def review_page(request: Request, pair_id: int, session: Session = Depends(get_s
         "survey_name": survey.name if survey else "",
         "classes": survey_classes(session, pair.survey_id),
         "filter_query": filter_query(request),
-        "preset": request.query_params.get("preset", "default"),
+        "preset": request.query_params.get("preset"),
     }
     return render(request, "review.html", data, nav="surveys")
 

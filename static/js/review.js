@@ -425,7 +425,7 @@ async function scheduleRetransfer() {
   status("re-running the transfer…");
   try {
     await store.settle();
-    const nd = await api.retransfer(d.id, { preset: DATA.preset || "default" });
+    const nd = await api.retransfer(d.id, DATA.preset ? { preset: DATA.preset } : {});
     if (store === state.store) applyRetransfer(nd);
   } catch (err) {
     status(`re-transfer failed: ${err.message}`, "error");

@@ -20,17 +20,21 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-sync", "--no-first-run"]
 
 
+# The checkerboard views make the upload calibrate the camera; the review tests do not need it.
+SKIP: tuple[str, ...] = ("calibration/",)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
 
-def zip_folder(folder: Path) -> bytes:
+def zip_folder(folder: Path, skip: tuple[str, ...] = ()) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
         for path in sorted(folder.rglob("*")):
-            if path.is_file():
+            if path.is_file() and not path.relative_to(folder).as_posix().startswith(skip):
                 zf.write(path, path.relative_to(folder).as_posix())
     return buf.getvalue()
 
@@ -79,7 +83,7 @@ def start_server(workdir: Path, *, pairs: int = 6, seed: int = 3, n_beams: int =
         time.sleep(0.2)
     server = Server(url, process, 0, client)
     try:
-        resp = client.post("/api/surveys", content=zip_folder(bundle), headers={"Content-Type": "application/zip"})
+        resp = client.post("/api/surveys", content=zip_folder(bundle, SKIP), headers={"Content-Type": "application/zip"})
         resp.raise_for_status()
         server.survey_id = resp.json()["id"]
         job = client.post("/api/jobs", json={"kind": "autolabel", "survey_id": server.survey_id,
