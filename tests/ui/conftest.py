@@ -43,6 +43,9 @@ def page(browser: object, server: Server) -> Iterator[object]:
     pg.expected_statuses = set()  # a test that provokes e.g. a 409 on purpose lists it here
     yield pg
     context.close()
-    unexpected = [e for e in errors if not any(
-        f"responded with a status of {code} " in e for code in pg.expected_statuses)]
+    unexpected = [
+        e
+        for e in errors
+        if not any(f"responded with a status of {code} " in e for code in pg.expected_statuses)
+    ]
     assert not unexpected, f"JavaScript errors in the page: {unexpected}"

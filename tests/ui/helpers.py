@@ -35,7 +35,9 @@ def settle(page: Any) -> None:
     page.wait_for_function(f"{R}.pending() === 0", timeout=10000)
 
 
-def db_boxes(server: Server, pair_id: int, source: str = "manual", modality: str = "sonar") -> list[dict[str, Any]]:
+def db_boxes(
+    server: Server, pair_id: int, source: str = "manual", modality: str = "sonar"
+) -> list[dict[str, Any]]:
     detail = server.client.get(f"/api/pairs/{pair_id}").json()
     return [b for b in detail["boxes"] if b["source"] == source and b["modality"] == modality]
 

@@ -16,8 +16,14 @@ import httpx
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 
 
 # The checkerboard views make the upload calibrate the camera; the review tests do not need it.
@@ -55,20 +61,53 @@ class Server:
             self.process.kill()
 
 
-def start_server(workdir: Path, *, pairs: int = 6, seed: int = 3, n_beams: int = 256, n_ranges: int = 600) -> Server:
-    """Simulate a survey, start the server on it, upload the bundle and auto-label it."""
+def start_server(
+    workdir: Path,
+    *,
+    pairs: int = 6,
+    seed: int = 3,
+    n_beams: int = 256,
+    n_ranges: int = 600,
+    factory: str = "app.main:app_factory",
+) -> Server:
+    """Simulate a survey, start the server on it (``factory``), upload the bundle and auto-label it."""
     from app.core.sim.config import SimConfig
     from app.core.sim.survey import simulate_survey
 
-    bundle = simulate_survey(workdir / "bundle", SimConfig(pairs=pairs, seed=seed, n_beams=n_beams,
-                                                           n_ranges=n_ranges, optical_width=480,
-                                                           optical_height=360, name="ui test survey"))
+    bundle = simulate_survey(
+        workdir / "bundle",
+        SimConfig(
+            pairs=pairs,
+            seed=seed,
+            n_beams=n_beams,
+            n_ranges=n_ranges,
+            optical_width=480,
+            optical_height=360,
+            name="ui test survey",
+        ),
+    )
     port = free_port()
     env = {**os.environ, "KNOTS_DATA_DIR": str(workdir / "data"), "KNOTS_WORKERS": "1"}
     log = open(workdir / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
     process = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "--factory", "app.main:app_factory", "--host", "127.0.0.1",
-         "--port", str(port), "--log-level", "warning"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "--factory",
+            factory,
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     url = f"http://127.0.0.1:{port}"
     client = httpx.Client(base_url=url, timeout=60)
     deadline = time.monotonic() + 60
@@ -83,11 +122,15 @@ def start_server(workdir: Path, *, pairs: int = 6, seed: int = 3, n_beams: int =
         time.sleep(0.2)
     server = Server(url, process, 0, client)
     try:
-        resp = client.post("/api/surveys", content=zip_folder(bundle, SKIP), headers={"Content-Type": "application/zip"})
+        resp = client.post(
+            "/api/surveys", content=zip_folder(bundle, SKIP), headers={"Content-Type": "application/zip"}
+        )
         resp.raise_for_status()
         server.survey_id = resp.json()["id"]
-        job = client.post("/api/jobs", json={"kind": "autolabel", "survey_id": server.survey_id,
-                                             "params": {"preset": "default"}}).json()
+        job = client.post(
+            "/api/jobs",
+            json={"kind": "autolabel", "survey_id": server.survey_id, "params": {"preset": "default"}},
+        ).json()
         deadline = time.monotonic() + 120
         while job["status"] not in ("done", "failed", "cancelled", "interrupted"):
             if time.monotonic() > deadline:

@@ -13,7 +13,9 @@ pytestmark = pytest.mark.browser
 
 
 def pair_ids(server: Server, **filters: str) -> list[int]:
-    res = server.client.get(f"/api/surveys/{server.survey_id}/pairs", params={"limit": 1000, **filters}).json()
+    res = server.client.get(
+        f"/api/surveys/{server.survey_id}/pairs", params={"limit": 1000, **filters}
+    ).json()
     return [p["id"] for p in res["data"]]
 
 
@@ -45,7 +47,9 @@ def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) ->
     assert xyxy(only_manual(server, pid)) == (x0 + 1, y0 + 10, x1 + 1, y1 + 10)
 
     nudged = xyxy(only_manual(server, pid))
-    drag(page, "sonar", (nudged[2], (nudged[1] + nudged[3]) / 2), (nudged[2] + 15, (nudged[1] + nudged[3]) / 2))
+    drag(
+        page, "sonar", (nudged[2], (nudged[1] + nudged[3]) / 2), (nudged[2] + 15, (nudged[1] + nudged[3]) / 2)
+    )
     settle(page)
     resized = xyxy(only_manual(server, pid))
     assert resized[:2] == nudged[:2] and resized[3] == nudged[3]
@@ -184,7 +188,9 @@ def test_conflict_shows_both_versions_and_loses_nothing(page: Any, server: Serve
     settle(page)
     box = only_manual(server, pid)
     # Someone else moves the box.
-    theirs = server.client.patch(f"/api/boxes/{box['id']}", json={"version": box["version"], "x0": box["x0"] - 5}).json()
+    theirs = server.client.patch(
+        f"/api/boxes/{box['id']}", json={"version": box["version"], "x0": box["x0"] - 5}
+    ).json()
     page.keyboard.press("ArrowRight")
     dialog = page.locator("#conflict-dialog")
     dialog.wait_for(state="visible")
@@ -196,7 +202,9 @@ def test_conflict_shows_both_versions_and_loses_nothing(page: Any, server: Serve
     assert xyxy(only_manual(server, pid)) == xyxy(theirs)
     # Again, keeping the reviewer's version this time.
     current = only_manual(server, pid)
-    server.client.patch(f"/api/boxes/{current['id']}", json={"version": current["version"], "y1": current["y1"] + 7})
+    server.client.patch(
+        f"/api/boxes/{current['id']}", json={"version": current["version"], "y1": current["y1"] + 7}
+    )
     page.keyboard.press("ArrowDown")
     dialog.wait_for(state="visible")
     page.get_by_role("button", name="Keep mine").click()
@@ -236,7 +244,9 @@ def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None
     pid = pair_ids(server)[7]
     open_review(page, pid)
     page.locator("#optical-canvas").focus()
-    w, h = page.evaluate("[window.knotsReview.state.detail.optical.width, window.knotsReview.state.detail.optical.height]")
+    w, h = page.evaluate(
+        "[window.knotsReview.state.detail.optical.width, window.knotsReview.state.detail.optical.height]"
+    )
     drag(page, "optical", (w * 0.4, h * 0.3), (w * 0.6, h * 0.7))
     settle(page)
     page.wait_for_function("window.knotsReview.state.detail._rev >= 1", timeout=15000)
