@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import re
 import struct
+import types
 import zipfile
 import zlib
 from collections.abc import Iterator
@@ -23,12 +24,20 @@ import numpy as np
 from app.core.errors import InputError
 from app.core.formats.base import ByteStream, ReaderInfo, SonarFrame, Truncated, damaged, register_reader
 
+fast_zlib: types.ModuleType
 try:  # ISA-L inflates the image records about twice as fast as zlib; same format.
     from isal import isal_zlib as fast_zlib
 except ImportError:  # pragma: no cover - isal is a dependency, but the reader works without it
-    fast_zlib = zlib  # type: ignore[assignment]
+    fast_zlib = zlib
 
-INFLATE_ERRORS: tuple[type[Exception], ...] = (zlib.error, fast_zlib.error)
+# Corrupt data inside a record, whichever library inflates it.
+READ_ERRORS: tuple[type[Exception], ...] = (
+    zlib.error,
+    fast_zlib.error,
+    zipfile.BadZipFile,
+    EOFError,
+    OSError,
+)
 
 CI_HEADER = struct.Struct("<cBIdBHHH")  # '*', version, length, time, dataType, deviceId, nodeId, spare
 IMAGE_HEAD = struct.Struct(
@@ -223,7 +232,7 @@ def read_glf(path: Path, *, timezone: str | None = None, **_: Any) -> Iterator[S
                 raise damaged(
                     path, exc.offset, f"record {n_frames + 1} is cut short: {exc}", n_frames
                 ) from None
-            except (*INFLATE_ERRORS, zipfile.BadZipFile, EOFError, OSError) as exc:
+            except READ_ERRORS as exc:
                 raise damaged(
                     path, stream.offset, f"record {n_frames + 1} is corrupt: {exc}", n_frames
                 ) from None
@@ -322,7 +331,7 @@ def _read_image_record(
             f"implausible sound speed {sos_m_s} m/s, modulation frequency {mod_freq_hz} Hz or bearing table",
             index,
         )
-    image = np.frombuffer(pixels, dtype=np.uint8).reshape(n_ranges, n_beams)
+    image: np.ndarray = np.frombuffer(pixels, dtype=np.uint8).reshape(n_ranges, n_beams)
     bearings = np.degrees(bearings_rad)
     if bearings[0] > bearings[-1]:
         # Gemini tables run from starboard (+) to port (-): flip into ascending order.

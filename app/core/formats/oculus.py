@@ -62,7 +62,7 @@ class PingLayout:
             self.ping_id, self.frequency, self.temperature, self.pressure = 53, 61, 69, 77
             self.sos_used, self.data_size, self.range_res, self.n_ranges, self.n_beams = 85, 97, 98, 106, 108
             self.image_offset, self.image_size, self.message_size, self.bearings = 110, 114, 118, 122
-            self.heading = None
+            self.heading = -1  # V1 carries no attitude
 
 
 LAYOUTS = {1: PingLayout(1), 2: PingLayout(2)}
@@ -121,7 +121,7 @@ def parse_simple_ping(
             f"the image ({image_size} bytes at {image_offset}) runs past the end of the message "
             f"({len(message)} bytes)"
         )
-    rows = np.frombuffer(message, dtype=np.uint8, count=image_size, offset=image_offset).reshape(
+    rows: np.ndarray = np.frombuffer(message, dtype=np.uint8, count=image_size, offset=image_offset).reshape(
         n_ranges, row_bytes
     )
     gains = None
@@ -156,7 +156,7 @@ def parse_simple_ping(
         "range_resolution_m": float(range_res_m),
         "sample_bits": 8 * sample_bytes,
     }
-    if lay.heading is not None:
+    if lay.heading >= 0:
         heading, pitch, roll = struct.unpack_from("<ddd", message, lay.heading)
         meta.update(heading_deg=float(heading), pitch_deg=float(pitch), roll_deg=float(roll))
     if gains is not None:
