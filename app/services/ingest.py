@@ -111,8 +111,13 @@ def _calibrate(bundle: Bundle) -> dict[str, Any] | None:
     except ImportError:
         log.warning("calibration images present, but this build has no calibration module")
         return None
-    result = calibration.calibrate_bundle(bundle)
-    return {"rms_px": float(result.rms_px), "n_views": int(result.n_views), "camera": result.camera.to_json()}
+    try:
+        result = calibration.calibrate_folder(bundle.root / "calibration", bundle.board, bundle.calibration_images)
+    except InputError as exc:
+        # A failed calibration must not block the survey: camera.json still holds a model.
+        return {"rms_px": None, "n_views": 0, "camera": None, "error": str(exc)}
+    return {"rms_px": float(result.rms_px), "n_views": int(result.n_views), "camera": result.camera.to_json(),
+            "rejected": list(result.rejected)}
 
 
 def ingest_bundle(*, session: Session, settings: Settings, path: Path, name: str | None = None,

@@ -1,0 +1,118 @@
+"""Uploading survey bundles: success, every problem listed, limits, and nothing left behind on failure."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+from fastapi.testclient import TestClient
+from sqlmodel import Session, func, select
+
+from app.config import Settings
+from app.models import Box, Pair, SonarFrame, Survey
+from tests.api.conftest import upload
+from tests.bundles import make_bundle, zip_folder
+
+
+def _store_files(settings: Settings) -> list[Path]:
+    return [p for p in settings.store_dir.rglob("*") if p.is_file()]
+
+
+def _assert_nothing_left(session: Session, settings: Settings) -> None:
+    assert session.exec(select(func.count()).select_from(Survey)).one() == 0
+    assert session.exec(select(func.count()).select_from(SonarFrame)).one() == 0
+    assert _store_files(settings) == []
+    assert [p for p in settings.staging_dir.iterdir()] == []
+
+
+def test_upload_creates_survey_with_pairs_and_counts(client: TestClient, bundle_zip: Path,
+                                                     settings: Settings) -> None:
+    response = upload(client, bundle_zip, name="harbour day 1")
+    assert response.status_code == 201, response.text
+    survey = response.json()
+    assert survey["name"] == "harbour day 1"
+    assert survey["classes"] == ["person", "pot", "pan"]
+    counts = survey["counts"]
+    assert counts["pairs"] == 6 and counts["sonar_frames"] == 7 and counts["unpaired_sonar"] == 1
+    assert counts["optical_boxes"] == 6 and counts["manual_boxes"] == 3 and counts["auto_boxes"] == 0
+    assert abs(survey["mean_gap_s"] - 0.01) < 1e-6
+    assert len(survey["sonar"]["bearings_deg"]) == 64 and survey["sonar"]["n_ranges"] == 200
+    # 13 distinct images in the store (7 sonar + 6 optical), none left in staging.
+    assert len(_store_files(settings)) == 13
+    assert list(settings.staging_dir.iterdir()) == []
+    listed = client.get("/api/surveys").json()
+    assert listed["count"] == 1 and listed["data"][0]["id"] == survey["id"]
+
+
+def test_upload_multipart_field(client: TestClient, bundle_zip: Path) -> None:
+    response = client.post("/api/surveys", files={"file": ("survey.zip", bundle_zip.read_bytes(), "application/zip")})
+    assert response.status_code == 201, response.text
+
+
+def test_upload_lists_every_problem_and_leaves_nothing(client: TestClient, tmp_path: Path, session: Session,
+                                                       settings: Settings) -> None:
+    folder = make_bundle(tmp_path / "bad")
+    cv2.imwrite(str(folder / "sonar" / "s_0001.png"), np.zeros((50, 30), np.uint8))  # wrong geometry
+    (folder / "sonar" / "s_0002.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)  # truncated
+    (folder / "labels/optical/o_0003.txt").write_text("7 0.5 0.5 0.1 0.1\n")  # unknown class id
+    with (folder / "optical/frames.csv").open("a") as handle:
+        handle.write("o_0000.png,not-a-time\n")
+    response = upload(client, zip_folder(folder, tmp_path / "bad.zip"))
+    assert response.status_code == 422
+    problems = response.json()["detail"]
+    files = {p["file"] for p in problems}
+    assert {"sonar/s_0001.png", "sonar/s_0002.png", "labels/optical/o_0003.txt", "optical/frames.csv"} <= files
+    assert any(p["line"] == 8 and p["field"] == "timestamp" for p in problems)
+    _assert_nothing_left(session, settings)
+
+
+def test_upload_past_size_limit_is_413(client: TestClient, bundle_zip: Path, settings: Settings,
+                                       session: Session) -> None:
+    settings.upload_max_bytes = 1000
+    response = upload(client, bundle_zip)
+    assert response.status_code == 413
+    assert "KNOTS_UPLOAD_MAX_BYTES" in response.json()["detail"]
+    _assert_nothing_left(session, settings)
+
+
+def test_zip_with_parent_path_is_refused(client: TestClient, tmp_path: Path, session: Session,
+                                         settings: Settings) -> None:
+    evil = tmp_path / "evil.zip"
+    with zipfile.ZipFile(evil, "w") as archive:
+        archive.writestr("../outside.txt", "x")
+        archive.writestr("survey.json", "{}")
+    response = upload(client, evil)
+    assert response.status_code == 422
+    assert "outside the archive" in str(response.json()["detail"])
+    assert not (settings.data_dir.parent / "outside.txt").exists()
+    _assert_nothing_left(session, settings)
+
+
+def test_not_a_zip_and_wrong_content_type(client: TestClient) -> None:
+    response = client.post("/api/surveys", content=b"hello", headers={"Content-Type": "application/zip"})
+    assert response.status_code == 422
+    assert "zip" in str(response.json()["detail"])
+    response = client.post("/api/surveys", content=b"hello", headers={"Content-Type": "text/plain"})
+    assert response.status_code == 415
+
+
+def test_delete_survey_removes_rows_and_unshared_images(client: TestClient, survey: dict, session: Session,
+                                                        settings: Settings) -> None:
+    assert client.delete(f"/api/surveys/{survey['id']}").status_code == 204
+    assert client.get(f"/api/surveys/{survey['id']}").status_code == 404
+    assert session.exec(select(func.count()).select_from(Pair)).one() == 0
+    assert session.exec(select(func.count()).select_from(Box)).one() == 0
+    assert _store_files(settings) == []
+
+
+def test_same_images_twice_are_stored_once(client: TestClient, bundle_zip: Path, settings: Settings) -> None:
+    first = upload(client, bundle_zip).json()
+    second = upload(client, bundle_zip).json()
+    assert first["id"] != second["id"]
+    assert len(_store_files(settings)) == 13
+    client.delete(f"/api/surveys/{first['id']}")
+    # The second survey still shows its frames.
+    pair_id = client.get(f"/api/surveys/{second['id']}/pairs").json()["data"][0]["id"]
+    assert client.get(f"/api/pairs/{pair_id}/image/sonar").status_code == 200

@@ -1,0 +1,19 @@
+"""The job tests use the server fixtures (settings on tmp_path, client, a tiny survey)."""
+
+from tests.api.conftest import bundle_zip, session, settings, survey  # noqa: F401
+
+import pytest
+from collections.abc import Iterator
+from fastapi.testclient import TestClient
+
+from app.config import Settings, get_settings
+from app.main import create_app
+
+
+@pytest.fixture
+def client(settings: Settings) -> Iterator[TestClient]:  # noqa: F811
+    """A client whose app runs the job executor (one worker process)."""
+    app = create_app(settings, run_jobs=True)
+    app.dependency_overrides[get_settings] = lambda: settings
+    with TestClient(app) as test_client:
+        yield test_client
