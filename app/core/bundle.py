@@ -56,6 +56,7 @@ class Bundle:
     optical_size: tuple[int, int]  # (width, height)
     warnings: list[str] = field(default_factory=list)
     _tmp: Any = field(default=None, repr=False)  # keeps an extracted .zip alive
+    sensor: dict[str, Any] = field(default_factory=dict)  # sensor.json: metadata of native recordings
 
     def geometry(self) -> SonarGeometry:
         return self.sonar.geometry(self.sonar_shape[0])
@@ -370,6 +371,17 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
                 file="calibration/board.json",
             )
 
+    sensor: dict[str, Any] = {}
+    if (root / "sensor.json").is_file():
+        try:
+            loaded = read_json(root / "sensor.json")
+            if isinstance(loaded, dict):
+                sensor = loaded
+            else:
+                problems.add("expected a JSON object", file="sensor.json")
+        except InputError as exc:
+            problems.problems.extend(exc.problems)
+
     problems.raise_if_any()
     assert camera is not None and sonar is not None
     return Bundle(
@@ -386,6 +398,7 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
         optical_size,
         warnings,
         tmp,
+        sensor,
     )
 
 

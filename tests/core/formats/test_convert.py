@@ -190,7 +190,7 @@ def test_load_bundle_reads_a_native_bundle_without_touching_it(tmp_path: Path) -
     assert len(bundle.sonar_frames) == 5 and len(bundle.optical_frames) == 8
     np.testing.assert_array_equal(bundle.read_sonar(bundle.sonar_frames[2]), pings[2].image)
     np.testing.assert_allclose(bundle.geometry().bearings_deg, pings[0].bearings_deg, atol=1e-8)
-    assert json.loads((bundle.root / "sensor.json").read_text())["sonar"]["model"] == "Gemini 720is"
+    assert bundle.sensor["sonar"]["model"] == "Gemini 720is" and bundle.sensor["optical"]["n_frames"] == 8
     # The sonar's 1980-epoch times (UTC here) line up with the video's UTC start.
     assert bundle.sonar_frames[0].timestamp_s == pytest.approx(bundle.optical_frames[0].timestamp_s)
     # The same bundle uploaded as a .zip expands inside the extraction folder.
