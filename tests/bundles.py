@@ -56,7 +56,7 @@ def make_bundle(root: Path, n_pairs: int = 6, *, seed: int = 0, manual_every: in
     for i in range(n_pairs):
         t_s = 100.0 + i * 0.1
         optical_name, sonar_name = f"o_{i:04d}.png", f"s_{i:04d}.png"
-        optical = np.full((OPTICAL_H, OPTICAL_W, 3), 60 + i, np.uint8)
+        optical = np.full((OPTICAL_H, OPTICAL_W, 3), 60 + i % 100, np.uint8)
         x0, y0, x1, y1 = (int(v) for v in OPTICAL_BOX)
         optical[y0:y1, x0:x1] = 200
         cv2.imwrite(str(root / "optical" / optical_name), optical)

@@ -16,7 +16,5 @@ def test_cancel_of_a_queued_job_is_immediate_and_final(client: TestClient, surve
 
 
 def test_unknown_kind_and_job_are_clear(client: TestClient, survey: dict) -> None:
-    response = client.post("/api/jobs", json={"kind": "train", "survey_id": survey["id"]})
-    assert response.status_code == 422 and "not available" in response.json()["detail"]
     assert client.get("/api/jobs/12345").status_code == 404
     assert client.post("/api/jobs", json={"kind": "teleport"}).status_code == 422

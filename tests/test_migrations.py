@@ -1,0 +1,28 @@
+"""The migrations build the schema the models describe: `upgrade head`, then `alembic check` finds nothing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sqlalchemy import create_engine, inspect, text
+
+from app.migrate import check, upgrade_head
+
+
+def test_upgrade_head_then_check_is_clean(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'knots.db'}"
+    upgrade_head(url)
+    check(url)  # raises if a model changed without a migration
+    tables = set(inspect(create_engine(url)).get_table_names())
+    assert {"survey", "pair", "box", "box_revision", "job", "job_chunk", "user", "detection_model"} <= tables
+
+
+def test_upgrade_is_idempotent_and_database_uses_wal(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'knots.db'}"
+    upgrade_head(url)
+    upgrade_head(url)
+    from app.db import engine_for
+
+    with engine_for(url).connect() as connection:
+        assert connection.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert connection.execute(text("PRAGMA foreign_keys")).scalar() == 1
