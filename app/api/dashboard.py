@@ -164,7 +164,10 @@ def _rerun(
             params=params,
         )
         out[pid] = [
-            core_boxes.Box(b["x0"], b["y0"], b["x1"], b["y1"], b["cls"], b["score"]) for b in result.boxes
+            core_boxes.Box(
+                b["x0"], b["y0"], b["x1"], b["y1"], b.get("label", b.get("cls", "")), b.get("score")
+            )
+            for b in result.boxes
         ]
     return out
 

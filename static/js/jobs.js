@@ -46,7 +46,8 @@ export class JobList {
     row.text.textContent = parts.filter(Boolean).join(" · ");
     row.li.dataset.status = job.status;
     row.cancel.hidden = TERMINAL.has(job.status);
-    if (TERMINAL.has(job.status) && row.last !== job.status) this.onDone?.(job);
+    // Only a job seen running ends here; jobs listed already finished change nothing on the page.
+    if (TERMINAL.has(job.status) && row.last !== null && !TERMINAL.has(row.last)) this.onDone?.(job);
     row.last = job.status;
   }
 }

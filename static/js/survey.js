@@ -61,13 +61,17 @@ function card(p) {
   el("span", { class: "meta muted" }, el("span", { text: `${p.n_auto} auto · ${p.n_manual} manual` }), el("span", { text: iouText })));
 }
 
+let loadToken = 0;
 async function loadPairs(reset) {
-  if (reset) { cursor = null; $("#pair-grid").replaceChildren(); }
+  const token = ++loadToken;
+  if (reset) cursor = null;
   const q = new URLSearchParams(query);
   q.set("limit", "120");
   if (cursor) q.set("cursor", cursor);
   try {
     const res = await api.get(`/api/surveys/${sid}/pairs?${q}`);
+    if (token !== loadToken) return;  // a newer filter or reload answered first
+    if (reset) $("#pair-grid").replaceChildren();
     $("#pair-grid").append(...res.data.map(card));
     cursor = res.next_cursor;
     $("#more").hidden = !cursor;

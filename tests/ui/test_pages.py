@@ -1,0 +1,109 @@
+"""Surveys, survey and dashboard pages, static caching, and the browser's geometry against the core's."""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.core.geometry import SonarSpec, fan_layout, polar_point_to_xy_m
+from tests.ui.helpers import open_review
+from tests.ui.server import Server
+
+
+@pytest.mark.browser
+def test_surveys_page_lists_counts_and_starts_a_job(page: Any, server: Server) -> None:
+    page.goto("/")
+    row = page.locator(f"tr[data-survey='{server.survey_id}']")
+    row.wait_for()
+    counts = server.client.get(f"/api/surveys/{server.survey_id}").json()["counts"]
+    cells = row.locator("td.num").all_inner_texts()
+    assert cells == [str(counts[k]) for k in ("pairs", "reviewed", "auto_boxes", "manual_boxes")]
+    row.get_by_label(re.compile("Preset for")).select_option("paper")
+    row.get_by_role("button", name="Auto-label").click()
+    job = page.locator(".job-list li").first
+    job.wait_for()
+    page.wait_for_function("document.querySelector('.job-list li')?.dataset.status === 'done'", timeout=60000)
+    assert "done" in job.inner_text()
+    # Put the survey back on the default preset for the other tests.
+    done = server.client.post("/api/jobs", json={"kind": "autolabel", "survey_id": server.survey_id,
+                                                 "params": {"preset": "default"}}).json()
+    for _ in range(300):
+        if server.client.get(f"/api/jobs/{done['id']}").json()["status"] in ("done", "failed"):
+            break
+        page.wait_for_timeout(100)
+
+
+@pytest.mark.browser
+def test_survey_page_grid_filters_and_review_in_order(page: Any, server: Server) -> None:
+    page.goto(f"/surveys/{server.survey_id}")
+    page.locator("#pair-grid a").first.wait_for()
+    total = server.client.get(f"/api/surveys/{server.survey_id}/pairs", params={"limit": 1000}).json()
+    assert page.locator("#pair-grid a").count() == len(total["data"])
+    assert "calibration" in page.inner_text("#survey-meta")
+    page.get_by_label("auto, no manual").check()
+    page.get_by_role("button", name="Apply").click()
+    want = server.client.get(f"/api/surveys/{server.survey_id}/pairs",
+                             params={"has_auto": "true", "has_manual": "false", "limit": 1000}).json()["data"]
+    page.wait_for_function(f"document.querySelectorAll('#pair-grid a').length === {len(want)}")
+    assert want, "the simulated survey should have pairs with automatic boxes only"
+    page.get_by_role("link", name="Review the filtered set in order").click()
+    page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=15000)
+    assert page.evaluate("document.body.dataset.pairId") == str(want[0]["id"])
+    page.wait_for_function("window.knotsReview.state.queue !== null")
+    assert page.evaluate("window.knotsReview.state.queue") == [p["id"] for p in want]
+
+
+@pytest.mark.browser
+def test_dashboard_draws_table_and_charts(page: Any, server: Server) -> None:
+    page.goto(f"/surveys/{server.survey_id}/dashboard")
+    page.locator("table.table1").first.wait_for()
+    assert page.locator("table.table1 th[scope=row]", has_text="all").count() == 1
+    assert page.locator("#hist svg rect").count() >= 10
+    api = server.client.get(f"/api/surveys/{server.survey_id}/dashboard").json()
+    assert api["table"]["all"]["n"] == sum(api["histogram"]["counts"]["all"])
+    page.locator("#dash-compare").select_option("paper,default")
+    page.get_by_role("button", name="Show").click()
+    page.wait_for_function("document.querySelectorAll('table.table1').length === 3", timeout=60000)
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Download CSV").click()
+    text = open(download.value.path()).read()
+    assert text.startswith("run,class,n,") and "\npaper," in text and "\ndefault," in text
+
+
+def test_static_files_are_cached_by_content_hash(server: Server) -> None:
+    html = server.client.get(f"/surveys/{server.survey_id}").text
+    url = re.search(r'src="(/static/js/survey\.js\?v=[0-9a-f]+)"', html)
+    assert url, "the page should load its script from a hashed URL"
+    hashed = server.client.get(url.group(1))
+    assert hashed.status_code == 200 and "immutable" in hashed.headers["cache-control"]
+    plain = server.client.get("/static/js/survey.js")
+    assert plain.headers["cache-control"] == "no-cache"
+    again = server.client.get("/static/js/survey.js", headers={"If-None-Match": plain.headers["etag"]})
+    assert again.status_code == 304
+    assert '"/static/js/api.js": "/static/js/api.js?v=' in html  # module imports get hashed URLs too
+    assert server.client.get("/static/../app/main.py").status_code == 404
+    assert server.client.get("/pairs/999999").status_code == 404
+
+
+@pytest.mark.browser
+def test_browser_geometry_matches_the_core(page: Any, server: Server) -> None:
+    pid = server.client.get(f"/api/surveys/{server.survey_id}/pairs").json()["data"][0]["id"]
+    open_review(page, pid)
+    survey = server.client.get(f"/api/surveys/{server.survey_id}").json()
+    detail = server.client.get(f"/api/pairs/{pid}").json()
+    geometry = SonarSpec.from_json(survey["sonar"]).geometry(detail["sonar"]["height"])
+    layout = fan_layout(geometry)
+    rng = np.random.default_rng(1)
+    points = [(float(x), float(y)) for x, y in zip(rng.uniform(0, geometry.n_beams, 20),
+                                                   rng.uniform(0, geometry.n_ranges, 20), strict=True)]
+    js = page.evaluate("pts => pts.map(([x, y]) => [...window.knotsReview.state.geo.polarToFan(x, y),"
+                       " ...window.knotsReview.state.geo.fanToPolar(...window.knotsReview.state.geo.polarToFan(x, y))])",
+                       points)
+    for (x, y), (u, v, bx, by) in zip(points, js, strict=True):
+        xm, ym = polar_point_to_xy_m(y, x, geometry)
+        pu, pv = layout.to_px(np.array(xm), np.array(ym))
+        assert abs(u - float(pu)) < 1e-6 and abs(v - float(pv)) < 1e-6
+        assert abs(bx - x) < 1e-6 and abs(by - y) < 1e-6
