@@ -1,6 +1,6 @@
 """Native sonar logs (Gemini .glf, ARIS .aris, Oculus .oculus, ROS bags) and optical video."""
 
-from app.core.formats import aris, glf, oculus, rosbag  # noqa: F401  (each module registers its reader)
+from app.core.formats import aris, ecd, glf, oculus, rosbag  # noqa: F401  (each module registers its reader)
 from app.core.formats.base import (
     SonarFrame,
     SonarReader,

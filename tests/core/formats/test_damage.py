@@ -10,7 +10,15 @@ import pytest
 from app.core.errors import InputError
 from app.core.formats import open_sonar_log
 
-from .writers import GlfPing, OculusPing, sine_bearings_deg, sonar_like_image, write_glf, write_oculus_v1
+from .writers import (
+    GlfPing,
+    OculusPing,
+    sine_bearings_deg,
+    sonar_like_image,
+    write_ecd,
+    write_glf,
+    write_oculus_v1,
+)
 
 
 def _glf(path: Path) -> None:
@@ -24,6 +32,16 @@ def _dat(path: Path) -> None:
         GlfPing(sonar_like_image(60, 32, seed=i), bearings, 1e9 + i, compression=i % 2) for i in range(3)
     ]
     write_glf(path, pings, as_zip=False)
+
+
+def _ecd(path: Path) -> None:
+    rng = np.random.default_rng(1)
+    frames = []
+    for i in range(3):
+        image = rng.integers(2, 256, (50, 32)).astype(np.uint8)
+        image[rng.random(image.shape) < 0.5] = 0
+        frames.append((image, sine_bearings_deg(32), 1e9 + i))
+    write_ecd(path, frames)
 
 
 def _oculus(path: Path) -> None:
@@ -59,7 +77,8 @@ def _aris(path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "make"), [("a.glf", _glf), ("a.dat", _dat), ("a.oculus", _oculus), ("a.aris", _aris)]
+    ("name", "make"),
+    [("a.glf", _glf), ("a.dat", _dat), ("a.oculus", _oculus), ("a.aris", _aris), ("a.ecd", _ecd)],
 )
 def test_random_damage_never_crashes_or_hangs(tmp_path: Path, name: str, make) -> None:
     good = tmp_path / name

@@ -431,4 +431,106 @@ def write_bag(path: Path, messages: list[tuple[str, str, float, Any]], *, ros1: 
                 writer.write(connections[topic], round(t * 1e9), store.serialize_cdr(msg, msgtype))
 
 
+# ---------------------------------------------------------------------------------------------
+# Tritech Gemini .ecd
+
+
+def pack_zero_runs(raw: bytes) -> bytes:
+    """The ECD image code: runs of zeros as ``0x00 N`` (or ``0x01`` for one), other bytes literal."""
+    out = bytearray()
+    i, n = 0, len(raw)
+    while i < n:
+        if raw[i] == 0:
+            j = i
+            while j < n and raw[j] == 0 and j - i < 255:
+                j += 1
+            out += b"\x01" if j - i == 1 else bytes([0, j - i])
+            i = j
+        else:
+            if raw[i] == 1:
+                raise ValueError("the ECD code cannot store the pixel value 1")
+            out.append(raw[i])
+            i += 1
+    return bytes(out)
+
+
+def ecd_image_record(
+    image: np.ndarray,
+    bearings_deg: np.ndarray,
+    time_1980: float,
+    *,
+    sos_m_s: float = 1500.0,
+    modulation_frequency_hz: int = 56_250,
+    gain: int = 40,
+) -> bytes:
+    """A target image record (3/0xCFCF) with a descending bearing table in radians."""
+    n_ranges, n_beams = image.shape
+    vendor = np.ascontiguousarray(image[:, ::-1])
+    packed = pack_zero_runs(vendor.tobytes())
+    ping = struct.pack(
+        "<hBiBBfhhhhhhihfhhffihfhhhhBBBB",
+        0,
+        7,
+        0,
+        1,
+        1,
+        sos_m_s,
+        0,
+        gain,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        1.0,
+        0,
+        0,
+        0.0,
+        0.0,
+        modulation_frequency_hz,
+        n_beams,
+        sos_m_s,
+        1194,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    target = struct.pack("<HHdddd", 1, 2, time_1980, time_1980, 0.0, sos_m_s)
+    header = struct.pack("<iBiiiiiii", 0x0C, 1, n_ranges, 0, n_beams, 0, n_ranges, 0, n_beams)
+    table = np.radians(np.asarray(bearings_deg, dtype=np.float64)[::-1]).astype("<f8").tobytes()
+    return (
+        struct.pack("<HH", 3, 0xCFCF)
+        + ping
+        + target
+        + header
+        + table
+        + struct.pack("<ii", n_beams, len(packed))
+        + packed
+        + struct.pack("<iH", len(packed), 0xDEDE)
+    )
+
+
+def write_ecd(
+    path: Path, frames: list[tuple[np.ndarray, np.ndarray, float]], *, truncate_last: int = 0
+) -> bytes:
+    """A .ecd log: header, then per frame a sensor record, the image record and a ping tail."""
+    out = io.BytesIO()
+    out.write(struct.pack("<ii18s", 0x0F0F, 0, "Main Data".encode("utf-16-le")))
+    for image, bearings, t in frames:
+        out.write(struct.pack("<HH", 1, 0xEFEF) + b"\x05\x06sensor" + struct.pack("<H", 0xDEDE))
+        out.write(ecd_image_record(image, bearings, t))
+        out.write(struct.pack("<HH", 4, 0xBFBF) + b"tail\x00\x01" + struct.pack("<H", 0xDEDE))
+    out.write(struct.pack("<H", 0xDEDE))
+    data = out.getvalue()
+    if truncate_last:
+        data = data[:-truncate_last]
+    path.write_bytes(data)
+    return data
+
+
 __all__ = [name for name in dir() if not name.startswith("_")]
