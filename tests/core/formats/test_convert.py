@@ -199,3 +199,49 @@ def test_load_bundle_reads_a_native_bundle_without_touching_it(tmp_path: Path) -
     archive = Path(shutil.make_archive(str(tmp_path / "upload"), "zip", root))
     zipped = load_bundle(archive)
     assert len(zipped.sonar_frames) == 5 and len(zipped.optical_frames) == 8
+
+
+def test_bag_with_one_camera_topic_fills_optical_too(tmp_path: Path) -> None:
+    from app.core.formats.rosbag import PROJECTED_SONAR_IMAGE, sonar_typestore
+
+    from .writers import camera_message, projected_sonar_message, write_bag
+
+    root = _bundle(tmp_path / "b")
+    store = sonar_typestore(True)
+    bearings = sine_bearings_deg(16, 90.0)
+    ranges = np.linspace(0.2, 5.0, 30)
+    rng = np.random.default_rng(2)
+    messages = []
+    for i in range(3):
+        t = 1.7e9 + i * 0.1
+        sonar = rng.integers(0, 256, (30, 16), dtype=np.uint8)
+        messages.append(
+            (
+                "/sonar",
+                PROJECTED_SONAR_IMAGE,
+                t,
+                projected_sonar_message(store, sonar, bearings, ranges, t, ros1=True),
+            )
+        )
+        messages.append(
+            (
+                "/cam",
+                "sensor_msgs/msg/Image",
+                t + 0.02,
+                camera_message(store, np.full((48, 64, 3), 50 * i, np.uint8), t + 0.02, ros1=True),
+            )
+        )
+    write_bag(root / "sonar" / "run.bag", messages, ros1=True)
+    sensor = expand_native_sources(root)
+    assert sensor["sonar"]["n_frames"] == 3 and sensor["optical"]["n_frames"] == 3
+    optical = _csv(root / "optical" / "frames.csv")
+    assert optical[2][1] == pytest.approx(1.7e9 + 0.22, abs=1e-6)
+    assert cv2.imread(str(root / "optical" / optical[2][0])).shape == (48, 64, 3)
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    result = runner.invoke(
+        cli,
+        ["convert", str(root / "sonar" / "run.bag"), "--out", str(out), "--camera-topic", "/cam", "--json"],
+    )
+    assert result.exit_code == 0, result.output
+    assert len(_csv(out / "optical" / "frames.csv")) == 3 and len(_csv(out / "sonar" / "frames.csv")) == 3
