@@ -1,4 +1,4 @@
-"""Tables and API schemas, one family per entity: XBase, X(table=True), XCreate, XUpdate, XPublic, XsPublic."""
+"""Tables and API schemas, per entity: XBase, X(table=True), XCreate, XUpdate, XPublic, XsPublic."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from datetime import UTC, datetime
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import JSON, Column, Index, UniqueConstraint
 from pydantic import BaseModel
+from sqlalchemy import JSON, Column, Index, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
 # Set before the first table so every constraint gets a stable name (Alembic batch mode needs it).
@@ -72,6 +72,7 @@ class JobKind(StrEnum):
 
 # ---- users -------------------------------------------------------------------------------------
 
+
 class UserBase(SQLModel):
     name: str = Field(index=True, unique=True, max_length=200)
     role: Role = Field(default=Role.reviewer)
@@ -81,14 +82,72 @@ class User(UserBase, table=True):
     id: int | None = Field(default=None, primary_key=True)
     password_hash: str | None = None
     created_at: datetime = Field(default_factory=utcnow)
+    # A disabled account keeps its name on the audit trail but can no longer sign in.
+    active: bool = True
+    version: int = 1
 
 
 class UserPublic(UserBase):
     id: int
     created_at: datetime
+    active: bool = True
+    version: int = 1
+
+
+class UsersPublic(SQLModel):
+    data: list[UserPublic]
+    count: int
+
+
+class UserCreate(SQLModel):
+    name: str = Field(min_length=1, max_length=200)
+    role: Role = Role.reviewer
+    password: str | None = Field(default=None, min_length=8, max_length=1000,
+                                 description="omitted: a password is generated and answered once")
+
+
+class UserUpdate(SQLModel):
+    version: int
+    role: Role | None = None
+    active: bool | None = None
+    password: str | None = Field(default=None, min_length=8, max_length=1000)
+
+
+class ApiToken(SQLModel, table=True):
+    """A per-user token for scripts (`Authorization: Bearer`); only its SHA-256 is stored."""
+
+    __tablename__ = "api_token"
+    id: int | None = Field(default=None, primary_key=True)
+    user_id: int = Field(foreign_key="user.id", ondelete="CASCADE", index=True)
+    name: str = Field(max_length=200)
+    prefix: str = Field(max_length=16)
+    token_hash: str = Field(index=True, unique=True, max_length=64)
+    created_at: datetime = Field(default_factory=utcnow)
+    last_used_at: datetime | None = None
+
+
+class ApiTokenPublic(SQLModel):
+    id: int
+    name: str
+    prefix: str
+    created_at: datetime
+    last_used_at: datetime | None
+
+
+class AuthSession(SQLModel, table=True):
+    """A browser login: the cookie holds a random token whose SHA-256 is the key here."""
+
+    __tablename__ = "auth_session"
+    id: int | None = Field(default=None, primary_key=True)
+    token_hash: str = Field(index=True, unique=True, max_length=64)
+    user_id: int = Field(foreign_key="user.id", ondelete="CASCADE", index=True)
+    csrf_token: str = Field(max_length=64)
+    created_at: datetime = Field(default_factory=utcnow)
+    expires_at: datetime
 
 
 # ---- surveys -----------------------------------------------------------------------------------
+
 
 class SurveyBase(SQLModel):
     name: str = Field(max_length=300)
@@ -153,6 +212,7 @@ class SurveysPublic(SQLModel):
 
 # ---- frames ------------------------------------------------------------------------------------
 
+
 class FrameBase(SQLModel):
     survey_id: int = Field(foreign_key="survey.id", ondelete="CASCADE")
     position: int
@@ -178,6 +238,7 @@ class SonarFrame(FrameBase, table=True):
 
 
 # ---- pairs -------------------------------------------------------------------------------------
+
 
 class Pair(SQLModel, table=True):
     """A sonar frame with its nearest optical frame; `index` is its place in time order."""
@@ -243,6 +304,7 @@ class PairsPublic(SQLModel):
 
 
 # ---- boxes -------------------------------------------------------------------------------------
+
 
 class ParamSet(SQLModel, table=True):
     """The transfer parameters that produced a set of automatic boxes (deduplicated by hash)."""
@@ -366,6 +428,7 @@ class TransferOutcome(SQLModel, table=True):
 
 # ---- jobs --------------------------------------------------------------------------------------
 
+
 class JobBase(SQLModel):
     kind: JobKind
     survey_id: int | None = None
@@ -431,6 +494,7 @@ class JobsPublic(SQLModel):
 
 
 # ---- models (registered YOLO weights) ---------------------------------------------------------
+
 
 class ModelBase(SQLModel):
     name: str
