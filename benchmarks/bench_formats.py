@@ -17,7 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from app.core.formats import open_sonar_log  # noqa: E402
-from tests.core.formats.writers import GlfPing, sine_bearings_deg, sonar_like_image, write_glf  # noqa: E402
+from tests.core.formats.writers import (  # noqa: E402
+    GlfPing,
+    OculusPing,
+    sine_bearings_deg,
+    sonar_like_image,
+    write_glf,
+    write_oculus_v1,
+)
 
 
 def bench_glf(n_frames: int, n_beams: int = 512, n_ranges: int = 1500, repeats: int = 3) -> dict[str, float]:
@@ -45,12 +52,34 @@ def bench_glf(n_frames: int, n_beams: int = 512, n_ranges: int = 1500, repeats: 
     }
 
 
+def bench_oculus(
+    n_frames: int, n_beams: int = 512, n_ranges: int = 1500, repeats: int = 3
+) -> dict[str, float]:
+    """A v1 .oculus log of 8-bit pings with gain words, half of them Qt-compressed."""
+    bearings = sine_bearings_deg(n_beams, 130.0).round(2)
+    images = [sonar_like_image(n_ranges, n_beams, seed=i) for i in range(4)]
+    gains = [int(g) for g in range(1, n_ranges + 1)]
+    pings = [
+        OculusPing(images[i % 4], bearings, 1.7e9 + i / 10, ping_id=i, gains=gains) for i in range(n_frames)
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "bench.oculus"
+        write_oculus_v1(log, pings, compress=[i % 2 == 0 for i in range(n_frames)])
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.perf_counter()
+            count = sum(1 for _ in open_sonar_log(log))
+            best = min(best, time.perf_counter() - start)
+        assert count == n_frames
+    return {"frames": n_frames, "seconds": round(best, 3), "frames_per_s": round(n_frames / best, 1)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    result = {"glf_512x1500": bench_glf(args.frames)}
+    result = {"glf_512x1500": bench_glf(args.frames), "oculus_v1_512x1500": bench_oculus(args.frames // 2)}
     if args.json:
         print(json.dumps(result))
     else:
@@ -59,6 +88,8 @@ def main() -> None:
             f"glf 512 beams x 1500 ranges: {r['frames_per_s']} frames/s "
             f"({r['frames']} frames, {r['file_mb']} MB, {r['seconds']} s)"
         )
+        o = result["oculus_v1_512x1500"]
+        print(f"oculus v1 512 beams x 1500 ranges (gain words, half zlib): {o['frames_per_s']} frames/s")
 
 
 if __name__ == "__main__":

@@ -248,7 +248,8 @@ def convert_sonar_logs(
         "n_frames": len(rows),
         "first_timestamp_s": min(stamps),
         "last_timestamp_s": max(stamps),
-        "timezone": timezone or "UTC",
+        # Only Gemini logs record local time; the other formats are UTC already.
+        "timezone": (timezone or "UTC") if formats and formats[0] in ("glf", "ecd") else None,
         "n_beams": int(fitter.bearings_deg.size),
         "n_ranges": fitter.n_ranges,
         "range_min_m": fitter.range_min_m,
