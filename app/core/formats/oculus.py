@@ -262,9 +262,18 @@ def _read_v1(path: Path) -> Iterator[SonarFrame]:
                 ) from None
             if not is_simple_ping(message):
                 continue
-            frame = parse_simple_ping(
-                message, item_time, file=str(path), offset=payload_offset, index=n_frames
-            )
+            try:
+                frame = parse_simple_ping(
+                    message,
+                    item_time,
+                    file=str(path),
+                    offset=payload_offset,
+                    index=n_frames + (pending is not None),
+                )
+            except InputError:
+                if pending is not None:
+                    yield pending  # the frames before a damaged ping still come out
+                raise
             if pending is not None:
                 yield pending
                 n_frames += 1

@@ -138,3 +138,17 @@ def test_message_with_bad_image_size_is_refused() -> None:
     message[114:118] = (12345).to_bytes(4, "little")
     with pytest.raises(InputError, match="image size 12345"):
         parse_simple_ping(bytes(message), 0.0)
+
+
+def test_v1_damaged_ping_message_keeps_the_pings_before(tmp_path: Path) -> None:
+    pings = _pings(3)
+    log = tmp_path / "badping.oculus"
+    data = bytearray(write_oculus_v1(log, pings))
+    third = data.rindex(b"\x53\x4f\xd4\x1e")  # 'SO' id + source device of the last ping message
+    data[third + 114 : third + 118] = (7).to_bytes(4, "little")  # its image size
+    log.write_bytes(bytes(data))
+    got = []
+    with pytest.raises(InputError, match="2 frame"):
+        for frame in open_sonar_log(log):
+            got.append(frame)
+    assert [f.meta["ping_id"] for f in got] == [100, 101]
