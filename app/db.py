@@ -38,8 +38,12 @@ def engine_for(url: str, busy_timeout_ms: int = 30_000, *, immediate: bool = Fal
     """
     if not url.startswith("sqlite"):
         return create_engine(url, pool_pre_ping=True)
-    engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": busy_timeout_ms / 1000},
-                           pool_size=16, max_overflow=16)
+    engine = create_engine(
+        url,
+        connect_args={"check_same_thread": False, "timeout": busy_timeout_ms / 1000},
+        pool_size=16,
+        max_overflow=16,
+    )
     pragmas = _sqlite_pragmas(busy_timeout_ms)
 
     def on_connect(dbapi_connection: Any, record: Any) -> None:

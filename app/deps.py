@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 from sqlmodel import Session
 
+from app.auth import PUBLIC, AuthRequiredError, Principal, check_role, needed_role, principal_of
 from app.config import Settings, get_settings
-from app.db import get_session, get_write_session
+from app.db import get_engine, get_session, get_write_session
+from app.models import Role
 from app.jobs.runner import Executor
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -29,3 +31,46 @@ def get_executor(request: Request) -> Executor | None:
 
 
 ExecutorDep = Annotated[Executor | None, Depends(get_executor)]
+
+
+def _principal(request: Request, settings: Settings) -> Principal | None:
+    """Resolve the caller once per request (a short read of sessions/tokens), then reuse it."""
+    if not hasattr(request.state, "principal"):
+        with Session(get_engine()) as session:
+            principal = principal_of(request, session=session, settings=settings)
+        request.state.principal = principal
+        request.state.user_id = principal.user_id if principal else None
+    return request.state.principal  # type: ignore[no-any-return]
+
+
+def authorize(request: Request, settings: SettingsDep) -> None:
+    """Every router is included with this: the route's role from app.auth.ROUTE_ROLES, or 401/403."""
+    route = request.scope.get("route")
+    path = getattr(route, "path", request.url.path)
+    needed = needed_role(request.method, path)
+    if needed == PUBLIC:
+        return
+    principal = _principal(request, settings)
+    if principal is None:
+        raise AuthRequiredError("sign in first (POST /api/auth/login, or send 'Authorization: Bearer <token>')")
+    check_role(principal, needed)
+
+
+def current_principal(request: Request, settings: SettingsDep) -> Principal:
+    principal = _principal(request, settings)
+    if principal is None:
+        raise AuthRequiredError("sign in first (POST /api/auth/login, or send 'Authorization: Bearer <token>')")
+    return principal
+
+
+PrincipalDep = Annotated[Principal, Depends(current_principal)]
+
+
+def require_role(role: Role | str) -> Any:
+    """`Depends` that answers 403 unless the caller has `role` or a higher one."""
+
+    def dependency(principal: PrincipalDep) -> Principal:
+        check_role(principal, role)
+        return principal
+
+    return Depends(dependency)

@@ -11,6 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from app.auth import install_auth_errors
 from app.config import Settings, get_settings
 from app.core.errors import InputError, KnotsError
 from app.routes import include_routers
@@ -60,13 +61,18 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
             if executor is not None:
                 executor.shutdown()
 
-    app = FastAPI(title="KnOTS Studio", version="0.1.0", lifespan=lifespan,
-                  description="Auto-label forward-looking sonar from paired optical frames; review and export.")
+    app = FastAPI(
+        title="KnOTS Studio",
+        version="0.1.0",
+        lifespan=lifespan,
+        description="Auto-label forward-looking sonar from paired optical frames; review and export.",
+    )
 
     @app.exception_handler(KnotsError)
     async def handle_domain_error(_request: Request, exc: KnotsError) -> JSONResponse:
         return error_response(exc)
 
+    install_auth_errors(app)
     include_routers(app)
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, Depends, FastAPI
 
-from app.api import boxes, dashboard, images, jobs, models, pairs, surveys
+from app.api import auth, boxes, dashboard, history, images, jobs, models, pairs, surveys, users
+from app.deps import authorize
 
 API_ROUTERS: list[APIRouter] = [
     surveys.router,  # /api/surveys
@@ -14,14 +15,19 @@ API_ROUTERS: list[APIRouter] = [
     jobs.router,  # /api/jobs
     models.router,  # /api/models
     dashboard.router,  # /api/surveys/{id}/dashboard, /api/dashboard
+    history.router,  # /api/pairs/{id}/history, /api/revisions/{id}/restore
+    auth.router,  # /api/auth/login, logout, me, password, tokens
+    users.router,  # /api/users (admins)
 ]
 
 
 def include_routers(app: FastAPI) -> None:
+    # Every route checks the caller's role (app.auth.ROUTE_ROLES; reads: viewer, writes: reviewer).
+    guarded = [Depends(authorize)]
     for router in API_ROUTERS:
-        app.include_router(router)
+        app.include_router(router, dependencies=guarded)
     try:
         from app import pages  # the HTML pages (and /static)
     except ImportError:
         return
-    app.include_router(pages.router)
+    app.include_router(pages.router, dependencies=guarded)

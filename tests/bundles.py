@@ -24,8 +24,15 @@ OPTICAL_BOX = (88.0, 50.0, 104.0, 70.0)
 
 def camera_json() -> dict[str, float | int | list[float]]:
     fx = (OPTICAL_W / 2) / math.tan(math.radians(FOV_DEG / 2))
-    return {"width": OPTICAL_W, "height": OPTICAL_H, "fx": fx, "fy": fx, "cx": OPTICAL_W / 2, "cy": OPTICAL_H / 2,
-            "dist": [0.0, 0.0, 0.0, 0.0, 0.0]}
+    return {
+        "width": OPTICAL_W,
+        "height": OPTICAL_H,
+        "fx": fx,
+        "fy": fx,
+        "cx": OPTICAL_W / 2,
+        "cy": OPTICAL_H / 2,
+        "dist": [0.0, 0.0, 0.0, 0.0, 0.0],
+    }
 
 
 def sonar_frame(rng: np.random.Generator, with_object: bool = True) -> np.ndarray:
@@ -38,20 +45,32 @@ def sonar_frame(rng: np.random.Generator, with_object: bool = True) -> np.ndarra
 
 def yolo_line(class_id: int, box: tuple[float, float, float, float], width: int, height: int) -> str:
     x0, y0, x1, y1 = box
-    return (f"{class_id} {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} {(x1 - x0) / width:.6f} "
-            f"{(y1 - y0) / height:.6f}")
+    return (
+        f"{class_id} {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} {(x1 - x0) / width:.6f} "
+        f"{(y1 - y0) / height:.6f}"
+    )
 
 
-def make_bundle(root: Path, n_pairs: int = 6, *, seed: int = 0, manual_every: int = 2,
-                unpaired: int = 1) -> Path:
-    """Write a bundle folder: `n_pairs` paired sonar frames plus `unpaired` sonar frames far from any optical."""
+def make_bundle(
+    root: Path, n_pairs: int = 6, *, seed: int = 0, manual_every: int = 2, unpaired: int = 1
+) -> Path:
+    """Write a bundle folder: `n_pairs` paired sonar frames plus `unpaired` sonar-only frames."""
     rng = np.random.default_rng(seed)
     for folder in ("optical", "sonar", "labels/optical", "labels/sonar"):
         (root / folder).mkdir(parents=True, exist_ok=True)
     (root / "survey.json").write_text(json.dumps({"name": "tiny survey", "classes": CLASSES}))
     (root / "camera.json").write_text(json.dumps(camera_json()))
-    (root / "sonar.json").write_text(json.dumps({"range_min_m": 0.0, "range_max_m": RANGE_MAX_M,
-                                                 "fov_deg": FOV_DEG, "n_beams": N_BEAMS, "spacing": "uniform"}))
+    (root / "sonar.json").write_text(
+        json.dumps(
+            {
+                "range_min_m": 0.0,
+                "range_max_m": RANGE_MAX_M,
+                "fov_deg": FOV_DEG,
+                "n_beams": N_BEAMS,
+                "spacing": "uniform",
+            }
+        )
+    )
     optical_rows, sonar_rows = ["file,timestamp"], ["file,timestamp"]
     for i in range(n_pairs):
         t_s = 100.0 + i * 0.1
@@ -63,7 +82,9 @@ def make_bundle(root: Path, n_pairs: int = 6, *, seed: int = 0, manual_every: in
         cv2.imwrite(str(root / "sonar" / sonar_name), sonar_frame(rng))
         optical_rows.append(f"{optical_name},{t_s + 0.01:.3f}")
         sonar_rows.append(f"{sonar_name},{t_s:.3f}")
-        (root / "labels/optical" / f"o_{i:04d}.txt").write_text(yolo_line(1, OPTICAL_BOX, OPTICAL_W, OPTICAL_H) + "\n")
+        (root / "labels/optical" / f"o_{i:04d}.txt").write_text(
+            yolo_line(1, OPTICAL_BOX, OPTICAL_W, OPTICAL_H) + "\n"
+        )
         if manual_every and i % manual_every == 0:
             box = (OBJECT_COLS[0], OBJECT_ROWS[0], OBJECT_COLS[1], OBJECT_ROWS[1])
             (root / "labels/sonar" / f"s_{i:04d}.txt").write_text(yolo_line(1, box, N_BEAMS, N_RANGES) + "\n")

@@ -23,8 +23,9 @@ def read_box(box_id: int, session: SessionDep) -> BoxPublic:
 
 
 @router.patch("/{box_id}")
-def edit_box(box_id: int, body: BoxUpdate, session: WriteSessionDep, settings: SettingsDep,
-             user_id: UserIdDep) -> dict[str, Any]:
+def edit_box(
+    box_id: int, body: BoxUpdate, session: WriteSessionDep, settings: SettingsDep, user_id: UserIdDep
+) -> dict[str, Any]:
     """Change a box at `version`; an optical box re-runs the transfer (`retransfer` in the answer)."""
     box = update_box(session=session, box_id=box_id, data=body, user_id=user_id)
     out = box_public(box, user_names(session, [box])).model_dump(mode="json")
@@ -35,8 +36,9 @@ def edit_box(box_id: int, body: BoxUpdate, session: WriteSessionDep, settings: S
 
 
 @router.delete("/{box_id}", status_code=status.HTTP_204_NO_CONTENT)
-def remove_box(box_id: int, version: int, session: WriteSessionDep, settings: SettingsDep,
-               user_id: UserIdDep) -> Response:
+def remove_box(
+    box_id: int, version: int, session: WriteSessionDep, settings: SettingsDep, user_id: UserIdDep
+) -> Response:
     box = delete_box(session=session, box_id=box_id, version=version, user_id=user_id)
     if box.modality == Modality.optical:
         retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)

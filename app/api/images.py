@@ -22,24 +22,38 @@ def _respond(request: Request, image: ImageFile) -> Response:
 
 
 @router.get("/image/sonar", response_class=FileResponse)
-def sonar(pair_id: int, request: Request, session: SessionDep, settings: SettingsDep,
-          view: str = "polar") -> Response:
+def sonar(
+    pair_id: int, request: Request, session: SessionDep, settings: SettingsDep, view: str = "polar"
+) -> Response:
     return _respond(request, sonar_image(session=session, settings=settings, pair_id=pair_id, view=view))
 
 
 @router.get("/image/optical", response_class=FileResponse)
-def optical(pair_id: int, request: Request, session: SessionDep, settings: SettingsDep,
-            undistort: int = 0) -> Response:
-    return _respond(request, optical_image(session=session, settings=settings, pair_id=pair_id,
-                                           undistort=bool(undistort)))
+def optical(
+    pair_id: int, request: Request, session: SessionDep, settings: SettingsDep, undistort: int = 0
+) -> Response:
+    return _respond(
+        request, optical_image(session=session, settings=settings, pair_id=pair_id, undistort=bool(undistort))
+    )
 
 
 @router.get("/image/stage/{stage}", response_class=FileResponse)
-def stage(pair_id: int, stage: str, request: Request, session: SessionDep, settings: SettingsDep,
-          view: str = "polar", preset: str | None = None) -> Response:
+def stage(
+    pair_id: int,
+    stage: str,
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    view: str = "polar",
+    preset: str | None = None,
+) -> Response:
     """A preprocessing stage, with the parameters of the pair's automatic boxes unless `preset` is given."""
-    return _respond(request, stage_image(session=session, settings=settings, pair_id=pair_id, stage=stage,
-                                         view=view, preset_name=preset))
+    return _respond(
+        request,
+        stage_image(
+            session=session, settings=settings, pair_id=pair_id, stage=stage, view=view, preset_name=preset
+        ),
+    )
 
 
 @router.get("/thumb", response_class=FileResponse)

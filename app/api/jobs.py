@@ -58,6 +58,7 @@ def read_job(job_id: int, session: SessionDep) -> Job:
 @router.get("/{job_id}/events", response_class=StreamingResponse)
 async def job_events(job_id: int, request: Request) -> StreamingResponse:
     """Server-sent events: one JobPublic JSON per `data:` line whenever it changes, until the job ends."""
+
     def snapshot() -> str:
         with Session(get_engine()) as session:
             return JobPublic.model_validate(_get_job(session, job_id)).model_dump_json()
@@ -76,8 +77,11 @@ async def job_events(job_id: int, request: Request) -> StreamingResponse:
                 last = current
                 yield f"data: {current}\n\n"
 
-    return StreamingResponse(events(), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        events(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic)

@@ -20,11 +20,25 @@ router = APIRouter(prefix="/api/models", tags=["models"])
 MODEL_MAX_BYTES = 2 * 1024**3
 
 
-@router.post("", response_model=ModelPublic, status_code=status.HTTP_201_CREATED,
-             openapi_extra={"requestBody": {"content": {"application/octet-stream": {
-                 "schema": {"type": "string", "format": "binary"}}}, "required": True}})
-async def upload_model(request: Request, session: WriteSessionDep, settings: SettingsDep, survey_id: int,
-                       name: str | None = None, mapping: str | None = None) -> DetectionModel:
+@router.post(
+    "",
+    response_model=ModelPublic,
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra={
+        "requestBody": {
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+            "required": True,
+        }
+    },
+)
+async def upload_model(
+    request: Request,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    survey_id: int,
+    name: str | None = None,
+    mapping: str | None = None,
+) -> DetectionModel:
     """Upload Ultralytics .pt weights for a survey; `mapping` is JSON {model class: survey class}."""
     survey = get_survey(session=session, survey_id=survey_id)
     try:
@@ -51,9 +65,14 @@ async def upload_model(request: Request, session: WriteSessionDep, settings: Set
         os.replace(upload, final)
     finally:
         upload.unlink(missing_ok=True)
-    model = DetectionModel(name=name or f"model {digest[:8]}", survey_id=survey.id, path=final.name, sha256=digest,
-                           names=[str(n) for n in (names.values() if isinstance(names, dict) else names)],
-                           mapping=class_map)
+    model = DetectionModel(
+        name=name or f"model {digest[:8]}",
+        survey_id=survey.id,
+        path=final.name,
+        sha256=digest,
+        names=[str(n) for n in (names.values() if isinstance(names, dict) else names)],
+        mapping=class_map,
+    )
     session.add(model)
     session.commit()
     session.refresh(model)

@@ -18,7 +18,9 @@ router = APIRouter(tags=["pairs"])
 
 
 class RetransferRequest(BaseModel):
-    preset: str | None = Field(default=None, description="paper or default; omitted: the pair's last parameters")
+    preset: str | None = Field(
+        default=None, description="paper or default; omitted: the pair's last parameters"
+    )
     params: dict[str, Any] = Field(default_factory=dict, description="parameter overrides")
 
 
@@ -37,10 +39,19 @@ def read_pairs(
     limit: int = Query(default=100, ge=1, le=1000),
     cursor: str | None = None,
 ) -> PairsPublic:
-    filters = PairFilters(status=status, cls=cls, has_auto=has_auto, has_manual=has_manual, iou_below=iou_below,
-                          disagree=disagree, t_from=t_from, t_to=t_to)
-    data, next_cursor, count = list_pairs(session=session, survey_id=survey_id, filters=filters, limit=limit,
-                                          cursor=cursor)
+    filters = PairFilters(
+        status=status,
+        cls=cls,
+        has_auto=has_auto,
+        has_manual=has_manual,
+        iou_below=iou_below,
+        disagree=disagree,
+        t_from=t_from,
+        t_to=t_to,
+    )
+    data, next_cursor, count = list_pairs(
+        session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor
+    )
     return PairsPublic(data=data, next_cursor=next_cursor, count=count)
 
 
@@ -51,25 +62,34 @@ def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
 
 
 @router.put("/api/pairs/{pair_id}/review", response_model=ReviewPublic)
-def update_review(pair_id: int, body: ReviewUpdate, session: WriteSessionDep, user_id: UserIdDep) -> ReviewPublic:
+def update_review(
+    pair_id: int, body: ReviewUpdate, session: WriteSessionDep, user_id: UserIdDep
+) -> ReviewPublic:
     pair = set_review(session=session, pair_id=pair_id, data=body, user_id=user_id)
     detail = pair_detail(session=session, pair_id=pair.id)  # type: ignore[arg-type]
     return ReviewPublic(**detail["review"])
 
 
 @router.post("/api/pairs/{pair_id}/retransfer")
-def retransfer(pair_id: int, body: RetransferRequest, session: WriteSessionDep,
-               settings: SettingsDep) -> dict[str, Any]:
+def retransfer(
+    pair_id: int, body: RetransferRequest, session: WriteSessionDep, settings: SettingsDep
+) -> dict[str, Any]:
     """Re-run the transfer for this pair from its current optical boxes; answers the new PairDetail."""
     get_pair(session=session, pair_id=pair_id)
-    retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=pair_id,
-                    preset_name=body.preset, overrides=body.params or None)
+    retransfer_pair(
+        session=session,
+        store=ImageStore(settings.store_dir),
+        pair_id=pair_id,
+        preset_name=body.preset,
+        overrides=body.params or None,
+    )
     return pair_detail(session=session, pair_id=pair_id)
 
 
 @router.post("/api/pairs/{pair_id}/boxes", status_code=status.HTTP_201_CREATED)
-def add_box(pair_id: int, body: BoxCreate, session: WriteSessionDep, settings: SettingsDep,
-            user_id: UserIdDep) -> dict[str, Any]:
+def add_box(
+    pair_id: int, body: BoxCreate, session: WriteSessionDep, settings: SettingsDep, user_id: UserIdDep
+) -> dict[str, Any]:
     """Draw a box; an optical box re-runs the transfer and the answer carries `retransfer` (PairDetail)."""
     pair = get_pair(session=session, pair_id=pair_id)
     box = create_box(session=session, pair=pair, data=body, user_id=user_id)

@@ -23,20 +23,30 @@ def list_surveys(session: SessionDep) -> SurveysPublic:
     return SurveysPublic(data=data, count=len(data))
 
 
-@router.post("", response_model=SurveyPublic, status_code=status.HTTP_201_CREATED,
-             openapi_extra={"requestBody": {"content": {"application/zip": {"schema": {"type": "string",
-                                                                                       "format": "binary"}}},
-                                            "required": True}})
-async def create_survey(request: Request, settings: SettingsDep, name: str | None = None,
-                        max_gap_s: float | None = None) -> SurveyPublic:
+@router.post(
+    "",
+    response_model=SurveyPublic,
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra={
+        "requestBody": {
+            "content": {"application/zip": {"schema": {"type": "string", "format": "binary"}}},
+            "required": True,
+        }
+    },
+)
+async def create_survey(
+    request: Request, settings: SettingsDep, name: str | None = None, max_gap_s: float | None = None
+) -> SurveyPublic:
     """Upload a survey bundle as a .zip body (or multipart field `file`); 422 lists every problem."""
     upload = staging_upload_path(settings)
     await receive_file(request, upload, settings.upload_max_bytes)
     try:
+
         def ingest() -> SurveyPublic:
             with Session(get_engine(write=True)) as session:
-                survey = ingest_bundle(session=session, settings=settings, path=upload, name=name,
-                                       max_gap_s=max_gap_s)
+                survey = ingest_bundle(
+                    session=session, settings=settings, path=upload, name=name, max_gap_s=max_gap_s
+                )
                 return survey_public(session=session, survey=survey)
 
         return await run_in_threadpool(ingest)

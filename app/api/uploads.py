@@ -16,15 +16,19 @@ RAW_TYPES = ("application/zip", "application/x-zip-compressed", "application/oct
 async def _stream_to(request: Request, target: Path, max_bytes: int) -> int:
     declared = request.headers.get("content-length")
     if declared and declared.isdigit() and int(declared) > max_bytes:
-        raise TooLargeError(f"the upload is {int(declared)} bytes, more than the limit of {max_bytes} bytes; "
-                            "split the survey or raise KNOTS_UPLOAD_MAX_BYTES")
+        raise TooLargeError(
+            f"the upload is {int(declared)} bytes, more than the limit of {max_bytes} bytes; "
+            "split the survey or raise KNOTS_UPLOAD_MAX_BYTES"
+        )
     written = 0
     with target.open("wb") as handle:
         async for chunk in request.stream():
             written += len(chunk)
             if written > max_bytes:
-                raise TooLargeError(f"the upload is larger than the limit of {max_bytes} bytes; split the survey "
-                                    "or raise KNOTS_UPLOAD_MAX_BYTES")
+                raise TooLargeError(
+                    f"the upload is larger than the limit of {max_bytes} bytes; split the survey "
+                    "or raise KNOTS_UPLOAD_MAX_BYTES"
+                )
             handle.write(chunk)
     return written
 
@@ -43,11 +47,15 @@ async def receive_file(request: Request, target: Path, max_bytes: int, *, field:
         elif content_type in RAW_TYPES:
             size = await _stream_to(request, target, max_bytes)
             if size == 0:
-                raise InputError("the request body is empty; send the file as the body or a multipart field "
-                                 f"'{field}'", field=field)
+                raise InputError(
+                    f"the request body is empty; send the file as the body or a multipart field '{field}'",
+                    field=field,
+                )
         else:
-            raise UnsupportedError(f"unsupported Content-Type {content_type!r}; send application/zip (or "
-                                   f"application/octet-stream) or multipart/form-data with a field '{field}'")
+            raise UnsupportedError(
+                f"unsupported Content-Type {content_type!r}; send application/zip (or "
+                f"application/octet-stream) or multipart/form-data with a field '{field}'"
+            )
     except BaseException:
         target.unlink(missing_ok=True)
         raise
@@ -87,9 +95,16 @@ def _extract_multipart(raw: Path, content_type: str, target: Path, field: str) -
         if state["current"]:
             out.write(data[start:end])
 
-    parser = MultipartParser(boundary, {"on_part_begin": on_part_begin, "on_header_field": on_header_field,
-                                        "on_header_value": on_header_value,
-                                        "on_headers_finished": on_headers_finished, "on_part_data": on_part_data})
+    parser = MultipartParser(
+        boundary,
+        {
+            "on_part_begin": on_part_begin,
+            "on_header_field": on_header_field,
+            "on_header_value": on_header_value,
+            "on_headers_finished": on_headers_finished,
+            "on_part_data": on_part_data,
+        },
+    )
     try:
         with raw.open("rb") as handle:
             while block := handle.read(1 << 20):

@@ -25,14 +25,18 @@ def _settings():  # type: ignore[no-untyped-def]
 def _serve(host: str, port: int) -> None:
     import uvicorn
 
-    typer.echo(f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs; Ctrl+C stops)")
+    typer.echo(
+        f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs; Ctrl+C stops)"
+    )
     uvicorn.run("app.main:app_factory", factory=True, host=host, port=port, log_level="warning")
 
 
 @cli.command()
 @friendly_errors
-def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
-          port: int = typer.Option(8000, help="port to listen on")) -> None:
+def serve(
+    host: str = typer.Option("127.0.0.1", help="address to listen on"),
+    port: int = typer.Option(8000, help="port to listen on"),
+) -> None:
     """Apply the database migrations and serve the app (pages, API, jobs)."""
     from app.migrate import upgrade_head
 
@@ -43,9 +47,11 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
 
 @cli.command()
 @friendly_errors
-def ingest(path: Path = typer.Argument(..., help="a survey bundle folder or .zip"),
-           name: str | None = typer.Option(None, help="survey name (default: survey.json's name)"),
-           max_gap_s: float | None = typer.Option(None, help="largest sonar-optical timestamp gap for a pair")) -> None:
+def ingest(
+    path: Path = typer.Argument(..., help="a survey bundle folder or .zip"),
+    name: str | None = typer.Option(None, help="survey name (default: survey.json's name)"),
+    max_gap_s: float | None = typer.Option(None, help="largest sonar-optical timestamp gap for a pair"),
+) -> None:
     """Validate a survey bundle and add it to the database (nothing is kept if anything is wrong)."""
     from sqlmodel import Session
 
@@ -63,11 +69,16 @@ def ingest(path: Path = typer.Argument(..., help="a survey bundle folder or .zip
     elapsed_s = time.perf_counter() - start_s
     counts = public.counts
     gap = f"{public.mean_gap_s * 1000:.1f} ms" if public.mean_gap_s is not None else "n/a"
-    typer.echo(f"survey {public.id} {public.name!r}: {counts.pairs} pairs ({counts.unpaired_sonar} sonar frames "
-               f"unpaired, mean gap {gap}), {counts.optical_boxes} optical boxes, {counts.manual_boxes} manual "
-               f"sonar boxes, in {elapsed_s:.1f} s ({counts.pairs / max(elapsed_s, 1e-9):.0f} pairs/s)")
+    typer.echo(
+        f"survey {public.id} {public.name!r}: {counts.pairs} pairs ({counts.unpaired_sonar} sonar frames "
+        f"unpaired, mean gap {gap}), {counts.optical_boxes} optical boxes, {counts.manual_boxes} manual "
+        f"sonar boxes, in {elapsed_s:.1f} s ({counts.pairs / max(elapsed_s, 1e-9):.0f} pairs/s)"
+    )
     if public.calibration:
-        typer.echo(f"calibration: RMS {public.calibration['rms_px']:.3f} px over {public.calibration['n_views']} views")
+        typer.echo(
+            f"calibration: RMS {public.calibration['rms_px']:.3f} px, "
+            f"{public.calibration['n_views']} views"
+        )
 
 
 def run_job_with_progress(job_id: int, label: str) -> dict:  # type: ignore[type-arg]
@@ -84,8 +95,13 @@ def run_job_with_progress(job_id: int, label: str) -> dict:  # type: ignore[type
     executor.start()
     executor.submit(job_id)
     try:
-        with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
-                      TimeRemainingColumn()) as bar:
+        with Progress(
+            TextColumn(label),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeRemainingColumn(),
+        ) as bar:
             task = bar.add_task(label, total=None, rate="")
             while True:
                 with Session(get_engine()) as session:
@@ -103,9 +119,11 @@ def run_job_with_progress(job_id: int, label: str) -> dict:  # type: ignore[type
 
 @cli.command()
 @friendly_errors
-def demo(host: str = typer.Option("127.0.0.1", help="address to listen on"),
-         port: int = typer.Option(8000, help="port to listen on"),
-         pairs: int = typer.Option(DEMO_PAIRS, help="pairs to simulate on the first run")) -> None:
+def demo(
+    host: str = typer.Option("127.0.0.1", help="address to listen on"),
+    port: int = typer.Option(8000, help="port to listen on"),
+    pairs: int = typer.Option(DEMO_PAIRS, help="pairs to simulate on the first run"),
+) -> None:
     """First run: simulate a survey, ingest it and auto-label it; every run: serve it."""
     from sqlmodel import Session, select
 
@@ -130,13 +148,17 @@ def demo(host: str = typer.Option("127.0.0.1", help="address to listen on"),
 
             with Progress() as bar:
                 task = bar.add_task("simulating the demo survey", total=None)
-                simulate_survey(bundle, SimConfig(pairs=pairs, seed=DEMO_SEED, name="demo survey"),
-                                progress=lambda done, total: bar.update(task, completed=done, total=total))
+                simulate_survey(
+                    bundle,
+                    SimConfig(pairs=pairs, seed=DEMO_SEED, name="demo survey"),
+                    progress=lambda done, total: bar.update(task, completed=done, total=total),
+                )
             typer.echo("ingesting ...")
             with Session(get_engine(write=True)) as session:
                 survey = ingest_bundle(session=session, settings=settings, path=bundle, name="demo survey")
-                job = Job(kind=JobKind.autolabel, survey_id=survey.id,
-                          params={"preset": "default", "params": {}})
+                job = Job(
+                    kind=JobKind.autolabel, survey_id=survey.id, params={"preset": "default", "params": {}}
+                )
                 session.add(job)
                 session.commit()
                 job_id = job.id

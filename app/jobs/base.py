@@ -60,8 +60,11 @@ def chunk_may_run(session: Session, job_id: int) -> bool:
 def claim_chunk(session: Session, spec: ChunkSpec) -> None:
     """First write of a chunk's transaction: marks it done, or raises ChunkSkipped if it already is."""
     try:
-        session.execute(insert(JobChunk).values(job_id=spec.job_id, chunk=spec.chunk, n_items=len(spec.item_ids),
-                                                committed_at=utcnow()))
+        session.execute(
+            insert(JobChunk).values(
+                job_id=spec.job_id, chunk=spec.chunk, n_items=len(spec.item_ids), committed_at=utcnow()
+            )
+        )
     except IntegrityError:
         session.rollback()
         raise ChunkSkipped(f"chunk {spec.chunk} of job {spec.job_id} is already committed") from None
@@ -69,9 +72,12 @@ def claim_chunk(session: Session, spec: ChunkSpec) -> None:
 
 def record_progress(session: Session, job_id: int, n_items: int) -> None:
     """Add the chunk's items to the job's progress, with rate and ETA (same transaction as the results)."""
-    session.execute(update(Job).where(Job.id == job_id).values(done=Job.done + n_items, cursor=Job.cursor + 1))
+    session.execute(
+        update(Job).where(Job.id == job_id).values(done=Job.done + n_items, cursor=Job.cursor + 1)
+    )
     done, total, run_start_done, run_started_at = session.execute(
-        select(Job.done, Job.total, Job.run_start_done, Job.run_started_at).where(Job.id == job_id)).one()
+        select(Job.done, Job.total, Job.run_start_done, Job.run_started_at).where(Job.id == job_id)
+    ).one()
     if run_started_at is None:
         return
     elapsed_s = max((utcnow() - run_started_at).total_seconds(), 1e-6)

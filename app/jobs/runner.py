@@ -55,8 +55,9 @@ def run_chunk(kind: str, spec: ChunkSpec) -> int:
 
 def mark_interrupted(session: Session) -> int:
     """On start: jobs left `running` by a dead server become `interrupted` (and are resumed)."""
-    result = session.execute(update(Job).where(Job.status == JobStatus.running)
-                             .values(status=JobStatus.interrupted))
+    result = session.execute(
+        update(Job).where(Job.status == JobStatus.running).values(status=JobStatus.interrupted)
+    )
     session.commit()
     return int(result.rowcount)  # type: ignore[attr-defined]
 
@@ -118,14 +119,19 @@ class LocalExecutor:
     def _get_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
             # spawn: workers start clean (no copy of the server's threads, sockets or sessions).
-            self._pool = ProcessPoolExecutor(max_workers=max(1, self.settings.workers),
-                                             mp_context=multiprocessing.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(
+                max_workers=max(1, self.settings.workers), mp_context=multiprocessing.get_context("spawn")
+            )
         return self._pool
 
     def _next_job_id(self) -> int | None:
         with Session(self._engine()) as session:
-            return session.execute(select(Job.id).where(Job.status.in_([JobStatus.queued, JobStatus.interrupted]))
-                                   .order_by(Job.id).limit(1)).scalar()
+            return session.execute(
+                select(Job.id)
+                .where(Job.status.in_([JobStatus.queued, JobStatus.interrupted]))
+                .order_by(Job.id)
+                .limit(1)
+            ).scalar()
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -140,8 +146,9 @@ class LocalExecutor:
                 log.exception("job %s failed", job_id)
                 self._finish(job_id, JobStatus.failed, error=_describe(exc))
 
-    def _finish(self, job_id: int, status: JobStatus, *, error: str | None = None,
-                result: dict | None = None) -> None:  # type: ignore[type-arg]
+    def _finish(
+        self, job_id: int, status: JobStatus, *, error: str | None = None, result: dict | None = None
+    ) -> None:  # type: ignore[type-arg]
         with Session(self._engine()) as session:
             values: dict = {"status": status, "finished_at": utcnow(), "eta_s": None}  # type: ignore[type-arg]
             if error is not None:
@@ -174,12 +181,23 @@ class LocalExecutor:
             context = task.prepare(session=session, job=job)
             session.commit()
             plan = list(job.plan or [])
-            done_chunks = set(session.execute(select(JobChunk.chunk).where(JobChunk.job_id == job_id)).scalars())
+            done_chunks = set(
+                session.execute(select(JobChunk.chunk).where(JobChunk.job_id == job_id)).scalars()
+            )
             kind = job.kind.value
         size = max(1, int(job.params.get("chunk_pairs") or self.settings.chunk_pairs))
-        pending = [ChunkSpec(self.db_url, str(self.settings.data_dir.resolve()), job_id, index,
-                             plan[start:start + size], context)
-                   for index, start in enumerate(range(0, len(plan), size)) if index not in done_chunks]
+        pending = [
+            ChunkSpec(
+                self.db_url,
+                str(self.settings.data_dir.resolve()),
+                job_id,
+                index,
+                plan[start : start + size],
+                context,
+            )
+            for index, start in enumerate(range(0, len(plan), size))
+            if index not in done_chunks
+        ]
         outcome = self._run_chunks(kind, job_id, pending)
         if outcome == "cancelled":
             self._finish(job_id, JobStatus.cancelled)
@@ -219,7 +237,9 @@ class LocalExecutor:
                     self._pool = None
                     for other in in_flight:
                         other.cancel()
-                    raise RuntimeError("a worker process died (out of memory?); start the job again") from None
+                    raise RuntimeError(
+                        "a worker process died (out of memory?); start the job again"
+                    ) from None
                 except Exception:
                     for other in in_flight:
                         other.cancel()

@@ -78,23 +78,37 @@ def optical_sources(*, session: Session, survey_id: int, choice: OpticalChoice =
     `auto` takes the optical detection job's boxes when the survey has any, else the imported labels.
     """
     if choice == "auto":
-        has_detections = session.execute(select(exists().where(
-            Box.survey_id == survey_id, Box.modality == Modality.optical,
-            Box.source == BoxSource.optical_detection))).scalar()
+        has_detections = session.execute(
+            select(
+                exists().where(
+                    Box.survey_id == survey_id,
+                    Box.modality == Modality.optical,
+                    Box.source == BoxSource.optical_detection,
+                )
+            )
+        ).scalar()
         choice = "optical_detection" if has_detections else "imported"
     if choice not in ("imported", "optical_detection"):
-        raise InputError(f"unknown optical source {choice!r}; use auto, imported or optical_detection",
-                         field="optical_source")
+        raise InputError(
+            f"unknown optical source {choice!r}; use auto, imported or optical_detection",
+            field="optical_source",
+        )
     return [BoxSource.manual, BoxSource(choice)]
 
 
-def optical_boxes_by_pair(*, session: Session, pair_ids: list[int], sources: list[BoxSource]
-                          ) -> dict[int, list[Box]]:
+def optical_boxes_by_pair(
+    *, session: Session, pair_ids: list[int], sources: list[BoxSource]
+) -> dict[int, list[Box]]:
     out: dict[int, list[Box]] = {pid: [] for pid in pair_ids}
-    rows = session.execute(
-        select(Box).where(Box.pair_id.in_(pair_ids), Box.modality == Modality.optical,
-                          Box.source.in_(sources)).order_by(Box.pair_id, Box.id)
-    ).scalars().all()
+    rows = (
+        session.execute(
+            select(Box)
+            .where(Box.pair_id.in_(pair_ids), Box.modality == Modality.optical, Box.source.in_(sources))
+            .order_by(Box.pair_id, Box.id)
+        )
+        .scalars()
+        .all()
+    )
     for box in rows:
         out[box.pair_id].append(box)
     return out
@@ -103,14 +117,23 @@ def optical_boxes_by_pair(*, session: Session, pair_ids: list[int], sources: lis
 def read_grey(path: Path) -> np.ndarray:
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise InputError("the stored sonar frame cannot be read; the data directory may be damaged", file=str(path))
+        raise InputError(
+            "the stored sonar frame cannot be read; the data directory may be damaged", file=str(path)
+        )
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     return image
 
 
-def compute_transfer(*, pair_id: int, sonar_image: np.ndarray, geometry: SonarGeometry, camera: CameraModel,
-                     optical: list[Box], params: TransferParams) -> PairTransfer:
+def compute_transfer(
+    *,
+    pair_id: int,
+    sonar_image: np.ndarray,
+    geometry: SonarGeometry,
+    camera: CameraModel,
+    optical: list[Box],
+    params: TransferParams,
+) -> PairTransfer:
     """Run the engine's transfer and express its result as rows to write."""
     from app.core.transfer import transfer
 
@@ -122,22 +145,39 @@ def compute_transfer(*, pair_id: int, sonar_image: np.ndarray, geometry: SonarGe
 
     def band(optical_index: int, reason: str | None, box_index: int | None) -> dict[str, Any]:
         col0, col1 = (float(v) for v in result.bands[optical_index])
-        return {"optical_box_id": optical[optical_index].id, "label": optical[optical_index].label,
-                "col0": col0, "col1": col1,
-                "bearing_deg0": float(geometry.bearing_deg_at(min(max(col0, 0.0), width))),
-                "bearing_deg1": float(geometry.bearing_deg_at(min(max(col1, 0.0), width))),
-                "reason": reason, "box_index": box_index}
+        return {
+            "optical_box_id": optical[optical_index].id,
+            "label": optical[optical_index].label,
+            "col0": col0,
+            "col1": col1,
+            "bearing_deg0": float(geometry.bearing_deg_at(min(max(col0, 0.0), width))),
+            "bearing_deg1": float(geometry.bearing_deg_at(min(max(col1, 0.0), width))),
+            "reason": reason,
+            "box_index": box_index,
+        }
 
     for detection in result.boxes:
         box = detection.box
-        x0, y0, x1, y1 = core_boxes.Box(max(0.0, box.x0), max(0.0, box.y0), min(float(width), box.x1),
-                                        min(float(height), box.y1), box.label).xyxy
+        x0, y0, x1, y1 = core_boxes.Box(
+            max(0.0, box.x0),
+            max(0.0, box.y0),
+            min(float(width), box.x1),
+            min(float(height), box.y1),
+            box.label,
+        ).xyxy
         index = detection.optical_index
-        out.boxes.append({
-            "label": box.label, "x0": x0, "y0": y0, "x1": x1, "y1": y1, "score": box.score,
-            "optical_box_id": optical[index].id if index is not None else None,
-            **sonar_extents((x0, y0, x1, y1), geometry),
-        })
+        out.boxes.append(
+            {
+                "label": box.label,
+                "x0": x0,
+                "y0": y0,
+                "x1": x1,
+                "y1": y1,
+                "score": box.score,
+                "optical_box_id": optical[index].id if index is not None else None,
+                **sonar_extents((x0, y0, x1, y1), geometry),
+            }
+        )
         if index is not None:
             out.outcomes.append(band(index, None, len(out.boxes) - 1))
     for miss in result.misses:
@@ -145,8 +185,9 @@ def compute_transfer(*, pair_id: int, sonar_image: np.ndarray, geometry: SonarGe
     return out
 
 
-def write_transfer(*, session: Session, survey_id: int, result: PairTransfer, job_id: int | None,
-                   param_set: int | None) -> int:
+def write_transfer(
+    *, session: Session, survey_id: int, result: PairTransfer, job_id: int | None, param_set: int | None
+) -> int:
     """Replace the pair's automatic boxes with `result` (same transaction; manual boxes untouched)."""
     pair_id = result.pair_id
     # Writes first: in a BEGIN IMMEDIATE session the lock is already held; nothing is read stale.
@@ -155,10 +196,24 @@ def write_transfer(*, session: Session, survey_id: int, result: PairTransfer, jo
     now = utcnow()
     box_ids: list[int] = []
     if result.boxes:
-        rows = [{"pair_id": pair_id, "survey_id": survey_id, "modality": Modality.sonar, "source": BoxSource.auto,
-                 "job_id": job_id, "param_set_id": param_set, "version": 1, "created_at": now, "updated_at": now,
-                 **box} for box in result.boxes]
-        box_ids = list(session.execute(insert(Box).returning(Box.id, sort_by_parameter_order=True), rows).scalars())
+        rows = [
+            {
+                "pair_id": pair_id,
+                "survey_id": survey_id,
+                "modality": Modality.sonar,
+                "source": BoxSource.auto,
+                "job_id": job_id,
+                "param_set_id": param_set,
+                "version": 1,
+                "created_at": now,
+                "updated_at": now,
+                **box,
+            }
+            for box in result.boxes
+        ]
+        box_ids = list(
+            session.execute(insert(Box).returning(Box.id, sort_by_parameter_order=True), rows).scalars()
+        )
     if result.outcomes:
         outcome_rows = []
         for outcome in result.outcomes:
@@ -173,19 +228,33 @@ def write_transfer(*, session: Session, survey_id: int, result: PairTransfer, jo
 
 def pair_params(*, session: Session, pair_id: int) -> tuple[str, TransferParams]:
     """The preset and parameters that made the pair's current automatic boxes (else the default preset)."""
-    set_id = session.execute(select(TransferOutcome.param_set_id).where(TransferOutcome.pair_id == pair_id)
-                             .order_by(TransferOutcome.id.desc()).limit(1)).scalar()
+    set_id = session.execute(
+        select(TransferOutcome.param_set_id)
+        .where(TransferOutcome.pair_id == pair_id)
+        .order_by(TransferOutcome.id.desc())
+        .limit(1)
+    ).scalar()
     if set_id is None:
-        set_id = session.execute(select(Box.param_set_id).where(Box.pair_id == pair_id, Box.source == BoxSource.auto)
-                                 .order_by(Box.id.desc()).limit(1)).scalar()
+        set_id = session.execute(
+            select(Box.param_set_id)
+            .where(Box.pair_id == pair_id, Box.source == BoxSource.auto)
+            .order_by(Box.id.desc())
+            .limit(1)
+        ).scalar()
     row = session.get(ParamSet, set_id) if set_id is not None else None
     if row is None:
         return "default", preset("default")
     return row.preset, TransferParams.from_dict(row.params, base=preset(row.preset))
 
 
-def retransfer_pair(*, session: Session, store: ImageStore, pair_id: int, preset_name: str | None = None,
-                    overrides: dict[str, Any] | None = None) -> int:
+def retransfer_pair(
+    *,
+    session: Session,
+    store: ImageStore,
+    pair_id: int,
+    preset_name: str | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> int:
     """Re-run the transfer for one pair from its current optical boxes; returns the number of new boxes.
 
     Without a preset, the parameters that made the pair's current automatic boxes are used again.
@@ -211,10 +280,20 @@ def retransfer_pair(*, session: Session, store: ImageStore, pair_id: int, preset
     sources = optical_sources(session=session, survey_id=survey.id)  # type: ignore[arg-type]
     optical = optical_boxes_by_pair(session=session, pair_ids=[pair_id], sources=sources)[pair_id]
     geometry = SonarSpec.from_json(survey.sonar).geometry(survey.sonar_height)
-    result = compute_transfer(pair_id=pair_id, sonar_image=read_grey(store.path(sonar.sha256, sonar.ext)),
-                              geometry=geometry, camera=CameraModel.from_json(survey.camera), optical=optical,
-                              params=params)
-    count = write_transfer(session=session, survey_id=survey.id, result=result, job_id=None,  # type: ignore[arg-type]
-                           param_set=set_id)
+    result = compute_transfer(
+        pair_id=pair_id,
+        sonar_image=read_grey(store.path(sonar.sha256, sonar.ext)),
+        geometry=geometry,
+        camera=CameraModel.from_json(survey.camera),
+        optical=optical,
+        params=params,
+    )
+    count = write_transfer(
+        session=session,
+        survey_id=survey.id,
+        result=result,
+        job_id=None,  # type: ignore[arg-type]
+        param_set=set_id,
+    )
     session.commit()
     return count

@@ -63,12 +63,25 @@ def box_public(box: Box, user_names: dict[int, str] | None = None) -> BoxPublic:
     has_range = box.range_m_lo is not None and box.range_m_hi is not None
     has_bearing = box.bearing_deg_lo is not None and box.bearing_deg_hi is not None
     return BoxPublic(
-        id=box.id, pair_id=box.pair_id, modality=box.modality, source=box.source, cls=box.label,
-        x0=box.x0, y0=box.y0, x1=box.x1, y1=box.y1, score=box.score, job_id=box.job_id, user=user,
-        version=box.version, created_at=box.created_at, updated_at=box.updated_at,
+        id=box.id,
+        pair_id=box.pair_id,
+        modality=box.modality,
+        source=box.source,
+        cls=box.label,
+        x0=box.x0,
+        y0=box.y0,
+        x1=box.x1,
+        y1=box.y1,
+        score=box.score,
+        job_id=box.job_id,
+        user=user,
+        version=box.version,
+        created_at=box.created_at,
+        updated_at=box.updated_at,
         range_m=[box.range_m_lo, box.range_m_hi] if has_range else None,  # type: ignore[list-item]
         bearing_deg=[box.bearing_deg_lo, box.bearing_deg_hi] if has_bearing else None,  # type: ignore[list-item]
-        param_set_id=box.param_set_id, optical_box_id=box.optical_box_id,
+        param_set_id=box.param_set_id,
+        optical_box_id=box.optical_box_id,
     )
 
 
@@ -91,34 +104,53 @@ def sonar_matches(auto: Sequence[Box], manual: Sequence[Box]) -> list[Match]:
 def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
     """Counts and the worst IOU of a pair's automatic vs manual sonar boxes (None without manual boxes)."""
     matches = sonar_matches(auto, manual)
-    n_agree = sum(1 for m in matches if m.auto_index is not None and m.ref_index is not None
-                  and m.iou >= AGREE_IOU)
+    n_agree = sum(
+        1 for m in matches if m.auto_index is not None and m.ref_index is not None and m.iou >= AGREE_IOU
+    )
     min_iou = min((m.iou for m in matches), default=None) if manual else None
     return {"n_auto": len(auto), "n_manual": len(manual), "n_agree": n_agree, "min_iou": min_iou}
 
 
 def refresh_pair_stats(*, session: Session, pair_id: int) -> None:
     """Recompute the pair's filter columns from its sonar boxes (call inside the writing transaction)."""
-    rows = session.execute(
-        select(Box).where(Box.pair_id == pair_id, Box.modality == Modality.sonar,
-                          Box.source.in_([BoxSource.auto, BoxSource.manual])).order_by(Box.id)
-    ).scalars().all()
+    rows = (
+        session.execute(
+            select(Box)
+            .where(
+                Box.pair_id == pair_id,
+                Box.modality == Modality.sonar,
+                Box.source.in_([BoxSource.auto, BoxSource.manual]),
+            )
+            .order_by(Box.id)
+        )
+        .scalars()
+        .all()
+    )
     auto = [b for b in rows if b.source == BoxSource.auto]
     manual = [b for b in rows if b.source == BoxSource.manual]
     session.execute(update(Pair).where(Pair.id == pair_id).values(**pair_stats(auto, manual)))
 
 
 def _survey_classes(session: Session, survey_id: int) -> list[str]:
-    return list(session.execute(select(LabelClass.name).where(LabelClass.survey_id == survey_id)
-                                .order_by(LabelClass.position)).scalars())
+    return list(
+        session.execute(
+            select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
+        ).scalars()
+    )
 
 
-def _checked_coords(values: dict[str, Any], *, modality: Modality, survey: Survey, classes: list[str]
-                    ) -> dict[str, Any]:
+def _checked_coords(
+    values: dict[str, Any], *, modality: Modality, survey: Survey, classes: list[str]
+) -> dict[str, Any]:
     if values["cls"] not in classes:
-        raise InputError(f"unknown class {values['cls']!r}; this survey has {', '.join(classes)}", field="cls")
-    width, height = ((survey.sonar_width, survey.sonar_height) if modality == Modality.sonar
-                     else (survey.optical_width, survey.optical_height))
+        raise InputError(
+            f"unknown class {values['cls']!r}; this survey has {', '.join(classes)}", field="cls"
+        )
+    width, height = (
+        (survey.sonar_width, survey.sonar_height)
+        if modality == Modality.sonar
+        else (survey.optical_width, survey.optical_height)
+    )
     for name in ("x0", "y0", "x1", "y1"):
         if not math.isfinite(values[name]):
             raise InputError(f"{name} must be a finite number", field=name)
@@ -130,10 +162,21 @@ def _checked_coords(values: dict[str, Any], *, modality: Modality, survey: Surve
     return values
 
 
-def _record(session: Session, *, box: Box, pair_id: int, action: str, user_id: int | None,
-            before: dict[str, Any] | None, after: dict[str, Any] | None) -> None:
-    session.add(BoxRevision(box_id=box.id, pair_id=pair_id, action=action, user_id=user_id,
-                            before=before, after=after))
+def _record(
+    session: Session,
+    *,
+    box: Box,
+    pair_id: int,
+    action: str,
+    user_id: int | None,
+    before: dict[str, Any] | None,
+    after: dict[str, Any] | None,
+) -> None:
+    session.add(
+        BoxRevision(
+            box_id=box.id, pair_id=pair_id, action=action, user_id=user_id, before=before, after=after
+        )
+    )
 
 
 def get_box(*, session: Session, box_id: int) -> Box:
@@ -148,19 +191,44 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
     survey = session.get(Survey, pair.survey_id)
     assert survey is not None
     if data.source not in (BoxSource.manual, BoxSource.imported):
-        raise InputError("only 'manual' (or 'imported' optical) boxes can be created here; automatic "
-                         "boxes come from jobs and retransfer", field="source")
-    values = _checked_coords(data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}), modality=data.modality,
-                             survey=survey, classes=_survey_classes(session, survey.id))  # type: ignore[arg-type]
-    extents = (sonar_extents((values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey))
-               if data.modality == Modality.sonar else {})
+        raise InputError(
+            "only 'manual' (or 'imported' optical) boxes can be created here; automatic "
+            "boxes come from jobs and retransfer",
+            field="source",
+        )
+    values = _checked_coords(
+        data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}),
+        modality=data.modality,
+        survey=survey,
+        classes=_survey_classes(session, survey.id),
+    )  # type: ignore[arg-type]
+    extents = (
+        sonar_extents((values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey))
+        if data.modality == Modality.sonar
+        else {}
+    )
     values["label"] = values.pop("cls")
-    box = Box(pair_id=pair.id, survey_id=survey.id, modality=data.modality, source=data.source,  # type: ignore[arg-type]
-              score=data.score, user_id=user_id, **values, **extents)
+    box = Box(
+        pair_id=pair.id,
+        survey_id=survey.id,
+        modality=data.modality,
+        source=data.source,  # type: ignore[arg-type]
+        score=data.score,
+        user_id=user_id,
+        **values,
+        **extents,
+    )
     session.add(box)
     session.flush()
-    _record(session, box=box, pair_id=pair.id, action="create", user_id=user_id,  # type: ignore[arg-type]
-            before=None, after=snapshot(box))
+    _record(
+        session,
+        box=box,
+        pair_id=pair.id,
+        action="create",
+        user_id=user_id,  # type: ignore[arg-type]
+        before=None,
+        after=snapshot(box),
+    )
     if box.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=pair.id)  # type: ignore[arg-type]
     session.commit()
@@ -172,35 +240,54 @@ def update_box(*, session: Session, box_id: int, data: BoxUpdate, user_id: int |
     """Change a box if `data.version` is current; a stale version raises ConflictError and writes nothing."""
     box = get_box(session=session, box_id=box_id)
     if box.source not in (BoxSource.manual, BoxSource.imported, BoxSource.optical_detection):
-        raise InputError(f"a {box.source.value} box cannot be edited; accept it as manual first "
-                         f"(POST /api/boxes/{box_id}/accept)", field="source")
+        raise InputError(
+            f"a {box.source.value} box cannot be edited; accept it as manual first "
+            f"(POST /api/boxes/{box_id}/accept)",
+            field="source",
+        )
     if data.version != box.version:
-        raise ConflictError(f"box {box_id} was changed by someone else (your version {data.version}, "
-                            f"current {box.version}); reload it and apply your edit again", snapshot(box))
+        raise ConflictError(
+            f"box {box_id} was changed by someone else (your version {data.version}, "
+            f"current {box.version}); reload it and apply your edit again",
+            snapshot(box),
+        )
     survey = session.get(Survey, box.survey_id)
     assert survey is not None
     changes = data.model_dump(exclude_unset=True, exclude={"version"})
     changes = {k: v for k, v in changes.items() if v is not None}
     merged = {"cls": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
-    values = _checked_coords(merged, modality=box.modality, survey=survey,
-                             classes=_survey_classes(session, survey.id))  # type: ignore[arg-type]
+    values = _checked_coords(
+        merged, modality=box.modality, survey=survey, classes=_survey_classes(session, survey.id)
+    )  # type: ignore[arg-type]
     if box.modality == Modality.sonar:
-        values |= sonar_extents((values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey))
+        values |= sonar_extents(
+            (values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey)
+        )
     values["label"] = values.pop("cls")
     before = snapshot(box)
     # Compare-and-set in SQL: two racing writers cannot both win.
     result = session.execute(
-        update(Box).where(Box.id == box_id, Box.version == data.version)
+        update(Box)
+        .where(Box.id == box_id, Box.version == data.version)
         .values(**values, version=Box.version + 1, updated_at=utcnow(), user_id=user_id)
     )
     if result.rowcount != 1:  # type: ignore[attr-defined]
         session.rollback()
         current = get_box(session=session, box_id=box_id)
-        raise ConflictError(f"box {box_id} was changed by someone else meanwhile; reload it", snapshot(current))
+        raise ConflictError(
+            f"box {box_id} was changed by someone else meanwhile; reload it", snapshot(current)
+        )
     session.expire(box)
     session.refresh(box)
-    _record(session, box=box, pair_id=box.pair_id, action="update", user_id=user_id, before=before,
-            after=snapshot(box))
+    _record(
+        session,
+        box=box,
+        pair_id=box.pair_id,
+        action="update",
+        user_id=user_id,
+        before=before,
+        after=snapshot(box),
+    )
     if box.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=box.pair_id)
     session.commit()
@@ -212,15 +299,20 @@ def delete_box(*, session: Session, box_id: int, version: int, user_id: int | No
     """Delete a box at `version`; returns the deleted row's last state."""
     box = get_box(session=session, box_id=box_id)
     if version != box.version:
-        raise ConflictError(f"box {box_id} was changed by someone else (your version {version}, current "
-                            f"{box.version}); reload it before deleting", snapshot(box))
+        raise ConflictError(
+            f"box {box_id} was changed by someone else (your version {version}, current "
+            f"{box.version}); reload it before deleting",
+            snapshot(box),
+        )
     before = snapshot(box)
     pair_id, modality = box.pair_id, box.modality
     result = session.execute(delete(Box).where(Box.id == box_id, Box.version == version))
     if result.rowcount != 1:  # type: ignore[attr-defined]
         session.rollback()
         current = get_box(session=session, box_id=box_id)
-        raise ConflictError(f"box {box_id} was changed by someone else meanwhile; reload it", snapshot(current))
+        raise ConflictError(
+            f"box {box_id} was changed by someone else meanwhile; reload it", snapshot(current)
+        )
     _record(session, box=box, pair_id=pair_id, action="delete", user_id=user_id, before=before, after=None)
     if modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=pair_id)
@@ -233,15 +325,34 @@ def accept_box(*, session: Session, box_id: int, user_id: int | None) -> Box:
     source = get_box(session=session, box_id=box_id)
     if source.source == BoxSource.manual:
         raise InputError(f"box {box_id} is already manual", field="source")
-    manual = Box(pair_id=source.pair_id, survey_id=source.survey_id, modality=source.modality,
-                 source=BoxSource.manual, label=source.label, x0=source.x0, y0=source.y0, x1=source.x1,
-                 y1=source.y1, score=None, user_id=user_id, range_m_lo=source.range_m_lo,
-                 range_m_hi=source.range_m_hi, bearing_deg_lo=source.bearing_deg_lo,
-                 bearing_deg_hi=source.bearing_deg_hi)
+    manual = Box(
+        pair_id=source.pair_id,
+        survey_id=source.survey_id,
+        modality=source.modality,
+        source=BoxSource.manual,
+        label=source.label,
+        x0=source.x0,
+        y0=source.y0,
+        x1=source.x1,
+        y1=source.y1,
+        score=None,
+        user_id=user_id,
+        range_m_lo=source.range_m_lo,
+        range_m_hi=source.range_m_hi,
+        bearing_deg_lo=source.bearing_deg_lo,
+        bearing_deg_hi=source.bearing_deg_hi,
+    )
     session.add(manual)
     session.flush()
-    _record(session, box=manual, pair_id=source.pair_id, action="accept", user_id=user_id,
-            before=snapshot(source), after=snapshot(manual))
+    _record(
+        session,
+        box=manual,
+        pair_id=source.pair_id,
+        action="accept",
+        user_id=user_id,
+        before=snapshot(source),
+        after=snapshot(manual),
+    )
     if manual.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=source.pair_id)
     session.commit()

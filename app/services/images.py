@@ -33,8 +33,14 @@ THUMB_WIDTH_PX = 256
 # BGR: automatic boxes green, manual blue (the paper's Fig. 12).
 AUTO_BGR = (60, 200, 60)
 MANUAL_BGR = (255, 120, 40)
-MEDIA_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".bmp": "image/bmp",
-               ".tif": "image/tiff", ".tiff": "image/tiff"}
+MEDIA_TYPES = {
+    ".png": "image/png",
+    ".jpg": "image/jpeg",
+    ".jpeg": "image/jpeg",
+    ".bmp": "image/bmp",
+    ".tif": "image/tiff",
+    ".tiff": "image/tiff",
+}
 
 
 @dataclass(frozen=True)
@@ -102,7 +108,9 @@ def optical_image(*, session: Session, settings: Settings, pair_id: int, undisto
     survey, _, optical = _frames(session, pair)
     stored = ImageStore(settings.store_dir).path(optical.sha256, optical.ext)
     if not undistort:
-        return ImageFile(stored, optical.sha256[:32], MEDIA_TYPES.get(optical.ext, "application/octet-stream"), True)
+        return ImageFile(
+            stored, optical.sha256[:32], MEDIA_TYPES.get(optical.ext, "application/octet-stream"), True
+        )
     camera = CameraModel.from_json(survey.camera)
 
     def render() -> bytes:
@@ -117,8 +125,15 @@ def optical_image(*, session: Session, settings: Settings, pair_id: int, undisto
     return ImageFile(path, etag, "image/jpeg", True)
 
 
-def stage_image(*, session: Session, settings: Settings, pair_id: int, stage: str, view: str,
-                preset_name: str | None = None) -> ImageFile:
+def stage_image(
+    *,
+    session: Session,
+    settings: Settings,
+    pair_id: int,
+    stage: str,
+    view: str,
+    preset_name: str | None = None,
+) -> ImageFile:
     """One preprocessing stage, with the parameters of the pair's automatic boxes unless a preset is named."""
     _check_view(view)
     if stage not in STAGES:
@@ -135,8 +150,11 @@ def stage_image(*, session: Session, settings: Settings, pair_id: int, stage: st
     def render() -> bytes:
         stages = preprocess(read_grey(stored), geometry, params, full_diffusion=True)
         image = _display(getattr(stages, stage))
-        return _encode_png(polar_to_fan(image, geometry, nearest=stage in ("binarised", "closed"))
-                           if view == "fan" else image)
+        return _encode_png(
+            polar_to_fan(image, geometry, nearest=stage in ("binarised", "closed"))
+            if view == "fan"
+            else image
+        )
 
     key = f"stage:{sonar.sha256}:{stage}:{view}:{survey.id}:{params_digest(preset_used, params)}"
     path, etag = _cached(settings, key, ".png", render)
@@ -160,26 +178,37 @@ def thumbnail(*, session: Session, settings: Settings, pair_id: int) -> ImageFil
     """Fan view of the sonar frame, THUMB_WIDTH_PX wide, with automatic and manual box outlines."""
     pair = get_pair(session=session, pair_id=pair_id)
     survey, sonar, _ = _frames(session, pair)
-    boxes = session.execute(select(Box.source, Box.x0, Box.y0, Box.x1, Box.y1).where(
-        Box.pair_id == pair_id, Box.modality == Modality.sonar,
-        Box.source.in_([BoxSource.auto, BoxSource.manual])).order_by(Box.id)).all()
+    boxes = session.execute(
+        select(Box.source, Box.x0, Box.y0, Box.x1, Box.y1)
+        .where(
+            Box.pair_id == pair_id,
+            Box.modality == Modality.sonar,
+            Box.source.in_([BoxSource.auto, BoxSource.manual]),
+        )
+        .order_by(Box.id)
+    ).all()
     geometry = survey_geometry(survey)
     stored = ImageStore(settings.store_dir).path(sonar.sha256, sonar.ext)
 
     def render() -> bytes:
         fan = polar_to_fan(read_grey(stored), geometry)
         scale = THUMB_WIDTH_PX / fan.shape[1]
-        small = cv2.resize(fan, (THUMB_WIDTH_PX, max(1, round(fan.shape[0] * scale))), interpolation=cv2.INTER_AREA)
+        small = cv2.resize(
+            fan, (THUMB_WIDTH_PX, max(1, round(fan.shape[0] * scale))), interpolation=cv2.INTER_AREA
+        )
         canvas = cv2.cvtColor(small, cv2.COLOR_GRAY2BGR)
         for source, x0, y0, x1, y1 in boxes:
             u0, v0, u1, v1 = polar_box_to_fan((x0, y0, x1, y1), geometry)
             colour = AUTO_BGR if source == BoxSource.auto else MANUAL_BGR
-            cv2.rectangle(canvas, (int(u0 * scale), int(v0 * scale)), (int(np.ceil(u1 * scale)),
-                          int(np.ceil(v1 * scale))), colour, 1)
+            cv2.rectangle(
+                canvas,
+                (int(u0 * scale), int(v0 * scale)),
+                (int(np.ceil(u1 * scale)), int(np.ceil(v1 * scale))),
+                colour,
+                1,
+            )
         return _encode_png(canvas)
 
     box_key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
     path, etag = _cached(settings, f"thumb:{sonar.sha256}:{survey.id}:{box_key}", ".png", render)
     return ImageFile(path, etag, "image/png", False)
-
-

@@ -70,10 +70,9 @@ def _check_images(bundle: Bundle, workers: int) -> tuple[list[StoredImage], list
     """Decode and hash every frame in parallel threads (OpenCV and hashlib release the GIL)."""
     sonar_shape = bundle.sonar_shape
     optical_shape = (bundle.optical_size[1], bundle.optical_size[0])
-    jobs: list[tuple[Path, str, tuple[int, int], bool]] = (
-        [(bundle.sonar_path(r), f"sonar/{r.file}", sonar_shape, True) for r in bundle.sonar_frames]
-        + [(bundle.optical_path(r), f"optical/{r.file}", optical_shape, False) for r in bundle.optical_frames]
-    )
+    jobs: list[tuple[Path, str, tuple[int, int], bool]] = [
+        (bundle.sonar_path(r), f"sonar/{r.file}", sonar_shape, True) for r in bundle.sonar_frames
+    ] + [(bundle.optical_path(r), f"optical/{r.file}", optical_shape, False) for r in bundle.optical_frames]
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         results = list(pool.map(lambda job: _hash_and_decode(*job), jobs))
     problems = ProblemList()
@@ -112,16 +111,28 @@ def _calibrate(bundle: Bundle) -> dict[str, Any] | None:
         log.warning("calibration images present, but this build has no calibration module")
         return None
     try:
-        result = calibration.calibrate_folder(bundle.root / "calibration", bundle.board, bundle.calibration_images)
+        result = calibration.calibrate_folder(
+            bundle.root / "calibration", bundle.board, bundle.calibration_images
+        )
     except InputError as exc:
         # A failed calibration must not block the survey: camera.json still holds a model.
         return {"rms_px": None, "n_views": 0, "camera": None, "error": str(exc)}
-    return {"rms_px": float(result.rms_px), "n_views": int(result.n_views), "camera": result.camera.to_json(),
-            "rejected": list(result.rejected)}
+    return {
+        "rms_px": float(result.rms_px),
+        "n_views": int(result.n_views),
+        "camera": result.camera.to_json(),
+        "rejected": list(result.rejected),
+    }
 
 
-def ingest_bundle(*, session: Session, settings: Settings, path: Path, name: str | None = None,
-                  max_gap_s: float | None = None) -> Survey:
+def ingest_bundle(
+    *,
+    session: Session,
+    settings: Settings,
+    path: Path,
+    name: str | None = None,
+    max_gap_s: float | None = None,
+) -> Survey:
     """Validate a bundle folder or .zip and create its survey; on any failure nothing is left behind."""
     settings.ensure_dirs()
     staging = Path(tempfile.mkdtemp(prefix="ingest-", dir=settings.staging_dir))
@@ -132,8 +143,12 @@ def ingest_bundle(*, session: Session, settings: Settings, path: Path, name: str
         if path.is_file():
             if path.suffix.lower() != ".zip":
                 raise InputError("expected a bundle folder or a .zip archive", file=path.name)
-            safe_extract_zip(path, staging / "bundle", max_total_bytes=settings.unzip_max_bytes,
-                             max_files=settings.unzip_max_files)
+            safe_extract_zip(
+                path,
+                staging / "bundle",
+                max_total_bytes=settings.unzip_max_bytes,
+                max_files=settings.unzip_max_files,
+            )
             root = staging / "bundle"
         elif path.is_dir():
             root = path
@@ -149,16 +164,27 @@ def ingest_bundle(*, session: Session, settings: Settings, path: Path, name: str
         calibration = _calibrate(bundle)
         pairing = pair_bundle(bundle, gap_limit_s)
 
-        for rel_dir, records, images in (("sonar", bundle.sonar_frames, sonar_images),
-                                         ("optical", bundle.optical_frames, optical_images)):
+        for rel_dir, records, images in (
+            ("sonar", bundle.sonar_frames, sonar_images),
+            ("optical", bundle.optical_frames, optical_images),
+        ):
             for rec, image in zip(records, images, strict=True):
                 digest, new = store.put(bundle.root / rel_dir / rec.file, sha256=image.sha256)
                 if new:
                     added.append(store.path(digest, image.ext))
-        survey = _write_survey(session=session, bundle=bundle, name=name or bundle.name, max_gap_s=gap_limit_s,
-                               sonar_images=sonar_images, optical_images=optical_images, pairing=pairing,
-                               optical_labels=optical_labels, sonar_labels=sonar_labels, calibration=calibration,
-                               source_name=path.name)
+        survey = _write_survey(
+            session=session,
+            bundle=bundle,
+            name=name or bundle.name,
+            max_gap_s=gap_limit_s,
+            sonar_images=sonar_images,
+            optical_images=optical_images,
+            pairing=pairing,
+            optical_labels=optical_labels,
+            sonar_labels=sonar_labels,
+            calibration=calibration,
+            source_name=path.name,
+        )
         return survey
     except BaseException:
         session.rollback()
@@ -169,36 +195,76 @@ def ingest_bundle(*, session: Session, settings: Settings, path: Path, name: str
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def _write_survey(*, session: Session, bundle: Bundle, name: str, max_gap_s: float,
-                  sonar_images: list[StoredImage], optical_images: list[StoredImage], pairing: Any,
-                  optical_labels: dict[int, list[CoreBox]], sonar_labels: dict[int, list[CoreBox]],
-                  calibration: dict[str, Any] | None, source_name: str) -> Survey:
+def _write_survey(
+    *,
+    session: Session,
+    bundle: Bundle,
+    name: str,
+    max_gap_s: float,
+    sonar_images: list[StoredImage],
+    optical_images: list[StoredImage],
+    pairing: Any,
+    optical_labels: dict[int, list[CoreBox]],
+    sonar_labels: dict[int, list[CoreBox]],
+    calibration: dict[str, Any] | None,
+    source_name: str,
+) -> Survey:
     """One transaction: the survey is invisible until everything is written."""
     geometry = bundle.geometry()
     rows, cols = bundle.sonar_shape
     optical_w, optical_h = bundle.optical_size
     mean_gap = float(pairing.mean_gap_s) if math.isfinite(pairing.mean_gap_s) else None
-    survey = Survey(name=name, max_gap_s=max_gap_s, sonar=bundle.sonar.to_json() | {"n_ranges": rows},
-                    camera=bundle.camera.to_json(), calibration=calibration,
-                    sensor=dict(getattr(bundle, "sensor", None) or {}), sonar_width=cols, sonar_height=rows,
-                    optical_width=optical_w, optical_height=optical_h, mean_gap_s=mean_gap,
-                    n_unpaired_sonar=int(pairing.n_unpaired), source_name=source_name)
+    survey = Survey(
+        name=name,
+        max_gap_s=max_gap_s,
+        sonar=bundle.sonar.to_json() | {"n_ranges": rows},
+        camera=bundle.camera.to_json(),
+        calibration=calibration,
+        sensor=dict(getattr(bundle, "sensor", None) or {}),
+        sonar_width=cols,
+        sonar_height=rows,
+        optical_width=optical_w,
+        optical_height=optical_h,
+        mean_gap_s=mean_gap,
+        n_unpaired_sonar=int(pairing.n_unpaired),
+        source_name=source_name,
+    )
     session.add(survey)
     session.flush()
     survey_id = survey.id
-    session.execute(insert(LabelClass), [{"survey_id": survey_id, "position": i, "name": c}
-                                         for i, c in enumerate(bundle.classes)])
+    session.execute(
+        insert(LabelClass),
+        [{"survey_id": survey_id, "position": i, "name": c} for i, c in enumerate(bundle.classes)],
+    )
 
     def frame_rows(records: list[FrameRecord], images: list[StoredImage]) -> list[dict[str, Any]]:
-        return [{"survey_id": survey_id, "position": i, "file": rec.file, "sha256": img.sha256, "ext": img.ext,
-                 "timestamp_s": rec.timestamp_s, "width": img.width, "height": img.height,
-                 "size_bytes": img.size_bytes} for i, (rec, img) in enumerate(zip(records, images, strict=True))]
+        return [
+            {
+                "survey_id": survey_id,
+                "position": i,
+                "file": rec.file,
+                "sha256": img.sha256,
+                "ext": img.ext,
+                "timestamp_s": rec.timestamp_s,
+                "width": img.width,
+                "height": img.height,
+                "size_bytes": img.size_bytes,
+            }
+            for i, (rec, img) in enumerate(zip(records, images, strict=True))
+        ]
 
-    sonar_ids = list(session.execute(insert(SonarFrame).returning(SonarFrame.id, sort_by_parameter_order=True),
-                                     frame_rows(bundle.sonar_frames, sonar_images)).scalars())
-    optical_ids = list(session.execute(
-        insert(OpticalFrame).returning(OpticalFrame.id, sort_by_parameter_order=True),
-        frame_rows(bundle.optical_frames, optical_images)).scalars())
+    sonar_ids = list(
+        session.execute(
+            insert(SonarFrame).returning(SonarFrame.id, sort_by_parameter_order=True),
+            frame_rows(bundle.sonar_frames, sonar_images),
+        ).scalars()
+    )
+    optical_ids = list(
+        session.execute(
+            insert(OpticalFrame).returning(OpticalFrame.id, sort_by_parameter_order=True),
+            frame_rows(bundle.optical_frames, optical_images),
+        ).scalars()
+    )
 
     paired = [i for i in range(len(bundle.sonar_frames)) if pairing.optical_index[i] >= 0]
     paired.sort(key=lambda i: (bundle.sonar_frames[i].timestamp_s, i))
@@ -207,22 +273,50 @@ def _write_survey(*, session: Session, bundle: Bundle, name: str, max_gap_s: flo
     for index, sonar_index in enumerate(paired):
         manual = sonar_labels.get(sonar_index, [])
         stats = pair_stats([], [_stat_box(b) for b in manual])
-        pair_rows.append({"survey_id": survey_id, "index": index, "sonar_frame_id": sonar_ids[sonar_index],
-                          "optical_frame_id": optical_ids[int(pairing.optical_index[sonar_index])],
-                          "timestamp_s": bundle.sonar_frames[sonar_index].timestamp_s,
-                          "gap_s": float(pairing.gap_s[sonar_index]), "status": "unreviewed", "no_object": False,
-                          "version": 1, **stats})
-    pair_ids = list(session.execute(insert(Pair).returning(Pair.id, sort_by_parameter_order=True),
-                                    pair_rows).scalars()) if pair_rows else []
+        pair_rows.append(
+            {
+                "survey_id": survey_id,
+                "index": index,
+                "sonar_frame_id": sonar_ids[sonar_index],
+                "optical_frame_id": optical_ids[int(pairing.optical_index[sonar_index])],
+                "timestamp_s": bundle.sonar_frames[sonar_index].timestamp_s,
+                "gap_s": float(pairing.gap_s[sonar_index]),
+                "status": "unreviewed",
+                "no_object": False,
+                "version": 1,
+                **stats,
+            }
+        )
+    pair_ids = (
+        list(
+            session.execute(
+                insert(Pair).returning(Pair.id, sort_by_parameter_order=True), pair_rows
+            ).scalars()
+        )
+        if pair_rows
+        else []
+    )
 
     box_rows: list[dict[str, Any]] = []
     for pair_id, sonar_index in zip(pair_ids, paired, strict=True):
-        base = {"pair_id": pair_id, "survey_id": survey_id, "version": 1, "created_at": now, "updated_at": now}
+        base = {
+            "pair_id": pair_id,
+            "survey_id": survey_id,
+            "version": 1,
+            "created_at": now,
+            "updated_at": now,
+        }
         for box in optical_labels.get(int(pairing.optical_index[sonar_index]), []):
-            box_rows.append(base | _box_values(box) | {"modality": Modality.optical, "source": BoxSource.imported})
+            box_rows.append(
+                base | _box_values(box) | {"modality": Modality.optical, "source": BoxSource.imported}
+            )
         for box in sonar_labels.get(sonar_index, []):
-            box_rows.append(base | _box_values(box) | sonar_extents(box.xyxy, geometry)
-                            | {"modality": Modality.sonar, "source": BoxSource.manual})
+            box_rows.append(
+                base
+                | _box_values(box)
+                | sonar_extents(box.xyxy, geometry)
+                | {"modality": Modality.sonar, "source": BoxSource.manual}
+            )
     if box_rows:
         # Same keys in every row, so SQLAlchemy can batch the insert.
         keys = set().union(*box_rows)
@@ -233,13 +327,28 @@ def _write_survey(*, session: Session, bundle: Bundle, name: str, max_gap_s: flo
 
 
 def _box_values(box: CoreBox) -> dict[str, Any]:
-    return {"label": box.label, "x0": float(box.x0), "y0": float(box.y0), "x1": float(box.x1), "y1": float(box.y1),
-            "score": None if box.score is None else float(box.score)}
+    return {
+        "label": box.label,
+        "x0": float(box.x0),
+        "y0": float(box.y0),
+        "x1": float(box.x1),
+        "y1": float(box.y1),
+        "score": None if box.score is None else float(box.score),
+    }
 
 
 def _stat_box(box: CoreBox) -> Box:
-    return Box(pair_id=0, survey_id=0, modality=Modality.sonar, source=BoxSource.manual, label=box.label,
-               x0=box.x0, y0=box.y0, x1=box.x1, y1=box.y1)
+    return Box(
+        pair_id=0,
+        survey_id=0,
+        modality=Modality.sonar,
+        source=BoxSource.manual,
+        label=box.label,
+        x0=box.x0,
+        y0=box.y0,
+        x1=box.x1,
+        y1=box.y1,
+    )
 
 
 def staging_upload_path(settings: Settings) -> Path:

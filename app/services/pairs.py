@@ -58,8 +58,9 @@ class PairFilters:
         known = set(cls.__dataclass_fields__)
         unknown = sorted(set(data) - known)
         if unknown:
-            raise InputError(f"unknown filter(s) {', '.join(unknown)}; use {', '.join(sorted(known))}",
-                             field="filters")
+            raise InputError(
+                f"unknown filter(s) {', '.join(unknown)}; use {', '.join(sorted(known))}", field="filters"
+            )
         try:
             if data.get("status") is not None:
                 data["status"] = ReviewStatus(data["status"])
@@ -75,7 +76,9 @@ class PairFilters:
         if self.status is not None:
             where.append(Pair.status == self.status)
         if self.cls is not None:
-            where.append(exists().where(Box.pair_id == Pair.id, Box.label == self.cls, Box.modality == Modality.sonar))
+            where.append(
+                exists().where(Box.pair_id == Pair.id, Box.label == self.cls, Box.modality == Modality.sonar)
+            )
         if self.has_auto is not None:
             where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
         if self.has_manual is not None:
@@ -83,7 +86,7 @@ class PairFilters:
         if self.iou_below is not None:
             where.append(Pair.min_iou < self.iou_below)
         if self.disagree is not None:
-            # Disagreement: the reviewer's boxes exist and not every box on both sides is matched at IOU >= 0.5.
+            # Disagreement: manual boxes exist and not every box on both sides matches at IOU >= 0.5.
             differs = and_(Pair.n_manual > 0, or_(Pair.n_agree < Pair.n_auto, Pair.n_agree < Pair.n_manual))
             where.append(differs if self.disagree else ~differs)
         if self.t_from is not None:
@@ -108,8 +111,11 @@ def get_pair(*, session: Session, pair_id: int) -> Pair:
 
 
 def survey_classes(*, session: Session, survey_id: int) -> list[str]:
-    return list(session.execute(select(LabelClass.name).where(LabelClass.survey_id == survey_id)
-                                .order_by(LabelClass.position)).scalars())
+    return list(
+        session.execute(
+            select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
+        ).scalars()
+    )
 
 
 def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
@@ -118,14 +124,24 @@ def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
     def count(stmt: Any) -> int:
         return int(session.execute(stmt).scalar() or 0)
 
-    status_counts = dict(session.execute(select(Pair.status, func.count()).where(Pair.survey_id == sid)
-                                         .group_by(Pair.status)).all())
-    box_counts = {(m, s): n for m, s, n in session.execute(
-        select(Box.modality, Box.source, func.count()).where(Box.survey_id == sid)
-        .group_by(Box.modality, Box.source)).all()}
+    status_counts = dict(
+        session.execute(
+            select(Pair.status, func.count()).where(Pair.survey_id == sid).group_by(Pair.status)
+        ).all()
+    )
+    box_counts = {
+        (m, s): n
+        for m, s, n in session.execute(
+            select(Box.modality, Box.source, func.count())
+            .where(Box.survey_id == sid)
+            .group_by(Box.modality, Box.source)
+        ).all()
+    }
     return SurveyCounts(
         pairs=sum(status_counts.values()),
-        optical_frames=count(select(func.count()).select_from(OpticalFrame).where(OpticalFrame.survey_id == sid)),
+        optical_frames=count(
+            select(func.count()).select_from(OpticalFrame).where(OpticalFrame.survey_id == sid)
+        ),
         sonar_frames=count(select(func.count()).select_from(SonarFrame).where(SonarFrame.survey_id == sid)),
         unpaired_sonar=survey.n_unpaired_sonar,
         reviewed=status_counts.get(ReviewStatus.reviewed, 0),
@@ -138,10 +154,17 @@ def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
 
 def survey_public(*, session: Session, survey: Survey) -> SurveyPublic:
     return SurveyPublic(
-        id=survey.id, name=survey.name, created_at=survey.created_at, max_gap_s=survey.max_gap_s,  # type: ignore[arg-type]
+        id=survey.id,
+        name=survey.name,
+        created_at=survey.created_at,
+        max_gap_s=survey.max_gap_s,  # type: ignore[arg-type]
         classes=survey_classes(session=session, survey_id=survey.id),  # type: ignore[arg-type]
-        counts=survey_counts(session=session, survey=survey), mean_gap_s=survey.mean_gap_s,
-        sonar=survey.sonar, camera=survey.camera, calibration=survey.calibration, sensor=survey.sensor,
+        counts=survey_counts(session=session, survey=survey),
+        mean_gap_s=survey.mean_gap_s,
+        sonar=survey.sonar,
+        camera=survey.camera,
+        calibration=survey.calibration,
+        sensor=survey.sensor,
     )
 
 
@@ -150,16 +173,22 @@ def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> No
     survey = get_survey(session=session, survey_id=survey_id)
     files = set()
     for frame_table in (SonarFrame, OpticalFrame):
-        files |= set(session.execute(select(frame_table.sha256, frame_table.ext)
-                                     .where(frame_table.survey_id == survey_id)).all())
-    model_paths = list(session.execute(select(DetectionModel.path).where(DetectionModel.survey_id == survey_id))
-                       .scalars())
+        files |= set(
+            session.execute(
+                select(frame_table.sha256, frame_table.ext).where(frame_table.survey_id == survey_id)
+            ).all()
+        )
+    model_paths = list(
+        session.execute(select(DetectionModel.path).where(DetectionModel.survey_id == survey_id)).scalars()
+    )
     session.execute(delete(Survey).where(Survey.id == survey.id))
     session.commit()
     store = ImageStore(settings.store_dir)
     for sha, ext in files:
-        still_used = any(session.execute(select(exists().where(t.sha256 == sha))).scalar()
-                         for t in (SonarFrame, OpticalFrame))
+        still_used = any(
+            session.execute(select(exists().where(t.sha256 == sha))).scalar()
+            for t in (SonarFrame, OpticalFrame)
+        )
         if not still_used:
             store.remove(sha, ext)
     for path in model_paths:
@@ -176,7 +205,9 @@ def decode_cursor(cursor: str) -> tuple[int, int]:
         index_text, id_text = text.split(":")
         return int(index_text), int(id_text)
     except (ValueError, binascii.Error, UnicodeDecodeError):
-        raise InputError("bad cursor; pass the next_cursor of the previous page unchanged", field="cursor") from None
+        raise InputError(
+            "bad cursor; pass the next_cursor of the previous page unchanged", field="cursor"
+        ) from None
 
 
 def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters) -> list[int]:
@@ -185,8 +216,9 @@ def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters)
     return list(session.execute(stmt).scalars())
 
 
-def list_pairs(*, session: Session, survey_id: int, filters: PairFilters, limit: int = 100,
-               cursor: str | None = None) -> tuple[list[PairSummary], str | None, int]:
+def list_pairs(
+    *, session: Session, survey_id: int, filters: PairFilters, limit: int = 100, cursor: str | None = None
+) -> tuple[list[PairSummary], str | None, int]:
     """One keyset page on (index, id): as fast at the last page of 100k pairs as at the first."""
     get_survey(session=session, survey_id=survey_id)
     if not 1 <= limit <= MAX_LIMIT:
@@ -197,8 +229,11 @@ def list_pairs(*, session: Session, survey_id: int, filters: PairFilters, limit:
     if cursor:
         after_index, after_id = decode_cursor(cursor)
         page_where.append(or_(Pair.index > after_index, and_(Pair.index == after_index, Pair.id > after_id)))
-    rows = session.execute(select(Pair).where(*page_where).order_by(Pair.index, Pair.id).limit(limit + 1)
-                           ).scalars().all()
+    rows = (
+        session.execute(select(Pair).where(*page_where).order_by(Pair.index, Pair.id).limit(limit + 1))
+        .scalars()
+        .all()
+    )
     more = len(rows) > limit
     rows = rows[:limit]
     summaries = summarise(session=session, survey_id=survey_id, pairs=list(rows))
@@ -211,18 +246,37 @@ def summarise(*, session: Session, survey_id: int, pairs: list[Pair]) -> list[Pa
         return []
     ids = [p.id for p in pairs]
     classes: dict[int, list[str]] = {pid: [] for pid in ids}  # type: ignore[misc]
-    for pid, cls in session.execute(select(Box.pair_id, Box.label).where(Box.pair_id.in_(ids),
-                                                                       Box.modality == Modality.sonar)
-                                    .group_by(Box.pair_id, Box.label).order_by(Box.pair_id, Box.label)):
+    for pid, cls in session.execute(
+        select(Box.pair_id, Box.label)
+        .where(Box.pair_id.in_(ids), Box.modality == Modality.sonar)
+        .group_by(Box.pair_id, Box.label)
+        .order_by(Box.pair_id, Box.label)
+    ):
         classes[pid].append(cls)
     lo, hi = min(p.index for p in pairs) - 1, max(p.index for p in pairs) + 1
-    by_index = dict(session.execute(select(Pair.index, Pair.id).where(Pair.survey_id == survey_id,
-                                                                      Pair.index.between(lo, hi))).all())
-    return [PairSummary(id=p.id, index=p.index, sonar_frame_id=p.sonar_frame_id,  # type: ignore[arg-type]
-                        optical_frame_id=p.optical_frame_id, timestamp_s=p.timestamp_s, gap_s=p.gap_s,
-                        status=p.status, n_auto=p.n_auto, n_manual=p.n_manual, min_iou=p.min_iou,
-                        classes=classes[p.id], prev_id=by_index.get(p.index - 1),  # type: ignore[index]
-                        next_id=by_index.get(p.index + 1)) for p in pairs]
+    by_index = dict(
+        session.execute(
+            select(Pair.index, Pair.id).where(Pair.survey_id == survey_id, Pair.index.between(lo, hi))
+        ).all()
+    )
+    return [
+        PairSummary(
+            id=p.id,
+            index=p.index,
+            sonar_frame_id=p.sonar_frame_id,  # type: ignore[arg-type]
+            optical_frame_id=p.optical_frame_id,
+            timestamp_s=p.timestamp_s,
+            gap_s=p.gap_s,
+            status=p.status,
+            n_auto=p.n_auto,
+            n_manual=p.n_manual,
+            min_iou=p.min_iou,
+            classes=classes[p.id],
+            prev_id=by_index.get(p.index - 1),  # type: ignore[index]
+            next_id=by_index.get(p.index + 1),
+        )
+        for p in pairs
+    ]
 
 
 def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
@@ -235,38 +289,81 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
     names = user_names(session, boxes)
     auto = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.auto]
     manual = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.manual]
-    matches = [{"auto_id": auto[m.auto_index].id if m.auto_index is not None else None,
-                "manual_id": manual[m.ref_index].id if m.ref_index is not None else None,
-                "iou": round(m.iou, 4), "cls": m.label} for m in sonar_matches(auto, manual)]
-    outcomes = session.execute(select(TransferOutcome).where(TransferOutcome.pair_id == pair_id)
-                               .order_by(TransferOutcome.id)).scalars().all()
+    matches = [
+        {
+            "auto_id": auto[m.auto_index].id if m.auto_index is not None else None,
+            "manual_id": manual[m.ref_index].id if m.ref_index is not None else None,
+            "iou": round(m.iou, 4),
+            "cls": m.label,
+        }
+        for m in sonar_matches(auto, manual)
+    ]
+    outcomes = (
+        session.execute(
+            select(TransferOutcome).where(TransferOutcome.pair_id == pair_id).order_by(TransferOutcome.id)
+        )
+        .scalars()
+        .all()
+    )
     geometry = survey_geometry(survey)
     layout = fan_layout(geometry)
     reviewer = session.get(User, pair.reviewer_id) if pair.reviewer_id is not None else None
     base = f"/api/pairs/{pair_id}"
     return summary.model_dump() | {
         "survey_id": survey.id,
-        "sonar": {"width": survey.sonar_width, "height": survey.sonar_height,
-                  "url_polar": f"{base}/image/sonar?view=polar", "url_fan": f"{base}/image/sonar?view=fan",
-                  "url_stage": f"{base}/image/stage/{{stage}}",
-                  "geometry": {"range_min_m": geometry.range_min_m, "range_max_m": geometry.range_max_m,
-                               "bearings_deg": [float(b) for b in geometry.bearings_deg],
-                               "yaw_offset_deg": geometry.yaw_offset_deg},
-                  "fan": {"px_per_m": layout.px_per_m, "width_px": layout.width_px, "height_px": layout.height_px,
-                          "x_left_m": layout.x_left_m, "y_top_m": layout.y_top_m}},
-        "optical": {"width": survey.optical_width, "height": survey.optical_height,
-                    "url_raw": f"{base}/image/optical?undistort=0",
-                    "url_undistorted": f"{base}/image/optical?undistort=1"},
+        "sonar": {
+            "width": survey.sonar_width,
+            "height": survey.sonar_height,
+            "url_polar": f"{base}/image/sonar?view=polar",
+            "url_fan": f"{base}/image/sonar?view=fan",
+            "url_stage": f"{base}/image/stage/{{stage}}",
+            "geometry": {
+                "range_min_m": geometry.range_min_m,
+                "range_max_m": geometry.range_max_m,
+                "bearings_deg": [float(b) for b in geometry.bearings_deg],
+                "yaw_offset_deg": geometry.yaw_offset_deg,
+            },
+            "fan": {
+                "px_per_m": layout.px_per_m,
+                "width_px": layout.width_px,
+                "height_px": layout.height_px,
+                "x_left_m": layout.x_left_m,
+                "y_top_m": layout.y_top_m,
+            },
+        },
+        "optical": {
+            "width": survey.optical_width,
+            "height": survey.optical_height,
+            "url_raw": f"{base}/image/optical?undistort=0",
+            "url_undistorted": f"{base}/image/optical?undistort=1",
+        },
         "camera": survey.camera,
         "boxes": [box_public(b, names).model_dump(mode="json") for b in boxes],
         "matches": matches,
-        "misses": [{"optical_box_id": o.optical_box_id, "reason": o.reason, "cls": o.label}
-                   for o in outcomes if o.reason is not None],
-        "azimuth_bands": [{"optical_box_id": o.optical_box_id, "class": o.label, "col0": o.col0, "col1": o.col1,
-                           "bearing_deg0": o.bearing_deg0, "bearing_deg1": o.bearing_deg1,
-                           "sonar_box_id": o.sonar_box_id} for o in outcomes],
-        "review": {"status": pair.status, "reviewer": reviewer.name if reviewer else None,
-                   "reviewed_at": pair.reviewed_at, "version": pair.version, "no_object": pair.no_object},
+        "misses": [
+            {"optical_box_id": o.optical_box_id, "reason": o.reason, "cls": o.label}
+            for o in outcomes
+            if o.reason is not None
+        ],
+        "azimuth_bands": [
+            {
+                "optical_box_id": o.optical_box_id,
+                "class": o.label,
+                "col0": o.col0,
+                "col1": o.col1,
+                "bearing_deg0": o.bearing_deg0,
+                "bearing_deg1": o.bearing_deg1,
+                "sonar_box_id": o.sonar_box_id,
+            }
+            for o in outcomes
+        ],
+        "review": {
+            "status": pair.status,
+            "reviewer": reviewer.name if reviewer else None,
+            "reviewed_at": pair.reviewed_at,
+            "version": pair.version,
+            "no_object": pair.no_object,
+        },
     }
 
 
@@ -274,17 +371,30 @@ def set_review(*, session: Session, pair_id: int, data: ReviewUpdate, user_id: i
     """Set the review status if `data.version` is current (compare-and-set; stale -> ConflictError)."""
     pair = get_pair(session=session, pair_id=pair_id)
     result = session.execute(
-        update(Pair).where(Pair.id == pair_id, Pair.version == data.version)
-        .values(status=data.status, no_object=data.no_object, reviewer_id=user_id,
-                reviewed_at=None if data.status == ReviewStatus.unreviewed else utcnow(), version=Pair.version + 1)
+        update(Pair)
+        .where(Pair.id == pair_id, Pair.version == data.version)
+        .values(
+            status=data.status,
+            no_object=data.no_object,
+            reviewer_id=user_id,
+            reviewed_at=None if data.status == ReviewStatus.unreviewed else utcnow(),
+            version=Pair.version + 1,
+        )
     )
     if result.rowcount != 1:  # type: ignore[attr-defined]
         session.rollback()
         session.refresh(pair)
-        current = {"status": pair.status, "no_object": pair.no_object, "version": pair.version,
-                   "reviewed_at": pair.reviewed_at.isoformat() if pair.reviewed_at else None}
-        raise ConflictError(f"pair {pair_id}'s review was changed by someone else (your version {data.version}, "
-                            f"current {pair.version}); reload the pair", current)
+        current = {
+            "status": pair.status,
+            "no_object": pair.no_object,
+            "version": pair.version,
+            "reviewed_at": pair.reviewed_at.isoformat() if pair.reviewed_at else None,
+        }
+        raise ConflictError(
+            f"pair {pair_id}'s review was changed by someone else (your version {data.version}, "
+            f"current {pair.version}); reload the pair",
+            current,
+        )
     session.commit()
     session.refresh(pair)
     return pair

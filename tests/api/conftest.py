@@ -44,8 +44,12 @@ def bundle_zip(tmp_path: Path) -> Path:
 
 
 def upload(client: TestClient, zip_path: Path, **params: object):  # type: ignore[no-untyped-def]
-    return client.post("/api/surveys", content=zip_path.read_bytes(), params=params,
-                       headers={"Content-Type": "application/zip"})
+    return client.post(
+        "/api/surveys",
+        content=zip_path.read_bytes(),
+        params=params,
+        headers={"Content-Type": "application/zip"},
+    )
 
 
 @pytest.fixture

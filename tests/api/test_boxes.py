@@ -1,4 +1,4 @@
-"""Box edits: create, update, delete with versions (stale -> 409, nothing overwritten), accept, audit trail."""
+"""Box edits: create, update, delete with versions (stale -> 409, nothing lost), accept, audit trail."""
 
 from __future__ import annotations
 
@@ -29,8 +29,9 @@ def test_create_update_delete_manual_box(client: TestClient, survey: dict, sessi
     assert moved.status_code == 200 and moved.json()["version"] == 2 and moved.json()["x0"] == 11
     assert client.delete(f"/api/boxes/{box['id']}", params={"version": 2}).status_code == 204
     assert client.get(f"/api/boxes/{box['id']}").status_code == 404
-    actions = session.exec(select(BoxRevision.action).where(BoxRevision.box_id == box["id"])
-                           .order_by(BoxRevision.id)).all()
+    actions = session.exec(
+        select(BoxRevision.action).where(BoxRevision.box_id == box["id"]).order_by(BoxRevision.id)
+    ).all()
     assert actions == ["create", "update", "delete"]
 
 
@@ -53,14 +54,20 @@ def test_stale_update_is_409_with_current_and_overwrites_nothing(client: TestCli
 def test_bad_boxes_are_422_naming_the_field(client: TestClient, survey: dict) -> None:
     pair = _first_pair(client, survey)
     pid = pair["id"]
-    reversed_box = client.post(f"/api/pairs/{pid}/boxes", json={"modality": "sonar", "cls": "pot", "x0": 20,
-                                                                "y0": 20, "x1": 10, "y1": 40})
+    reversed_box = client.post(
+        f"/api/pairs/{pid}/boxes",
+        json={"modality": "sonar", "cls": "pot", "x0": 20, "y0": 20, "x1": 10, "y1": 40},
+    )
     assert reversed_box.status_code == 422 and "x0 < x1" in str(reversed_box.json()["detail"])
-    unknown = client.post(f"/api/pairs/{pid}/boxes", json={"modality": "sonar", "cls": "whale", "x0": 1, "y0": 1,
-                                                           "x1": 5, "y1": 5})
+    unknown = client.post(
+        f"/api/pairs/{pid}/boxes",
+        json={"modality": "sonar", "cls": "whale", "x0": 1, "y0": 1, "x1": 5, "y1": 5},
+    )
     assert unknown.status_code == 422 and "whale" in unknown.json()["detail"]
-    outside = client.post(f"/api/pairs/{pid}/boxes", json={"modality": "sonar", "cls": "pot", "x0": 100, "y0": 1,
-                                                           "x1": 120, "y1": 5})
+    outside = client.post(
+        f"/api/pairs/{pid}/boxes",
+        json={"modality": "sonar", "cls": "pot", "x0": 100, "y0": 1, "x1": 120, "y1": 5},
+    )
     assert outside.status_code == 422 and "outside" in outside.json()["detail"]
     clipped = _new_box(client, pid, x0=-5, x1=10)
     assert clipped["x0"] == 0

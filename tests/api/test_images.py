@@ -19,12 +19,17 @@ def pair_id(client: TestClient, survey: dict) -> int:  # type: ignore[type-arg]
     return int(client.get(f"/api/surveys/{survey['id']}/pairs").json()["data"][0]["id"])
 
 
-@pytest.mark.parametrize(("url", "shape"), [
-    ("image/sonar?view=polar", (200, 64)),
-    ("image/optical?undistort=0", (120, 160, 3)),
-    ("image/optical?undistort=1", (120, 160, 3)),
-])
-def test_frames_have_their_stored_size(client: TestClient, pair_id: int, url: str, shape: tuple[int, ...]) -> None:
+@pytest.mark.parametrize(
+    ("url", "shape"),
+    [
+        ("image/sonar?view=polar", (200, 64)),
+        ("image/optical?undistort=0", (120, 160, 3)),
+        ("image/optical?undistort=1", (120, 160, 3)),
+    ],
+)
+def test_frames_have_their_stored_size(
+    client: TestClient, pair_id: int, url: str, shape: tuple[int, ...]
+) -> None:
     response = client.get(f"/api/pairs/{pair_id}/{url}")
     assert response.status_code == 200
     assert _decode(response.content).shape == shape
@@ -54,7 +59,9 @@ def test_closed_stage_shows_the_object(client: TestClient, pair_id: int) -> None
 def test_thumbnail_changes_when_boxes_change(client: TestClient, pair_id: int) -> None:
     before = client.get(f"/api/pairs/{pair_id}/thumb")
     assert _decode(before.content).shape[1] == 256
-    client.post(f"/api/pairs/{pair_id}/boxes", json={"modality": "sonar", "cls": "pan", "x0": 2, "y0": 150,
-                                                     "x1": 20, "y1": 190})
+    client.post(
+        f"/api/pairs/{pair_id}/boxes",
+        json={"modality": "sonar", "cls": "pan", "x0": 2, "y0": 150, "x1": 20, "y1": 190},
+    )
     after = client.get(f"/api/pairs/{pair_id}/thumb", headers={"If-None-Match": before.headers["etag"]})
     assert after.status_code == 200 and after.headers["etag"] != before.headers["etag"]

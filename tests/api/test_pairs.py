@@ -68,13 +68,20 @@ def test_detail_has_frames_geometry_boxes_and_review(client: TestClient, survey:
     manual = next(b for b in detail["boxes"] if b["source"] == "manual")
     assert manual["range_m"][0] < manual["range_m"][1] and manual["bearing_deg"][0] < manual["bearing_deg"][1]
     assert detail["matches"] == [{"auto_id": None, "manual_id": manual["id"], "iou": 0.0, "cls": "pot"}]
-    assert detail["review"] == {"status": "unreviewed", "reviewer": None, "reviewed_at": None, "version": 1,
-                                "no_object": False}
+    assert detail["review"] == {
+        "status": "unreviewed",
+        "reviewer": None,
+        "reviewed_at": None,
+        "version": 1,
+        "no_object": False,
+    }
 
 
 def test_review_with_stale_version_is_409_and_changes_nothing(client: TestClient, survey: dict) -> None:
     pair_id = _pairs(client, survey["id"])["data"][0]["id"]
-    ok = client.put(f"/api/pairs/{pair_id}/review", json={"status": "skipped", "no_object": True, "version": 1})
+    ok = client.put(
+        f"/api/pairs/{pair_id}/review", json={"status": "skipped", "no_object": True, "version": 1}
+    )
     assert ok.status_code == 200 and ok.json()["version"] == 2 and ok.json()["no_object"] is True
     stale = client.put(f"/api/pairs/{pair_id}/review", json={"status": "reviewed", "version": 1})
     assert stale.status_code == 409
@@ -88,9 +95,14 @@ def test_retransfer_writes_auto_boxes_matching_manual(client: TestClient, survey
     auto = [b for b in detail["boxes"] if b["source"] == "auto"]
     assert len(auto) == 1 and auto[0]["cls"] == "pot"
     assert detail["matches"][0]["iou"] > 0.8
-    assert detail["azimuth_bands"][0]["col0"] < auto[0]["x1"] and detail["azimuth_bands"][0]["col1"] > auto[0]["x0"]
+    assert (
+        detail["azimuth_bands"][0]["col0"] < auto[0]["x1"]
+        and detail["azimuth_bands"][0]["col1"] > auto[0]["x0"]
+    )
     # Again: replaced, not added.
     again = client.post(f"/api/pairs/{pair_id}/retransfer", json={"preset": "paper"}).json()
     assert len([b for b in again["boxes"] if b["source"] == "auto"]) == 1
-    bad = client.post(f"/api/pairs/{pair_id}/retransfer", json={"preset": "default", "params": {"closing_px": -3}})
+    bad = client.post(
+        f"/api/pairs/{pair_id}/retransfer", json={"preset": "default", "params": {"closing_px": -3}}
+    )
     assert bad.status_code == 422 and "closing_px" in str(bad.json()["detail"])

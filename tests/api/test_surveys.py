@@ -27,8 +27,9 @@ def _assert_nothing_left(session: Session, settings: Settings) -> None:
     assert [p for p in settings.staging_dir.iterdir()] == []
 
 
-def test_upload_creates_survey_with_pairs_and_counts(client: TestClient, bundle_zip: Path,
-                                                     settings: Settings) -> None:
+def test_upload_creates_survey_with_pairs_and_counts(
+    client: TestClient, bundle_zip: Path, settings: Settings
+) -> None:
     response = upload(client, bundle_zip, name="harbour day 1")
     assert response.status_code == 201, response.text
     survey = response.json()
@@ -47,12 +48,15 @@ def test_upload_creates_survey_with_pairs_and_counts(client: TestClient, bundle_
 
 
 def test_upload_multipart_field(client: TestClient, bundle_zip: Path) -> None:
-    response = client.post("/api/surveys", files={"file": ("survey.zip", bundle_zip.read_bytes(), "application/zip")})
+    response = client.post(
+        "/api/surveys", files={"file": ("survey.zip", bundle_zip.read_bytes(), "application/zip")}
+    )
     assert response.status_code == 201, response.text
 
 
-def test_upload_lists_every_problem_and_leaves_nothing(client: TestClient, tmp_path: Path, session: Session,
-                                                       settings: Settings) -> None:
+def test_upload_lists_every_problem_and_leaves_nothing(
+    client: TestClient, tmp_path: Path, session: Session, settings: Settings
+) -> None:
     folder = make_bundle(tmp_path / "bad")
     cv2.imwrite(str(folder / "sonar" / "s_0001.png"), np.zeros((50, 30), np.uint8))  # wrong geometry
     (folder / "sonar" / "s_0002.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)  # truncated
@@ -63,13 +67,19 @@ def test_upload_lists_every_problem_and_leaves_nothing(client: TestClient, tmp_p
     assert response.status_code == 422
     problems = response.json()["detail"]
     files = {p["file"] for p in problems}
-    assert {"sonar/s_0001.png", "sonar/s_0002.png", "labels/optical/o_0003.txt", "optical/frames.csv"} <= files
+    assert {
+        "sonar/s_0001.png",
+        "sonar/s_0002.png",
+        "labels/optical/o_0003.txt",
+        "optical/frames.csv",
+    } <= files
     assert any(p["line"] == 8 and p["field"] == "timestamp" for p in problems)
     _assert_nothing_left(session, settings)
 
 
-def test_upload_past_size_limit_is_413(client: TestClient, bundle_zip: Path, settings: Settings,
-                                       session: Session) -> None:
+def test_upload_past_size_limit_is_413(
+    client: TestClient, bundle_zip: Path, settings: Settings, session: Session
+) -> None:
     settings.upload_max_bytes = 1000
     response = upload(client, bundle_zip)
     assert response.status_code == 413
@@ -77,8 +87,9 @@ def test_upload_past_size_limit_is_413(client: TestClient, bundle_zip: Path, set
     _assert_nothing_left(session, settings)
 
 
-def test_zip_with_parent_path_is_refused(client: TestClient, tmp_path: Path, session: Session,
-                                         settings: Settings) -> None:
+def test_zip_with_parent_path_is_refused(
+    client: TestClient, tmp_path: Path, session: Session, settings: Settings
+) -> None:
     evil = tmp_path / "evil.zip"
     with zipfile.ZipFile(evil, "w") as archive:
         archive.writestr("../outside.txt", "x")
@@ -98,8 +109,9 @@ def test_not_a_zip_and_wrong_content_type(client: TestClient) -> None:
     assert response.status_code == 415
 
 
-def test_delete_survey_removes_rows_and_unshared_images(client: TestClient, survey: dict, session: Session,
-                                                        settings: Settings) -> None:
+def test_delete_survey_removes_rows_and_unshared_images(
+    client: TestClient, survey: dict, session: Session, settings: Settings
+) -> None:
     assert client.delete(f"/api/surveys/{survey['id']}").status_code == 204
     assert client.get(f"/api/surveys/{survey['id']}").status_code == 404
     assert session.exec(select(func.count()).select_from(Pair)).one() == 0

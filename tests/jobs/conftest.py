@@ -1,13 +1,13 @@
 """The job tests use the server fixtures (settings on tmp_path, client, a tiny survey)."""
 
-from tests.api.conftest import bundle_zip, session, settings, survey  # noqa: F401
+from collections.abc import Iterator
 
 import pytest
-from collections.abc import Iterator
 from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
 from app.main import create_app
+from tests.api.conftest import bundle_zip, session, settings, survey  # noqa: F401
 
 
 @pytest.fixture

@@ -21,14 +21,17 @@ def wait_for(client: TestClient, job_id: int, timeout_s: float = 120) -> dict:  
 
 
 def _auto_per_pair(session: Session, survey_id: int) -> dict[int, int]:
-    rows = session.exec(select(Box.pair_id, func.count()).where(Box.survey_id == survey_id,
-                                                                Box.source == BoxSource.auto)
-                        .group_by(Box.pair_id)).all()
+    rows = session.exec(
+        select(Box.pair_id, func.count())
+        .where(Box.survey_id == survey_id, Box.source == BoxSource.auto)
+        .group_by(Box.pair_id)
+    ).all()
     return dict(rows)
 
 
-def test_autolabel_job_labels_every_pair_once_and_keeps_manual(client: TestClient, survey: dict,
-                                                               session: Session) -> None:
+def test_autolabel_job_labels_every_pair_once_and_keeps_manual(
+    client: TestClient, survey: dict, session: Session
+) -> None:
     sid = survey["id"]
     manual_before = client.get(f"/api/surveys/{sid}").json()["counts"]["manual_boxes"]
     body = {"kind": "autolabel", "survey_id": sid, "params": {"preset": "default", "chunk_pairs": 2}}
@@ -38,16 +41,24 @@ def test_autolabel_job_labels_every_pair_once_and_keeps_manual(client: TestClien
     assert job["status"] == "done", job["error"]
     assert job["done"] == job["total"] == 6 and job["result"]["auto_boxes"] == 6
     assert job["params"]["resolved"]["mapping"]  # the full parameter set is stored with the job
-    assert session.exec(select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job["id"])).one() == 3
-    assert _auto_per_pair(session, sid) == {p: 1 for p in _auto_per_pair(session, sid)} and \
-        len(_auto_per_pair(session, sid)) == 6
+    assert (
+        session.exec(select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job["id"])).one()
+        == 3
+    )
+    assert (
+        _auto_per_pair(session, sid) == {p: 1 for p in _auto_per_pair(session, sid)}
+        and len(_auto_per_pair(session, sid)) == 6
+    )
     # A second run replaces the automatic boxes; manual ones are untouched.
-    second = wait_for(client, client.post("/api/jobs", json=body | {"params": {"preset": "paper"}}).json()["id"])
+    second = wait_for(
+        client, client.post("/api/jobs", json=body | {"params": {"preset": "paper"}}).json()["id"]
+    )
     assert second["status"] == "done"
     session.rollback()  # end the read snapshot, to see the second job's commits
     assert sorted(_auto_per_pair(session, sid).values()) == [1] * 6
-    jobs_of_boxes = set(session.exec(select(Box.job_id).where(Box.survey_id == sid,
-                                                              Box.source == BoxSource.auto)).all())
+    jobs_of_boxes = set(
+        session.exec(select(Box.job_id).where(Box.survey_id == sid, Box.source == BoxSource.auto)).all()
+    )
     assert jobs_of_boxes == {second["id"]}
     counts = client.get(f"/api/surveys/{sid}").json()["counts"]
     assert counts["manual_boxes"] == manual_before and counts["auto_boxes"] == 6
@@ -66,8 +77,10 @@ def test_job_over_filtered_pairs(client: TestClient, survey: dict, session: Sess
 def test_bad_job_parameters_are_422_naming_the_field(client: TestClient, survey: dict) -> None:
     cases = [
         ({"kind": "autolabel", "survey_id": survey["id"], "params": {"preset": "fancy"}}, "preset"),
-        ({"kind": "autolabel", "survey_id": survey["id"], "params": {"params": {"diffusion_step": 3}}},
-         "diffusion_step"),
+        (
+            {"kind": "autolabel", "survey_id": survey["id"], "params": {"params": {"diffusion_step": 3}}},
+            "diffusion_step",
+        ),
         ({"kind": "autolabel", "survey_id": survey["id"], "params": {"colour": "red"}}, "colour"),
         ({"kind": "detect", "survey_id": survey["id"], "params": {"model_id": 42}}, "model_id"),
     ]

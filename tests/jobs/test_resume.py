@@ -35,9 +35,14 @@ def _free_port() -> int:
 def _start_server(data_dir: Path, port: int, log: Path) -> subprocess.Popen[bytes]:
     env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
     # A session of its own, so the kill takes the workers down with the server, as a crash would.
-    return subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], env=env,
-                            stdout=log.open("ab"), stderr=subprocess.STDOUT, start_new_session=True,
-                            cwd=Path(__file__).resolve().parents[2])
+    return subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+        env=env,
+        stdout=log.open("ab"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
 
 
 def _wait_up(base: str, server: subprocess.Popen[bytes], timeout_s: float = 60) -> None:
@@ -61,8 +66,11 @@ def test_killed_server_resumes_job_without_duplicates(tmp_path: Path) -> None:
     upgrade_head(settings.db_url)
     engine = engine_for(settings.db_url, immediate=True)
     with Session(engine) as session:
-        survey = ingest_bundle(session=session, settings=settings,
-                               path=make_bundle(tmp_path / "bundle", N_PAIRS, manual_every=0, unpaired=0))
+        survey = ingest_bundle(
+            session=session,
+            settings=settings,
+            path=make_bundle(tmp_path / "bundle", N_PAIRS, manual_every=0, unpaired=0),
+        )
         survey_id = survey.id
     port, log = _free_port(), tmp_path / "server.log"
     base = f"http://127.0.0.1:{port}"
@@ -106,12 +114,22 @@ def test_killed_server_resumes_job_without_duplicates(tmp_path: Path) -> None:
     with Session(engine) as session:
         job_row = session.get(Job, job_id)
         assert job_row is not None and job_row.run_start_done >= done_at_kill  # resumed, not restarted
-        per_pair = dict(session.exec(select(Box.pair_id, func.count()).where(
-            Box.survey_id == survey_id, Box.source == BoxSource.auto).group_by(Box.pair_id)).all())
+        per_pair = dict(
+            session.exec(
+                select(Box.pair_id, func.count())
+                .where(Box.survey_id == survey_id, Box.source == BoxSource.auto)
+                .group_by(Box.pair_id)
+            ).all()
+        )
         pair_ids = set(session.exec(select(Pair.id).where(Pair.survey_id == survey_id)).all())
         assert set(per_pair) == pair_ids and set(per_pair.values()) == {1}
-        outcomes = dict(session.exec(select(TransferOutcome.pair_id, func.count())
-                                     .group_by(TransferOutcome.pair_id)).all())
+        outcomes = dict(
+            session.exec(
+                select(TransferOutcome.pair_id, func.count()).group_by(TransferOutcome.pair_id)
+            ).all()
+        )
         assert set(outcomes.values()) == {1}
-        n_chunks = session.exec(select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job_id)).one()
+        n_chunks = session.exec(
+            select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job_id)
+        ).one()
         assert n_chunks == N_PAIRS // CHUNK_PAIRS

@@ -18,5 +18,7 @@ def get_task(kind: str) -> Task:
     module_path = TASKS.get(str(kind))
     if module_path is None:
         available = ", ".join(sorted(TASKS))
-        raise InputError(f"job kind {kind!r} is not available in this build; use one of {available}", field="kind")
+        raise InputError(
+            f"job kind {kind!r} is not available in this build; use one of {available}", field="kind"
+        )
     return importlib.import_module(module_path).TASK  # type: ignore[no-any-return]

@@ -1,4 +1,4 @@
-"""Auto-label job: the KnOTS transfer over a survey's pairs (or a filtered set), writing `auto` sonar boxes."""
+"""Auto-label job: the KnOTS transfer over a survey's pairs (or some), writing `auto` sonar boxes."""
 
 from __future__ import annotations
 
@@ -34,26 +34,36 @@ PARAM_KEYS = {"preset", "params", "filters", "pair_ids", "optical_source", "chun
 class AutolabelTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
         if survey_id is None or session.get(Survey, survey_id) is None:
-            raise NotFoundError(f"survey {survey_id} not found; an auto-label job needs an existing survey_id")
+            raise NotFoundError(
+                f"survey {survey_id} not found; an auto-label job needs an existing survey_id"
+            )
         unknown = sorted(set(params) - PARAM_KEYS)
         if unknown:
-            raise InputError(f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                             field="params")
+            raise InputError(
+                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
+                field="params",
+            )
         preset_name = params.get("preset", "default")
         transfer_params = resolve_params(preset_name, params.get("params"))
         PairFilters.from_dict(params.get("filters"))
         optical_sources(session=session, survey_id=survey_id, choice=params.get("optical_source", "auto"))
         pair_ids = params.get("pair_ids")
-        if pair_ids is not None and (not isinstance(pair_ids, list) or not all(isinstance(i, int) for i in pair_ids)):
+        if pair_ids is not None and (
+            not isinstance(pair_ids, list) or not all(isinstance(i, int) for i in pair_ids)
+        ):
             raise InputError("'pair_ids' must be a list of pair ids", field="pair_ids")
         # Store the full parameter set, so the job row says exactly what produced its boxes.
-        return dict(params) | {"preset": preset_name, "params": params.get("params") or {},
-                               "resolved": transfer_params.to_dict()}
+        return dict(params) | {
+            "preset": preset_name,
+            "params": params.get("params") or {},
+            "resolved": transfer_params.to_dict(),
+        }
 
     def plan(self, *, session: Session, job: Job) -> list[int]:
         assert job.survey_id is not None
-        ids = filtered_pair_ids(session=session, survey_id=job.survey_id,
-                                filters=PairFilters.from_dict(job.params.get("filters")))
+        ids = filtered_pair_ids(
+            session=session, survey_id=job.survey_id, filters=PairFilters.from_dict(job.params.get("filters"))
+        )
         wanted = job.params.get("pair_ids")
         if wanted is not None:
             keep = set(wanted)
@@ -67,12 +77,21 @@ class AutolabelTask:
             raise NotFoundError(f"survey {job.survey_id} was deleted")
         preset_name = job.params.get("preset", "default")
         params = resolve_params(preset_name, job.params.get("params"))
-        sources = optical_sources(session=session, survey_id=survey.id,  # type: ignore[arg-type]
-                                  choice=job.params.get("optical_source", "auto"))
-        return {"survey_id": survey.id, "sonar": survey.sonar, "n_ranges": survey.sonar_height,
-                "camera": survey.camera, "params": params.to_dict(), "preset": preset_name,
-                "param_set_id": param_set_id(session=session, preset_name=preset_name, params=params),
-                "sources": [s.value for s in sources]}
+        sources = optical_sources(
+            session=session,
+            survey_id=survey.id,  # type: ignore[arg-type]
+            choice=job.params.get("optical_source", "auto"),
+        )
+        return {
+            "survey_id": survey.id,
+            "sonar": survey.sonar,
+            "n_ranges": survey.sonar_height,
+            "camera": survey.camera,
+            "params": params.to_dict(),
+            "preset": preset_name,
+            "param_set_id": param_set_id(session=session, preset_name=preset_name, params=params),
+            "sources": [s.value for s in sources],
+        }
 
     def run_chunk(self, spec: ChunkSpec) -> None:
         ctx = spec.context
@@ -87,12 +106,16 @@ class AutolabelTask:
                 from app.jobs.base import ChunkSkipped
 
                 raise ChunkSkipped("job no longer running")
-            frames = dict(session.execute(
-                select(Pair.id, SonarFrame.sha256 + "|" + SonarFrame.ext).join(SonarFrame,
-                                                                               SonarFrame.id == Pair.sonar_frame_id)
-                .where(Pair.id.in_(spec.item_ids))).all())
-            optical = optical_boxes_by_pair(session=session, pair_ids=spec.item_ids,
-                                            sources=[BoxSource(s) for s in ctx["sources"]])
+            frames = dict(
+                session.execute(
+                    select(Pair.id, SonarFrame.sha256 + "|" + SonarFrame.ext)
+                    .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
+                    .where(Pair.id.in_(spec.item_ids))
+                ).all()
+            )
+            optical = optical_boxes_by_pair(
+                session=session, pair_ids=spec.item_ids, sources=[BoxSource(s) for s in ctx["sources"]]
+            )
             for boxes in optical.values():
                 for box in boxes:
                     session.expunge(box)
@@ -102,24 +125,46 @@ class AutolabelTask:
                 continue  # the pair was deleted meanwhile
             sha, ext = frames[pair_id].split("|")
             image = read_grey(store.path(sha, ext))
-            results.append(compute_transfer(pair_id=pair_id, sonar_image=image, geometry=geometry, camera=camera,
-                                            optical=optical.get(pair_id, []), params=params))
+            results.append(
+                compute_transfer(
+                    pair_id=pair_id,
+                    sonar_image=image,
+                    geometry=geometry,
+                    camera=camera,
+                    optical=optical.get(pair_id, []),
+                    params=params,
+                )
+            )
         # One transaction: the chunk's mark, every pair's boxes, and the job's progress.
         with Session(engine) as session:
             claim_chunk(session, spec)
             for result in results:
-                write_transfer(session=session, survey_id=ctx["survey_id"], result=result, job_id=spec.job_id,
-                               param_set=ctx["param_set_id"])
+                write_transfer(
+                    session=session,
+                    survey_id=ctx["survey_id"],
+                    result=result,
+                    job_id=spec.job_id,
+                    param_set=ctx["param_set_id"],
+                )
             record_progress(session, spec.job_id, len(spec.item_ids))
             session.commit()
 
     def finish(self, *, session: Session, job: Job) -> dict[str, Any]:
-        n_boxes = session.execute(select(func.count()).select_from(Box).where(
-            Box.job_id == job.id, Box.source == BoxSource.auto)).scalar()
-        n_misses = session.execute(select(func.count()).select_from(TransferOutcome).where(
-            TransferOutcome.job_id == job.id, TransferOutcome.reason.is_not(None))).scalar()
-        return {"pairs": job.total, "auto_boxes": int(n_boxes or 0), "misses": int(n_misses or 0),
-                "preset": job.params.get("preset", "default"), "params": job.params.get("resolved")}
+        n_boxes = session.execute(
+            select(func.count()).select_from(Box).where(Box.job_id == job.id, Box.source == BoxSource.auto)
+        ).scalar()
+        n_misses = session.execute(
+            select(func.count())
+            .select_from(TransferOutcome)
+            .where(TransferOutcome.job_id == job.id, TransferOutcome.reason.is_not(None))
+        ).scalar()
+        return {
+            "pairs": job.total,
+            "auto_boxes": int(n_boxes or 0),
+            "misses": int(n_misses or 0),
+            "preset": job.params.get("preset", "default"),
+            "params": job.params.get("resolved"),
+        }
 
 
 TASK = AutolabelTask()

@@ -1,4 +1,4 @@
-"""Optical detection job: a registered YOLO model over the paired optical frames, writing `optical_detection` boxes."""
+"""Optical detection job: a registered YOLO model over paired optical frames -> `optical_detection` boxes."""
 
 from __future__ import annotations
 
@@ -37,8 +37,12 @@ def _redistort(box: Any, camera: CameraModel) -> tuple[float, float, float, floa
     xs = np.concatenate([x0 + (x1 - x0) * t, np.full(9, x1), x0 + (x1 - x0) * t, np.full(9, x0)])
     ys = np.concatenate([np.full(9, y0), y0 + (y1 - y0) * t, np.full(9, y1), y0 + (y1 - y0) * t])
     raw = camera.distort_points(np.stack([xs, ys], axis=1))
-    return (max(0.0, float(raw[:, 0].min())), max(0.0, float(raw[:, 1].min())),
-            min(float(camera.width), float(raw[:, 0].max())), min(float(camera.height), float(raw[:, 1].max())))
+    return (
+        max(0.0, float(raw[:, 0].min())),
+        max(0.0, float(raw[:, 1].min())),
+        min(float(camera.width), float(raw[:, 0].max())),
+        min(float(camera.height), float(raw[:, 1].max())),
+    )
 
 
 class DetectTask:
@@ -47,8 +51,10 @@ class DetectTask:
             raise NotFoundError(f"survey {survey_id} not found; a detection job needs an existing survey_id")
         unknown = sorted(set(params) - PARAM_KEYS)
         if unknown:
-            raise InputError(f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                             field="params")
+            raise InputError(
+                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
+                field="params",
+            )
         model_id = params.get("model_id")
         if not isinstance(model_id, int) or session.get(DetectionModel, model_id) is None:
             raise InputError("'model_id' must name a registered model (POST /api/models)", field="model_id")
@@ -60,18 +66,24 @@ class DetectTask:
 
     def plan(self, *, session: Session, job: Job) -> list[int]:
         assert job.survey_id is not None
-        return filtered_pair_ids(session=session, survey_id=job.survey_id,
-                                 filters=PairFilters.from_dict(job.params.get("filters")))
+        return filtered_pair_ids(
+            session=session, survey_id=job.survey_id, filters=PairFilters.from_dict(job.params.get("filters"))
+        )
 
     def prepare(self, *, session: Session, job: Job) -> dict[str, Any]:
         model = session.get(DetectionModel, job.params["model_id"])
         survey = session.get(Survey, job.survey_id)
         if model is None or survey is None:
             raise NotFoundError("the job's model or survey was deleted")
-        return {"survey_id": survey.id, "model_path": model.path,
-                "classes": survey_classes(session=session, survey_id=survey.id),  # type: ignore[arg-type]
-                "mapping": model.mapping, "camera": survey.camera, "conf": job.params.get("conf", 0.25),
-                "undistort": job.params.get("undistort", False)}
+        return {
+            "survey_id": survey.id,
+            "model_path": model.path,
+            "classes": survey_classes(session=session, survey_id=survey.id),  # type: ignore[arg-type]
+            "mapping": model.mapping,
+            "camera": survey.camera,
+            "conf": job.params.get("conf", 0.25),
+            "undistort": job.params.get("undistort", False),
+        }
 
     def run_chunk(self, spec: ChunkSpec) -> None:
         ctx = spec.context
@@ -84,9 +96,12 @@ class DetectTask:
         with Session(engine_for(spec.db_url)) as session:
             if not chunk_may_run(session, spec.job_id):
                 raise ChunkSkipped("job no longer running")
-            frames = session.execute(select(Pair.id, OpticalFrame.sha256, OpticalFrame.ext)
-                                     .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
-                                     .where(Pair.id.in_(spec.item_ids)).order_by(Pair.index)).all()
+            frames = session.execute(
+                select(Pair.id, OpticalFrame.sha256, OpticalFrame.ext)
+                .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
+                .where(Pair.id.in_(spec.item_ids))
+                .order_by(Pair.index)
+            ).all()
         images = []
         for _, sha, ext in frames:
             image = cv2.imread(str(store.path(sha, ext)), cv2.IMREAD_COLOR)
@@ -101,24 +116,47 @@ class DetectTask:
                 x0, y0, x1, y1 = _redistort(box, camera) if ctx["undistort"] else box.xyxy
                 if x1 <= x0 or y1 <= y0:
                     continue
-                rows.append({"pair_id": pair_id, "survey_id": ctx["survey_id"], "modality": Modality.optical,
-                             "source": BoxSource.optical_detection, "label": box.label, "x0": float(x0),
-                             "y0": float(y0), "x1": float(x1), "y1": float(y1),
-                             "score": None if box.score is None else float(box.score), "job_id": spec.job_id,
-                             "version": 1, "created_at": now, "updated_at": now})
+                rows.append(
+                    {
+                        "pair_id": pair_id,
+                        "survey_id": ctx["survey_id"],
+                        "modality": Modality.optical,
+                        "source": BoxSource.optical_detection,
+                        "label": box.label,
+                        "x0": float(x0),
+                        "y0": float(y0),
+                        "x1": float(x1),
+                        "y1": float(y1),
+                        "score": None if box.score is None else float(box.score),
+                        "job_id": spec.job_id,
+                        "version": 1,
+                        "created_at": now,
+                        "updated_at": now,
+                    }
+                )
         with Session(engine_for(spec.db_url, immediate=True)) as session:
             claim_chunk(session, spec)
-            session.execute(delete(Box).where(Box.pair_id.in_([f[0] for f in frames]),
-                                              Box.source == BoxSource.optical_detection))
+            session.execute(
+                delete(Box).where(
+                    Box.pair_id.in_([f[0] for f in frames]), Box.source == BoxSource.optical_detection
+                )
+            )
             if rows:
                 session.execute(insert(Box), rows)
             record_progress(session, spec.job_id, len(spec.item_ids))
             session.commit()
 
     def finish(self, *, session: Session, job: Job) -> dict[str, Any]:
-        n_boxes = session.execute(select(func.count()).select_from(Box).where(
-            Box.job_id == job.id, Box.source == BoxSource.optical_detection)).scalar()
-        return {"pairs": job.total, "optical_boxes": int(n_boxes or 0), "model_id": job.params.get("model_id")}
+        n_boxes = session.execute(
+            select(func.count())
+            .select_from(Box)
+            .where(Box.job_id == job.id, Box.source == BoxSource.optical_detection)
+        ).scalar()
+        return {
+            "pairs": job.total,
+            "optical_boxes": int(n_boxes or 0),
+            "model_id": job.params.get("model_id"),
+        }
 
 
 TASK = DetectTask()
