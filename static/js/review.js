@@ -123,7 +123,13 @@ function polyPath(ctx, pts, close = true) {
 
 function label(ctx, text, x, y, colour) {
   ctx.font = "12px system-ui, sans-serif";
+  const room = ctx.canvas.width / (window.devicePixelRatio || 1) - 4;
+  while (text.length > 4 && ctx.measureText(text).width + 8 > room) text = `${text.slice(0, -2)}…`;
   const w = ctx.measureText(text).width + 8;
+  // Keep the label inside the canvas so long texts (miss reasons) stay readable.
+  const maxX = ctx.canvas.width / (window.devicePixelRatio || 1) - w - 2;
+  x = Math.max(2, Math.min(x, maxX));
+  y = Math.max(18, Math.min(y, ctx.canvas.height / (window.devicePixelRatio || 1) - 2));
   ctx.fillStyle = "rgba(0,0,0,0.72)";
   ctx.fillRect(x, y - 16, w, 16);
   ctx.fillStyle = colour;
@@ -142,7 +148,7 @@ function drawBands(ctx, pane) {
   }
 }
 
-function drawBox(ctx, pane, box, { colour, dashed, selected, edge, text, textColour }) {
+function drawBox(ctx, pane, box, { colour, dashed, selected, edge, text, textColour, below = false }) {
   const pts = pane.screenOutline(box);
   ctx.save();
   ctx.lineWidth = selected ? 2.5 : 1.75;
@@ -165,9 +171,10 @@ function drawBox(ctx, pane, box, { colour, dashed, selected, edge, text, textCol
   }
   ctx.restore();
   if (text) {
-    const top = pts.reduce((a, p) => (p[1] < a[1] || (p[1] === a[1] && p[0] < a[0]) ? p : a), pts[0]);
     const left = Math.min(...pts.map((p) => p[0]));
-    label(ctx, text, left, top[1] - 1, textColour || colour);
+    // Automatic boxes are labelled below, manual ones above, so a matched pair's labels never overlap.
+    const y = below ? Math.max(...pts.map((p) => p[1])) + 17 : Math.min(...pts.map((p) => p[1])) - 1;
+    label(ctx, text, left, y, textColour || colour);
   }
 }
 
@@ -194,6 +201,7 @@ function drawSonar(ctx, pane) {
     else if (missedManual.has(b.key)) text += " missed by auto";
     if (b.source !== "manual" && b.score != null) text += ` ${(b.score * 100).toFixed(0)}%`;
     drawBox(ctx, pane, b, { colour, dashed: b.source !== "manual", selected, edge: selected ? state.edge : null, text,
+      below: b.source !== "manual",
       textColour: extraAuto.has(b.key) || missedManual.has(b.key) ? PALETTE.miss : colour });
   }
   if (state.drag?.kind === "draw" && state.drag.pane === pane && state.drag.box) {
@@ -298,7 +306,8 @@ function renderSide() {
   $("#pair-pos").textContent = qpos >= 0 ? `${qpos + 1} / ${state.queue.length} in filter` : `pair ${d.index ?? ""}`;
   $("#pair-meta").textContent = `t = ${fmt(d.timestamp_s, 3)} s, optical gap ${fmt((d.gap_s ?? 0) * 1000, 1)} ms`;
   const misses = d.misses || [];
-  $("#miss-list").textContent = misses.length ? misses.map((m) => `optical box ${m.optical_box_id}: ${m.reason}`).join("; ") : "none";
+  const optical = new Map(boxesOf("optical").map((b) => [b.id, b]));
+  $("#miss-list").textContent = misses.length ? misses.map((m) => `${optical.get(m.optical_box_id)?.cls ?? "optical box"} (#${m.optical_box_id}): ${m.reason}`).join("; ") : "none";
 }
 
 // ---- loading pairs ------------------------------------------------------------------------
