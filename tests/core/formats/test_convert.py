@@ -245,3 +245,21 @@ def test_bag_with_one_camera_topic_fills_optical_too(tmp_path: Path) -> None:
     )
     assert result.exit_code == 0, result.output
     assert len(_csv(out / "optical" / "frames.csv")) == 3 and len(_csv(out / "sonar" / "frames.csv")) == 3
+
+
+@pytest.mark.parametrize(("suffix", "fourcc"), [(".mp4", "mp4v"), (".avi", "MJPG")])
+def test_video_containers_with_start_time_and_frame_rate(tmp_path: Path, suffix: str, fourcc: str) -> None:
+    path = tmp_path / f"cam{suffix}"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 25.0, (64, 48))
+    for i in range(10):
+        writer.write(np.full((48, 64, 3), 20 * i, np.uint8))
+    writer.release()
+    frames = list(read_video(path, start_time_s=1000.0))
+    assert [f.index for f in frames] == list(range(10))
+    assert frames[-1].timestamp_s == pytest.approx(1000.0 + 9 / 25)
+    assert abs(int(frames[5].image.mean()) - 100) <= 6
+    assert list(read_video(path, start_time_s=0.0, fps=10.0))[3].timestamp_s == pytest.approx(0.3)
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(InputError, match=f"cut{suffix}"):
+        list(read_video(cut, start_time_s=0.0))
