@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -324,17 +326,9 @@ def train_command(
         )
         return True
 
-    result = train(
-        data,
-        out,
-        model=model,
-        epochs=epochs,
-        patience=patience,
-        imgsz=imgsz,
-        batch=batch,
-        device=device,
-        on_epoch=on_epoch,
-    )
+    with contextlib.redirect_stdout(sys.stderr):  # Ultralytics' bars and logs; stdout stays for the result
+        result = train(data, out, model=model, epochs=epochs, patience=patience, imgsz=imgsz, batch=batch,
+                       device=device, on_epoch=on_epoch)
     summary = {
         "best_weights": str(result.best_weights),
         "epochs_run": result.epochs_run,
@@ -401,7 +395,7 @@ def predict_command(
         records = list(survey.sonar_frames)
     predictions: dict[str, list[Box]] = {}
     chunk = 32
-    with _progress("predict") as progress:
+    with _progress("predict") as progress, contextlib.redirect_stdout(sys.stderr):
         for start in range(0, len(records), chunk):
             recs = records[start : start + chunk]
             images = [survey.read_sonar(r) for r in recs]

@@ -4,15 +4,18 @@ Ultralytics is imported lazily (it pulls in torch). Before the first import this
 it work without a network: ``YOLO_OFFLINE`` is set, hub sync and the experiment-tracker
 integrations are switched off in its settings, and the fonts its data-set check and plots
 would download (Arial.ttf, Arial.Unicode.ttf) are provided from matplotlib's bundled DejaVu
-Sans. Training never starts from downloaded weights: a model is a ``.yaml`` architecture
-shipped with Ultralytics (``yolo11n.yaml``) or a ``.pt`` file that exists.
+Sans. Its log goes to stderr, so commands that print JSON keep stdout clean. Training never
+starts from downloaded weights: a model is a ``.yaml`` architecture shipped with Ultralytics
+(``yolo11n.yaml``) or a ``.pt`` file that exists.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import shutil
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +33,18 @@ _INTEGRATIONS = ("sync", "clearml", "comet", "dvc", "mlflow", "raytune", "tensor
 _ready = False
 
 
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """A stream handler that writes to whatever ``sys.stderr`` is at the time of each record."""
+
+    @property  # type: ignore[override]
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: Any) -> None:
+        pass
+
+
 def ensure_offline() -> None:
     """Prepare Ultralytics to run without network access (idempotent; call before importing it)."""
     global _ready
@@ -39,7 +54,15 @@ def ensure_offline() -> None:
     os.environ.setdefault("YOLO_VERBOSE", "False")
     import matplotlib
     from ultralytics import settings
-    from ultralytics.utils import USER_CONFIG_DIR
+    from ultralytics.utils import LOGGER, USER_CONFIG_DIR
+
+    for handler in list(LOGGER.handlers):
+        if type(handler) is logging.StreamHandler:  # Ultralytics' own handler, bound to stdout
+            replacement = _StderrHandler()
+            replacement.setLevel(handler.level)
+            replacement.setFormatter(handler.formatter)
+            LOGGER.removeHandler(handler)
+            LOGGER.addHandler(replacement)
 
     updates = {k: False for k in _INTEGRATIONS if settings.get(k)}
     if updates:

@@ -9,6 +9,7 @@ from pathlib import Path
 # Before anything imports Ultralytics: its settings and fonts go to a throwaway folder.
 os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="knots-yolo-config-"))
 os.environ["YOLO_OFFLINE"] = "1"
+os.environ.setdefault("YOLO_VERBOSE", "False")
 
 import pytest  # noqa: E402
 from yolo_helpers import CLASSES, no_network, synthetic_items  # noqa: E402
