@@ -106,6 +106,110 @@ def _validate_items(items: Sequence[ExportItem], view: View) -> None:
         raise InputError(problems)
 
 
+def plan_yolo_split(timestamps_s: Sequence[float], is_manual: Sequence[bool], *,
+                    split: Sequence[float] = (0.75, 0.25), seed: int = 0, group_gap_s: float = 2.0,
+                    test_manual: bool = False) -> tuple[list[str], int]:
+    """The split of each frame ("train", "val" or "test") and the number of time groups."""
+    split_names = ["train", "val", "test"][: len(split)]
+    n = len(timestamps_s)
+    assignment = [""] * n
+    rest = list(range(n))
+    if test_manual:
+        if len(split) > 2:
+            raise InputError("give two fractions (train, val) together with test_manual", field="split")
+        if not any(is_manual):
+            raise InputError("test_manual is set but no selected frame has manual labels",
+                             field="test_manual")
+        rest = [i for i in range(n) if not is_manual[i]]
+        for i in range(n):
+            if is_manual[i]:
+                assignment[i] = "test"
+    result = split_by_time([timestamps_s[i] for i in rest], split, split_names, seed=seed,
+                           group_gap_s=group_gap_s)
+    for k, i in enumerate(rest):
+        assignment[i] = result.assignment[k]
+    used = set(assignment)
+    if "train" not in used or "val" not in used:
+        raise InputError(f"the split leaves {'train' if 'train' not in used else 'val'} empty "
+                         f"({len(rest)} frames in {result.n_groups} time groups); select more frames",
+                         field="split")
+    return assignment, result.n_groups
+
+
+class YoloWriter:
+    """Writes frames of a YOLO data set into ``root`` one at a time (also from separate processes)."""
+
+    def __init__(self, root: Path, classes: Sequence[str], *, view: View = "polar", link: bool = True,
+                 px_per_m: float | None = None) -> None:
+        self.root = Path(root)
+        self.names = check_classes(classes)
+        self.class_index = {name: i for i, name in enumerate(self.names)}
+        if view not in ("polar", "fan"):
+            raise InputError(f"view must be 'polar' or 'fan', got {view!r}", field="view")
+        self.view = view
+        self.link = link
+        self.px_per_m = px_per_m
+        self.report = ExportReport(out=self.root, n_items=0, n_boxes=0,
+                                   boxes_per_class=dict.fromkeys(self.names, 0))
+        self._fan_sizes: dict[SonarGeometry, tuple[int, int]] = {}
+
+    def make_dirs(self, splits: Sequence[str]) -> None:
+        for s in splits:
+            (self.root / "images" / s).mkdir(parents=True, exist_ok=True)
+            (self.root / "labels" / s).mkdir(parents=True, exist_ok=True)
+
+    def write(self, item: ExportItem, split: str) -> str:
+        """Place the image and write the label file of one frame; returns the label text."""
+        report = self.report
+        if self.view == "polar":
+            dst = self.root / "images" / split / f"{item.stem}{item.image_path.suffix.lower()}"
+            dst.unlink(missing_ok=True)  # a resumed job may meet its own earlier file
+            if _place_image(item.image_path, dst, self.link):
+                report.linked += 1
+            else:
+                report.copied += 1
+            width, height = item.width, item.height
+            boxes = item.boxes
+        else:
+            g = item.geometry
+            if g is None:
+                raise InputError("a fan export needs the frame's sonar geometry", file=item.stem)
+            image = cv2.imread(str(item.image_path), cv2.IMREAD_UNCHANGED)
+            if image is None:
+                raise InputError("image does not decode", file=str(item.image_path))
+            fan = polar_to_fan(image, g, self.px_per_m)
+            if g not in self._fan_sizes:
+                layout = fan_layout(g, self.px_per_m)
+                self._fan_sizes[g] = (layout.width_px, layout.height_px)
+            width, height = self._fan_sizes[g]
+            cv2.imwrite(str(self.root / "images" / split / f"{item.stem}.png"), fan)
+            report.rendered += 1
+            boxes = [Box(*polar_box_to_fan(b.xyxy, g, self.px_per_m), b.label, b.score) for b in item.boxes]
+        kept: list[Box] = []
+        for b in boxes:
+            if b.label not in self.class_index:
+                report.dropped_boxes.append((item.stem, f"class {b.label!r} is not one of {self.names}"))
+                continue
+            clipped = clip_to_image(b, width, height)
+            if clipped is None:
+                report.dropped_boxes.append((item.stem, f"box {b.xyxy} lies outside the image"))
+                continue
+            kept.append(clipped)
+            report.boxes_per_class[b.label] += 1
+        text = yolo_label_text(kept, width, height, self.class_index)
+        (self.root / "labels" / split / f"{item.stem}.txt").write_text(text)
+        report.n_boxes += len(kept)
+        report.n_items += 1
+        return text
+
+    def write_data_yaml(self, splits: Sequence[str], yaml_root: str | None = None) -> Path:
+        used = [s for s in ("train", "val", "test") if s in splits]
+        root = yaml_root if yaml_root is not None else str(self.root.resolve())
+        path = self.root / "data.yaml"
+        path.write_text(data_yaml_text(root, used, self.names))
+        return path
+
+
 def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[str], *,
                 split: Sequence[float] = (0.75, 0.25), seed: int = 0, group_gap_s: float = 2.0,
                 test_manual: bool = False, view: View = "polar", link: bool = True,
@@ -121,7 +225,6 @@ def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[st
     """
     t_start = time.perf_counter()
     names = check_classes(classes)
-    class_index = {name: i for i, name in enumerate(names)}
     if view not in ("polar", "fan"):
         raise InputError(f"view must be 'polar' or 'fan', got {view!r}", field="view")
     out_dir = Path(out_dir)
@@ -132,83 +235,23 @@ def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[st
         raise InputError("nothing to export: no frames selected")
     check_unique_stems(items)
     _validate_items(items, view)
-
-    split_names = ["train", "val", "test"][: len(split)]
-    assignment = [""] * len(items)
-    rest = list(range(len(items)))
-    if test_manual:
-        rest = [i for i, it in enumerate(items) if not it.is_manual]
-        for i, it in enumerate(items):
-            if it.is_manual:
-                assignment[i] = "test"
-        if not any(it.is_manual for it in items):
-            raise InputError("test_manual is set but no selected frame has manual labels",
-                             field="test_manual")
-        if len(split) > 2:
-            raise InputError("give two fractions (train, val) together with test_manual", field="split")
-    result = split_by_time([items[i].timestamp_s for i in rest], split, split_names, seed=seed,
-                           group_gap_s=group_gap_s)
-    for k, i in enumerate(rest):
-        assignment[i] = result.assignment[k]
+    assignment, n_groups = plan_yolo_split([it.timestamp_s for it in items], [it.is_manual for it in items],
+                                           split=split, seed=seed, group_gap_s=group_gap_s,
+                                           test_manual=test_manual)
     used = sorted(set(assignment), key=["train", "val", "test"].index)
-    if "train" not in used or "val" not in used:
-        raise InputError(f"the split leaves {'train' if 'train' not in used else 'val'} empty "
-                         f"({len(rest)} frames in {result.n_groups} time groups); select more frames",
-                         field="split")
-
     tmp = out_dir.with_name(out_dir.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
     try:
-        for s in used:
-            (tmp / "images" / s).mkdir(parents=True)
-            (tmp / "labels" / s).mkdir(parents=True)
-        report = ExportReport(out=out_dir, n_items=len(items), n_boxes=0, n_groups=result.n_groups)
-        counts = dict.fromkeys(names, 0)
+        writer = YoloWriter(tmp, names, view=view, link=link, px_per_m=px_per_m)
+        writer.make_dirs(used)
         digest = hashlib.sha256(f"seed={seed};split={list(split)};view={view};".encode())
-        fan_sizes: dict[SonarGeometry, tuple[int, int]] = {}
         for n, (item, s) in enumerate(zip(items, assignment, strict=True)):
-            if view == "polar":
-                dst = tmp / "images" / s / f"{item.stem}{item.image_path.suffix.lower()}"
-                if _place_image(item.image_path, dst, link):
-                    report.linked += 1
-                else:
-                    report.copied += 1
-                width, height = item.width, item.height
-                boxes = item.boxes
-            else:
-                g = item.geometry
-                assert g is not None  # checked in _validate_items
-                image = cv2.imread(str(item.image_path), cv2.IMREAD_UNCHANGED)
-                if image is None:
-                    raise InputError("image does not decode", file=str(item.image_path))
-                fan = polar_to_fan(image, g, px_per_m)
-                if g not in fan_sizes:
-                    layout = fan_layout(g, px_per_m)
-                    fan_sizes[g] = (layout.width_px, layout.height_px)
-                width, height = fan_sizes[g]
-                cv2.imwrite(str(tmp / "images" / s / f"{item.stem}.png"), fan)
-                report.rendered += 1
-                boxes = [Box(*polar_box_to_fan(b.xyxy, g, px_per_m), b.label, b.score) for b in item.boxes]
-            kept: list[Box] = []
-            for b in boxes:
-                if b.label not in class_index:
-                    report.dropped_boxes.append((item.stem, f"class {b.label!r} is not one of {names}"))
-                    continue
-                clipped = clip_to_image(b, width, height)
-                if clipped is None:
-                    report.dropped_boxes.append((item.stem, f"box {b.xyxy} lies outside the image"))
-                    continue
-                kept.append(clipped)
-                counts[b.label] += 1
-            text = yolo_label_text(kept, width, height, class_index)
-            (tmp / "labels" / s / f"{item.stem}.txt").write_text(text)
+            text = writer.write(item, s)
             digest.update(f"{s}/{item.stem}\n{text}".encode())
-            report.n_boxes += len(kept)
             if progress is not None and (n % 256 == 0 or n == len(items) - 1):
                 progress(n + 1, len(items))
-        root = yaml_root if yaml_root is not None else str(out_dir.resolve())
-        (tmp / "data.yaml").write_text(data_yaml_text(root, used, names))
+        writer.write_data_yaml(used, yaml_root if yaml_root is not None else str(out_dir.resolve()))
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         if out_dir.exists():
             out_dir.rmdir()  # empty, checked above
@@ -216,8 +259,10 @@ def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[st
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    report = writer.report
+    report.out = out_dir
+    report.n_groups = n_groups
     report.splits = {s: assignment.count(s) for s in used}
-    report.boxes_per_class = counts
     report.version = digest.hexdigest()[:16]
     report.files = [out_dir / "data.yaml"]
     report.elapsed_s = time.perf_counter() - t_start
@@ -348,5 +393,5 @@ def parse_yolo_fan(path: Path, box: Box, width: int, height: int, fan_width: int
     return Box(box.x0 * sx, box.y0 * sy, box.x1 * sx, box.y1 * sy, box.label, box.score)
 
 
-__all__ = ["IMAGE_SUFFIXES", "data_yaml_text", "export_yolo", "import_yolo", "read_names", "stem_of",
-           "yolo_label_text"]
+__all__ = ["IMAGE_SUFFIXES", "YoloWriter", "data_yaml_text", "export_yolo", "import_yolo", "plan_yolo_split",
+           "read_names", "stem_of", "yolo_label_text"]
