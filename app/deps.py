@@ -10,8 +10,8 @@ from sqlmodel import Session
 from app.auth import PUBLIC, AuthRequiredError, Principal, check_role, needed_role, principal_of
 from app.config import Settings, get_settings
 from app.db import get_engine, get_session, get_write_session
-from app.models import Role
 from app.jobs.runner import Executor
+from app.models import Role
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -33,6 +33,9 @@ def get_executor(request: Request) -> Executor | None:
 ExecutorDep = Annotated[Executor | None, Depends(get_executor)]
 
 
+SIGN_IN = "sign in first (POST /api/auth/login, or send 'Authorization: Bearer <token>')"
+
+
 def _principal(request: Request, settings: Settings) -> Principal | None:
     """Resolve the caller once per request (a short read of sessions/tokens), then reuse it."""
     if not hasattr(request.state, "principal"):
@@ -52,14 +55,14 @@ def authorize(request: Request, settings: SettingsDep) -> None:
         return
     principal = _principal(request, settings)
     if principal is None:
-        raise AuthRequiredError("sign in first (POST /api/auth/login, or send 'Authorization: Bearer <token>')")
+        raise AuthRequiredError(SIGN_IN)
     check_role(principal, needed)
 
 
 def current_principal(request: Request, settings: SettingsDep) -> Principal:
     principal = _principal(request, settings)
     if principal is None:
-        raise AuthRequiredError("sign in first (POST /api/auth/login, or send 'Authorization: Bearer <token>')")
+        raise AuthRequiredError(SIGN_IN)
     return principal
 
 

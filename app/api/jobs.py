@@ -10,11 +10,12 @@ from fastapi import APIRouter, Request, status
 from fastapi.responses import StreamingResponse
 from sqlmodel import Session, select
 
+from app.auth import check_role
 from app.db import get_engine
-from app.deps import ExecutorDep, SessionDep, UserIdDep, WriteSessionDep
+from app.deps import ExecutorDep, PrincipalDep, SessionDep, UserIdDep, WriteSessionDep
 from app.jobs.runner import FINISHED, request_cancel
 from app.jobs.tasks import get_task
-from app.models import Job, JobCreate, JobPublic, JobsPublic
+from app.models import Job, JobCreate, JobKind, JobPublic, JobsPublic, Role
 from app.services.errors import NotFoundError
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
@@ -29,8 +30,11 @@ def _get_job(session: Session, job_id: int) -> Job:
 
 
 @router.post("", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED)
-def submit_job(body: JobCreate, session: WriteSessionDep, executor: ExecutorDep, user_id: UserIdDep) -> Job:
+def submit_job(body: JobCreate, session: WriteSessionDep, executor: ExecutorDep, user_id: UserIdDep,
+               principal: PrincipalDep) -> Job:
     """Queue a job; its parameters are checked now (422 naming the field) and stored with it."""
+    # Viewers may export; every other job changes boxes or models and needs a reviewer.
+    check_role(principal, Role.viewer if body.kind == JobKind.export else Role.reviewer)
     params = get_task(body.kind).validate(session=session, survey_id=body.survey_id, params=dict(body.params))
     job = Job(kind=body.kind, survey_id=body.survey_id, params=params, user_id=user_id)
     session.add(job)

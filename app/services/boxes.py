@@ -236,7 +236,9 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
     return box
 
 
-def update_box(*, session: Session, box_id: int, data: BoxUpdate, user_id: int | None) -> Box:
+def update_box(
+    *, session: Session, box_id: int, data: BoxUpdate, user_id: int | None, action: str = "update"
+) -> Box:
     """Change a box if `data.version` is current; a stale version raises ConflictError and writes nothing."""
     box = get_box(session=session, box_id=box_id)
     if box.source not in (BoxSource.manual, BoxSource.imported, BoxSource.optical_detection):
@@ -283,7 +285,7 @@ def update_box(*, session: Session, box_id: int, data: BoxUpdate, user_id: int |
         session,
         box=box,
         pair_id=box.pair_id,
-        action="update",
+        action=action,
         user_id=user_id,
         before=before,
         after=snapshot(box),

@@ -15,6 +15,7 @@ from app.core.errors import InputError
 from app.core.geometry import fan_layout
 from app.models import (
     Box,
+    BoxRevision,
     BoxSource,
     DetectionModel,
     LabelClass,
@@ -370,6 +371,7 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
 def set_review(*, session: Session, pair_id: int, data: ReviewUpdate, user_id: int | None) -> Pair:
     """Set the review status if `data.version` is current (compare-and-set; stale -> ConflictError)."""
     pair = get_pair(session=session, pair_id=pair_id)
+    before = {"status": pair.status.value, "no_object": pair.no_object, "version": pair.version}
     result = session.execute(
         update(Pair)
         .where(Pair.id == pair_id, Pair.version == data.version)
@@ -395,6 +397,10 @@ def set_review(*, session: Session, pair_id: int, data: ReviewUpdate, user_id: i
             f"current {pair.version}); reload the pair",
             current,
         )
+    # The audit trail: review changes sit beside the box revisions of the pair.
+    after = {"status": data.status.value, "no_object": data.no_object, "version": data.version + 1}
+    session.add(BoxRevision(box_id=None, pair_id=pair_id, action="review", user_id=user_id, before=before,
+                            after=after))
     session.commit()
     session.refresh(pair)
     return pair

@@ -12,6 +12,7 @@ from sqlmodel import Session
 from app.config import Settings, get_settings
 from app.db import engine_for
 from app.main import create_app
+from tests.accounts import bearer, make_user
 from tests.bundles import make_bundle, zip_folder
 
 
@@ -28,7 +29,9 @@ def settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Settin
 def client(settings: Settings) -> Iterator[TestClient]:
     app = create_app(settings, run_jobs=False)
     app.dependency_overrides[get_settings] = lambda: settings
-    with TestClient(app) as test_client:
+    # Signed in as an admin through an API token (tests/auth covers the other roles).
+    token = make_user(settings.db_url, "test-admin", "admin")
+    with TestClient(app, headers=bearer(token)) as test_client:
         yield test_client
 
 

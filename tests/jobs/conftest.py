@@ -7,6 +7,7 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
 from app.main import create_app
+from tests.accounts import bearer, make_user
 from tests.api.conftest import bundle_zip, session, settings, survey  # noqa: F401
 
 
@@ -15,5 +16,7 @@ def client(settings: Settings) -> Iterator[TestClient]:  # noqa: F811
     """A client whose app runs the job executor (one worker process)."""
     app = create_app(settings, run_jobs=True)
     app.dependency_overrides[get_settings] = lambda: settings
-    with TestClient(app) as test_client:
+    # Signed in as an admin through an API token (tests/auth covers the other roles).
+    token = make_user(settings.db_url, "test-admin", "admin")
+    with TestClient(app, headers=bearer(token)) as test_client:
         yield test_client

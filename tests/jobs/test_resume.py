@@ -33,7 +33,8 @@ def _free_port() -> int:
 
 
 def _start_server(data_dir: Path, port: int, log: Path) -> subprocess.Popen[bytes]:
-    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
+    # A loopback server without login (--no-auth); tests/auth covers signing in.
+    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1", "KNOTS_AUTH": "0"}
     # A session of its own, so the kill takes the workers down with the server, as a crash would.
     return subprocess.Popen(
         [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],

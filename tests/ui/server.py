@@ -87,7 +87,8 @@ def start_server(
         ),
     )
     port = free_port()
-    env = {**os.environ, "KNOTS_DATA_DIR": str(workdir / "data"), "KNOTS_WORKERS": "1"}
+    # Loopback without login (--no-auth), as a first local run; tests/auth covers signing in.
+    env = {**os.environ, "KNOTS_DATA_DIR": str(workdir / "data"), "KNOTS_WORKERS": "1", "KNOTS_AUTH": "0"}
     log = open(workdir / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
     process = subprocess.Popen(
         [

@@ -30,6 +30,7 @@ GLF_TO_UNIX_S = 315_532_800
 def client(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[TestClient]:
     monkeypatch.setenv("KNOTS_DATA_DIR", str(tmp_path / "data"))
     monkeypatch.setenv("KNOTS_WORKERS", "1")
+    monkeypatch.setenv("KNOTS_AUTH", "0")  # in-process, without login
     get_settings.cache_clear()
     settings: Settings = get_settings()
     app = create_app(settings, run_jobs=True)

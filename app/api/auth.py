@@ -1,0 +1,131 @@
+"""Login, logout, the signed-in user, own password, and own API tokens."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request, Response, status
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+from sqlmodel import Session
+
+from app.auth import (
+    SESSION_COOKIE,
+    clear_session_cookies,
+    create_api_token,
+    create_session,
+    end_session,
+    hash_password,
+    login,
+    public_user,
+    set_session_cookies,
+    verify_password,
+)
+from app.core.errors import InputError
+from app.deps import PrincipalDep, SettingsDep, WriteSessionDep
+from app.models import ApiToken, ApiTokenPublic, Role, User
+from app.services.errors import NotFoundError
+
+router = APIRouter(prefix="/api/auth", tags=["auth"])
+
+
+class LoginRequest(BaseModel):
+    name: str = Field(min_length=1, max_length=200)
+    password: str = Field(min_length=1, max_length=1000)
+
+
+class TokenRequest(BaseModel):
+    name: str = Field(default="script", max_length=200)
+
+
+class PasswordChange(BaseModel):
+    current: str = Field(max_length=1000)
+    new: str = Field(min_length=8, max_length=1000)
+
+
+def start_login(
+    *, session: Session, settings: SettingsDep, request: Request, response: Response, name: str, password: str
+) -> tuple[User, str]:
+    """Check the password (rate limited), open a session and set its cookies; returns (user, csrf)."""
+    user = login(session=session, settings=settings, request=request, name=name, password=password)
+    token, csrf = create_session(session=session, user=user, ttl_s=settings.session_ttl_s)
+    set_session_cookies(response, request, token, csrf, settings.session_ttl_s)
+    return user, csrf
+
+
+@router.post("/login")
+def login_json(
+    body: LoginRequest, request: Request, response: Response, session: WriteSessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Sign in: sets an HttpOnly session cookie and a CSRF cookie; send X-CSRF-Token on every write."""
+    user, csrf = start_login(
+        session=session,
+        settings=settings,
+        request=request,
+        response=response,
+        name=body.name,
+        password=body.password,
+    )
+    return {"user": public_user(user), "csrf_token": csrf}
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
+def logout(request: Request, session: WriteSessionDep, _principal: PrincipalDep) -> Response:
+    token = request.cookies.get(SESSION_COOKIE)
+    if token:
+        end_session(session=session, token=token)
+    response = Response(status_code=status.HTTP_204_NO_CONTENT)
+    clear_session_cookies(response)
+    return response
+
+
+@router.get("/me")
+def me(principal: PrincipalDep) -> dict[str, Any]:
+    """The signed-in user: id, name, role and how they signed in (session, token or local)."""
+    return {
+        "id": principal.user_id,
+        "name": principal.name,
+        "role": principal.role.value,
+        "via": principal.via,
+    }
+
+
+@router.put("/password", status_code=status.HTTP_204_NO_CONTENT)
+def change_password(body: PasswordChange, session: WriteSessionDep, principal: PrincipalDep) -> Response:
+    user = session.get(User, principal.user_id)
+    if user is None or not verify_password(user.password_hash, body.current):
+        raise InputError("the current password is wrong", field="current")
+    user.password_hash = hash_password(body.new)
+    user.version += 1
+    session.add(user)
+    session.commit()
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.get("/tokens", response_model=list[ApiTokenPublic])
+def list_tokens(session: WriteSessionDep, principal: PrincipalDep) -> list[ApiToken]:
+    return list(
+        session.execute(
+            select(ApiToken).where(ApiToken.user_id == principal.user_id).order_by(ApiToken.id)
+        ).scalars()
+    )  # type: ignore[arg-type]
+
+
+@router.post("/tokens", status_code=status.HTTP_201_CREATED)
+def new_token(body: TokenRequest, session: WriteSessionDep, principal: PrincipalDep) -> dict[str, Any]:
+    """A token for scripts (`Authorization: Bearer <token>`); shown in this answer only."""
+    if principal.user_id is None:
+        raise InputError("this account cannot hold tokens", field="name")
+    plain, row = create_api_token(session=session, user_id=principal.user_id, name=body.name)
+    return {"token": plain, **ApiTokenPublic.model_validate(row).model_dump(mode="json")}
+
+
+@router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
+def revoke_token(token_id: int, session: WriteSessionDep, principal: PrincipalDep) -> Response:
+    """Revoke one of your tokens (an admin may revoke anyone's)."""
+    row = session.get(ApiToken, token_id)
+    if row is None or (row.user_id != principal.user_id and principal.role != Role.admin):
+        raise NotFoundError(f"token {token_id} not found; list yours at GET /api/auth/tokens")
+    session.delete(row)
+    session.commit()
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

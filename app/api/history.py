@@ -1,0 +1,38 @@
+"""Audit trail: a pair's history of box and review changes; restoring a box to an earlier version."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Query
+from pydantic import BaseModel, Field
+
+from app.deps import SessionDep, UserIdDep, WriteSessionDep
+from app.services.boxes import box_public, user_names
+from app.services.history import pair_history, restore_revision
+
+router = APIRouter(tags=["history"])
+
+
+class RestoreRequest(BaseModel):
+    version: int | None = Field(
+        default=None, description="the box's current version (none if it was deleted)"
+    )
+
+
+@router.get("/api/pairs/{pair_id}/history")
+def read_history(
+    pair_id: int, session: SessionDep, limit: int = Query(default=200, ge=1, le=1000)
+) -> dict[str, Any]:
+    """Every box change (create, update, delete, accept, restore) and review change, newest first."""
+    data = pair_history(session=session, pair_id=pair_id, limit=limit)
+    return {"data": data, "count": len(data)}
+
+
+@router.post("/api/revisions/{revision_id}/restore")
+def restore(
+    revision_id: int, body: RestoreRequest, session: WriteSessionDep, user_id: UserIdDep
+) -> dict[str, Any]:
+    """Put a box back as it was in that revision (a stale `version` gets 409 with the current box)."""
+    box = restore_revision(session=session, revision_id=revision_id, version=body.version, user_id=user_id)
+    return box_public(box, user_names(session, [box])).model_dump(mode="json")

@@ -1,0 +1,126 @@
+"""A pair's audit trail (box and review revisions) and restoring a box to an earlier version."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlmodel import Session
+
+from app.core.errors import InputError
+from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User, utcnow
+from app.services.boxes import _record, get_box, refresh_pair_stats, snapshot, update_box
+from app.services.errors import ConflictError, NotFoundError
+
+RESTORABLE_SOURCES = {BoxSource.manual.value, BoxSource.imported.value, BoxSource.optical_detection.value}
+
+
+def pair_history(*, session: Session, pair_id: int, limit: int = 200) -> list[dict[str, Any]]:
+    """The pair's revisions, newest first, with the user's name and whether each can be restored."""
+    if session.get(Pair, pair_id) is None:
+        raise NotFoundError(f"pair {pair_id} not found")
+    rows = session.execute(
+        select(BoxRevision, User.name)
+        .outerjoin(User, User.id == BoxRevision.user_id)
+        .where(BoxRevision.pair_id == pair_id)
+        .order_by(BoxRevision.id.desc())
+        .limit(limit)  # type: ignore[union-attr]
+    ).all()
+    out = []
+    for revision, user_name in rows:
+        state = _state_of(revision)
+        out.append(
+            {
+                "id": revision.id,
+                "box_id": revision.box_id,
+                "action": revision.action,
+                "user": user_name,
+                "at": revision.at.isoformat(),
+                "before": revision.before,
+                "after": revision.after,
+                "restorable": state is not None and state.get("source") in RESTORABLE_SOURCES,
+            }
+        )
+    return out
+
+
+def _state_of(revision: BoxRevision) -> dict[str, Any] | None:
+    """The box state a revision leads to (for a delete: the state it removed)."""
+    if revision.box_id is None:
+        return None
+    return revision.after if revision.after is not None else revision.before
+
+
+def restore_revision(*, session: Session, revision_id: int, version: int | None, user_id: int | None) -> Box:
+    """Bring a box back to the state of `revision_id`: an edit at `version`, or re-creation if deleted."""
+    revision = session.get(BoxRevision, revision_id)
+    if revision is None:
+        raise NotFoundError(f"revision {revision_id} not found; see GET /api/pairs/{{id}}/history")
+    state = _state_of(revision)
+    if state is None:
+        raise InputError(
+            "a review-status revision cannot be restored; set the status on the pair", field="id"
+        )
+    if state.get("source") not in RESTORABLE_SOURCES:
+        raise InputError(
+            f"revision {revision_id} shows a {state.get('source')} box; accept it as manual instead",
+            field="id",
+        )
+    box_id = revision.box_id
+    assert box_id is not None
+    existing = session.get(Box, box_id)
+    if existing is not None:
+        if version is None:
+            raise InputError(
+                f"box {box_id} exists: send its current version to restore over it", field="version"
+            )
+        data = BoxUpdate(
+            version=version, cls=state["cls"], x0=state["x0"], y0=state["y0"], x1=state["x1"], y1=state["y1"]
+        )
+        return update_box(session=session, box_id=box_id, data=data, user_id=user_id, action="restore")
+    if version is not None and version != 0:
+        current = {"deleted": True, "box_id": box_id}
+        raise ConflictError(f"box {box_id} is deleted; send version 0 (or none) to bring it back", current)
+    box = Box(
+        id=box_id,
+        pair_id=revision.pair_id,
+        survey_id=_survey_of(session, revision.pair_id),
+        modality=Modality(state["modality"]),
+        source=BoxSource(state["source"]),
+        label=state["cls"],
+        x0=state["x0"],
+        y0=state["y0"],
+        x1=state["x1"],
+        y1=state["y1"],
+        score=state.get("score"),
+        user_id=user_id,
+        version=int(state.get("version", 1)) + 1,
+        updated_at=utcnow(),
+        range_m_lo=(state.get("range_m") or [None, None])[0],
+        range_m_hi=(state.get("range_m") or [None, None])[1],
+        bearing_deg_lo=(state.get("bearing_deg") or [None, None])[0],
+        bearing_deg_hi=(state.get("bearing_deg") or [None, None])[1],
+    )
+    session.add(box)
+    session.flush()
+    _record(
+        session,
+        box=box,
+        pair_id=revision.pair_id,
+        action="restore",
+        user_id=user_id,
+        before=None,
+        after=snapshot(box),
+    )
+    if box.modality == Modality.sonar:
+        refresh_pair_stats(session=session, pair_id=revision.pair_id)
+    session.commit()
+    session.refresh(box)
+    return get_box(session=session, box_id=box_id)
+
+
+def _survey_of(session: Session, pair_id: int) -> int:
+    pair = session.get(Pair, pair_id)
+    if pair is None:
+        raise NotFoundError(f"pair {pair_id} not found")
+    return pair.survey_id
