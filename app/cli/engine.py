@@ -1,3 +1,383 @@
 """Engine commands: transfer, autolabel, evaluate, calibrate, bench."""
 
-from app.cli.base import cli  # noqa: F401
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from app.cli.base import cli, friendly_errors
+from app.core.errors import InputError
+
+PresetOption = Annotated[str, typer.Option("--preset", help="Parameter preset: paper or default.")]
+ParamOption = Annotated[
+    list[str] | None,
+    typer.Option("--param", help="Override one parameter, NAME=VALUE (repeatable; see docs/engine.md)."),
+]
+
+
+def _params(preset_name: str, overrides: list[str] | None) -> Any:
+    from app.core.params import preset
+
+    parsed: dict[str, str] = {}
+    for item in overrides or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise InputError(f"--param {item!r}: expected NAME=VALUE", field="param")
+        parsed[name.strip()] = value
+    return preset(preset_name).with_overrides(parsed)
+
+
+def _progress() -> Any:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        transient=True,
+    )
+
+
+def _parse_azimuth(text: str) -> tuple[str, float, float]:
+    parts = text.rsplit(":", 2)
+    if len(parts) != 3:
+        raise InputError(f"--azimuth {text!r}: expected CLASS:DEG0:DEG1, e.g. pot:-5:3", field="azimuth")
+    label, deg0, deg1 = parts
+    try:
+        return label, float(deg0), float(deg1)
+    except ValueError:
+        raise InputError(f"--azimuth {text!r}: DEG0 and DEG1 must be numbers", field="azimuth") from None
+
+
+def _read_optical_boxes(path: Path, camera: Any, classes: list[str]) -> list[Any]:
+    """Optical boxes from a YOLO label file (raw frame) or a JSON list of {class, x0, y0, x1, y1}."""
+    from app.core.boxes import Box, read_yolo
+    from app.core.geometry import read_json
+
+    if not path.is_file():
+        raise InputError("file not found", file=str(path))
+    if path.suffix.lower() != ".json":
+        return read_yolo(path, camera.width, camera.height, classes, name=path.name)
+    data = read_json(path)
+    items = data.get("boxes") if isinstance(data, dict) else data
+    if not isinstance(items, list):
+        raise InputError('expected a list of {"class", "x0", "y0", "x1", "y1"}', file=path.name)
+    boxes = []
+    for index, item in enumerate(items):
+        where = f"boxes[{index}]"
+        if not isinstance(item, dict):
+            raise InputError("expected an object", file=path.name, field=where)
+        label = item.get("class", item.get("label"))
+        if not isinstance(label, str) or not label:
+            raise InputError("missing 'class'", file=path.name, field=f"{where}.class")
+        values = []
+        for key in ("x0", "y0", "x1", "y1"):
+            value = item.get(key)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise InputError(
+                    f"'{key}' must be a number, got {value!r}", file=path.name, field=f"{where}.{key}"
+                )
+            values.append(float(value))
+        score = item.get("score")
+        boxes.append(Box(*values, label, float(score) if isinstance(score, int | float) else None))
+    return boxes
+
+
+@cli.command("transfer")
+@friendly_errors
+def transfer_command(
+    sonar_image: Annotated[Path, typer.Argument(help="Polar sonar frame (8-bit greyscale PNG).")],
+    sonar_json: Annotated[Path, typer.Option("--sonar-json", help="sonar.json of the frame.")],
+    azimuth: Annotated[
+        list[str] | None,
+        typer.Option("--azimuth", help="CLASS:DEG0:DEG1 camera azimuth interval (repeatable)."),
+    ] = None,
+    optical_boxes: Annotated[
+        Path | None,
+        typer.Option("--optical-boxes", help="YOLO label file of the raw optical frame, or JSON."),
+    ] = None,
+    camera_json: Annotated[
+        Path | None, typer.Option("--camera-json", help="camera.json (with --optical-boxes).")
+    ] = None,
+    classes: Annotated[
+        str, typer.Option("--classes", help="Class names of YOLO ids, in order.")
+    ] = "person,pot,pan",
+    preset_name: PresetOption = "default",
+    param: ParamOption = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Find the sonar boxes for optical boxes (or azimuth intervals) in one frame."""
+    import cv2
+    import numpy as np
+
+    from app.core.geometry import SonarSpec
+    from app.core.optics import CameraModel
+    from app.core.preprocess import check_sonar_image
+    from app.core.transfer import transfer, transfer_azimuths
+
+    params = _params(preset_name, param)
+    spec = SonarSpec.load(sonar_json)
+    if not sonar_image.is_file():
+        raise InputError("file not found", file=str(sonar_image))
+    data = np.fromfile(str(sonar_image), dtype=np.uint8)
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if image is None:
+        raise InputError("cannot decode the image", file=sonar_image.name)
+    if image.ndim == 3:
+        raise InputError(
+            f"has {image.shape[2]} channels; a polar sonar frame must be 8-bit greyscale",
+            file=sonar_image.name,
+        )
+    geometry = spec.geometry(image.shape[0])
+    check_sonar_image(image, geometry, name=sonar_image.name)
+    if bool(azimuth) == (optical_boxes is not None):
+        raise InputError(
+            "give either --azimuth CLASS:DEG0:DEG1 or --optical-boxes F with --camera-json F", field="azimuth"
+        )
+    if azimuth:
+        result = transfer_azimuths(image, geometry, [_parse_azimuth(a) for a in azimuth], params)
+    else:
+        if camera_json is None:
+            raise InputError("--optical-boxes needs --camera-json", field="camera-json")
+        assert optical_boxes is not None
+        camera = CameraModel.load(camera_json)
+        boxes = _read_optical_boxes(
+            optical_boxes, camera, [c.strip() for c in classes.split(",") if c.strip()]
+        )
+        result = transfer(image, geometry, boxes, camera, params)
+    out = result.as_dict()
+    if as_json:
+        typer.echo(json.dumps({"boxes": out["boxes"], "misses": out["misses"]}, indent=2))
+        return
+    for det in result.boxes:
+        b = det.box
+        typer.echo(
+            f"{b.label}: x {b.x0:.0f}-{b.x1:.0f}, y {b.y0:.0f}-{b.y1:.0f}  range {det.range_m[0]:.2f}-"
+            f"{det.range_m[1]:.2f} m, bearing {det.bearing_deg[0]:.1f}..{det.bearing_deg[1]:.1f} deg"
+        )
+    for miss in result.misses:
+        typer.echo(f"{miss.label}: no box ({miss.reason})")
+
+
+def _workers(value: int) -> int:
+    return value if value > 0 else (os.cpu_count() or 1)
+
+
+@cli.command("autolabel")
+@friendly_errors
+def autolabel_command(
+    bundle_path: Annotated[Path, typer.Argument(metavar="BUNDLE", help="Survey bundle folder or .zip.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for <sonar stem>.txt YOLO label files.")],
+    preset_name: PresetOption = "default",
+    param: ParamOption = None,
+    max_gap_s: Annotated[float, typer.Option("--max-gap-s", help="Pairing limit in seconds.")] = 0.05,
+    workers: Annotated[int, typer.Option("--workers", help="Processes (0 = one per core).")] = 0,
+) -> None:
+    """Write the automatic sonar boxes of every paired frame as YOLO labels."""
+    from app.core.boxes import to_yolo_line
+    from app.core.bundle import load_bundle
+    from app.core.transfer import label_bundle
+
+    params = _params(preset_name, param)
+    bundle = load_bundle(bundle_path, check_images=False)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    n_boxes = n_misses = n_frames = 0
+    rows, cols = bundle.sonar_shape
+    try:
+        with _progress() as progress:
+            task = progress.add_task("auto-labelling", total=len(bundle.sonar_frames))
+            for result in label_bundle(bundle, params, max_gap_s=max_gap_s, workers=_workers(workers)):
+                progress.advance(task)
+                if result.optical_index < 0:
+                    continue
+                rec = bundle.sonar_frames[result.sonar_index]
+                lines = [to_yolo_line(d.box, cols, rows, bundle.classes) for d in result.boxes]
+                (staging / f"{rec.stem}.txt").write_text("".join(line + "\n" for line in lines))
+                n_frames += 1
+                n_boxes += len(result.boxes)
+                n_misses += len(result.misses)
+        if out.exists():
+            for item in staging.iterdir():
+                os.replace(item, out / item.name)
+            shutil.rmtree(staging)
+        else:
+            os.replace(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    typer.echo(
+        f"wrote {n_frames} label files to {out}: {n_boxes} boxes, {n_misses} optical boxes without a "
+        "sonar box"
+    )
+
+
+def evaluate_bundle(
+    bundle_path: Path,
+    against: str,
+    params: Any,
+    *,
+    max_gap_s: float = 0.05,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Transfer over a bundle and compare with truth or manual boxes: the paper's Table I."""
+    from app.core.bundle import load_bundle
+    from app.core.metrics import iou_table
+    from app.core.transfer import label_bundle
+
+    if against not in ("truth", "manual"):
+        raise InputError(f"--against must be 'truth' or 'manual', got {against!r}", field="against")
+    bundle = load_bundle(bundle_path, check_images=False)
+    reference = bundle.truth_sonar_boxes if against == "truth" else bundle.manual_sonar_boxes
+    indices = [i for i, rec in enumerate(bundle.sonar_frames) if reference(rec) is not None]
+    if not indices:
+        folder = "truth/sonar" if against == "truth" else "labels/sonar"
+        raise InputError(f"the bundle has no reference boxes under {folder}/", file=folder)
+    frames = []
+    misses: dict[str, int] = {}
+    with _progress() as bar:
+        task = bar.add_task(f"evaluating against {against}", total=len(indices), visible=progress)
+        for result in label_bundle(bundle, params, max_gap_s=max_gap_s, workers=workers, indices=indices):
+            bar.advance(task)
+            ref = reference(bundle.sonar_frames[result.sonar_index]) or []
+            frames.append(([d.box for d in result.boxes], ref))
+            for miss in result.misses:
+                misses[miss.reason] = misses.get(miss.reason, 0) + 1
+    table = iou_table(frames, bundle.classes)
+    return {"table": table, "frames": len(frames), "transfer_misses": misses}
+
+
+@cli.command("evaluate")
+@friendly_errors
+def evaluate_command(
+    bundle_path: Annotated[Path, typer.Argument(metavar="BUNDLE", help="Survey bundle folder or .zip.")],
+    against: Annotated[
+        str, typer.Option("--against", help="truth (simulator) or manual (labels/sonar).")
+    ] = "truth",
+    preset_name: PresetOption = "default",
+    param: ParamOption = None,
+    max_gap_s: Annotated[float, typer.Option("--max-gap-s", help="Pairing limit in seconds.")] = 0.05,
+    workers: Annotated[int, typer.Option("--workers", help="Processes (0 = one per core).")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
+) -> None:
+    """Run the transfer on a bundle and print the paper's Table I against truth or manual boxes."""
+    params = _params(preset_name, param)
+    report = evaluate_bundle(
+        bundle_path, against, params, max_gap_s=max_gap_s, workers=_workers(workers), progress=not as_json
+    )
+    table = report["table"]
+    if as_json:
+        typer.echo(json.dumps(table, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    view = Table(title=f"IOU against {against} ({preset_name} preset, {report['frames']} frames)")
+    for column in (
+        "class",
+        "n",
+        "overlap",
+        "IOU>0.5",
+        "mean IOU",
+        "mean IOU (overlapping)",
+        "misses",
+        "false pos.",
+    ):
+        view.add_column(column, justify="left" if column == "class" else "right")
+    for name, row in table.items():
+        view.add_row(
+            name,
+            str(row["n"]),
+            str(row["n_overlap"]),
+            str(row["n_iou_gt_05"]),
+            f"{row['mean_iou']:.3f} ± {row['mean_iou_se']:.4f}",
+            f"{row['mean_iou_overlap']:.3f} ± {row['mean_iou_overlap_se']:.4f}",
+            str(row["misses"]),
+            str(row["false_positives"]),
+        )
+    Console().print(view)
+    if report["transfer_misses"]:
+        for reason, count in sorted(report["transfer_misses"].items(), key=lambda kv: -kv[1]):
+            typer.echo(f"  {count} optical boxes without a sonar box: {reason}")
+
+
+@cli.command("calibrate")
+@friendly_errors
+def calibrate_command(
+    bundle_path: Annotated[
+        Path, typer.Argument(metavar="BUNDLE", help="Bundle with calibration/ and board.json.")
+    ],
+    out: Annotated[Path | None, typer.Option("--out", help="Write the calibrated camera.json here.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Calibrate the camera from the bundle's checkerboard images and report the RMS reprojection error."""
+    from app.core.bundle import load_bundle
+    from app.core.calibration import calibrate_folder, write_camera_json
+
+    bundle = load_bundle(bundle_path, check_images=False)
+    if bundle.board is None or not bundle.calibration_images:
+        raise InputError(
+            "the bundle has no calibration images with calibration/board.json", file="calibration/"
+        )
+    with _progress() as bar:
+        task = bar.add_task(
+            "finding the checkerboard", total=len(bundle.calibration_images), visible=not as_json
+        )
+        result = calibrate_folder(
+            bundle.root / "calibration",
+            bundle.board,
+            bundle.calibration_images,
+            progress=lambda done, total: bar.update(task, completed=done),
+        )
+    if out is not None:
+        write_camera_json(result.camera, out)
+    if as_json:
+        typer.echo(json.dumps(result.as_dict(), indent=2))
+        return
+    cam = result.camera
+    typer.echo(
+        f"RMS reprojection error {result.rms_px:.3f} px over {result.n_views} views "
+        f"({len(result.rejected)} images without a board)"
+    )
+    typer.echo(
+        f"fx {cam.fx:.2f} fy {cam.fy:.2f} cx {cam.cx:.2f} cy {cam.cy:.2f} dist "
+        + ", ".join(f"{d:.4f}" for d in cam.dist)
+    )
+    if out is not None:
+        typer.echo(f"wrote {out}")
+
+
+@cli.command("bench")
+@friendly_errors
+def bench_command(
+    preset_name: PresetOption = "default",
+    param: ParamOption = None,
+    pairs: Annotated[int, typer.Option("--pairs", help="Pairs timed per process.")] = 60,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Processes for the all-core run (0 = one per core).")
+    ] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Time preprocessing + transfer of two optical boxes on a 512-beam x 1500-range frame."""
+    from app.core.bench import run_bench
+
+    if pairs < 1:
+        raise InputError("--pairs must be at least 1", field="pairs")
+    report = run_bench(_params(preset_name, param), pairs=pairs, workers=_workers(workers))
+    if as_json:
+        typer.echo(json.dumps(report, indent=2))
+        return
+    typer.echo(
+        f"{report['ms_per_pair']:.2f} ms per pair (median, one core): {report['pairs_per_s']:.1f} pairs/s; "
+        f"{report['pairs_per_s_all_cores']:.1f} pairs/s on {report['workers']} processes "
+        f"({report['speedup_all_cores']:.2f}x)"
+    )
+    typer.echo("stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in report["stages_ms"].items()))

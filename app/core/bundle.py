@@ -26,6 +26,7 @@ from app.core.boxes import Box, parse_yolo
 from app.core.errors import InputError, Problem, ProblemList
 from app.core.geometry import SonarGeometry, SonarSpec, read_json
 from app.core.optics import CameraModel
+from app.core.pairing import Pairing, pair_by_timestamp
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 NATIVE_SONAR_SUFFIXES = (".glf", ".ecd", ".aris", ".oculus", ".bag", ".db3", ".mcap")
@@ -533,6 +534,16 @@ __all__ = [
     "Problem",
     "image_header",
     "load_bundle",
+    "pair_bundle",
     "parse_board",
     "safe_extract_zip",
 ]
+
+
+def pair_bundle(bundle: Bundle, max_gap_s: float = 0.05) -> Pairing:
+    """Pair the bundle's sonar frames with its optical frames by nearest timestamp."""
+    return pair_by_timestamp(
+        [r.timestamp_s for r in bundle.sonar_frames],
+        [r.timestamp_s for r in bundle.optical_frames],
+        max_gap_s,
+    )

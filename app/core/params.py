@@ -21,6 +21,7 @@ Mapping = Literal["linear", "geometric"]
 Conduction = Literal["exp", "rational"]
 DiffusionMethod = Literal["reference", "fast"]
 ClusterChoice = Literal["nearest", "range_prior"]
+Binarisation = Literal["paper", "robust"]
 PresetName = Literal["paper", "default"]
 
 # Largest extent of each class in metres (pot 0.4 x 0.4 x 0.3 m, pan 0.5 x 0.3 x 0.1 m, a diver ~1.7 m).
@@ -44,6 +45,12 @@ class TransferParams:
     background_range_m: float = 0.4
     row_sigma: float = 11.0
     pixel_sigma: float = 1.5
+    # "paper": the tests above. "robust": per row, a pixel is occupied above the row's median plus
+    # robust_sigma robust standard deviations (from its quartiles, before diffusion) and above
+    # peak_fraction of the way from the median to the row's peak (deringing relative to the peak).
+    binarisation: Binarisation = "paper"
+    robust_sigma: float = 4.0
+    peak_fraction: float = 0.0
     # Morphological closing (square kernel in the paper).
     closing_px: int = 18
     closing_range_m: float | None = None
@@ -112,6 +119,10 @@ class TransferParams:
                 bad(name, "must not be negative")
         if self.min_run_rows < 0 or self.outside_px < 0:
             bad("min_run_rows" if self.min_run_rows < 0 else "outside_px", "must not be negative")
+        if not 0 <= self.peak_fraction < 1:
+            bad("peak_fraction", "must be in [0, 1)")
+        if self.robust_sigma < 0:
+            bad("robust_sigma", "must not be negative")
         if not 0 <= self.outside_row_fraction <= 1:
             bad("outside_row_fraction", "must be in [0, 1]")
         if not 0 < self.prior_tolerance <= 1:
@@ -123,6 +134,7 @@ class TransferParams:
             ("diffusion_conduction", ("exp", "rational")),
             ("diffusion_method", ("reference", "fast")),
             ("cluster_choice", ("nearest", "range_prior")),
+            ("binarisation", ("paper", "robust")),
         ):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {', '.join(allowed)}")

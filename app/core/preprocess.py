@@ -6,6 +6,7 @@ Our reading of the paper's text, and the exact formulas, are in docs/engine.md.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -172,6 +173,19 @@ def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
+def robust_row_stats(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: median and a robust standard deviation (interquartile range / 1.349).
+
+    Taken over every fourth column, which is plenty for 512 beams and keeps it cheap.
+    """
+    sample = image[:, ::4] if image.shape[1] >= 64 else image
+    n = sample.shape[1]
+    kth = [n // 4, n // 2, (3 * n) // 4]
+    part = np.partition(sample, kth, axis=1)
+    q1, q2, q3 = (part[:, k].astype(np.float32) for k in kth)
+    return q2, (q3 - q1) / 1.349
+
+
 def _row_stats(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mean = image.mean(axis=1, dtype=np.float64)
     var = np.maximum((image.astype(np.float64) ** 2).mean(axis=1) - mean**2, 0.0)
@@ -179,7 +193,12 @@ def _row_stats(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def preprocess(
-    image: np.ndarray, geometry: SonarGeometry, params: TransferParams, *, full_diffusion: bool = False
+    image: np.ndarray,
+    geometry: SonarGeometry,
+    params: TransferParams,
+    *,
+    full_diffusion: bool = False,
+    timings: dict[str, float] | None = None,
 ) -> Stages:
     """Run every stage of paper III.B on a polar frame.
 
@@ -188,9 +207,12 @@ def preprocess(
     the maximum of its input within N rows; rows whose neighbourhood stays below the row threshold
     stay unoccupied whatever the diffusion does. Their ``diffused`` stage then shows the brightened
     value; pass ``full_diffusion=True`` for display, which changes no binarised pixel.
+    ``timings``, when given, receives the milliseconds spent in each stage.
     """
+    clock = _Clock(timings)
     raw = check_sonar_image(image, geometry)
     brightened = brighten(raw, params)
+    clock.lap("brighten")
     n_iter = params.diffusion_iterations
     n_rows = raw.shape[0]
     bg_rows = background_rows(geometry, params)
@@ -209,6 +231,12 @@ def preprocess(
     bg_mean = float(background.mean(dtype=np.float64))
     bg_std = float(background.std(dtype=np.float64))
     row_threshold = bg_mean + params.row_sigma * bg_std
+    if params.binarisation == "robust":
+        median, spread = robust_row_stats(brightened)
+        thresholds = median + params.robust_sigma * np.maximum(spread, max(bg_std, 0.5))
+        thresholds = thresholds.astype(np.float32)
+    else:
+        thresholds = np.full(n_rows, row_threshold, np.float32)
 
     if params.diffusion_method == "fast" and not full_diffusion and n_iter > 0:
         row_max_in = brightened.max(axis=1).astype(np.float32)
@@ -216,14 +244,15 @@ def preprocess(
         reach = cv2.dilate(
             row_max_in.reshape(-1, 1), np.ones((2 * n_iter + 1, 1), np.uint8), borderType=cv2.BORDER_REPLICATE
         ).ravel()
-        candidates = reach > row_threshold
+        candidates = reach > thresholds
         candidates[:bg_rows] = False
         for start, end in _segments(candidates):
             lo, hi = max(0, start - n_iter), min(n_rows, end + n_iter)
             diffused_f[start:end] = diffuse_fast(brightened[lo:hi], params)[start - lo : end - lo]
 
+    clock.lap("diffuse")
     row_max = diffused_f.max(axis=1)
-    occupied_rows = row_max > row_threshold
+    occupied_rows = row_max > thresholds
     binarised = np.zeros(raw.shape, np.uint8)
     note = None
     if bg_std == 0 and float(row_max.max(initial=0.0)) <= bg_mean:
@@ -231,19 +260,42 @@ def preprocess(
     rows_idx = np.flatnonzero(occupied_rows)
     if rows_idx.size:
         block = diffused_f[rows_idx]
-        mean, std = _row_stats(block)
-        thresholds = (mean + params.pixel_sigma * std).astype(np.float32)
-        binarised[rows_idx] = np.where(block > thresholds[:, None], 255, 0).astype(np.uint8)
+        if params.binarisation == "robust":
+            base = median[rows_idx]
+            pixel_thr = np.maximum(
+                thresholds[rows_idx], base + params.peak_fraction * (row_max[rows_idx] - base)
+            )
+        else:
+            mean, std = _row_stats(block)
+            pixel_thr = mean + params.pixel_sigma * std
+        binarised[rows_idx] = np.where(block > pixel_thr.astype(np.float32)[:, None], 255, 0).astype(np.uint8)
     elif note is None:
         note = "no range row stands out from the background (row test)"
 
+    clock.lap("binarise")
     kernel_rows, kernel_cols = params.closing_kernel(geometry.range_step_m, _beam_step_deg(geometry))
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (kernel_cols, kernel_rows))
     closed = cv2.morphologyEx(binarised, cv2.MORPH_CLOSE, kernel) if rows_idx.size else binarised.copy()
     diffused = np.clip(np.rint(diffused_f), 0, 255).astype(np.uint8)
+    clock.lap("close")
     return Stages(
         raw, brightened, diffused, binarised, closed, bg_mean, bg_std, row_threshold, occupied_rows, note
     )
+
+
+class _Clock:
+    """Accumulates per-stage milliseconds into a dict, or does nothing."""
+
+    def __init__(self, timings: dict[str, float] | None) -> None:
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + (now - self.last) * 1e3
+        self.last = now
 
 
 def _beam_step_deg(geometry: SonarGeometry) -> float:

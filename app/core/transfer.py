@@ -10,7 +10,12 @@ the connected component that best covers band x cluster becomes the sonar box, w
 from __future__ import annotations
 
 import math
+import multiprocessing
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -21,6 +26,9 @@ from app.core.geometry import SonarGeometry
 from app.core.optics import CameraModel
 from app.core.params import TransferParams
 from app.core.preprocess import Stages, _beam_step_deg, _segments, check_sonar_image, preprocess
+
+if TYPE_CHECKING:
+    from app.core.bundle import Bundle
 
 
 @dataclass
@@ -314,3 +322,69 @@ def _choose(
         return runs[0]
     best = min(plausible, key=lambda i: abs(math.log(max(centres_m[i], 1e-3) / expected)))
     return runs[best]
+
+
+@dataclass
+class PairResult:
+    """The transfer result of one sonar frame of a bundle (no stage images, to stay small)."""
+
+    sonar_index: int
+    optical_index: int  # -1 when unpaired
+    boxes: list[SonarDetection]
+    misses: list[Miss]
+    bands: list[tuple[float, float]]
+    optical_boxes: list[Box] | None
+
+
+_WORKER: dict[str, object] = {}
+
+
+def _worker_init(root: str, params: TransferParams) -> None:
+    from app.core.bundle import load_bundle
+
+    cv2.setNumThreads(1)  # one process per core; OpenCV threads would only compete
+    _WORKER["bundle"] = load_bundle(Path(root), check_images=False)
+    _WORKER["params"] = params
+
+
+def _label_one(bundle: Bundle, params: TransferParams, sonar_index: int, optical_index: int) -> PairResult:
+    sonar_rec = bundle.sonar_frames[sonar_index]
+    if optical_index < 0:
+        return PairResult(sonar_index, -1, [], [], [], None)
+    optical_rec = bundle.optical_frames[optical_index]
+    optical_boxes = bundle.optical_boxes(optical_rec)
+    if not optical_boxes:
+        return PairResult(sonar_index, optical_index, [], [], [], optical_boxes)
+    image = bundle.read_sonar(sonar_rec)
+    result = transfer(image, bundle.geometry(), optical_boxes, bundle.camera, params)
+    return PairResult(sonar_index, optical_index, result.boxes, result.misses, result.bands, optical_boxes)
+
+
+def _worker_run(task: tuple[int, int]) -> PairResult:
+    bundle: Bundle = _WORKER["bundle"]  # type: ignore[assignment]
+    params = _WORKER["params"]
+    assert isinstance(params, TransferParams)
+    return _label_one(bundle, params, *task)
+
+
+def label_bundle(
+    bundle: Bundle,
+    params: TransferParams,
+    *,
+    max_gap_s: float = 0.05,
+    workers: int = 1,
+    indices: list[int] | None = None,
+) -> Iterator[PairResult]:
+    """Transfer the optical boxes of every paired sonar frame, in sonar order, over ``workers`` processes."""
+    from app.core.bundle import pair_bundle
+
+    pairing = pair_bundle(bundle, max_gap_s)
+    order = indices if indices is not None else list(range(len(bundle.sonar_frames)))
+    tasks = [(i, int(pairing.optical_index[i])) for i in order]
+    if workers <= 1 or len(tasks) < 2 * workers:
+        for task in tasks:
+            yield _label_one(bundle, params, *task)
+        return
+    context = multiprocessing.get_context("spawn" if sys.platform == "darwin" else "forkserver")
+    with context.Pool(workers, initializer=_worker_init, initargs=(str(bundle.root), params)) as pool:
+        yield from pool.imap(_worker_run, tasks, chunksize=8)
