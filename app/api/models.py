@@ -57,7 +57,8 @@ async def upload_model(
             from app.ml.yolo import load_detector
 
             detector = load_detector(upload, classes, class_map or None)
-            return list(getattr(detector, "model_names", None) or getattr(detector, "names", None) or [])
+            names = getattr(detector, "model_names", None) or {}
+            return [str(names[k]) for k in sorted(names)] if isinstance(names, dict) else [str(n) for n in names]
 
         names = await run_in_threadpool(validate)
         digest = sha256_file(upload)
@@ -70,7 +71,7 @@ async def upload_model(
         survey_id=survey.id,
         path=final.name,
         sha256=digest,
-        names=[str(n) for n in (names.values() if isinstance(names, dict) else names)],
+        names=names,
         mapping=class_map,
     )
     session.add(model)
