@@ -22,9 +22,12 @@ def _settings():  # type: ignore[no-untyped-def]
     return settings
 
 
-def _serve(host: str, port: int) -> None:
+def _serve(host: str, port: int, no_auth: bool = False) -> None:
     import uvicorn
 
+    from app.cli.users import prepare_auth
+
+    prepare_auth(host, no_auth)
     typer.echo(
         f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs; Ctrl+C stops)"
     )
@@ -36,13 +39,16 @@ def _serve(host: str, port: int) -> None:
 def serve(
     host: str = typer.Option("127.0.0.1", help="address to listen on"),
     port: int = typer.Option(8000, help="port to listen on"),
+    no_auth: bool = typer.Option(False, "--no-auth", help="no login; only with a loopback --host"),
 ) -> None:
     """Apply the database migrations and serve the app (pages, API, jobs)."""
+    from app.cli.users import check_no_auth
     from app.migrate import upgrade_head
 
+    check_no_auth(host, no_auth)
     settings = _settings()
     upgrade_head(settings.db_url)
-    _serve(host, port)
+    _serve(host, port, no_auth)
 
 
 @cli.command()
@@ -123,9 +129,14 @@ def demo(
     host: str = typer.Option("127.0.0.1", help="address to listen on"),
     port: int = typer.Option(8000, help="port to listen on"),
     pairs: int = typer.Option(DEMO_PAIRS, help="pairs to simulate on the first run"),
+    no_auth: bool = typer.Option(False, "--no-auth", help="no login; only with a loopback --host"),
 ) -> None:
     """First run: simulate a survey, ingest it and auto-label it; every run: serve it."""
     from sqlmodel import Session, select
+
+    from app.cli.users import check_no_auth
+
+    check_no_auth(host, no_auth)
 
     from app.core.sim.config import SimConfig
     from app.core.sim.survey import simulate_survey
@@ -169,4 +180,4 @@ def demo(
             typer.echo(f"error: the auto-label job ended {row['status']}: {row['error']}", err=True)
             raise typer.Exit(2)
         typer.echo(f"auto-labelled {row['done']} pairs: {row['result']['auto_boxes']} automatic sonar boxes")
-    _serve(host, port)
+    _serve(host, port, no_auth)
