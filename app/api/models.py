@@ -57,8 +57,8 @@ async def upload_model(
             from app.ml.yolo import load_detector
 
             detector = load_detector(upload, classes, class_map or None)
-            names = getattr(detector, "model_names", None) or {}
-            return [str(names[k]) for k in sorted(names)] if isinstance(names, dict) else [str(n) for n in names]
+            names = dict(detector.model_names)
+            return [str(names[k]) for k in sorted(names)]
 
         names = await run_in_threadpool(validate)
         digest = sha256_file(upload)

@@ -7,6 +7,7 @@ import time
 from fastapi.testclient import TestClient
 from sqlmodel import Session, func, select
 
+from app.config import Settings
 from app.models import Box, BoxSource, JobChunk
 
 
@@ -103,3 +104,18 @@ def test_events_stream_until_the_job_ends(client: TestClient, survey: dict) -> N
                 statuses.append(json.loads(line[6:])["status"])
     assert statuses[-1] == "done"
     assert client.get("/api/jobs/999/events").status_code == 404
+
+
+def test_job_fails_with_a_clear_error_when_a_frame_is_gone(
+    client: TestClient, survey: dict, settings: Settings
+) -> None:
+    for stored in settings.store_dir.rglob("*.png"):
+        stored.unlink()
+    job = wait_for(
+        client, client.post("/api/jobs", json={"kind": "autolabel", "survey_id": survey["id"]}).json()["id"]
+    )
+    assert job["status"] == "failed"
+    assert "cannot be read" in job["error"] and job["finished_at"] is not None
+    # The dispatcher carries on with the next job.
+    follow_up = client.post("/api/jobs", json={"kind": "autolabel", "survey_id": survey["id"]}).json()
+    assert wait_for(client, follow_up["id"])["status"] == "failed"
