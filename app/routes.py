@@ -31,3 +31,4 @@ def include_routers(app: FastAPI) -> None:
     except ImportError:
         return
     app.include_router(pages.router, dependencies=guarded)
+    app.include_router(auth.pages_router, dependencies=guarded)  # POST /login (form), /admin

@@ -5,12 +5,14 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Request, Response, status
+from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 from sqlmodel import Session
 
 from app.auth import (
     SESSION_COOKIE,
+    AuthRequiredError,
     clear_session_cookies,
     create_api_token,
     create_session,
@@ -129,3 +131,43 @@ def revoke_token(token_id: int, session: WriteSessionDep, principal: PrincipalDe
     session.delete(row)
     session.commit()
     return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+pages_router = APIRouter(include_in_schema=False)
+
+
+@pages_router.post("/login")
+async def login_form(request: Request, session: WriteSessionDep, settings: SettingsDep) -> Response:
+    """The login form without JavaScript: sign in, then go back to `next` (a path on this server)."""
+    form = await request.form()
+    name, password = str(form.get("name", "")), str(form.get("password", ""))
+    target = str(form.get("next", "/"))
+    if not target.startswith("/") or target.startswith("//"):
+        target = "/"
+    response = RedirectResponse(target, status_code=status.HTTP_303_SEE_OTHER)
+    try:
+        start_login(
+            session=session,
+            settings=settings,
+            request=request,
+            response=response,
+            name=name,
+            password=password,
+        )
+    except AuthRequiredError as exc:
+        from app.pages import render
+
+        return render(request, "login.html", {"next": target}, status_code=401, error=str(exc))
+    return response
+
+
+@pages_router.get("/admin", response_class=HTMLResponse)
+def admin_page(request: Request, principal: PrincipalDep) -> HTMLResponse:
+    """Users and roles (admins), and the signed-in user's own API tokens."""
+    from app.pages import render
+
+    data = {
+        "me": {"id": principal.user_id, "name": principal.name, "role": principal.role.value},
+        "roles": [r.value for r in Role],
+    }
+    return render(request, "admin.html", data, nav="admin")
