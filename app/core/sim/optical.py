@@ -11,9 +11,9 @@ import numpy as np
 
 from app.core.optics import CameraModel
 from app.core.sim.config import SimConfig
-from app.core.sim.raycast import Primitive, cast
+from app.core.sim.raycast import CoarseGrid, Primitive, cast
 from app.core.sim.scene import CLUTTER_ID, Snapshot
-from app.core.sim.sensors import SensorPose, camera_rays, project_to_camera
+from app.core.sim.sensors import SensorPose, camera_rays
 
 BedValue = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -41,25 +41,9 @@ def attenuation_rgb(turbidity: float) -> np.ndarray:
     return ABSORPTION_RGB + turbidity * SCATTER_RGB
 
 
-def pixel_window(camera: CameraModel, pose: SensorPose, prim: Primitive) -> tuple[int, int, int, int] | None:
-    """Rows and columns of the raw frame that the primitive can cover (None: out of view)."""
-    points = pose.to_sensor(prim.corners())
-    depth = points[:, 1]
-    if np.all(depth <= 0.02):
-        return None
-    if np.any(depth <= 0.02):
-        return (0, camera.height, 0, camera.width)
-    px, _ = project_to_camera(camera, points)
-    margin = 3 + 0.08 * (px.max(axis=0) - px.min(axis=0))
-    c0 = int(np.floor(px[:, 0].min() - margin[0]))
-    c1 = int(np.ceil(px[:, 0].max() + margin[0])) + 1
-    r0 = int(np.floor(px[:, 1].min() - margin[1]))
-    r1 = int(np.ceil(px[:, 1].max() + margin[1])) + 1
-    c0, c1 = max(c0, 0), min(c1, camera.width)
-    r0, r1 = max(r0, 0), min(r1, camera.height)
-    if c1 <= c0 or r1 <= r0:
-        return None
-    return (r0, r1, c0, c1)
+@lru_cache(maxsize=4)
+def _coarse(camera: CameraModel) -> CoarseGrid:
+    return CoarseGrid.of(camera_rays(camera), 8)
 
 
 @lru_cache(maxsize=4)
@@ -69,8 +53,11 @@ def _vignette(camera: CameraModel) -> np.ndarray:
     return (1.9 / (1.0 + 0.25 * r2)).astype(np.float32)[..., None]
 
 
-# Display gamma as a lookup table over 12-bit linear values (much cheaper than a power per pixel).
-_GAMMA_LUT = (np.linspace(0.0, 1.0, 4096) ** (1 / 2.2) * 255.0 + 0.5).astype(np.uint8)
+@lru_cache(maxsize=4)
+def _noise_field(camera: CameraModel) -> np.ndarray:
+    """Sensor noise twice the frame size; each frame takes a randomly shifted window of it."""
+    rng = np.random.default_rng([camera.width, camera.height, 2203])
+    return (rng.standard_normal((2 * camera.height, 2 * camera.width, 3), dtype=np.float32) * 0.012)
 
 
 def render_optical(snapshot: Snapshot, pose: SensorPose, camera: CameraModel, config: SimConfig,
@@ -80,28 +67,29 @@ def render_optical(snapshot: Snapshot, pose: SensorPose, camera: CameraModel, co
     turbidity = config.turbidity if turbidity is None else turbidity
     rays = (camera_rays(camera) @ pose.rotation.T.astype(np.float32))
     prims = list(snapshot.primitives)
-    windows = [pixel_window(camera, pose, p) for p in prims]
+    coarse = _coarse(camera)
+    windows = [coarse.window(pose.origin, pose.rotation, p) for p in prims]
     hits = cast(pose.origin, rays, prims, windows, seabed_z=-config.water_depth_m)
     t = np.minimum(hits.t, 200.0).astype(np.float32)
     height, width = t.shape
 
-    # Material per pixel: 0 open water, 1 surface, 2 seabed, 3 + k primitive k.
+    # Material per pixel: 0 open water, 1 surface, 2 seabed, 3 + k primitive k. Colours are BGR from here on.
     material = np.where(hits.prim_index >= 0, hits.prim_index + 3, 0).astype(np.int32)
     material[hits.object_id == -2] = 1
     bed = hits.object_id == -1
     material[bed] = 2
-    lut = np.array([WATER_RGB, SURFACE_RGB, SAND_RGB] + [p.albedo for p in prims], dtype=np.float32)
+    lut = np.array([WATER_RGB, SURFACE_RGB, SAND_RGB] + [p.albedo for p in prims], dtype=np.float32)[:, ::-1]
     albedo = lut[material]
-    bed_t = t[bed]
-    bed_x = pose.origin[0] + rays[..., 0][bed] * bed_t
-    bed_y = pose.origin[1] + rays[..., 1][bed] * bed_t
-    albedo[bed] *= np.sqrt(bed_value(bed_x, bed_y)).clip(0.3, 2.0)[:, None]
+    bed_x = pose.origin[0] + rays[..., 0] * t
+    bed_y = pose.origin[1] + rays[..., 1] * t
+    texture = np.sqrt(np.clip(bed_value(bed_x, bed_y), 0.09, 4.0))
+    albedo *= np.where(bed, texture, 1.0).astype(np.float32)[..., None]
 
     # Daylight from above, dimmer with depth; a little specular sheen on metal.
     depth_m = np.clip(-(pose.origin[2] + rays[..., 2] * t), 0.0, None)
     light_att = 0.12 + 0.35 * turbidity
     shade = (0.35 + 0.65 * np.clip(hits.normal[..., 2], 0.0, 1.0)).astype(np.float32)
-    shade *= np.exp(-light_att * depth_m)
+    shade *= cv2.exp(-light_att * depth_m)
     shade[material == 1] = 1.0
     radiance = albedo * shade[..., None]
     on_prim = hits.prim_index >= 0
@@ -112,18 +100,23 @@ def render_optical(snapshot: Snapshot, pose: SensorPose, camera: CameraModel, co
         gloss = np.clip(np.einsum("ij,ij->i", hits.normal[on_prim], half), 0.0, 1.0) ** 24
         radiance[on_prim] += (0.5 * specular * gloss * shade[on_prim])[:, None]
 
-    transmittance = np.exp(-t[..., None] * attenuation_rgb(turbidity).astype(np.float32))
-    ambient = (WATER_RGB * np.exp(-light_att * max(-pose.origin[2], 0.0)) * (1.0 + 0.6 * min(turbidity, 2.0))
+    transmittance = cv2.exp(t[..., None] * -attenuation_rgb(turbidity)[::-1].astype(np.float32))
+    ambient = (WATER_RGB[::-1] * np.exp(-light_att * max(-pose.origin[2], 0.0)) * (1.0 + 0.6 * min(turbidity, 2.0))
                ).astype(np.float32)
-    colour = ambient + (radiance - ambient) * transmittance
-    # Lens vignetting and sensor noise, then display gamma; channels flipped to BGR.
+    colour = radiance - ambient
+    colour *= transmittance
+    colour += ambient
+    # Lens vignetting and sensor noise (a shifted slice of a fixed noise field), then display gamma.
     colour *= _vignette(camera)
-    colour += rng.standard_normal((height, width, 3), dtype=np.float32) * 0.012
-    index = (np.clip(colour[..., ::-1], 0.0, 1.0) * 4095.0).astype(np.uint16)
-    image = _GAMMA_LUT[index]
+    noise = _noise_field(camera)
+    dy, dx = int(rng.integers(height)), int(rng.integers(width))
+    colour += noise[dy : dy + height, dx : dx + width]
+    cv2.max(colour, 0.0, dst=colour)
+    cv2.pow(colour, 1 / 2.2, dst=colour)
+    image = cv2.convertScaleAbs(colour.reshape(height, width * 3), alpha=255.0).reshape(height, width, 3)
 
     views: list[OpticalView] = []
-    transmit_green = transmittance[..., 1]
+    transmit_green = transmittance[..., 1]  # green is the middle channel in BGR too
     for obj in snapshot.objects:
         if obj.object_id >= CLUTTER_ID:
             continue

@@ -6,6 +6,7 @@ footprint is a rectangle of the grid and only those rays are tested.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -103,11 +104,12 @@ _SHAPES = {"ellipsoid": _ellipsoid, "box": _box, "cylinder": _cylinder}
 
 def intersect(prim: Primitive, origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance to the first hit (inf for a miss) and the world-space unit normal there."""
-    o_local = (origin - prim.center) @ prim.rotation
-    d_local = dirs @ prim.rotation
+    rotation = prim.rotation.astype(dirs.dtype)
+    o_local = ((origin - prim.center) @ prim.rotation).astype(dirs.dtype)
+    d_local = dirs @ rotation
     o_local = np.broadcast_to(o_local, d_local.shape)
-    t, n_local = _SHAPES[prim.kind](o_local, d_local, prim.size)
-    normal = n_local @ prim.rotation.T
+    t, n_local = _SHAPES[prim.kind](o_local, d_local, prim.size.astype(dirs.dtype))
+    normal = n_local @ rotation.T
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
     return t, normal
 
@@ -134,7 +136,7 @@ def cast(origin: np.ndarray, dirs: np.ndarray, prims: list[Primitive],
     t = np.minimum(t_bed, t_surf)
     object_id = np.where(t_bed <= t_surf, -1, -2).astype(np.int32)
     object_id[~np.isfinite(t)] = -3
-    normal = np.zeros((rows, cols, 3))
+    normal = np.zeros((rows, cols, 3), dtype=dirs.dtype)
     normal[..., 2] = np.where(object_id == -1, 1.0, -1.0)
     prim_index = np.full((rows, cols), -1, dtype=np.int32)
     for index, (prim, window) in enumerate(zip(prims, windows, strict=True)):
@@ -153,3 +155,42 @@ def cast(origin: np.ndarray, dirs: np.ndarray, prims: list[Primitive],
         prim_index[r0:r1, c0:c1][closer] = index
         normal[r0:r1, c0:c1][closer] = n_prim[closer]
     return Hits(t, object_id, normal, prim_index)
+
+
+@dataclass(frozen=True)
+class CoarseGrid:
+    """Every ``step``-th ray of a ray grid, to find quickly which part of the grid a primitive can touch."""
+
+    dirs: np.ndarray
+    step: int
+    margin_rad: float
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, dirs: np.ndarray, step: int) -> CoarseGrid:
+        coarse = np.ascontiguousarray(dirs[::step, ::step]).astype(np.float64)
+        # Widest angle between neighbouring coarse rays: a sphere narrower than that cannot slip between them.
+        gaps = [np.einsum("...i,...i->...", coarse[1:, :], coarse[:-1, :]),
+                np.einsum("...i,...i->...", coarse[:, 1:], coarse[:, :-1])]
+        cos_min = min(float(g.min()) for g in gaps if g.size)
+        return cls(coarse, step, float(np.arccos(np.clip(cos_min, -1, 1))), dirs.shape[:2])
+
+    def window(self, origin: np.ndarray, rotation: np.ndarray, prim: Primitive) -> tuple[int, int, int, int] | None:
+        """Grid rows and columns (of the full grid) whose rays can hit the primitive's bounding sphere."""
+        offset = (prim.center - origin) @ rotation
+        distance = float(np.linalg.norm(offset))
+        radius = prim.bounding_radius
+        if distance <= radius:
+            return (0, self.shape[0], 0, self.shape[1])
+        cos_angle = self.dirs @ (offset / distance)
+        reach = math.asin(radius / distance) + self.margin_rad
+        near = cos_angle >= math.cos(min(reach, math.pi))
+        if not near.any():
+            return None
+        rows = np.flatnonzero(near.any(axis=1))
+        cols = np.flatnonzero(near.any(axis=0))
+        r0 = max((int(rows[0]) - 1) * self.step, 0)
+        r1 = min((int(rows[-1]) + 1) * self.step + 1, self.shape[0])
+        c0 = max((int(cols[0]) - 1) * self.step, 0)
+        c1 = min((int(cols[-1]) + 1) * self.step + 1, self.shape[1])
+        return (r0, r1, c0, c1)

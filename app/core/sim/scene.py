@@ -48,8 +48,8 @@ def _prim(kind: str, center: np.ndarray, rotation: np.ndarray, size: tuple[float
                      object_id, sonar, specular, albedo)
 
 
-def _rope(top: np.ndarray, bottom: np.ndarray, object_id: int) -> Primitive:
-    """A thin cylinder between two points (mooring line)."""
+def _rope(top: np.ndarray, bottom: np.ndarray, object_id: int, segment_m: float = 0.3) -> list[Primitive]:
+    """A thin mooring line between two points, as short cylinders (small bounds cull well)."""
     axis = top - bottom
     length = float(np.linalg.norm(axis))
     z = axis / max(length, 1e-9)
@@ -57,8 +57,24 @@ def _rope(top: np.ndarray, bottom: np.ndarray, object_id: int) -> Primitive:
     x = np.cross(helper, z)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    return _prim("cylinder", (top + bottom) / 2, np.column_stack([x, y, z]), (0.008, 0.008, length / 2), object_id,
-                 0.05, 0.0, (0.75, 0.7, 0.2))
+    rotation = np.column_stack([x, y, z])
+    count = max(1, int(math.ceil(length / segment_m)))
+    half = length / count / 2
+    return [_prim("cylinder", bottom + axis * ((i + 0.5) / count), rotation, (0.008, 0.008, half), object_id,
+                  0.05, 0.0, (0.75, 0.7, 0.2)) for i in range(count)]
+
+
+def pot(object_id: int, center: np.ndarray, rotation: np.ndarray | None = None) -> SceneObject:
+    """The metal stock pot: a closed cylinder 0.4 m across and 0.3 m tall, strong and glinting."""
+    rotation = np.eye(3) if rotation is None else rotation
+    return SceneObject(object_id, "pot", np.asarray(center, dtype=np.float64),
+                       (_prim("cylinder", center, rotation, (0.2, 0.2, 0.15), object_id, 1.0, 1.0, POT_ALBEDO),))
+
+
+def snapshot_of(objects: list[SceneObject], extra: list[Primitive] | None = None, time_s: float = 0.0) -> Snapshot:
+    """A scene holding just these objects (for tests and examples)."""
+    prims = [p for obj in objects for p in obj.parts] + list(extra or [])
+    return Snapshot(time_s, tuple(objects), tuple(prims))
 
 
 class Scene:
@@ -103,10 +119,20 @@ class Scene:
                     depth = float(np.clip(object_depth * (horizontal + offset) / horizontal, 0.7,
                                           config.water_depth_m - 0.45))
                     xy = mooring + los * offset
+                elif rng.random() < 0.7:
+                    # Divers work near the mooring being approached, mostly in front of the vehicle,
+                    # off to one side of its track.
+                    along = leg.end_xy - leg.start_xy
+                    forward = along / np.linalg.norm(along)
+                    right = np.array([forward[1], -forward[0]])
+                    lateral = float(np.dot(leg.end_xy - mooring, right))
+                    side = rng.choice([-1.0, 1.0])
+                    xy = (mooring + forward * rng.uniform(-1.5, 1.5)
+                          + right * (lateral + side * rng.uniform(1.0, 2.5)))
+                    depth = rng.uniform(1.2, config.water_depth_m - 0.6)
                 else:
                     angle = rng.uniform(0, 2 * math.pi)
-                    base = self.moorings_xy[home] if rng.random() < 0.6 else mooring
-                    xy = base + rng.uniform(1.0, 3.0) * np.array([math.cos(angle), math.sin(angle)])
+                    xy = self.moorings_xy[home] + rng.uniform(1.0, 3.0) * np.array([math.cos(angle), math.sin(angle)])
                     depth = rng.uniform(1.0, config.water_depth_m - 0.6)
                 self.diver_anchors[diver, k] = (xy[0], xy[1], -depth)
 
@@ -139,18 +165,16 @@ class Scene:
 
     def bed_value(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
         """Seabed texture (mean about 1) at world positions, bilinear between 10 cm cells."""
-        col = np.clip((np.asarray(x_m, dtype=np.float32) - self.bed_origin[0]) / self.bed_cell_m, 0,
-                      self.bed_texture.shape[1] - 1.001)
-        row = np.clip((np.asarray(y_m, dtype=np.float32) - self.bed_origin[1]) / self.bed_cell_m, 0,
-                      self.bed_texture.shape[0] - 1.001)
-        c0 = col.astype(np.int32)
-        r0 = row.astype(np.int32)
-        fc = col - c0
-        fr = row - r0
-        tex = self.bed_texture
-        top = tex[r0, c0] * (1 - fc) + tex[r0, c0 + 1] * fc
-        bottom = tex[r0 + 1, c0] * (1 - fc) + tex[r0 + 1, c0 + 1] * fc
-        return top * (1 - fr) + bottom * fr
+        shape = np.shape(x_m)
+        map_x = ((np.asarray(x_m, dtype=np.float32) - self.bed_origin[0]) / self.bed_cell_m).reshape(-1, 1)
+        map_y = ((np.asarray(y_m, dtype=np.float32) - self.bed_origin[1]) / self.bed_cell_m).reshape(-1, 1)
+        if map_x.shape[0] > 30000:  # remap maps must stay under 32767 rows
+            width = 1024
+            pad = (-map_x.shape[0]) % width
+            map_x = np.pad(map_x.ravel(), (0, pad)).reshape(-1, width)
+            map_y = np.pad(map_y.ravel(), (0, pad)).reshape(-1, width)
+        values = cv2.remap(self.bed_texture, map_x.astype(np.float32), map_y.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return values.ravel()[: int(np.prod(shape))].reshape(shape)
 
     def diver_position(self, diver: int, t_s: float) -> np.ndarray:
         legs = self.trajectory.legs
@@ -218,7 +242,7 @@ class Scene:
             tilt = rot_x(0.06 * math.sin(2 * math.pi * t_s / period + phase[2])) @ rot_y(0.05 * math.cos(
                 2 * math.pi * t_s / period + phase[1]))
             if label == "pot":
-                parts = (_prim("cylinder", center, tilt, (0.2, 0.2, 0.15), index, 1.0, 1.0, POT_ALBEDO),)
+                parts = pot(index, center, tilt).parts
                 top, bottom = center[2] + 0.15, center[2] - 0.15
             else:
                 # Hung by its handle: the face is vertical and turns slowly on the line.
@@ -236,8 +260,10 @@ class Scene:
             clutter += [
                 _prim("ellipsoid", float_center, np.eye(3), (0.16, 0.16, 0.16), CLUTTER_ID + 2 * index, 0.6, 0.3,
                       (0.95, 0.35, 0.08)),
-                _rope(float_center - np.array([0, 0, 0.16]), np.array([center[0], center[1], top]), CLUTTER_ID + 2 * index),
-                _rope(np.array([center[0], center[1], bottom]), anchor + np.array([0, 0, 0.08]), CLUTTER_ID + 2 * index),
+                *_rope(float_center - np.array([0, 0, 0.16]), np.array([center[0], center[1], top]),
+                       CLUTTER_ID + 2 * index),
+                *_rope(np.array([center[0], center[1], bottom]), anchor + np.array([0, 0, 0.08]),
+                       CLUTTER_ID + 2 * index),
                 _prim("box", anchor, rot_z(0.3 * index), (0.14, 0.11, 0.08), CLUTTER_ID + 2 * index + 1, 0.7, 0.2,
                       (0.3, 0.3, 0.32)),
             ]

@@ -110,24 +110,34 @@ def azimuth_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
 
 def beam_window(pose: SensorPose, prim: Primitive, bearings_deg: np.ndarray, elevation_edges: np.ndarray
                 ) -> tuple[int, int, int, int] | None:
-    """Elevation rows and beam columns of the ray grid that can hit the primitive."""
-    points = pose.to_sensor(prim.corners())
-    ranges = np.linalg.norm(points, axis=1)
-    if np.all(points[:, 1] <= 0):
+    """Elevation rows and beam columns of the ray grid whose rays can reach the primitive's bounding sphere."""
+    offset = (prim.center - pose.origin) @ pose.rotation
+    distance = float(np.linalg.norm(offset))
+    radius = prim.bounding_radius
+    n_rows, n_cols = elevation_edges.size - 1, bearings_deg.size
+    if distance <= radius * 1.05:
+        return (0, n_rows, 0, n_cols)
+    spread_deg = math.degrees(math.asin(radius / distance))
+    elevation = math.degrees(math.asin(offset[2] / distance))
+    lo, hi = elevation - spread_deg, elevation + spread_deg
+    r0 = int(np.searchsorted(elevation_edges, lo, side="right")) - 1
+    r1 = int(np.searchsorted(elevation_edges, hi, side="left")) + 1
+    r0, r1 = max(r0, 0), min(r1, n_rows)
+    if r1 <= r0:
         return None
-    if np.any(points[:, 1] <= 0.05) or ranges.min() < 2 * prim.bounding_radius:
-        return (0, elevation_edges.size - 1, 0, bearings_deg.size)
-    bearing = np.degrees(np.arctan2(points[:, 0], points[:, 1]))
-    elevation = np.degrees(np.arcsin(np.clip(points[:, 2] / ranges, -1, 1)))
-    margin = 1.0 + 0.1 * (bearing.max() - bearing.min())
-    c0 = int(np.searchsorted(bearings_deg, bearing.min() - margin)) - 1
-    c1 = int(np.searchsorted(bearings_deg, bearing.max() + margin)) + 1
-    e_margin = 0.5 + 0.1 * (elevation.max() - elevation.min())
-    r0 = int(np.searchsorted(elevation_edges, elevation.min() - e_margin)) - 1
-    r1 = int(np.searchsorted(elevation_edges, elevation.max() + e_margin)) + 1
-    c0, c1 = max(c0, 0), min(c1, bearings_deg.size)
-    r0, r1 = max(r0, 0), min(r1, elevation_edges.size - 1)
-    if c1 <= c0 or r1 <= r0:
+    # At elevation phi a cone of half-angle a spans bearings +- asin(sin a / cos phi).
+    worst = max(abs(lo), abs(hi))
+    if worst >= 89.0 or lo <= -89.0:
+        return (r0, r1, 0, n_cols)
+    ratio = math.sin(math.radians(spread_deg)) / math.cos(math.radians(worst))
+    if ratio >= 1.0:
+        return (r0, r1, 0, n_cols)
+    half_deg = math.degrees(math.asin(ratio))
+    bearing = math.degrees(math.atan2(offset[0], offset[1]))
+    c0 = int(np.searchsorted(bearings_deg, bearing - half_deg)) - 2
+    c1 = int(np.searchsorted(bearings_deg, bearing + half_deg)) + 2
+    c0, c1 = max(c0, 0), min(c1, n_cols)
+    if c1 <= c0:
         return None
     return (r0, r1, c0, c1)
 

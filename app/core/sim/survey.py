@@ -30,6 +30,7 @@ from app.core.sim.sonar import render_sonar
 
 EPOCH_S = 1_720_000_000.0
 Progress = Callable[[int, int], None]
+PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
 
 SEED_SCENE, SEED_TIMES, SEED_SONAR, SEED_OPTICAL, SEED_DETECT, SEED_MANUAL, SEED_CALIB = range(1, 8)
 
@@ -104,7 +105,8 @@ def _render_sonar_chunk(config: SimConfig, times: Timeline, indices: list[int], 
         frame = render_sonar(snapshot, sensor, geometry, config, np.random.default_rng([config.seed, SEED_SONAR, index]),
                              scene.bed_value)
         name = sonar_name(index)
-        ok, data = cv2.imencode(".png", frame.image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        # Speckle hardly compresses: Huffman coding alone is smaller and faster than deflate here.
+        ok, data = cv2.imencode(".png", frame.image, PNG_FAST)
         (out / "sonar" / name).write_bytes(data.tobytes())
         labels = {o.object_id: o.label for o in snapshot.objects}
         truth = [Box(*v.box, labels[v.object_id]) for v in frame.views]

@@ -69,7 +69,7 @@ class Trajectory:
             edge = bool(rng.random() < config.fov_edge)
             lateral = rng.uniform(1.6, 2.6) if edge else rng.uniform(0.5, 1.4)
             lateral *= rng.choice([-1.0, 1.0])
-            start = moorings_xy[mooring] - forward * rng.uniform(6.0, 9.0) + right * lateral
+            start = moorings_xy[mooring] - forward * rng.uniform(5.0, 7.0) + right * lateral
             end = moorings_xy[mooring] - forward * rng.uniform(0.3, 1.2) + right * lateral
             same = bool(rng.random() < config.same_bearing)
             raw_legs.append((mooring, start, end, same, edge))
@@ -98,6 +98,9 @@ class Trajectory:
         self.depth_period_s = rng.uniform(30, 60)
         self.depth_phase = rng.uniform(0, 2 * math.pi)
         self.pitch_phase, self.roll_phase = rng.uniform(0, 2 * math.pi, 2)
+        # The recording starts partway into the first approach, when the first object is about to come into view.
+        first_start, first_end = raw_legs[0][1], raw_legs[0][2]
+        self.arc_offset_m = max(0.0, float(np.linalg.norm(first_end - first_start)) - rng.uniform(4.0, 5.0))
         self.legs: list[Leg] = []
         for mooring_index, start, end, same, edge in raw_legs:
             t0 = self.time_at_arc(self._arc_near(start))
@@ -112,11 +115,11 @@ class Trajectory:
         speed = self.config.auv_speed_mps
         period = 25.0
         wobble = 0.1 * speed * period / (2 * math.pi)
-        return speed * t_s + wobble * (math.sin(2 * math.pi * t_s / period + self.speed_phase)
-                                       - math.sin(self.speed_phase))
+        return self.arc_offset_m + speed * t_s + wobble * (math.sin(2 * math.pi * t_s / period + self.speed_phase)
+                                                           - math.sin(self.speed_phase))
 
     def time_at_arc(self, arc: float) -> float:
-        t = arc / self.config.auv_speed_mps
+        t = (arc - self.arc_offset_m) / self.config.auv_speed_mps
         for _ in range(6):  # Newton on the gently wobbling speed profile
             t -= (self.arc_at(t) - arc) / self.config.auv_speed_mps
         return t
