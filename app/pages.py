@@ -54,10 +54,26 @@ def import_map() -> dict[str, Any]:
 templates.env.globals["static_url"] = static_url
 
 
+def signed_in(request: Request) -> dict[str, Any] | None:
+    """The caller the auth check resolved for this request, for the top bar."""
+    principal = getattr(request.state, "principal", None)
+    if principal is None:
+        return None
+    role = getattr(principal.role, "value", principal.role)
+    return {"name": principal.name, "role": role, "kind": getattr(principal, "via", "")}
+
+
 def render(
     request: Request, name: str, data: dict[str, Any], *, nav: str = "", status_code: int = 200, **extra: Any
 ) -> HTMLResponse:
-    context = {"request": request, "data": data, "nav": nav, "import_map": import_map(), **extra}
+    context = {
+        "request": request,
+        "data": data,
+        "nav": nav,
+        "import_map": import_map(),
+        "user": signed_in(request),
+        **extra,
+    }
     response = templates.TemplateResponse(request, name, context, status_code=status_code)
     response.headers["Cache-Control"] = "no-cache"
     return response
@@ -78,6 +94,14 @@ def filter_query(request: Request) -> str:
     """The pair-list filters of the current URL, passed on unchanged to the API."""
     pairs = [(k, v) for k, v in request.query_params.multi_items() if k in FILTER_KEYS and v != ""]
     return urlencode(pairs)
+
+
+@router.get("/login", response_class=HTMLResponse)
+def login_page(request: Request) -> HTMLResponse:
+    nxt = request.query_params.get("next", "/")
+    if not nxt.startswith("/") or nxt.startswith("//"):
+        nxt = "/"
+    return render(request, "login.html", {"next": nxt})
 
 
 @router.get("/", response_class=HTMLResponse)

@@ -68,7 +68,7 @@ def main() -> None:
 
     from playwright.sync_api import sync_playwright
 
-    from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, start_server
+    from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, sign_in, start_server
 
     work = Path(tempfile.mkdtemp(prefix="bench-ui-"))
     t0 = time.perf_counter()
@@ -91,6 +91,7 @@ def main() -> None:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
             context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)
+            sign_in(context, server.url)
             page = context.new_page()
             # Interactive: navigation start to the first pair drawn with both images and boxes.
             interactive = []

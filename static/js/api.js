@@ -26,8 +26,23 @@ function recordTiming(resp, method, url) {
   }
 }
 
+/** The CSRF token the server set at sign-in; every write echoes it in X-CSRF-Token. */
+export function csrfToken() {
+  const m = /(?:^|;\s*)knots_csrf=([^;]*)/.exec(document.cookie);
+  return m ? decodeURIComponent(m[1]) : "";
+}
+
+/** Send the browser to the login page, coming back here afterwards. */
+export function toLogin() {
+  location.assign(`/login?next=${encodeURIComponent(location.pathname + location.search)}`);
+}
+
 export async function request(method, url, body, { signal } = {}) {
   const init = { method, headers: { Accept: "application/json" }, signal, credentials: "same-origin" };
+  if (method !== "GET" && method !== "HEAD") {
+    const csrf = csrfToken();
+    if (csrf) init.headers["X-CSRF-Token"] = csrf;
+  }
   if (body !== undefined) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
@@ -39,6 +54,7 @@ export async function request(method, url, body, { signal } = {}) {
   const type = resp.headers.get("content-type") || "";
   if (type.includes("json")) data = await resp.json();
   else { const text = await resp.text(); data = text ? { detail: text } : null; }
+  if (resp.status === 401 && !url.startsWith("/api/auth/login")) toLogin();
   if (!resp.ok) throw new ApiError(resp.status, data, url);
   return data;
 }

@@ -1,6 +1,6 @@
 // Surveys page: list with counts, bundle upload with progress, auto-label jobs.
 
-import { api, el } from "./api.js";
+import { api, csrfToken, el, toLogin } from "./api.js";
 import { JobList } from "./jobs.js";
 
 const $ = (s) => document.querySelector(s);
@@ -58,6 +58,7 @@ $("#upload-form").addEventListener("submit", (ev) => {
     bar.hidden = true;
     let body = null;
     try { body = JSON.parse(xhr.responseText); } catch { /* not JSON */ }
+    if (xhr.status === 401) { toLogin(); return; }
     if (xhr.status === 201 || xhr.status === 200) {
       announce(`survey "${body?.name ?? ""}" added`);
       $("#upload-form").reset();
@@ -72,6 +73,7 @@ $("#upload-form").addEventListener("submit", (ev) => {
   xhr.onerror = () => { bar.hidden = true; announce("upload failed: the connection was lost"); };
   xhr.open("POST", `/api/surveys${name ? `?name=${encodeURIComponent(name)}` : ""}`);
   xhr.setRequestHeader("Content-Type", "application/zip");
+  if (csrfToken()) xhr.setRequestHeader("X-CSRF-Token", csrfToken());
   xhr.send(file);
 });
 

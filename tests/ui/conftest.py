@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, Server, start_server
+from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, Server, sign_in, start_server
 
 
 @pytest.fixture(scope="session")
@@ -35,6 +35,7 @@ def browser() -> Iterator[object]:
 def page(browser: object, server: Server) -> Iterator[object]:
     """A fresh 1366x768 page; the test fails if the page logs a JavaScript error."""
     context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)  # type: ignore[attr-defined]
+    sign_in(context, server.url)
     pg = context.new_page()
     errors: list[str] = []
     pg.on("console", lambda m: errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, ROOT, start_server
+from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, ROOT, sign_in, start_server
 
 OUT = ROOT / "docs" / "images"
 
@@ -17,9 +17,13 @@ OUT = ROOT / "docs" / "images"
 def main() -> None:
     from playwright.sync_api import sync_playwright
 
-    server = start_server(Path(tempfile.mkdtemp(prefix="shots-")), pairs=10, seed=5, n_beams=512, n_ranges=1500)
+    server = start_server(
+        Path(tempfile.mkdtemp(prefix="shots-")), pairs=10, seed=5, n_beams=512, n_ranges=1500
+    )
     try:
-        pairs = server.client.get(f"/api/surveys/{server.survey_id}/pairs", params={"limit": 100}).json()["data"]
+        pairs = server.client.get(f"/api/surveys/{server.survey_id}/pairs", params={"limit": 100}).json()[
+            "data"
+        ]
         candidates = []
         for p in pairs:
             detail = server.client.get(f"/api/pairs/{p['id']}").json()
@@ -31,13 +35,23 @@ def main() -> None:
                     candidates.append((size, p, b))
         _, best, box = max(candidates, key=lambda c: c[0])
         dx, dy = max(1.0, (box["x1"] - box["x0"]) * 0.12), max(2.0, (box["y1"] - box["y0"]) * 0.15)
-        server.client.post(f"/api/pairs/{best['id']}/boxes", json={
-            "modality": "sonar", "cls": box["cls"], "x0": box["x0"] + dx, "y0": box["y0"] - dy,
-            "x1": box["x1"] + dx, "y1": box["y1"] + dy}).raise_for_status()
+        server.client.post(
+            f"/api/pairs/{best['id']}/boxes",
+            json={
+                "modality": "sonar",
+                "cls": box["cls"],
+                "x0": box["x0"] + dx,
+                "y0": box["y0"] - dy,
+                "x1": box["x1"] + dx,
+                "y1": box["y1"] + dy,
+            },
+        ).raise_for_status()
         OUT.mkdir(parents=True, exist_ok=True)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-            page = browser.new_page(viewport={"width": 1366, "height": 768}, base_url=server.url)
+            context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)
+            sign_in(context, server.url)
+            page = context.new_page()
             for view, zoom in (("polar", -700), ("fan", -500)):
                 page.goto(f"/pairs/{best['id']}")
                 page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=30000)

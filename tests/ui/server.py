@@ -11,6 +11,7 @@ import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -26,6 +27,8 @@ CHROMIUM_ARGS = [
 ]
 
 
+USER = "reviewer-one"
+PASSWORD = "correct horse battery"
 # The checkerboard views make the upload calibrate the camera; the review tests do not need it.
 SKIP: tuple[str, ...] = ("calibration/",)
 
@@ -86,9 +89,15 @@ def start_server(
             name="ui test survey",
         ),
     )
+    from tests.accounts import make_user
+
+    data_dir = workdir / "data"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    # Login is on, as in production: the API client sends a token, the browser signs in (and so
+    # every write from the pages must carry the CSRF header).
+    token = make_user(f"sqlite:///{(data_dir / 'knots.db').resolve()}", USER, "admin", PASSWORD)
     port = free_port()
-    # Loopback without login (--no-auth), as a first local run; tests/auth covers signing in.
-    env = {**os.environ, "KNOTS_DATA_DIR": str(workdir / "data"), "KNOTS_WORKERS": "1", "KNOTS_AUTH": "0"}
+    env = {**os.environ, "KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
     log = open(workdir / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
     process = subprocess.Popen(
         [
@@ -110,7 +119,7 @@ def start_server(
         stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
-    client = httpx.Client(base_url=url, timeout=60)
+    client = httpx.Client(base_url=url, timeout=60, headers={"Authorization": f"Bearer {token}"})
     deadline = time.monotonic() + 60
     while True:
         try:
@@ -144,3 +153,10 @@ def start_server(
         server.stop()
         raise
     return server
+
+
+def sign_in(context: Any, url: str) -> None:
+    """Sign a Playwright browser context in (session and CSRF cookies) through the API."""
+    resp = context.request.post(f"{url}/api/auth/login", data={"name": USER, "password": PASSWORD})
+    if not resp.ok:
+        raise RuntimeError(f"sign-in failed: {resp.status} {resp.text()}")

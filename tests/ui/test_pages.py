@@ -28,8 +28,10 @@ def test_surveys_page_lists_counts_and_starts_a_job(page: Any, server: Server) -
     page.wait_for_function("document.querySelector('.job-list li')?.dataset.status === 'done'", timeout=60000)
     assert "done" in job.inner_text()
     # Put the survey back on the default preset for the other tests.
-    done = server.client.post("/api/jobs", json={"kind": "autolabel", "survey_id": server.survey_id,
-                                                 "params": {"preset": "default"}}).json()
+    done = server.client.post(
+        "/api/jobs",
+        json={"kind": "autolabel", "survey_id": server.survey_id, "params": {"preset": "default"}},
+    ).json()
     for _ in range(300):
         if server.client.get(f"/api/jobs/{done['id']}").json()["status"] in ("done", "failed"):
             break
@@ -45,8 +47,10 @@ def test_survey_page_grid_filters_and_review_in_order(page: Any, server: Server)
     assert "calibration" in page.inner_text("#survey-meta")
     page.get_by_label("auto, no manual").check()
     page.get_by_role("button", name="Apply").click()
-    want = server.client.get(f"/api/surveys/{server.survey_id}/pairs",
-                             params={"has_auto": "true", "has_manual": "false", "limit": 1000}).json()["data"]
+    want = server.client.get(
+        f"/api/surveys/{server.survey_id}/pairs",
+        params={"has_auto": "true", "has_manual": "false", "limit": 1000},
+    ).json()["data"]
     page.wait_for_function(f"document.querySelectorAll('#pair-grid a').length === {len(want)}")
     assert want, "the simulated survey should have pairs with automatic boxes only"
     page.get_by_role("link", name="Review the filtered set in order").click()
@@ -97,13 +101,45 @@ def test_browser_geometry_matches_the_core(page: Any, server: Server) -> None:
     geometry = SonarSpec.from_json(survey["sonar"]).geometry(detail["sonar"]["height"])
     layout = fan_layout(geometry)
     rng = np.random.default_rng(1)
-    points = [(float(x), float(y)) for x, y in zip(rng.uniform(0, geometry.n_beams, 20),
-                                                   rng.uniform(0, geometry.n_ranges, 20), strict=True)]
-    js = page.evaluate("pts => pts.map(([x, y]) => [...window.knotsReview.state.geo.polarToFan(x, y),"
-                       " ...window.knotsReview.state.geo.fanToPolar(...window.knotsReview.state.geo.polarToFan(x, y))])",
-                       points)
+    points = [
+        (float(x), float(y))
+        for x, y in zip(
+            rng.uniform(0, geometry.n_beams, 20), rng.uniform(0, geometry.n_ranges, 20), strict=True
+        )
+    ]
+    js = page.evaluate(
+        "pts => pts.map(([x, y]) => [...window.knotsReview.state.geo.polarToFan(x, y),"
+        " ...window.knotsReview.state.geo.fanToPolar(...window.knotsReview.state.geo.polarToFan(x, y))])",
+        points,
+    )
     for (x, y), (u, v, bx, by) in zip(points, js, strict=True):
         xm, ym = polar_point_to_xy_m(y, x, geometry)
         pu, pv = layout.to_px(np.array(xm), np.array(ym))
         assert abs(u - float(pu)) < 1e-6 and abs(v - float(pv)) < 1e-6
         assert abs(bx - x) < 1e-6 and abs(by - y) < 1e-6
+
+
+@pytest.mark.browser
+def test_sign_in_page_returns_to_the_asked_page(browser: Any, server: Server) -> None:
+    from tests.ui.server import PASSWORD, USER
+
+    context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    pid = server.client.get(f"/api/surveys/{server.survey_id}/pairs").json()["data"][0]["id"]
+    page.goto(f"/pairs/{pid}")
+    assert "/login?next=" in page.url
+    page.get_by_label("User name").fill(USER)
+    page.get_by_label("Password").fill("wrong password")
+    page.get_by_role("button", name="Sign in").click()
+    page.get_by_role("alert").filter(has_text="password").wait_for()
+    page.get_by_label("Password").fill(PASSWORD)
+    page.get_by_role("button", name="Sign in").click()
+    page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=15000)
+    assert page.url.endswith(f"/pairs/{pid}")
+    assert USER in page.inner_text(".who")
+    page.get_by_role("button", name="Sign out").click()
+    page.wait_for_url("**/login")
+    context.close()
+    assert not errors
