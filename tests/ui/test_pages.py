@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -73,7 +74,7 @@ def test_dashboard_draws_table_and_charts(page: Any, server: Server) -> None:
     page.wait_for_function("document.querySelectorAll('table.table1').length === 3", timeout=60000)
     with page.expect_download() as download:
         page.get_by_role("button", name="Download CSV").click()
-    text = open(download.value.path()).read()
+    text = Path(download.value.path()).read_text()
     assert text.startswith("run,class,n,") and "\npaper," in text and "\ndefault," in text
 
 
