@@ -238,6 +238,32 @@ def test_review_status_next_pair_and_kept_zoom(page: Any, server: Server) -> Non
     page.keyboard.press("?")
     assert page.locator("#help-dialog").is_visible()
     page.keyboard.press("Escape")
+    # The stage switch shows each preprocessing stage under the boxes.
+    for stage in ("raw", "brightened", "diffused", "binarised", "closed"):
+        with page.expect_response(lambda r, s=stage: f"/image/stage/{s}" in r.url) as response:
+            page.keyboard.press("g")
+        assert response.value.ok and response.value.headers["content-type"].startswith("image/")
+        assert page.evaluate("window.knotsReview.state.stage") == stage
+    page.keyboard.press("g")
+    assert page.evaluate("window.knotsReview.state.stage") == "image"
+
+
+def test_keyboard_only_box_and_class(page: Any, server: Server) -> None:
+    pid = pair_ids(server)[0]
+    open_review(page, pid)
+    before = len(db_boxes(server, pid))
+    page.keyboard.press("3")  # class 3 for the next box
+    page.keyboard.press("c")  # a box in the middle of the view
+    page.keyboard.press("Shift+ArrowLeft")
+    page.keyboard.press("Control+ArrowDown")
+    settle(page)
+    boxes = db_boxes(server, pid)
+    assert len(boxes) == before + 1
+    classes = server.client.get(f"/api/surveys/{server.survey_id}").json()["classes"]
+    new = [b for b in boxes if b["id"] == selected(page)["id"]][0]
+    assert new["cls"] == classes[2]
+    x0, y0, x1, y1 = xyxy(new)
+    assert x1 - x0 >= 1 and y1 - y0 >= 2
 
 
 def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None:
