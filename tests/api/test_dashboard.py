@@ -1,0 +1,76 @@
+"""The IOU dashboard endpoint: Table I of stored automatic boxes against manual ones, and runs compared."""
+
+from __future__ import annotations
+
+from fastapi.testclient import TestClient
+
+from app.core.boxes import Box
+from app.core.metrics import iou_table
+
+
+def _auto_label(client: TestClient, survey_id: int) -> list[dict]:  # type: ignore[type-arg]
+    pairs = client.get(f"/api/surveys/{survey_id}/pairs", params={"limit": 1000}).json()["data"]
+    return [client.post(f"/api/pairs/{p['id']}/retransfer", json={"preset": "default"}).json() for p in pairs]
+
+
+def _boxes(detail: dict, source: str) -> list[Box]:  # type: ignore[type-arg]
+    return [
+        Box(b["x0"], b["y0"], b["x1"], b["y1"], b["cls"], b["score"])
+        for b in detail["boxes"]
+        if b["modality"] == "sonar" and b["source"] == source
+    ]
+
+
+def test_table_matches_the_metrics_over_reference_pairs(client: TestClient, survey: dict) -> None:
+    details = _auto_label(client, survey["id"])
+    reference = [d for d in details if _boxes(d, "manual")]
+    assert reference and len(reference) < len(details)
+    dash = client.get(f"/api/surveys/{survey['id']}/dashboard").json()
+    want = iou_table([(_boxes(d, "auto"), _boxes(d, "manual")) for d in reference], survey["classes"])
+    assert dash["n_reference_pairs"] == len(reference)
+    assert dash["table"] == want
+    assert sum(dash["histogram"]["counts"]["all"]) == want["all"]["n"]
+    assert len(dash["iou_vs_range"]) == want["all"]["n"]
+    assert all(0 <= p["iou"] <= 1 and p["range_m"] >= 0 for p in dash["iou_vs_range"])
+    assert dash["progress"]["pairs"] == len(details)
+
+
+def test_reviewed_pair_without_manual_boxes_counts_false_positives(client: TestClient, survey: dict) -> None:
+    details = _auto_label(client, survey["id"])
+    bare = next(d for d in details if not _boxes(d, "manual") and _boxes(d, "auto"))
+    before = client.get(f"/api/surveys/{survey['id']}/dashboard").json()["table"]["all"]["false_positives"]
+    client.put(
+        f"/api/pairs/{bare['id']}/review",
+        json={"status": "reviewed", "no_object": True, "version": bare["review"]["version"]},
+    )
+    after = client.get(f"/api/surveys/{survey['id']}/dashboard").json()
+    assert after["table"]["all"]["false_positives"] == before + len(_boxes(bare, "auto"))
+    assert after["progress"]["reviewed"] == 1
+
+
+def test_compare_reruns_presets_without_storing(client: TestClient, survey: dict) -> None:
+    details = _auto_label(client, survey["id"])
+    dash = client.get(f"/api/surveys/{survey['id']}/dashboard", params={"compare": "paper,default"}).json()
+    assert set(dash["runs"]) == {"paper", "default"}
+    # The stored boxes came from `default`, so re-running `default` gives the same table.
+    assert dash["runs"]["default"]["table"] == dash["table"]
+    assert dash["runs"]["paper"]["table"]["all"]["n"] == dash["table"]["all"]["n"]
+    stored = [b["id"] for d in details for b in d["boxes"] if b["source"] == "auto"]
+    again = [
+        b["id"] for d in _pair_details(client, survey["id"]) for b in d["boxes"] if b["source"] == "auto"
+    ]
+    assert again == stored
+    every = client.get("/api/dashboard", params={"compare": "paper"}).json()
+    assert every["all"]["table"] == dash["table"]
+    assert every["all"]["runs"]["paper"]["table"] == dash["runs"]["paper"]["table"]
+
+
+def _pair_details(client: TestClient, survey_id: int) -> list[dict]:  # type: ignore[type-arg]
+    pairs = client.get(f"/api/surveys/{survey_id}/pairs", params={"limit": 1000}).json()["data"]
+    return [client.get(f"/api/pairs/{p['id']}").json() for p in pairs]
+
+
+def test_bad_requests_say_what_to_fix(client: TestClient, survey: dict) -> None:
+    bad = client.get(f"/api/surveys/{survey['id']}/dashboard", params={"compare": "fastest"})
+    assert bad.status_code == 422 and "compare" in str(bad.json()["detail"])
+    assert client.get("/api/surveys/9999/dashboard").status_code == 404
