@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, FastAPI
 
-from app.api import auth, boxes, dashboard, history, images, jobs, models, pairs, surveys, users
+from app.api import auth, boxes, dashboard, exchange, history, images, jobs, models, pairs, surveys, users
 from app.deps import authorize
 
 API_ROUTERS: list[APIRouter] = [
@@ -14,6 +14,7 @@ API_ROUTERS: list[APIRouter] = [
     boxes.router,  # /api/boxes/{id}
     jobs.router,  # /api/jobs
     models.router,  # /api/models
+    exchange.router,  # /api/jobs/{id}/download, /api/surveys/{id}/import
     dashboard.router,  # /api/surveys/{id}/dashboard, /api/dashboard
     history.router,  # /api/pairs/{id}/history, /api/revisions/{id}/restore
     auth.router,  # /api/auth/login, logout, me, password, tokens

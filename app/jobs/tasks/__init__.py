@@ -11,6 +11,7 @@ from app.jobs.base import Task
 TASKS: dict[str, str] = {
     "autolabel": "app.jobs.tasks.autolabel",
     "detect": "app.jobs.tasks.detect",
+    "export": "app.jobs.tasks.export",
 }
 
 

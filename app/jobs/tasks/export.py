@@ -1,0 +1,300 @@
+"""Export job: a survey's pairs as Ultralytics YOLO, Label Studio or COCO, in chunks, then one .zip.
+
+Chunks write their frames into a staging folder (images hard-linked from the store, label files,
+JSON parts); the split is fixed before the first chunk, so a resumed job writes the same files.
+`finish` adds data.yaml / tasks.json / the COCO file and packs everything into
+`<data_dir>/exports/job_<id>.zip`, served by GET /api/jobs/{id}/download.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from sqlmodel import Session
+
+from app.core.errors import InputError
+from app.core.exchange.coco import coco_document
+from app.core.exchange.labelstudio import labeling_config, labelstudio_tasks, paired_labeling_config
+from app.core.exchange.yolo import IMAGE_SUFFIXES, YoloWriter, plan_yolo_split
+from app.db import engine_for
+from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk, record_progress
+from app.models import Job, Survey
+from app.services.errors import NotFoundError
+from app.services.exchange import BOX_CHOICES, FORMATS, export_items, pair_rows, select_pairs
+from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.store import ImageStore
+
+PARAM_KEYS = {
+    "format",
+    "boxes",
+    "view",
+    "split",
+    "seed",
+    "group_gap_s",
+    "test_manual",
+    "filters",
+    "link",
+    "bundle_images",
+    "model_version",
+    "chunk_pairs",
+}
+
+
+# plan, prepare and finish run in the server process and take paths from get_settings(), the same
+# settings the executor was started with; chunks take them from their ChunkSpec.
+
+
+def export_dir(data_dir: Path) -> Path:
+    return Path(data_dir) / "exports"
+
+
+def export_zip(data_dir: Path, job_id: int) -> Path:
+    return export_dir(data_dir) / f"job_{job_id}.zip"
+
+
+def _staging(data_dir: Path, job_id: int) -> Path:
+    return export_dir(data_dir) / f"job_{job_id}.staging"
+
+
+class ExportTask:
+    def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
+        if survey_id is None or session.get(Survey, survey_id) is None:
+            raise NotFoundError(f"survey {survey_id} not found; an export needs an existing survey_id")
+        unknown = sorted(set(params) - PARAM_KEYS)
+        if unknown:
+            raise InputError(
+                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
+                field="params",
+            )
+        fmt = params.get("format", "yolo")
+        if fmt not in FORMATS:
+            raise InputError(f"'format' must be one of {', '.join(FORMATS)}", field="format")
+        boxes = params.get("boxes", "reviewed_else_auto")
+        if boxes not in BOX_CHOICES:
+            raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")
+        view = params.get("view", "polar")
+        if view not in ("polar", "fan"):
+            raise InputError("'view' must be 'polar' or 'fan'", field="view")
+        split = params.get("split", [0.75, 0.25])
+        if (
+            not isinstance(split, list)
+            or len(split) not in (2, 3)
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) and v >= 0 for v in split)
+            or sum(split) <= 0
+        ):
+            raise InputError(
+                "'split' must be [train, val] or [train, val, test] fractions >= 0", field="split"
+            )
+        seed = params.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise InputError("'seed' must be an integer", field="seed")
+        gap = params.get("group_gap_s", 2.0)
+        if isinstance(gap, bool) or not isinstance(gap, int | float) or not gap >= 0:
+            raise InputError("'group_gap_s' must be a number >= 0", field="group_gap_s")
+        PairFilters.from_dict(params.get("filters"))
+        return {
+            "format": fmt,
+            "boxes": boxes,
+            "view": view,
+            "split": [float(v) for v in split],
+            "seed": seed,
+            "group_gap_s": float(gap),
+            "test_manual": bool(params.get("test_manual", False)),
+            "filters": params.get("filters"),
+            "link": bool(params.get("link", True)),
+            "bundle_images": bool(params.get("bundle_images", False)),
+            "model_version": str(params.get("model_version") or "knots-auto"),
+        } | ({"chunk_pairs": params["chunk_pairs"]} if "chunk_pairs" in params else {})
+
+    def plan(self, *, session: Session, job: Job) -> list[int]:
+        assert job.survey_id is not None
+        ids = filtered_pair_ids(
+            session=session, survey_id=job.survey_id, filters=PairFilters.from_dict(job.params.get("filters"))
+        )
+        from app.config import get_settings
+
+        store = ImageStore(get_settings().store_dir)
+        rows = select_pairs(
+            pair_rows(session=session, store=store, survey_id=job.survey_id, pair_ids=ids),
+            job.params["boxes"],
+        )
+        if not rows:
+            raise InputError(
+                f"no pairs to export with {job.params['boxes']} boxes; label or review some first",
+                field="boxes",
+            )
+        return [r.pair_id for r in rows]
+
+    def prepare(self, *, session: Session, job: Job) -> dict[str, Any]:
+        from app.config import get_settings
+
+        settings = get_settings()
+        survey = session.get(Survey, job.survey_id)
+        if survey is None:
+            raise NotFoundError("the survey was deleted")
+        p = job.params
+        context: dict[str, Any] = {
+            "survey_id": survey.id,
+            "classes": survey_classes(session=session, survey_id=survey.id),
+        }
+        staging = _staging(settings.data_dir, job.id)  # type: ignore[arg-type]
+        if p["format"] == "yolo":
+            store = ImageStore(settings.store_dir)
+            rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=job.plan)  # type: ignore[arg-type]
+            assignment, n_groups = plan_yolo_split(
+                [r.timestamp_s for r in rows],
+                [r.is_manual for r in rows],
+                split=p["split"],
+                seed=p["seed"],
+                group_gap_s=p["group_gap_s"],
+                test_manual=p["test_manual"],
+            )
+            context["assignment"] = {str(r.pair_id): s for r, s in zip(rows, assignment, strict=True)}
+            context["n_groups"] = n_groups
+            YoloWriter(staging, context["classes"]).make_dirs(sorted(set(assignment)))
+        else:
+            (staging / "parts").mkdir(parents=True, exist_ok=True)
+        return context
+
+    def run_chunk(self, spec: ChunkSpec) -> None:
+        ctx = spec.context
+        data_dir = Path(spec.data_dir)
+        store = ImageStore(data_dir / "store")
+        staging = _staging(data_dir, spec.job_id)
+        with Session(engine_for(spec.db_url)) as session:
+            if not chunk_may_run(session, spec.job_id):
+                raise ChunkSkipped("job no longer running")
+            job = session.get(Job, spec.job_id)
+            survey = session.get(Survey, ctx["survey_id"])
+            assert job is not None and survey is not None
+            p = job.params
+            rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=spec.item_ids)  # type: ignore[arg-type]
+            items = export_items(
+                session=session, survey=survey, rows=rows, choice=p["boxes"], test_manual=p["test_manual"]
+            )
+        if p["format"] == "yolo":
+            writer = YoloWriter(staging, ctx["classes"], view=p["view"], link=p["link"])
+            for row, item in zip(rows, items, strict=True):
+                if item.image_path.suffix.lower() not in IMAGE_SUFFIXES:
+                    raise InputError(
+                        f"stored image type {item.image_path.suffix} is not one Ultralytics reads"
+                    )
+                writer.write(item, ctx["assignment"][str(row.pair_id)])
+        elif p["format"] == "labelstudio":
+            tasks = labelstudio_tasks(
+                items,
+                ctx["classes"],
+                image_url=_image_url,
+                optical_url=_optical_url,
+                model_version=p["model_version"],
+            )
+            for row, task in zip(rows, tasks, strict=True):
+                task["data"]["pair_id"] = row.pair_id
+            _write_part(staging / "parts" / f"{spec.chunk:06d}.json", {"tasks": tasks})
+            if p["bundle_images"]:
+                for item in items:
+                    _link(item.image_path, staging / "images" / item.image_path.name)
+                    if item.optical_path is not None:
+                        _link(item.optical_path, staging / "images" / "optical" / item.optical_path.name)
+        else:
+            doc = coco_document(items, ctx["classes"])
+            for image, row in zip(doc["images"], rows, strict=True):
+                image["id"] = row.pair_id  # ids stable across chunks; annotations renumbered at the end
+            ids = {k + 1: row.pair_id for k, row in enumerate(rows)}
+            for ann in doc["annotations"]:
+                ann["image_id"] = ids[ann["image_id"]]
+            _write_part(staging / "parts" / f"{spec.chunk:06d}.json", doc)
+        with Session(engine_for(spec.db_url, immediate=True)) as session:
+            claim_chunk(session, spec)
+            record_progress(session, spec.job_id, len(spec.item_ids))
+            session.commit()
+
+    def finish(self, *, session: Session, job: Job) -> dict[str, Any]:
+        from app.config import get_settings
+
+        settings = get_settings()
+        staging = _staging(settings.data_dir, job.id)  # type: ignore[arg-type]
+        classes = survey_classes(session=session, survey_id=job.survey_id)  # type: ignore[arg-type]
+        p = job.params
+        result: dict[str, Any] = {
+            "format": p["format"],
+            "boxes": p["boxes"],
+            "view": p["view"],
+            "pairs": job.total,
+        }
+        if p["format"] == "yolo":
+            splits = [s for s in ("train", "val", "test") if (staging / "labels" / s).is_dir()]
+            YoloWriter(staging, classes).write_data_yaml(splits, ".")
+            result["splits"] = {s: sum(1 for _ in (staging / "labels" / s).iterdir()) for s in splits}
+            result["boxes"] = sum(
+                len(f.read_text().splitlines()) for s in splits for f in (staging / "labels" / s).iterdir()
+            )
+        else:
+            parts = sorted((staging / "parts").glob("*.json"))
+            docs = [json.loads(f.read_text()) for f in parts]
+            if p["format"] == "labelstudio":
+                tasks = [t for d in docs for t in d["tasks"]]
+                (staging / "tasks.json").write_text(json.dumps(tasks, indent=1))
+                (staging / "config.xml").write_text(labeling_config(classes))
+                (staging / "config_paired.xml").write_text(paired_labeling_config(classes))
+                result["tasks"] = len(tasks)
+            else:
+                merged = {
+                    k: v
+                    for k, v in (docs[0] if docs else coco_document([], classes)).items()
+                    if k not in ("images", "annotations")
+                }
+                merged["images"] = [im for d in docs for im in d["images"]]
+                merged["annotations"] = [a for d in docs for a in d["annotations"]]
+                for n, ann in enumerate(merged["annotations"], start=1):
+                    ann["id"] = n
+                (staging / "coco.json").write_text(json.dumps(merged))
+                result["annotations"] = len(merged["annotations"])
+            shutil.rmtree(staging / "parts")
+        target = export_zip(settings.data_dir, job.id)  # type: ignore[arg-type]
+        _zip_folder(staging, target)
+        shutil.rmtree(staging, ignore_errors=True)
+        result.update(download=f"/api/jobs/{job.id}/download", size_bytes=target.stat().st_size)
+        return result
+
+
+def _image_url(item: Any) -> str:
+    return f"images/{item.image_path.name}"
+
+
+def _optical_url(item: Any) -> str:
+    return f"images/optical/{item.optical_path.name}"
+
+
+def _write_part(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(".partial")
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, path)
+
+
+def _link(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.unlink(missing_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def _zip_folder(folder: Path, target: Path) -> None:
+    """Pack a folder (images stored, text deflated) into ``target`` atomically."""
+    tmp = target.with_suffix(".partial")
+    with zipfile.ZipFile(tmp, "w") as zf:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                kind = zipfile.ZIP_STORED if path.suffix.lower() in IMAGE_SUFFIXES else zipfile.ZIP_DEFLATED
+                zf.write(path, path.relative_to(folder).as_posix(), compress_type=kind)
+    os.replace(tmp, target)
+
+
+TASK = ExportTask()

@@ -1,0 +1,287 @@
+"""Survey data for the exchange formats: export items from the database, imported boxes into it."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from sqlalchemy import delete, insert, select
+from sqlmodel import Session
+
+from app.core.boxes import Box as CoreBox
+from app.core.errors import InputError
+from app.core.exchange import ExportItem, ImportReport
+from app.models import (
+    Box,
+    BoxRevision,
+    BoxSource,
+    Modality,
+    OpticalFrame,
+    Pair,
+    ReviewStatus,
+    SonarFrame,
+    Survey,
+    utcnow,
+)
+from app.services.boxes import refresh_pair_stats, sonar_extents, survey_geometry
+from app.services.pairs import survey_classes
+from app.store import ImageStore
+
+BOX_CHOICES = ("auto", "manual", "reviewed_else_auto")
+FORMATS = ("yolo", "labelstudio", "coco")
+
+
+@dataclass
+class PairRow:
+    pair_id: int
+    index: int
+    stem: str
+    timestamp_s: float
+    sonar_path: Path
+    optical_path: Path
+    is_manual: bool
+
+
+def _stems(files: Sequence[str]) -> list[str]:
+    """File stems, unique within the survey (prefixed with the position when two would clash)."""
+    stems = [PurePosixPath(f).stem for f in files]
+    if len(set(stems)) == len(stems):
+        return stems
+    return [f"{i:06d}_{s}" for i, s in enumerate(stems)]
+
+
+def pair_rows(
+    *, session: Session, store: ImageStore, survey_id: int, pair_ids: Sequence[int] | None = None
+) -> list[PairRow]:
+    """Pairs in time order with their frame files and whether a person labelled them."""
+    stmt = (
+        select(
+            Pair.id,
+            Pair.index,
+            Pair.status,
+            Pair.n_manual,
+            SonarFrame.file,
+            SonarFrame.sha256,
+            SonarFrame.ext,
+            SonarFrame.timestamp_s,
+            OpticalFrame.sha256,
+            OpticalFrame.ext,
+        )
+        .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
+        .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
+        .where(Pair.survey_id == survey_id)
+        .order_by(Pair.index)
+    )
+    rows = session.execute(stmt).all()
+    stems = dict(zip([r[0] for r in rows], _stems([r[4] for r in rows]), strict=True))
+    wanted = set(pair_ids) if pair_ids is not None else None
+    out = []
+    for pid, index, status, n_manual, _file, s_sha, s_ext, t_s, o_sha, o_ext in rows:
+        if wanted is not None and pid not in wanted:
+            continue
+        out.append(
+            PairRow(
+                pid,
+                index,
+                stems[pid],
+                float(t_s),
+                store.path(s_sha, s_ext),
+                store.path(o_sha, o_ext),
+                status == ReviewStatus.reviewed or n_manual > 0,
+            )
+        )
+    return out
+
+
+def sonar_boxes(
+    *, session: Session, pair_ids: Sequence[int], sources: Sequence[BoxSource]
+) -> dict[int, dict[BoxSource, list[CoreBox]]]:
+    """Sonar boxes of the given pairs, by pair and source."""
+    out: dict[int, dict[BoxSource, list[CoreBox]]] = defaultdict(lambda: defaultdict(list))
+    ids = list(pair_ids)
+    for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
+        rows = session.execute(
+            select(Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score)
+            .where(
+                Box.pair_id.in_(ids[start : start + 900]),
+                Box.modality == Modality.sonar,
+                Box.source.in_(list(sources)),
+            )
+            .order_by(Box.id)
+        ).all()
+        for pid, source, x0, y0, x1, y1, label, score in rows:
+            out[pid][BoxSource(source)].append(CoreBox(x0, y0, x1, y1, label, score))
+    return out
+
+
+def select_pairs(rows: Sequence[PairRow], choice: str) -> list[PairRow]:
+    """The pairs an export with this box choice contains (manual: only the ones a person labelled)."""
+    if choice not in BOX_CHOICES:
+        raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}, got {choice!r}", field="boxes")
+    return [r for r in rows if r.is_manual] if choice == "manual" else list(rows)
+
+
+def export_items(
+    *, session: Session, survey: Survey, rows: Sequence[PairRow], choice: str, test_manual: bool = False
+) -> list[ExportItem]:
+    """One ExportItem per pair with the chosen boxes (manual ones for pairs held out as test)."""
+    geometry = survey_geometry(survey)
+    boxes = sonar_boxes(
+        session=session, pair_ids=[r.pair_id for r in rows], sources=[BoxSource.auto, BoxSource.manual]
+    )
+    items = []
+    for r in rows:
+        by_source = boxes.get(r.pair_id, {})
+        auto, manual = list(by_source.get(BoxSource.auto, [])), list(by_source.get(BoxSource.manual, []))
+        use_manual = choice == "manual" or (r.is_manual and (choice == "reviewed_else_auto" or test_manual))
+        items.append(
+            ExportItem(
+                stem=r.stem,
+                image_path=r.sonar_path,
+                width=survey.sonar_width,
+                height=survey.sonar_height,
+                timestamp_s=r.timestamp_s,
+                boxes=manual if use_manual else auto,
+                is_manual=r.is_manual,
+                geometry=geometry,
+                auto_boxes=auto if use_manual else None,
+                optical_path=r.optical_path,
+            )
+        )
+    return items
+
+
+def import_frames(
+    *, session: Session, survey: Survey, modality: Modality
+) -> tuple[dict[str, tuple[int, int]], dict[str, list[int]]]:
+    """Frame stems the importers match against (with sizes) and the pairs of each frame."""
+    frame = SonarFrame if modality == Modality.sonar else OpticalFrame
+    key = Pair.sonar_frame_id if modality == Modality.sonar else Pair.optical_frame_id
+    rows = session.execute(
+        select(frame.id, frame.file).where(frame.survey_id == survey.id).order_by(frame.position)
+    ).all()
+    stems = dict(zip([r[0] for r in rows], _stems([r[1] for r in rows]), strict=True))
+    size = (
+        (survey.sonar_width, survey.sonar_height)
+        if modality == Modality.sonar
+        else (survey.optical_width, survey.optical_height)
+    )
+    pairs: dict[str, list[int]] = defaultdict(list)
+    for pid, fid in session.execute(select(Pair.id, key).where(Pair.survey_id == survey.id)).all():
+        pairs[stems[fid]].append(pid)
+    return {s: size for s in stems.values()}, pairs
+
+
+def store_imported(
+    *,
+    session: Session,
+    survey: Survey,
+    report: ImportReport,
+    pairs_by_stem: dict[str, list[int]],
+    modality: Modality,
+    source: BoxSource,
+    user_id: int | None,
+    replace: bool = False,
+) -> dict[str, Any]:
+    """Write imported boxes in one transaction; returns counts. Manual boxes are never replaced silently.
+
+    ``imported`` boxes replace earlier imported boxes of the same pairs (re-importing is safe);
+    ``manual`` boxes are added to pairs without manual boxes, or replace them with ``replace``.
+    """
+    if source not in (BoxSource.imported, BoxSource.manual):
+        raise InputError("imported boxes are stored as 'imported' or 'manual'", field="source")
+    classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+    geometry = survey_geometry(survey) if modality == Modality.sonar else None
+    now = utcnow()
+    rows: list[dict[str, Any]] = []
+    touched: list[int] = []
+    skipped: list[tuple[str, str]] = []
+    for stem, boxes in report.boxes_by_stem.items():
+        for pid in pairs_by_stem.get(stem, []):
+            existing = (
+                session.execute(
+                    select(Box).where(Box.pair_id == pid, Box.modality == modality, Box.source == source)
+                )
+                .scalars()
+                .all()
+            )
+            if existing and source == BoxSource.manual and not replace:
+                skipped.append(
+                    (stem, "the pair already has manual boxes; import with replace=true to replace them")
+                )
+                continue
+            for old in existing:
+                if source == BoxSource.manual:
+                    session.add(
+                        BoxRevision(
+                            box_id=old.id,
+                            pair_id=pid,
+                            action="delete",
+                            user_id=user_id,
+                            before={
+                                "cls": old.label,
+                                "x0": old.x0,
+                                "y0": old.y0,
+                                "x1": old.x1,
+                                "y1": old.y1,
+                                "source": old.source.value,
+                            },
+                            after=None,
+                        )
+                    )
+            if existing:
+                session.execute(delete(Box).where(Box.id.in_([b.id for b in existing])))
+            touched.append(pid)
+            for b in boxes:
+                if b.label not in classes:
+                    continue
+                extents = sonar_extents(b.xyxy, geometry) if geometry is not None else {}
+                rows.append(
+                    {
+                        "pair_id": pid,
+                        "survey_id": survey.id,
+                        "modality": modality,
+                        "source": source,
+                        "label": b.label,
+                        "x0": b.x0,
+                        "y0": b.y0,
+                        "x1": b.x1,
+                        "y1": b.y1,
+                        "score": b.score,
+                        "user_id": user_id,
+                        "version": 1,
+                        "created_at": now,
+                        "updated_at": now,
+                        **extents,
+                    }
+                )
+    if rows:
+        session.execute(insert(Box), rows)
+    if source == BoxSource.manual and rows:
+        created = session.execute(
+            select(Box.id, Box.pair_id, Box.label, Box.x0, Box.y0, Box.x1, Box.y1).where(
+                Box.pair_id.in_(touched),
+                Box.source == source,
+                Box.modality == modality,
+                Box.created_at == now,
+            )
+        ).all()
+        for bid, pid, label, x0, y0, x1, y1 in created:
+            session.add(
+                BoxRevision(
+                    box_id=bid,
+                    pair_id=pid,
+                    action="import",
+                    user_id=user_id,
+                    before=None,
+                    after={"cls": label, "x0": x0, "y0": y0, "x1": x1, "y1": y1, "source": source.value},
+                )
+            )
+    if modality == Modality.sonar:
+        for pid in set(touched):
+            refresh_pair_stats(session=session, pair_id=pid)
+    session.commit()
+    return {"boxes": len(rows), "pairs": len(set(touched)), "skipped_pairs": [list(s) for s in skipped]}

@@ -1,0 +1,123 @@
+"""Export jobs (YOLO, Label Studio, COCO) with a .zip download, and importing boxes back."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import yaml
+from fastapi.testclient import TestClient
+from sqlmodel import Session, func, select
+
+from app.models import Box, BoxSource, Modality
+from tests.bundles import CLASSES, OBJECT_COLS, OBJECT_ROWS
+from tests.jobs.test_autolabel import wait_for
+
+
+def _run(client: TestClient, survey_id: int, **params: object) -> dict:  # type: ignore[type-arg]
+    response = client.post("/api/jobs", json={"kind": "export", "survey_id": survey_id, "params": params})
+    assert response.status_code == 202, response.text
+    job = wait_for(client, response.json()["id"])
+    assert job["status"] == "done", job
+    return job
+
+
+def _zip(client: TestClient, job: dict) -> zipfile.ZipFile:  # type: ignore[type-arg]
+    response = client.get(job["result"]["download"])
+    assert response.status_code == 200 and response.headers["content-type"] == "application/zip"
+    return zipfile.ZipFile(io.BytesIO(response.content))
+
+
+def test_yolo_export_job_and_download(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    job = _run(client, survey["id"], format="yolo", boxes="manual", chunk_pairs=2)
+    archive = _zip(client, job)
+    names = set(archive.namelist())
+    data = yaml.safe_load(archive.read("data.yaml"))
+    assert data["path"] == "." and data["names"] == dict(enumerate(CLASSES))
+    labels = sorted(n for n in names if n.startswith("labels/"))
+    assert len(labels) == 3 and job["result"]["pairs"] == 3  # the manually labelled pairs only
+    assert {n.replace("labels/", "images/").replace(".txt", ".png") for n in labels} <= names
+    line = archive.read(labels[0]).decode().split()
+    assert line[0] == "1"  # pot
+    assert abs(float(line[1]) * 64 - sum(OBJECT_COLS) / 2) < 0.5
+    assert abs(float(line[2]) * 200 - sum(OBJECT_ROWS) / 2) < 0.5
+
+
+def test_export_of_a_missing_job_or_bad_params(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    assert client.get("/api/jobs/999/download").status_code == 404
+    bad = client.post(
+        "/api/jobs", json={"kind": "export", "survey_id": survey["id"], "params": {"format": "voc"}}
+    )
+    assert bad.status_code == 422 and "format" in bad.text
+
+
+def test_label_studio_export_then_import_as_manual(
+    client: TestClient, survey: dict, session: Session
+) -> None:  # type: ignore[type-arg]
+    job = _run(client, survey["id"], format="labelstudio", boxes="manual", bundle_images=True)
+    archive = _zip(client, job)
+    tasks = json.loads(archive.read("tasks.json"))
+    assert len(tasks) == 3 and all(t["annotations"][0]["result"] for t in tasks)
+    assert {"config.xml", "config_paired.xml"} <= set(archive.namelist())
+    assert all(t["data"]["image"] in archive.namelist() for t in tasks)
+    # imported again as "imported" sonar boxes: one per labelled pair, at the same place
+    body = archive.read("tasks.json")
+    response = client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "labelstudio"},
+        content=body,
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert len(report["matched"]) == 3 and report["stored"]["boxes"] == 3
+    boxes = session.exec(
+        select(Box).where(Box.source == BoxSource.imported, Box.modality == Modality.sonar)
+    ).all()
+    assert len(boxes) == 3
+    assert all(abs(b.x0 - OBJECT_COLS[0]) < 0.01 and abs(b.y1 - OBJECT_ROWS[1]) < 0.01 for b in boxes)
+    # re-importing replaces, never duplicates; manual import refuses to overwrite manual boxes
+    client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "labelstudio"},
+        content=body,
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    n = session.exec(
+        select(func.count())
+        .select_from(Box)
+        .where(Box.source == BoxSource.imported, Box.modality == Modality.sonar)
+    ).one()
+    assert n == 3
+    manual = client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "labelstudio", "source": "manual"},
+        content=body,
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    assert manual.status_code == 200 and manual.json()["stored"]["boxes"] == 0
+    assert len(manual.json()["stored"]["skipped_pairs"]) == 3
+
+
+def test_coco_export_job(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    job = _run(client, survey["id"], format="coco", boxes="manual")
+    doc = json.loads(_zip(client, job).read("coco.json"))
+    assert [c["name"] for c in doc["categories"]] == CLASSES and [c["id"] for c in doc["categories"]] == [
+        1,
+        2,
+        3,
+    ]
+    assert len(doc["images"]) == 3 and len(doc["annotations"]) == 3
+    assert sorted(a["id"] for a in doc["annotations"]) == [1, 2, 3]
+    assert {a["image_id"] for a in doc["annotations"]} == {im["id"] for im in doc["images"]}
+
+
+def test_import_of_garbage_is_a_clear_error(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    response = client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "coco"},
+        content=b"{not json",
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    assert response.status_code == 422 and "malformed JSON" in response.text
