@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, Modality, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_pair
-from app.services.boxes import box_public, create_box
+from app.services.boxes import box_public, create_box, user_names
 from app.services.pairs import PairFilters, get_pair, list_pairs, pair_detail, set_review
 from app.store import ImageStore
 
@@ -93,7 +93,7 @@ def add_box(
     """Draw a box; an optical box re-runs the transfer and the answer carries `retransfer` (PairDetail)."""
     pair = get_pair(session=session, pair_id=pair_id)
     box = create_box(session=session, pair=pair, data=body, user_id=user_id)
-    out = box_public(box).model_dump(mode="json")
+    out = box_public(box, user_names(session, [box])).model_dump(mode="json")
     if box.modality == Modality.optical:
         retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=pair_id)
         out["retransfer"] = pair_detail(session=session, pair_id=pair_id)
