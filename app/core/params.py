@@ -22,6 +22,8 @@ Conduction = Literal["exp", "rational"]
 DiffusionMethod = Literal["reference", "fast"]
 ClusterChoice = Literal["nearest", "range_prior"]
 Binarisation = Literal["paper", "robust"]
+BoxRows = Literal["component", "cluster"]
+RangeMethod = Literal["clusters", "profile"]
 PresetName = Literal["paper", "default"]
 
 # Largest extent of each class in metres (pot 0.4 x 0.4 x 0.3 m, pan 0.5 x 0.3 x 0.1 m, a diver ~1.7 m).
@@ -70,8 +72,23 @@ class TransferParams:
     class_sizes_m: dict[str, float] = field(default_factory=lambda: dict(CLASS_SIZES_M))
     # With the range prior, clusters nearer than this fraction of the expected range are distrusted.
     prior_tolerance: float = 0.5
+    # Spread of the log-normal range prior and how much a cluster's evidence counts against it.
+    prior_sigma: float = 0.3
+    prior_evidence_power: float = 1.0
     # Trim the chosen component to the band widened by this many degrees (None: keep the whole component).
     trim_bearing_deg: float | None = None
+    # Join range clusters separated by at most this gap (None: the paper's consecutive rows only).
+    merge_gap_m: float | None = None
+    # The box's range extent: the chosen connected component's (paper) or the chosen cluster's.
+    box_rows: BoxRows = "component"
+    # How the range extent is found: the paper's clusters of the closed image, or the band's contrast
+    # profile (mean, in robust row sigmas, of the brightened band over the row's median, smoothed
+    # over profile_smooth_m), which also catches weak returns that binarisation breaks up.
+    range_method: RangeMethod = "clusters"
+    profile_sigma: float = 0.6
+    profile_smooth_m: float = 0.1
+    # Reject a profile segment whose contrast just outside the band reaches this share of its own.
+    profile_outside_ratio: float = 0.8
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -113,6 +130,7 @@ class TransferParams:
             "min_run_m",
             "outside_deg",
             "trim_bearing_deg",
+            "merge_gap_m",
         ):
             value = getattr(self, name)
             if value is not None and value < 0:
@@ -135,6 +153,8 @@ class TransferParams:
             ("diffusion_method", ("reference", "fast")),
             ("cluster_choice", ("nearest", "range_prior")),
             ("binarisation", ("paper", "robust")),
+            ("box_rows", ("component", "cluster")),
+            ("range_method", ("clusters", "profile")),
         ):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {', '.join(allowed)}")
@@ -268,6 +288,9 @@ _DEFAULT = dataclasses.replace(
     outside_row_fraction=0.3,
     mapping="geometric",
     cluster_choice="range_prior",
+    binarisation="robust",
+    range_method="profile",
+    merge_gap_m=0.05,
 )
 
 

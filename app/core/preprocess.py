@@ -33,6 +33,8 @@ class Stages:
     row_threshold: float = 0.0
     occupied_rows: np.ndarray | None = None  # bool per row: passed the row test
     note: str | None = None  # why nothing can be occupied (empty or constant frame), if so
+    row_median: np.ndarray | None = None  # robust per-row statistics of the brightened frame
+    row_spread: np.ndarray | None = None
 
     def get(self, name: str) -> np.ndarray:
         if name not in STAGES:
@@ -231,8 +233,12 @@ def preprocess(
     bg_mean = float(background.mean(dtype=np.float64))
     bg_std = float(background.std(dtype=np.float64))
     row_threshold = bg_mean + params.row_sigma * bg_std
-    if params.binarisation == "robust":
+    median: np.ndarray | None = None
+    spread: np.ndarray | None = None
+    if params.binarisation == "robust" or params.range_method == "profile":
         median, spread = robust_row_stats(brightened)
+    if params.binarisation == "robust":
+        assert median is not None and spread is not None
         thresholds = median + params.robust_sigma * np.maximum(spread, max(bg_std, 0.5))
         thresholds = thresholds.astype(np.float32)
     else:
@@ -261,6 +267,7 @@ def preprocess(
     if rows_idx.size:
         block = diffused_f[rows_idx]
         if params.binarisation == "robust":
+            assert median is not None
             base = median[rows_idx]
             pixel_thr = np.maximum(
                 thresholds[rows_idx], base + params.peak_fraction * (row_max[rows_idx] - base)
@@ -279,7 +286,18 @@ def preprocess(
     diffused = np.clip(np.rint(diffused_f), 0, 255).astype(np.uint8)
     clock.lap("close")
     return Stages(
-        raw, brightened, diffused, binarised, closed, bg_mean, bg_std, row_threshold, occupied_rows, note
+        raw,
+        brightened,
+        diffused,
+        binarised,
+        closed,
+        bg_mean,
+        bg_std,
+        row_threshold,
+        occupied_rows,
+        note,
+        median,
+        spread,
     )
 
 

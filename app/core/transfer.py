@@ -267,6 +267,8 @@ def _find(
         return "outside the sonar field of view"
     if stages.note and not np.any(stages.binarised):
         return stages.note
+    if params.range_method == "profile":
+        return _find_by_profile(stages, geometry, request, params, col0, col1)
     band = closed[:, col0:col1]
     nonzero_rows = band.max(axis=1) > 0
     if not nonzero_rows.any():
@@ -274,7 +276,10 @@ def _find(
     range_step = geometry.range_step_m
     beam_step = _beam_step_deg(geometry)
     min_run = params.min_run(range_step)
-    runs = [(a, b) for a, b in _segments(nonzero_rows) if b - a > min_run]
+    segments = _segments(nonzero_rows)
+    if params.merge_gap_m:
+        segments = _merge(segments, int(round(params.merge_gap_m / range_step)))
+    runs = [(a, b) for a, b in segments if b - a > min_run]
     if not runs:
         return f"no range cluster longer than {min_run} rows in the azimuth band"
     outside = params.outside(beam_step)
@@ -293,7 +298,8 @@ def _find(
             kept.append((start, end))
     if not kept:
         return f"every range cluster extends more than {outside} columns outside the azimuth band"
-    chosen = _choose(kept, geometry, request, params)
+    evidence = [float(np.count_nonzero(band[a:b])) for a, b in kept]
+    chosen = _choose(kept, geometry, request, params, evidence)
     start, end = chosen
     labels, stats = finder.get()
     counts = np.bincount(labels[start:end, col0:col1].ravel(), minlength=stats.shape[0])
@@ -301,6 +307,8 @@ def _find(
     component = int(np.argmax(counts))
     x, y, w, h = (int(v) for v in stats[component, :4])
     x0, y0, x1, y1 = x, y, x + w, y + h
+    if params.box_rows == "cluster":
+        y0, y1 = start, end
     if params.trim_bearing_deg is not None:
         margin = int(round(params.trim_bearing_deg / beam_step))
         x0, x1 = max(x0, col0 - margin), min(x1, col1 + margin)
@@ -309,10 +317,73 @@ def _find(
     return x0, y0, x1, y1
 
 
+def _find_by_profile(
+    stages: Stages, geometry: SonarGeometry, request: _Request, params: TransferParams, col0: int, col1: int
+) -> tuple[int, int, int, int] | str:
+    """Range extent from the band's contrast profile; the box spans the band's columns."""
+    if stages.row_median is None or stages.row_spread is None:
+        raise InputError(
+            "the stages were made without row statistics; preprocess with range_method='profile'"
+        )
+    n_cols = stages.brightened.shape[1]
+    range_step = geometry.range_step_m
+    floor = max(stages.background_std, 0.5)
+    spread = np.maximum(stages.row_spread, floor)[:, None]
+
+    def contrast(lo: int, hi: int) -> np.ndarray:
+        block = stages.brightened[:, lo:hi].astype(np.float32)
+        return ((block - stages.row_median[:, None]) / spread).mean(axis=1)
+
+    window = max(1, int(round(params.profile_smooth_m / range_step)))
+    inside = cv2.blur(contrast(col0, col1).reshape(-1, 1), (1, window)).ravel()
+    outside_cols = max(1, params.outside(_beam_step_deg(geometry)))
+    left = (max(0, col0 - 2 * outside_cols), max(0, col0 - outside_cols))
+    right = (min(n_cols, col1 + outside_cols), min(n_cols, col1 + 2 * outside_cols))
+    sides = [cv2.blur(contrast(a, b).reshape(-1, 1), (1, window)).ravel() for a, b in (left, right) if b > a]
+    segments = _segments(inside > params.profile_sigma)
+    if params.merge_gap_m:
+        segments = _merge(segments, int(round(params.merge_gap_m / range_step)))
+    min_run = params.min_run(range_step)
+    runs = [(a, b) for a, b in segments if b - a > min_run]
+    if not runs:
+        return f"no range segment of the azimuth band stands out from its rows (over {min_run} rows)"
+    kept = []
+    evidence = []
+    for start, end in runs:
+        own = float(inside[start:end].mean())
+        spill = max((float(side[start:end].mean()) for side in sides), default=0.0)
+        if spill < params.profile_outside_ratio * own:
+            kept.append((start, end))
+            evidence.append(own * (end - start) * range_step)
+    if not kept:
+        return "every bright range segment continues outside the azimuth band (sidelobes or seabed)"
+    start, end = _choose(kept, geometry, request, params, evidence)
+    return col0, start, col1, end
+
+
+def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, int]]:
+    """Join runs separated by at most ``gap_rows`` empty rows (one object's returns often break up)."""
+    merged: list[tuple[int, int]] = []
+    for start, end in segments:
+        if merged and start - merged[-1][1] <= gap_rows:
+            merged[-1] = (merged[-1][0], end)
+        else:
+            merged.append((start, end))
+    return merged
+
+
 def _choose(
-    runs: list[tuple[int, int]], geometry: SonarGeometry, request: _Request, params: TransferParams
+    runs: list[tuple[int, int]],
+    geometry: SonarGeometry,
+    request: _Request,
+    params: TransferParams,
+    evidence: list[float] | None = None,
 ) -> tuple[int, int]:
-    """The nearest cluster (paper), or the one closest in log-range to the optical size prior."""
+    """The nearest cluster (paper), or the best by evidence times the optical size prior.
+
+    The prior is log-normal about the expected range (``prior_sigma`` in natural-log units);
+    clusters nearer than ``prior_tolerance`` x the expected range are not considered.
+    """
     if params.cluster_choice == "nearest" or request.expected_range_m is None:
         return runs[0]
     expected = request.expected_range_m
@@ -320,8 +391,15 @@ def _choose(
     plausible = [i for i, r in enumerate(centres_m) if r >= params.prior_tolerance * expected]
     if not plausible:
         return runs[0]
-    best = min(plausible, key=lambda i: abs(math.log(max(centres_m[i], 1e-3) / expected)))
-    return runs[best]
+    weights = evidence if evidence is not None else [float(b - a) for a, b in runs]
+
+    def score(i: int) -> float:
+        log_ratio = math.log(max(centres_m[i], 1e-3) / expected)
+        return max(weights[i], 1e-9) ** params.prior_evidence_power * math.exp(
+            -0.5 * (log_ratio / params.prior_sigma) ** 2
+        )
+
+    return runs[max(plausible, key=score)]
 
 
 @dataclass
