@@ -1,9 +1,9 @@
 // The pair review page: optical and sonar side by side, IOU overlay and box editing.
 
 import { api, ApiError, serverTimings } from "./api.js";
-import { CameraModel, SonarGeometry, clampBox, iou, matchBoxes } from "./geometry.js";
+import { CameraModel, SonarGeometry, clampBox, matchBoxes } from "./geometry.js";
 import { Pane, cameraMapping, distToPolyline, fanMapping, identityMapping } from "./pane.js";
-import { BoxStore, sameFields } from "./store.js";
+import { BoxStore } from "./store.js";
 
 const DATA = JSON.parse(document.getElementById("page-data").textContent);
 const CLASSES = [...(DATA.classes || [])];
@@ -1020,4 +1020,3 @@ showPair(DATA.pair_id, { push: false }).then(() => {
   loadQueue();
 });
 
-export { iou, sameFields };

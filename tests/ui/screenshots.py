@@ -52,7 +52,7 @@ def main() -> None:
             context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)
             sign_in(context, server.url)
             page = context.new_page()
-            for view, zoom in (("polar", -700), ("fan", -500)):
+            for view, zoom in (("polar", -1400), ("fan", -1100)):
                 page.goto(f"/pairs/{best['id']}")
                 page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=30000)
                 page.evaluate(f"window.knotsReview.api.setView('{view}')")
