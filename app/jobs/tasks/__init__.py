@@ -12,6 +12,8 @@ TASKS: dict[str, str] = {
     "autolabel": "app.jobs.tasks.autolabel",
     "detect": "app.jobs.tasks.detect",
     "export": "app.jobs.tasks.export",
+    "train": "app.jobs.tasks.train",
+    "evaluate": "app.jobs.tasks.evaluate",
 }
 
 

@@ -1,0 +1,282 @@
+"""Training job: export the survey as YOLO and train Ultralytics on it, one chunk per view (polar, fan).
+
+Each view is one chunk: it exports the selected pairs (hard links, or rendered fan frames), trains
+with per-epoch progress written to the job row (done/total count epochs; `result.progress` holds
+the losses and metrics), honours cancel between epochs, and registers the best weights as a
+model of the survey. With `views: ["polar", "fan"]` both are trained and compared in the result,
+as the paper compared its polar and cartesian models; with `test_manual` the manually labelled
+pairs are held out and each model is also scored on them (the paper's Tables III and V).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+from sqlalchemy import select, update
+from sqlmodel import Session
+
+from app.core.boxes import Box as CoreBox
+from app.core.errors import InputError
+from app.core.exchange import export_yolo
+from app.core.geometry import polar_box_to_fan, polar_to_fan
+from app.core.metrics import detection_metrics
+from app.db import engine_for
+from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk
+from app.models import DetectionModel, Job, Survey
+from app.services.errors import NotFoundError
+from app.services.exchange import BOX_CHOICES, export_items, pair_rows, select_pairs
+from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.store import ImageStore, sha256_file
+
+PARAM_KEYS = {
+    "boxes",
+    "views",
+    "model",
+    "epochs",
+    "patience",
+    "imgsz",
+    "batch",
+    "device",
+    "split",
+    "seed",
+    "group_gap_s",
+    "test_manual",
+    "filters",
+    "name",
+}
+VIEWS = ("polar", "fan")
+
+
+def _int(params: dict[str, Any], key: str, default: int, low: int) -> int:
+    value = params.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise InputError(f"'{key}' must be an integer >= {low}", field=key)
+    return value
+
+
+class TrainTask:
+    def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
+        if survey_id is None or session.get(Survey, survey_id) is None:
+            raise NotFoundError(f"survey {survey_id} not found; a training job needs an existing survey_id")
+        unknown = sorted(set(params) - PARAM_KEYS)
+        if unknown:
+            raise InputError(
+                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
+                field="params",
+            )
+        boxes = params.get("boxes", "reviewed_else_auto")
+        if boxes not in BOX_CHOICES:
+            raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")
+        views = params.get("views", ["polar"])
+        if (
+            not isinstance(views, list)
+            or not views
+            or any(v not in VIEWS for v in views)
+            or len(set(views)) < len(views)
+        ):
+            raise InputError("'views' must be a list of 'polar' and/or 'fan'", field="views")
+        model = params.get("model", "yolo11n.yaml")
+        if not isinstance(model, str) or not model.endswith((".yaml", ".yml")):
+            raise InputError("'model' must be an architecture such as 'yolo11n.yaml'", field="model")
+        split = params.get("split", [0.75, 0.25])
+        if (
+            not isinstance(split, list)
+            or len(split) != 2
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) and v >= 0 for v in split)
+        ):
+            raise InputError("'split' must be [train, val] fractions", field="split")
+        PairFilters.from_dict(params.get("filters"))
+        return {
+            "boxes": boxes,
+            "views": views,
+            "model": model,
+            "epochs": _int(params, "epochs", 100, 1),
+            "patience": _int(params, "patience", 100, 1),
+            "imgsz": _int(params, "imgsz", 640, 32),
+            "batch": _int(params, "batch", 16, 1),
+            "device": str(params.get("device", "cpu")),
+            "split": [float(v) for v in split],
+            "seed": _int(params, "seed", 0, 0),
+            "group_gap_s": float(params.get("group_gap_s", 2.0)),
+            "test_manual": bool(params.get("test_manual", False)),
+            "filters": params.get("filters"),
+            "name": str(params.get("name") or ""),
+            "chunk_pairs": 1,  # one view per chunk
+        }
+
+    def plan(self, *, session: Session, job: Job) -> list[int]:
+        return list(range(len(job.params["views"])))
+
+    def prepare(self, *, session: Session, job: Job) -> dict[str, Any]:
+        survey = session.get(Survey, job.survey_id)
+        if survey is None:
+            raise NotFoundError("the survey was deleted")
+        ids = filtered_pair_ids(
+            session=session, survey_id=survey.id, filters=PairFilters.from_dict(job.params.get("filters"))
+        )  # type: ignore[arg-type]
+        return {"survey_id": survey.id, "pair_ids": ids, "survey_name": survey.name}
+
+    def run_chunk(self, spec: ChunkSpec) -> None:
+        from app.ml.yolo import load_detector, train
+
+        ctx = spec.context
+        data_dir = Path(spec.data_dir)
+        store = ImageStore(data_dir / "store")
+        engine = engine_for(spec.db_url)
+        with Session(engine) as session:
+            if not chunk_may_run(session, spec.job_id):
+                raise ChunkSkipped("job no longer running")
+            job = session.get(Job, spec.job_id)
+            survey = session.get(Survey, ctx["survey_id"])
+            assert job is not None and survey is not None
+            p = dict(job.params)
+            classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+            rows = select_pairs(
+                pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=ctx["pair_ids"]),  # type: ignore[arg-type]
+                p["boxes"],
+            )
+            items = export_items(
+                session=session, survey=survey, rows=rows, choice=p["boxes"], test_manual=p["test_manual"]
+            )
+        view = p["views"][spec.item_ids[0]]
+        n_views = len(p["views"])
+        work = data_dir / "training" / f"job_{spec.job_id}" / view
+        shutil.rmtree(work, ignore_errors=True)  # a resumed chunk starts its view again
+        report = export_yolo(
+            items,
+            work / "data",
+            classes,
+            split=p["split"],
+            seed=p["seed"],
+            group_gap_s=p["group_gap_s"],
+            test_manual=p["test_manual"],
+            view=view,
+        )
+        base = spec.item_ids[0] * p["epochs"]
+        started = time.monotonic()
+
+        def on_epoch(info: dict[str, Any]) -> bool:
+            with Session(engine_for(spec.db_url, immediate=True)) as s:
+                done = base + info["epoch"]
+                rate = info["epoch"] / max(time.monotonic() - started, 1e-6)
+                total = n_views * p["epochs"]
+                current = s.execute(select(Job.result).where(Job.id == spec.job_id)).scalar() or {}
+                s.execute(
+                    update(Job)
+                    .where(Job.id == spec.job_id)
+                    .values(
+                        done=done,
+                        total=total,
+                        rate_per_s=rate,
+                        eta_s=(total - done) / rate if rate > 0 else None,
+                        result=dict(current) | {"progress": {"view": view, **info}},
+                    )
+                )
+                s.commit()
+                cancel = s.execute(select(Job.cancel_requested).where(Job.id == spec.job_id)).scalar()
+            return not cancel
+
+        result = train(
+            work / "data" / "data.yaml",
+            work / "run",
+            model=p["model"],
+            epochs=p["epochs"],
+            patience=p["patience"],
+            imgsz=p["imgsz"],
+            batch=p["batch"],
+            device=p["device"],
+            seed=p["seed"],
+            on_epoch=on_epoch,
+        )
+        if result.cancelled:
+            shutil.rmtree(work, ignore_errors=True)
+            raise ChunkSkipped("training cancelled")
+        outcome: dict[str, Any] = {
+            "view": view,
+            "val": result.metrics,
+            "epochs_run": result.epochs_run,
+            "splits": report.splits,
+            "history": result.history,
+        }
+        test = [it for it in items if it.is_manual] if p["test_manual"] else []
+        if test:
+            detector = load_detector(result.best_weights, classes, device=p["device"])
+            images, refs = [], []
+            for it in test:
+                image = cv2.imread(str(it.image_path), cv2.IMREAD_GRAYSCALE)
+                geometry = it.geometry
+                assert geometry is not None
+                if view == "fan":
+                    image = polar_to_fan(image, geometry)
+                    refs.append([CoreBox(*polar_box_to_fan(b.xyxy, geometry), b.label) for b in it.boxes])
+                else:
+                    refs.append(it.boxes)
+                images.append(image)
+            predictions = detector.predict(images, conf=0.001, imgsz=p["imgsz"])
+            outcome["test_manual"] = detection_metrics(predictions, refs, classes)
+        models_dir = data_dir / "models"
+        models_dir.mkdir(parents=True, exist_ok=True)
+        digest = sha256_file(result.best_weights)
+        final = models_dir / f"{digest}.pt"
+        if not final.exists():
+            tmp = final.with_suffix(".partial")
+            shutil.copyfile(result.best_weights, tmp)
+            tmp.replace(final)
+        with Session(engine_for(spec.db_url, immediate=True)) as session:
+            claim_chunk(session, spec)
+            name = p["name"] or f"{ctx['survey_name']} {view} (job {spec.job_id})"
+            model = DetectionModel(
+                name=f"{name} {view}" if p["name"] and n_views > 1 else name,
+                survey_id=ctx["survey_id"],
+                path=final.name,
+                sha256=digest,
+                names=classes,
+                mapping={},
+            )
+            session.add(model)
+            session.flush()
+            outcome["model_id"] = model.id
+            job = session.get(Job, spec.job_id)
+            assert job is not None
+            views = dict((job.result or {}).get("views") or {})
+            views[view] = outcome
+            session.execute(
+                update(Job)
+                .where(Job.id == spec.job_id)
+                .values(
+                    result={"views": views}, cursor=Job.cursor + 1, done=(spec.item_ids[0] + 1) * p["epochs"]
+                )
+            )
+            session.commit()
+        shutil.rmtree(work / "data", ignore_errors=True)
+
+    def finish(self, *, session: Session, job: Job) -> dict[str, Any]:
+        views = dict((job.result or {}).get("views") or {})
+        summary = {
+            v: {
+                "model_id": o["model_id"],
+                "map50": o["val"].get("map50"),
+                "test_map50": (o.get("test_manual") or {}).get("all", {}).get("map50"),
+            }
+            for v, o in views.items()
+        }
+        best = (
+            max(
+                summary,
+                key=lambda v: (
+                    summary[v]["test_map50"]
+                    if summary[v]["test_map50"] is not None
+                    else summary[v]["map50"] or 0.0
+                ),
+            )
+            if summary
+            else None
+        )
+        return {"views": views, "comparison": summary, "best_view": best}
+
+
+TASK = TrainTask()
