@@ -331,9 +331,23 @@ def _from_token(session: Session, token: str) -> Principal | None:
         api_token.last_used_at is None
         or (now - _aware(api_token.last_used_at)).total_seconds() > TOKEN_TOUCH_S
     ):
-        session.execute(update(ApiToken).where(ApiToken.id == api_token.id).values(last_used_at=now))  # type: ignore[arg-type]
-        session.commit()
+        _touch_token(api_token.id, now)  # type: ignore[arg-type]
     return Principal(user.id, user.name, user.role, "token")
+
+
+def _touch_token(token_id: int, now: datetime) -> None:
+    """Note when a token was last used: best effort, in its own write transaction."""
+    from sqlalchemy.exc import OperationalError
+
+    from app.db import get_engine
+
+    try:
+        with Session(get_engine(write=True)) as session:
+            stmt = update(ApiToken).where(ApiToken.id == token_id).values(last_used_at=now)  # type: ignore[arg-type]
+            session.execute(stmt)
+            session.commit()
+    except OperationalError:
+        pass  # a busy database must not fail the request the token came with
 
 
 def _from_cookie(session: Session, token: str) -> Principal | None:

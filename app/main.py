@@ -31,7 +31,8 @@ def error_response(exc: KnotsError) -> JSONResponse:
     if isinstance(exc, NotFoundError):
         return JSONResponse({"detail": str(exc)}, status_code=404)
     if isinstance(exc, ConflictError):
-        return JSONResponse({"detail": str(exc), "current": exc.current}, status_code=409)
+        # Both versions, so the client can show them side by side and lose neither.
+        return JSONResponse({"detail": str(exc), "current": exc.current, "yours": exc.yours}, status_code=409)
     if isinstance(exc, TooLargeError):
         return JSONResponse({"detail": str(exc)}, status_code=413)
     if isinstance(exc, UnsupportedError):

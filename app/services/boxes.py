@@ -108,7 +108,9 @@ def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
         1 for m in matches if m.auto_index is not None and m.ref_index is not None and m.iou >= AGREE_IOU
     )
     min_iou = min((m.iou for m in matches), default=None) if manual else None
-    return {"n_auto": len(auto), "n_manual": len(manual), "n_agree": n_agree, "min_iou": min_iou}
+    labels = sorted({b.label for b in auto} | {b.label for b in manual})
+    return {"n_auto": len(auto), "n_manual": len(manual), "n_agree": n_agree, "min_iou": min_iou,
+            "sonar_classes": ",".join(["", *labels, ""])}
 
 
 def refresh_pair_stats(*, session: Session, pair_id: int) -> None:
@@ -252,6 +254,7 @@ def update_box(
             f"box {box_id} was changed by someone else (your version {data.version}, "
             f"current {box.version}); reload it and apply your edit again",
             snapshot(box),
+            data.model_dump(mode="json", exclude_unset=True),
         )
     survey = session.get(Survey, box.survey_id)
     assert survey is not None
@@ -277,7 +280,9 @@ def update_box(
         session.rollback()
         current = get_box(session=session, box_id=box_id)
         raise ConflictError(
-            f"box {box_id} was changed by someone else meanwhile; reload it", snapshot(current)
+            f"box {box_id} was changed by someone else meanwhile; reload it",
+            snapshot(current),
+            data.model_dump(mode="json", exclude_unset=True),
         )
     session.expire(box)
     session.refresh(box)
@@ -305,6 +310,7 @@ def delete_box(*, session: Session, box_id: int, version: int, user_id: int | No
             f"box {box_id} was changed by someone else (your version {version}, current "
             f"{box.version}); reload it before deleting",
             snapshot(box),
+            {"delete": True, "version": version},
         )
     before = snapshot(box)
     pair_id, modality = box.pair_id, box.modality

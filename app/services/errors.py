@@ -12,11 +12,12 @@ class NotFoundError(KnotsError):
 
 
 class ConflictError(KnotsError):
-    """A write based on a stale version (409); `current` is what the server holds now."""
+    """A write based on a stale version (409): `current` is what the server holds, `yours` what was sent."""
 
-    def __init__(self, message: str, current: Any = None) -> None:
+    def __init__(self, message: str, current: Any = None, yours: Any = None) -> None:
         super().__init__(message)
         self.current = current
+        self.yours = yours
 
 
 class TooLargeError(KnotsError):

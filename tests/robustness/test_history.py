@@ -1,0 +1,70 @@
+"""The audit trail: every box and review change with user, time, before and after; restoring old versions."""
+
+from __future__ import annotations
+
+from fastapi.testclient import TestClient
+
+
+def _pair(client: TestClient, survey: dict) -> dict:  # type: ignore[type-arg]
+    pair_id = client.get(f"/api/surveys/{survey['id']}/pairs").json()["data"][0]["id"]
+    return client.get(f"/api/pairs/{pair_id}").json()  # type: ignore[no-any-return]
+
+
+def test_history_lists_every_change_with_user_and_states(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    pair = _pair(client, survey)
+    box = client.post(
+        f"/api/pairs/{pair['id']}/boxes",
+        json={"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
+    ).json()
+    client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x1": 25})
+    client.delete(f"/api/boxes/{box['id']}", params={"version": 2})
+    review = client.put(
+        f"/api/pairs/{pair['id']}/review", json={"status": "reviewed", "version": pair["review"]["version"]}
+    )
+    assert review.status_code == 200
+    history = client.get(f"/api/pairs/{pair['id']}/history").json()["data"]
+    mine = [h for h in history if h["box_id"] in (box["id"], None)]
+    assert [h["action"] for h in mine][:4] == ["review", "delete", "update", "create"]
+    assert all(h["user"] == "test-admin" and h["at"] for h in mine[:4])
+    review_entry, delete_entry, update_entry = mine[0], mine[1], mine[2]
+    assert review_entry["before"]["status"] == "unreviewed" and review_entry["after"]["status"] == "reviewed"
+    assert update_entry["before"]["x1"] == 20 and update_entry["after"]["x1"] == 25
+    assert delete_entry["after"] is None and delete_entry["before"]["x1"] == 25
+
+
+def test_restore_an_earlier_version_and_a_deleted_box(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    pair = _pair(client, survey)
+    box = client.post(
+        f"/api/pairs/{pair['id']}/boxes",
+        json={"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
+    ).json()
+    client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x1": 30, "cls": "pan"})
+    history = client.get(f"/api/pairs/{pair['id']}/history").json()["data"]
+    created = next(h for h in history if h["box_id"] == box["id"] and h["action"] == "create")
+    stale = client.post(f"/api/revisions/{created['id']}/restore", json={"version": 1})
+    assert stale.status_code == 409 and stale.json()["current"]["x1"] == 30
+    restored = client.post(f"/api/revisions/{created['id']}/restore", json={"version": 2})
+    assert restored.status_code == 200, restored.text
+    assert (restored.json()["x1"], restored.json()["cls"], restored.json()["version"]) == (20, "pot", 3)
+    assert client.delete(f"/api/boxes/{box['id']}", params={"version": 3}).status_code == 204
+    deleted = client.get(f"/api/pairs/{pair['id']}/history").json()["data"][0]
+    assert deleted["action"] == "delete" and deleted["restorable"]
+    back = client.post(f"/api/revisions/{deleted['id']}/restore", json={})
+    assert back.status_code == 200 and back.json()["id"] == box["id"] and back.json()["x1"] == 20
+    assert client.get(f"/api/pairs/{pair['id']}").json()["n_manual"] >= 1
+    actions = [
+        h["action"]
+        for h in client.get(f"/api/pairs/{pair['id']}/history").json()["data"]
+        if h["box_id"] == box["id"]
+    ]
+    assert actions[:2] == ["restore", "delete"]
+
+
+def test_review_revision_is_not_restorable(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    pair = _pair(client, survey)
+    client.put(
+        f"/api/pairs/{pair['id']}/review", json={"status": "skipped", "version": pair["review"]["version"]}
+    )
+    entry = client.get(f"/api/pairs/{pair['id']}/history").json()["data"][0]
+    assert entry["action"] == "review" and not entry["restorable"]
+    assert client.post(f"/api/revisions/{entry['id']}/restore", json={}).status_code == 422
