@@ -345,7 +345,10 @@ function newStore() {
     onSaved: (key, box, prev, retransferred) => {
       if (store !== state.store) return;
       // Optical boxes drive the transfer: re-run it so the automatic sonar boxes follow.
-      if ((box || prev)?.modality === "optical" && !retransferred) scheduleRetransfer();
+      // (The server re-runs it on every optical edit; a delete answers no detail, so fetch it.)
+      if ((box || prev)?.modality === "optical" && !retransferred) {
+        if (box) scheduleRetransfer(); else refreshDetail(store);
+      }
       state.cache.delete(state.detail.id);
     },
     onRetransfer: (detail) => { if (store === state.store) applyRetransfer(detail); },
@@ -442,6 +445,14 @@ async function scheduleRetransfer() {
     state.retransferring--;
     if (retransferQueued) { retransferQueued = false; scheduleRetransfer(); }
   }
+}
+
+async function refreshDetail(store) {
+  try {
+    await store.settle();
+    const nd = await api.pair(state.detail.id);
+    if (store === state.store) applyRetransfer(nd);
+  } catch (err) { status(`could not reload the pair: ${err.message}`, "error"); }
 }
 
 function applyRetransfer(nd) {

@@ -282,3 +282,31 @@ def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None
     assert page_auto == sorted(b["id"] for b in db_boxes(server, pid, "auto"))
     bands = page.evaluate("window.knotsReview.state.detail.azimuth_bands.map(b => b.optical_box_id)")
     assert optical[0]["id"] in bands
+    band = page.evaluate(
+        f"window.knotsReview.state.detail.azimuth_bands.find(b => b.optical_box_id === {optical[0]['id']})"
+    )
+
+    def page_matches_db() -> None:
+        ids = page.evaluate(f"{R}.boxes().filter(b => b.source === 'auto').map(b => b.id).sort()")
+        assert ids == sorted(b["id"] for b in db_boxes(server, pid, "auto"))
+
+    # Moving the optical box to the right moves its azimuth band to starboard.
+    rev = page.evaluate("window.knotsReview.state.detail._rev")
+    page.keyboard.press("Shift+ArrowRight")
+    page.keyboard.press("Shift+ArrowRight")
+    settle(page)
+    page.wait_for_function(f"window.knotsReview.state.detail._rev > {rev}", timeout=15000)
+    moved = page.evaluate(
+        f"window.knotsReview.state.detail.azimuth_bands.find(b => b.optical_box_id === {optical[0]['id']})"
+    )
+    assert moved["bearing_deg0"] > band["bearing_deg0"]
+    page_matches_db()
+    # Deleting it removes its band.
+    rev = page.evaluate("window.knotsReview.state.detail._rev")
+    page.keyboard.press("Delete")
+    settle(page)
+    page.wait_for_function(f"window.knotsReview.state.detail._rev > {rev}", timeout=15000)
+    assert db_boxes(server, pid, "manual", "optical") == []
+    bands = page.evaluate("window.knotsReview.state.detail.azimuth_bands.map(b => b.optical_box_id)")
+    assert optical[0]["id"] not in bands
+    page_matches_db()
