@@ -22,6 +22,7 @@ from app.config import Settings
 from app.core.boxes import Box as CoreBox
 from app.core.bundle import Bundle, FrameRecord, load_bundle, pair_bundle, safe_extract_zip
 from app.core.errors import InputError, ProblemList
+from app.core.imagesize import header_problem
 from app.models import (
     Box,
     BoxSource,
@@ -55,6 +56,10 @@ def _hash_and_decode(path: Path, rel: str, shape: tuple[int, int], grey: bool) -
     except OSError as exc:
         return f"cannot read the file ({exc.strerror})"
     digest = sha256(data).hexdigest()
+    # The header first: a frame claiming gigapixels must be refused before it is decoded.
+    refused = header_problem(data, shape)
+    if refused:
+        return refused
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if image is None:
         return "cannot decode the image (truncated or not an image); export it again"
