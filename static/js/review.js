@@ -850,6 +850,8 @@ function onKey(ev) {
   if (t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA") && ev.key !== "Escape") return;
   if (document.querySelector("dialog[open]")) return;
   const k = ev.key;
+  // On a focused button or link, Enter, Space and Tab keep their usual meaning.
+  if (t && (t.tagName === "BUTTON" || t.tagName === "A") && (k === "Enter" || k === " " || k === "Tab")) return;
   const ctrl = ev.ctrlKey || ev.metaKey;
   if (k === " " && !state.space) { state.space = true; ev.preventDefault(); return; }
   if (k in ARROWS && state.detail) {
@@ -871,7 +873,8 @@ function onKey(ev) {
   if (/^[1-9]$/.test(k)) { const cls = CLASSES[Number(k) - 1]; if (cls) setClass(cls); ev.preventDefault(); return; }
   switch (k) {
     case "Tab":
-      if (cycleBox(ev.shiftKey)) ev.preventDefault();
+      // Tab walks the boxes while an image has the focus; past the last box it moves on.
+      if (t && t.tagName === "CANVAS" && cycleBox(ev.shiftKey)) ev.preventDefault();
       return;
     case "n": case "PageDown": go(1); break;
     case "p": case "PageUp": go(-1); break;

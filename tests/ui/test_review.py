@@ -264,6 +264,17 @@ def test_keyboard_only_box_and_class(page: Any, server: Server) -> None:
     assert new["cls"] == classes[2]
     x0, y0, x1, y1 = xyxy(new)
     assert x1 - x0 >= 1 and y1 - y0 >= 2
+    # On a toolbar button Enter presses that button only (it does not also mark the pair reviewed),
+    # and Tab moves the focus on instead of walking the boxes.
+    status = server.client.get(f"/api/pairs/{pid}").json()["review"]["status"]
+    page.locator("#next-btn").focus()
+    page.keyboard.press("Tab")
+    assert page.evaluate("document.activeElement.id") == "reviewed-btn"
+    page.locator("#next-btn").focus()
+    page.keyboard.press("Enter")
+    nxt = pair_ids(server)[1]
+    page.wait_for_function(f"document.body.dataset.pairId === '{nxt}'")
+    assert server.client.get(f"/api/pairs/{pid}").json()["review"]["status"] == status
 
 
 def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None:
