@@ -144,3 +144,31 @@ def test_sign_in_page_returns_to_the_asked_page(browser: Any, server: Server) ->
     page.wait_for_url("**/login")
     context.close()
     assert not errors
+
+
+@pytest.mark.browser
+def test_upload_a_bundle_with_progress_and_see_problems(page: Any, server: Server, tmp_path: Path) -> None:
+    from tests.bundles import make_bundle
+    from tests.bundles import zip_folder as zip_bundle
+
+    page.expected_statuses.add(422)  # the broken upload is refused on purpose
+    good = zip_bundle(make_bundle(tmp_path / "good", n_pairs=3), tmp_path / "good.zip")
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(b"this is not a zip file")
+    page.goto("/")
+    page.locator("tr[data-survey]").first.wait_for()
+    rows = page.locator("tr[data-survey]").count()
+    page.set_input_files("#upload-file", str(bad))
+    page.get_by_role("button", name="Upload").click()
+    page.locator("#upload-problems li").first.wait_for()
+    assert page.locator("tr[data-survey]").count() == rows
+    page.set_input_files("#upload-file", str(good))
+    page.get_by_label("Name").fill("uploaded in the browser")
+    page.get_by_role("button", name="Upload").click()
+    page.get_by_role("link", name="uploaded in the browser").wait_for(timeout=30000)
+    assert page.locator("tr[data-survey]").count() == rows + 1
+    assert page.locator("#upload-problems li").count() == 0
+    # The all-surveys dashboard covers the new survey too.
+    page.goto("/dashboard")
+    page.locator("table.table1").first.wait_for()
+    assert page.locator("#dash-survey option", has_text="uploaded in the browser").count() == 1
