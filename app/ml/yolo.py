@@ -178,7 +178,7 @@ def train(data_yaml: Path, out_dir: Path, *, model: str | Path = "yolo11n.yaml",
         yolo.train(**args)
     except (FileNotFoundError, RuntimeError, ValueError, SyntaxError, KeyError) as exc:
         raise KnotsError(f"training failed: {exc}") from exc
-    trainer = yolo.trainer
+    trainer: Any = yolo.trainer
     best = Path(trainer.best)
     if not best.exists():
         raise KnotsError(f"training produced no weights in {best.parent}")

@@ -37,7 +37,8 @@ def coco_document(items: Sequence[ExportItem], classes: Sequence[str],
     names = check_classes(classes)
     cats = category_ids(names)
     dropped = dropped if dropped is not None else []
-    images, annotations = [], []
+    images: list[dict[str, Any]] = []
+    annotations: list[dict[str, Any]] = []
     for image_id, item in enumerate(items, start=1):
         images.append({"id": image_id, "file_name": f"{item.stem}{item.image_path.suffix.lower()}",
                        "width": item.width, "height": item.height, "timestamp_s": item.timestamp_s})

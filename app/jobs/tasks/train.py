@@ -208,6 +208,8 @@ class TrainTask:
             images, refs = [], []
             for it in test:
                 image = cv2.imread(str(it.image_path), cv2.IMREAD_GRAYSCALE)
+                if image is None:
+                    raise InputError(f"stored sonar frame {it.image_path.name} cannot be read")
                 geometry = it.geometry
                 assert geometry is not None
                 if view == "fan":
