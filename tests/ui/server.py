@@ -29,8 +29,8 @@ CHROMIUM_ARGS = [
 
 USER = "reviewer-one"
 PASSWORD = "correct horse battery"
-# The checkerboard views make the upload calibrate the camera; the review tests do not need it.
-SKIP: tuple[str, ...] = ("calibration/",)
+# Folders of the simulated bundle left out of the upload (none: the survey page shows the calibration).
+SKIP: tuple[str, ...] = ()
 
 
 def free_port() -> int:

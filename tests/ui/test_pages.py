@@ -45,7 +45,7 @@ def test_survey_page_grid_filters_and_review_in_order(page: Any, server: Server)
     page.locator("#pair-grid a").first.wait_for()
     total = server.client.get(f"/api/surveys/{server.survey_id}/pairs", params={"limit": 1000}).json()
     assert page.locator("#pair-grid a").count() == len(total["data"])
-    assert "calibration" in page.inner_text("#survey-meta")
+    page.get_by_text(re.compile(r"RMS [0-9.]+ px over \d+ views")).wait_for()
     page.get_by_label("auto, no manual").check()
     page.get_by_role("button", name="Apply").click()
     want = server.client.get(
