@@ -245,8 +245,10 @@ class Pair(SQLModel, table=True):
 
     __table_args__ = (
         Index("ix_pair_survey_index", "survey_id", "index", unique=True),
-        Index("ix_pair_survey_status_index", "survey_id", "status", "index"),
-        Index("ix_pair_survey_timestamp", "survey_id", "timestamp_s"),
+        Index("ix_pair_survey_timestamp", "survey_id", "timestamp_s", "index"),
+        # Every list filter's column in keyset order: a filtered count or page reads this index only.
+        Index("ix_pair_filters", "survey_id", "index", "id", "status", "n_auto", "n_manual", "n_agree",
+              "min_iou", "sonar_classes"),
     )
     id: int | None = Field(default=None, primary_key=True)
     survey_id: int = Field(foreign_key="survey.id", ondelete="CASCADE")
@@ -265,6 +267,8 @@ class Pair(SQLModel, table=True):
     n_manual: int = 0
     n_agree: int = 0
     min_iou: float | None = None
+    # Classes of the automatic and manual sonar boxes as ",pot,pan," (sorted), for the class filter.
+    sonar_classes: str = Field(default=",", sa_column_kwargs={"server_default": ","})
 
 
 class ReviewUpdate(SQLModel):

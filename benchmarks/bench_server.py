@@ -172,6 +172,7 @@ def build_big_survey(settings: Settings, source_survey_id: int, n_pairs: int) ->
                     "n_manual": src.n_manual,
                     "n_agree": src.n_agree,
                     "min_iou": src.min_iou,
+                    "sonar_classes": src.sonar_classes,
                 }
             )
         pair_ids = list(

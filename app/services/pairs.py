@@ -72,14 +72,13 @@ class PairFilters:
             raise InputError(f"bad filter value: {exc}", field="filters") from None
         return cls(**data)
 
-    def conditions(self, survey_id: int) -> list[Any]:
+    def conditions(self, survey_id: int, session: Session | None = None) -> list[Any]:
+        """WHERE terms on the pair row alone, so ix_pair_filters answers them without the table."""
         where: list[Any] = [Pair.survey_id == survey_id]
         if self.status is not None:
             where.append(Pair.status == self.status)
         if self.cls is not None:
-            where.append(
-                exists().where(Box.pair_id == Pair.id, Box.label == self.cls, Box.modality == Modality.sonar)
-            )
+            where.append(Pair.sonar_classes.contains(f",{self.cls},", autoescape=True))
         if self.has_auto is not None:
             where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
         if self.has_manual is not None:
@@ -90,6 +89,17 @@ class PairFilters:
             # Disagreement: manual boxes exist and not every box on both sides matches at IOU >= 0.5.
             differs = and_(Pair.n_manual > 0, or_(Pair.n_agree < Pair.n_auto, Pair.n_agree < Pair.n_manual))
             where.append(differs if self.disagree else ~differs)
+        if session is not None and (self.t_from is not None or self.t_to is not None):
+            # Pairs are indexed in time order, so a time range is an index range (via the timestamp index).
+            if self.t_from is not None:
+                first = session.execute(select(func.min(Pair.index)).where(
+                    Pair.survey_id == survey_id, Pair.timestamp_s >= self.t_from)).scalar()
+                where.append(Pair.index >= (first if first is not None else 2**62))
+            if self.t_to is not None:
+                last = session.execute(select(func.max(Pair.index)).where(
+                    Pair.survey_id == survey_id, Pair.timestamp_s <= self.t_to)).scalar()
+                where.append(Pair.index <= (last if last is not None else -1))
+            return where
         if self.t_from is not None:
             where.append(Pair.timestamp_s >= self.t_from)
         if self.t_to is not None:
@@ -196,15 +206,16 @@ def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> No
         settings.models_dir.joinpath(path).unlink(missing_ok=True)
 
 
-def encode_cursor(index: int, pair_id: int) -> str:
-    return base64.urlsafe_b64encode(f"{index}:{pair_id}".encode()).decode().rstrip("=")
+def encode_cursor(index: int, pair_id: int, count: int) -> str:
+    """The last row's (index, id), and the filtered count of the first page, carried along the walk."""
+    return base64.urlsafe_b64encode(f"{index}:{pair_id}:{count}".encode()).decode().rstrip("=")
 
 
-def decode_cursor(cursor: str) -> tuple[int, int]:
+def decode_cursor(cursor: str) -> tuple[int, int, int]:
     try:
         text = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
-        index_text, id_text = text.split(":")
-        return int(index_text), int(id_text)
+        index_text, id_text, count_text = text.split(":")
+        return int(index_text), int(id_text), int(count_text)
     except (ValueError, binascii.Error, UnicodeDecodeError):
         raise InputError(
             "bad cursor; pass the next_cursor of the previous page unchanged", field="cursor"
@@ -213,7 +224,7 @@ def decode_cursor(cursor: str) -> tuple[int, int]:
 
 def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters) -> list[int]:
     """Every pair id matching the filters, in time order (for jobs over a filtered set)."""
-    stmt = select(Pair.id).where(*filters.conditions(survey_id)).order_by(Pair.index, Pair.id)
+    stmt = select(Pair.id).where(*filters.conditions(survey_id, session)).order_by(Pair.index, Pair.id)
     return list(session.execute(stmt).scalars())
 
 
@@ -224,36 +235,29 @@ def list_pairs(
     get_survey(session=session, survey_id=survey_id)
     if not 1 <= limit <= MAX_LIMIT:
         raise InputError(f"limit must be between 1 and {MAX_LIMIT}", field="limit")
-    where = filters.conditions(survey_id)
-    total = int(session.execute(select(func.count()).select_from(Pair).where(*where)).scalar() or 0)
+    where = filters.conditions(survey_id, session)
     page_where = list(where)
     if cursor:
-        after_index, after_id = decode_cursor(cursor)
+        # Later pages reuse the first page's count: counting costs a pass over the survey.
+        after_index, after_id, total = decode_cursor(cursor)
         page_where.append(or_(Pair.index > after_index, and_(Pair.index == after_index, Pair.id > after_id)))
-    rows = (
-        session.execute(select(Pair).where(*page_where).order_by(Pair.index, Pair.id).limit(limit + 1))
-        .scalars()
-        .all()
-    )
-    more = len(rows) > limit
-    rows = rows[:limit]
+    else:
+        total = int(session.execute(select(func.count(Pair.id)).where(*where)).scalar() or 0)
+    # Ids first (from the covering index), then the rows of this page only.
+    page_stmt = select(Pair.id).where(*page_where).order_by(Pair.index, Pair.id).limit(limit + 1)
+    page_ids = list(session.execute(page_stmt).scalars())
+    more = len(page_ids) > limit
+    page_ids = page_ids[:limit]
+    rows_stmt = select(Pair).where(Pair.id.in_(page_ids)).order_by(Pair.index, Pair.id)
+    rows = session.execute(rows_stmt).scalars().all() if page_ids else []
     summaries = summarise(session=session, survey_id=survey_id, pairs=list(rows))
-    next_cursor = encode_cursor(rows[-1].index, rows[-1].id) if more and rows else None  # type: ignore[arg-type]
+    next_cursor = encode_cursor(rows[-1].index, rows[-1].id, total) if more and rows else None  # type: ignore[arg-type]
     return summaries, next_cursor, total
 
 
 def summarise(*, session: Session, survey_id: int, pairs: list[Pair]) -> list[PairSummary]:
     if not pairs:
         return []
-    ids = [p.id for p in pairs]
-    classes: dict[int, list[str]] = {pid: [] for pid in ids}  # type: ignore[misc]
-    for pid, cls in session.execute(
-        select(Box.pair_id, Box.label)
-        .where(Box.pair_id.in_(ids), Box.modality == Modality.sonar)
-        .group_by(Box.pair_id, Box.label)
-        .order_by(Box.pair_id, Box.label)
-    ):
-        classes[pid].append(cls)
     lo, hi = min(p.index for p in pairs) - 1, max(p.index for p in pairs) + 1
     by_index = dict(
         session.execute(
@@ -272,7 +276,7 @@ def summarise(*, session: Session, survey_id: int, pairs: list[Pair]) -> list[Pa
             n_auto=p.n_auto,
             n_manual=p.n_manual,
             min_iou=p.min_iou,
-            classes=classes[p.id],
+            classes=[c for c in p.sonar_classes.split(",") if c],
             prev_id=by_index.get(p.index - 1),  # type: ignore[index]
             next_id=by_index.get(p.index + 1),
         )
