@@ -1,6 +1,7 @@
 // IOU dashboard: Table I, histogram, IOU against range, misses and false positives, as SVG.
 
 import { api, el } from "./api.js";
+import { metricsTable } from "./jobs.js";
 
 const DATA = JSON.parse(document.getElementById("page-data").textContent);
 const $ = (s) => document.querySelector(s);
@@ -114,7 +115,19 @@ function csv(d) {
   return lines.join("\n") + "\n";
 }
 
+async function loadEvaluations(sid) {
+  const box = $("#evaluations");
+  try {
+    const res = await api.jobs(sid || undefined);
+    const done = (res.data || []).filter((j) => j.kind === "evaluate" && j.status === "done" && j.result?.metrics);
+    if (!done.length) { box.replaceChildren(el("p", { class: "muted", text: "No evaluation yet: train a model, then evaluate it from the survey page." })); return; }
+    box.replaceChildren(...done.map((j) => metricsTable(j.result.metrics,
+      `job ${j.id}: model ${j.result.model_id} against ${j.result.against} boxes, ${j.result.view} view, ${j.result.pairs} pairs`)));
+  } catch (err) { box.replaceChildren(el("p", { class: "problems", text: `could not list evaluations: ${err.message}` })); }
+}
+
 async function load() {
+  loadEvaluations($("#dash-survey").value);
   const sid = $("#dash-survey").value;
   const compare = $("#dash-compare").value;
   const q = compare ? `?compare=${encodeURIComponent(compare)}` : "";

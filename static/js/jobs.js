@@ -26,11 +26,17 @@ export class JobList {
       cancel.disabled = true;
       try { this.update(await api.cancelJob(job.id)); } catch (err) { text.textContent = `cancel failed: ${err.message}`; }
     } });
-    const li = el("li", { "data-job": job.id }, el("strong", { text: `${job.kind} #${job.id}` }), bar, text, cancel);
+    const extra = el("div", { class: "job-extra" });
+    const li = el("li", { "data-job": job.id }, el("strong", { text: `${job.kind} #${job.id}` }), bar, text, cancel, extra);
     this.list.prepend(li);
-    this.rows.set(job.id, { li, bar, text, cancel, last: null });
+    this.rows.set(job.id, { li, bar, text, cancel, extra, last: null });
     this.update(job);
     if (!TERMINAL.has(job.status)) followJob(job.id, (j) => this.update(j));
+  }
+
+  /** A line in the list that is not a job (e.g. why a job could not start). */
+  note(text) {
+    this.list.prepend(el("li", { class: "problems", text }));
   }
 
   update(job) {
@@ -45,9 +51,45 @@ export class JobList {
     if (job.error) parts.push(job.error);
     row.text.textContent = parts.filter(Boolean).join(" · ");
     row.li.dataset.status = job.status;
+    row.extra.replaceChildren(...details(job));
     row.cancel.hidden = TERMINAL.has(job.status);
     // Only a job seen running ends here; jobs listed already finished change nothing on the page.
     if (TERMINAL.has(job.status) && row.last !== null && !TERMINAL.has(row.last)) this.onDone?.(job);
     row.last = job.status;
   }
+}
+
+const num = (v, n = 3) => (typeof v === "number" && isFinite(v) ? v.toFixed(n) : "–");
+
+/** Precision, recall and mAP50 per class (the layout of the paper's Tables II-V). */
+export function metricsTable(metrics, caption) {
+  const rows = Object.entries(metrics || {});
+  return el("table", { class: "metrics" }, el("caption", { text: caption }),
+    el("thead", {}, el("tr", {}, ...["class", "images", "instances", "precision", "recall", "mAP50"].map((h) => el("th", { scope: "col", text: h })))),
+    el("tbody", {}, ...rows.map(([cls, m]) => el("tr", {}, el("th", { scope: "row", text: cls }),
+      el("td", { text: m.images ?? "" }), el("td", { text: m.instances ?? "" }), el("td", { text: num(m.precision) }),
+      el("td", { text: num(m.recall) }), el("td", { text: num(m.map50) })))));
+}
+
+/** What a job has to show beyond its progress: downloads, training losses, metrics. */
+function details(job) {
+  const out = [];
+  const r = job.result || {};
+  if (job.kind === "export" && job.status === "done") {
+    out.push(el("a", { class: "button primary", href: `/api/jobs/${job.id}/download`, download: "", text: "Download .zip" }));
+  }
+  if (job.kind === "train") {
+    const p = r.progress;
+    if (p && job.status === "running") {
+      const parts = Object.entries(p).filter(([, v]) => typeof v === "number").map(([k, v]) => `${k} ${num(v, k === "epoch" ? 0 : 4)}`);
+      out.push(el("span", { class: "muted", text: `${p.view ?? ""}: ${parts.join(", ")}` }));
+    }
+    if (r.comparison) {
+      for (const [view, c] of Object.entries(r.comparison)) {
+        out.push(el("span", { text: `${view}: mAP50 val ${num(c.map50)}${c.test_map50 != null ? `, test ${num(c.test_map50)}` : ""} (model ${c.model_id})${r.best_view === view ? " ← best" : ""}` }));
+      }
+    }
+  }
+  if (job.kind === "evaluate" && r.metrics) out.push(metricsTable(r.metrics, `model ${r.model_id} against ${r.against} boxes, ${r.view} view, ${r.pairs} pairs`));
+  return out;
 }

@@ -91,13 +91,46 @@ $("#filters").addEventListener("submit", (ev) => {
 });
 $("#more").addEventListener("click", () => loadPairs(false));
 
-const jobs = new JobList($("#jobs"), { onDone: () => { loadMeta(); loadPairs(true); } });
+const jobs = new JobList($("#jobs"), { onDone: (job) => { loadMeta(); loadPairs(true); if (job.kind === "train") loadModels(); } });
 $("#start-autolabel").addEventListener("click", async () => {
   try { jobs.track(await api.startJob({ kind: "autolabel", survey_id: sid, params: { preset: $("#preset").value } })); }
   catch (err) { $("#sr-live").textContent = `could not start: ${err.message}`; }
 });
 
+async function start(kind, params) {
+  try { jobs.track(await api.startJob({ kind, survey_id: sid, params })); }
+  catch (err) { $("#sr-live").textContent = `could not start the ${kind} job: ${err.message}`; jobs.note(`${kind}: ${err.message}`); }
+}
+
+$("#export-form").addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  const f = new FormData(ev.target);
+  start("export", { format: f.get("format"), boxes: f.get("boxes"), view: f.get("view") });
+});
+$("#train-form").addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  const f = new FormData(ev.target);
+  start("train", { views: String(f.get("views")).split(","), epochs: Number(f.get("epochs")),
+    patience: Number(f.get("patience")), imgsz: Number(f.get("imgsz")), test_manual: !!f.get("test_manual") });
+});
+$("#evaluate-form").addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  const f = new FormData(ev.target);
+  if (!f.get("model_id")) { jobs.note("train or upload a model first"); return; }
+  start("evaluate", { model_id: Number(f.get("model_id")), against: f.get("against") });
+});
+
+async function loadModels() {
+  try {
+    const res = await api.get(`/api/models?survey_id=${sid}`);
+    const sel = $("#model-select");
+    if (!res.data.length) return;
+    sel.replaceChildren(...res.data.map((m) => el("option", { value: m.id, text: `${m.name} (${m.modality ?? ""} ${m.task ?? ""})`.trim() })));
+  } catch { /* the list stays empty */ }
+}
+
 formFromUrl();
+loadModels();
 query = new URLSearchParams(DATA.filter_query || "");
 loadMeta();
 loadPairs(true);

@@ -172,3 +172,17 @@ def test_upload_a_bundle_with_progress_and_see_problems(page: Any, server: Serve
     page.goto("/dashboard")
     page.locator("table.table1").first.wait_for()
     assert page.locator("#dash-survey option", has_text="uploaded in the browser").count() == 1
+
+
+@pytest.mark.browser
+def test_export_job_offers_its_zip(page: Any, server: Server) -> None:
+    page.goto(f"/surveys/{server.survey_id}")
+    form = page.locator("#export-form")
+    form.get_by_label("Format").select_option("yolo")
+    form.get_by_role("button", name="Export").click()
+    link = page.get_by_role("link", name="Download .zip")
+    link.wait_for(timeout=60000)
+    resp = server.client.get(link.get_attribute("href"))
+    assert resp.status_code == 200 and resp.content[:2] == b"PK"
+    page.goto(f"/surveys/{server.survey_id}/dashboard")
+    page.locator("#evaluations p, #evaluations table").first.wait_for()
