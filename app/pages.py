@@ -139,6 +139,9 @@ def review_page(request: Request, pair_id: int, session: Session = Depends(get_s
         "classes": survey_classes(session, pair.survey_id),
         "filter_query": filter_query(request),
         "preset": request.query_params.get("preset"),
+        "user": signed_in(request),
+        # Viewers may look; the page keeps them from edits the server would refuse anyway.
+        "can_edit": (signed_in(request) or {}).get("role", "admin") != "viewer",
     }
     return render(request, "review.html", data, nav="surveys")
 

@@ -353,6 +353,7 @@ function newStore() {
     },
     onRetransfer: (detail) => { if (store === state.store) applyRetransfer(detail); },
     onConflict: (c) => showConflict(store, c),
+    onReadOnly: () => status(`${DATA.user?.name ?? "you"} can look but not edit (the viewer role); ask an admin for the reviewer role`, "error"),
     onError: (err) => status(`save failed: ${err.message}`, "error"),
   });
   state.stores.add(store);
@@ -374,6 +375,7 @@ async function showPair(id, { push = true } = {}) {
   state.cam = d.camera ? new CameraModel(d.camera) : null;
   for (const s of [...state.stores]) if (s !== state.store && !s.pending()) state.stores.delete(s);
   state.store = newStore();
+  state.store.readOnly = DATA.can_edit === false;
   state.store.load(d.id, d.boxes || []);
   state.sel = null; state.edge = null;
   configurePanes();
@@ -614,6 +616,7 @@ function fixSelection(key) { state.sel = state.store.get(key) ? key : null; if (
 
 async function setReview(statusValue, noObject = false, advance = false) {
   const d = state.detail;
+  if (DATA.can_edit === false) { state.store.hooks.onReadOnly(); if (advance) await go(1); return; }
   const body = { status: statusValue, no_object: noObject, version: d.review?.version ?? 0 };
   try {
     const res = await api.review(d.id, body);

@@ -114,6 +114,7 @@ export class BoxStore {
   }
 
   record(step) {
+    if (this.readOnly) { this.hooks.onReadOnly?.(); return; }
     this.undoStack.push(step);
     if (this.undoStack.length > 500) this.undoStack.shift();
     this.redoStack = [];
@@ -122,6 +123,7 @@ export class BoxStore {
   }
 
   undo() {
+    if (this.readOnly) return null;
     const step = this.undoStack.pop();
     if (!step) return null;
     this.redoStack.push(step);

@@ -54,6 +54,7 @@ class Server:
     process: subprocess.Popen[bytes]
     survey_id: int
     client: httpx.Client
+    db_url: str = ""
 
     def stop(self) -> None:
         self.client.close()
@@ -130,7 +131,7 @@ def start_server(
         if process.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"server did not start: {(workdir / 'server.log').read_text()[-2000:]}")
         time.sleep(0.2)
-    server = Server(url, process, 0, client)
+    server = Server(url, process, 0, client, f"sqlite:///{(data_dir / 'knots.db').resolve()}")
     try:
         resp = client.post(
             "/api/surveys", content=zip_folder(bundle, SKIP), headers={"Content-Type": "application/zip"}

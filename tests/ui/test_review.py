@@ -321,3 +321,25 @@ def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None
     bands = page.evaluate("window.knotsReview.state.detail.azimuth_bands.map(b => b.optical_box_id)")
     assert optical[0]["id"] not in bands
     page_matches_db()
+
+
+def test_a_viewer_can_look_but_not_edit(browser: Any, server: Server) -> None:
+    from tests.accounts import make_user
+
+    make_user(server.db_url, "viewer-one", "viewer", "viewer password 1")
+    context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)
+    assert context.request.post(
+        "/api/auth/login", data={"name": "viewer-one", "password": "viewer password 1"}
+    ).ok
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    pid = pair_ids(server)[6]
+    before = db_boxes(server, pid)
+    open_review(page, pid)
+    drag(page, "sonar", (50, 100), (80, 150))
+    assert "viewer" in page.inner_text("#status-line")
+    assert page.evaluate(f"{R}.pending()") == 0
+    assert db_boxes(server, pid) == before
+    context.close()
+    assert not errors
