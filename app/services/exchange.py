@@ -43,6 +43,9 @@ class PairRow:
     sonar_path: Path
     optical_path: Path
     is_manual: bool
+    optical_frame_id: int = 0
+    optical_stem: str = ""
+    optical_timestamp_s: float = 0.0
 
 
 def _stems(files: Sequence[str]) -> list[str]:
@@ -69,6 +72,9 @@ def pair_rows(
             SonarFrame.timestamp_s,
             OpticalFrame.sha256,
             OpticalFrame.ext,
+            OpticalFrame.id,
+            OpticalFrame.file,
+            OpticalFrame.timestamp_s,
         )
         .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
         .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
@@ -77,9 +83,11 @@ def pair_rows(
     )
     rows = session.execute(stmt).all()
     stems = dict(zip([r[0] for r in rows], _stems([r[4] for r in rows]), strict=True))
+    optical_files = dict(sorted({(r[10], r[11]) for r in rows}))
+    optical_stems = dict(zip(optical_files, _stems(list(optical_files.values())), strict=True))
     wanted = set(pair_ids) if pair_ids is not None else None
     out = []
-    for pid, index, status, n_manual, _file, s_sha, s_ext, t_s, o_sha, o_ext in rows:
+    for pid, index, status, n_manual, _file, s_sha, s_ext, t_s, o_sha, o_ext, o_id, _o_file, o_t in rows:
         if wanted is not None and pid not in wanted:
             continue
         out.append(
@@ -91,6 +99,9 @@ def pair_rows(
                 store.path(s_sha, s_ext),
                 store.path(o_sha, o_ext),
                 status == ReviewStatus.reviewed or n_manual > 0,
+                o_id,
+                optical_stems[o_id],
+                float(o_t),
             )
         )
     return out
@@ -149,6 +160,47 @@ def export_items(
                 geometry=geometry,
                 auto_boxes=auto if use_manual else None,
                 optical_path=r.optical_path,
+            )
+        )
+    return items
+
+
+def optical_export_items(*, session: Session, survey: Survey, rows: Sequence[PairRow]) -> list[ExportItem]:
+    """One item per optical frame of the pairs, labelled with its imported and reviewer-drawn boxes.
+
+    Optical detections are left out: training a detector on its own output teaches it nothing.
+    """
+    first: dict[int, PairRow] = {}
+    for r in rows:
+        first.setdefault(r.optical_frame_id, r)
+    ids = [r.pair_id for r in first.values()]
+    boxes: dict[int, dict[BoxSource, list[CoreBox]]] = defaultdict(lambda: defaultdict(list))
+    for start in range(0, len(ids), 900):
+        for pid, source, x0, y0, x1, y1, label in session.execute(
+            select(Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label)
+            .where(
+                Box.pair_id.in_(ids[start : start + 900]),
+                Box.modality == Modality.optical,
+                Box.source.in_([BoxSource.imported, BoxSource.manual]),
+            )
+            .order_by(Box.id)
+        ).all():
+            boxes[pid][BoxSource(source)].append(CoreBox(x0, y0, x1, y1, label))
+    items = []
+    for r in first.values():
+        by_source = boxes.get(r.pair_id, {})
+        manual = list(by_source.get(BoxSource.manual, []))
+        # A reviewer's optical boxes are the corrected set; the bundle's labels stand in otherwise.
+        chosen = manual or list(by_source.get(BoxSource.imported, []))
+        items.append(
+            ExportItem(
+                stem=r.optical_stem,
+                image_path=r.optical_path,
+                width=survey.optical_width,
+                height=survey.optical_height,
+                timestamp_s=r.optical_timestamp_s,
+                boxes=chosen,
+                is_manual=bool(manual),
             )
         )
     return items

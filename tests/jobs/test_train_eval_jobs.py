@@ -88,3 +88,26 @@ def test_bad_training_parameters(client: TestClient, survey: dict) -> None:  # t
         "/api/jobs", json={"kind": "evaluate", "survey_id": survey["id"], "params": {"model_id": 12345}}
     )
     assert response.status_code == 422 and "model_id" in response.text
+
+
+@pytest.mark.slow
+def test_optical_model_from_the_imported_optical_labels(
+    client: TestClient, survey: dict, session: Session
+) -> None:  # type: ignore[type-arg]
+    job = wait_for(
+        client,
+        _submit(client, "train", survey["id"], modality="optical", epochs=1, imgsz=64, batch=4),
+        timeout_s=300,
+    )
+    assert job["status"] == "done", job
+    outcome = job["result"]["views"]["polar"]
+    assert sum(outcome["splits"].values()) == 6  # one per optical frame of the six pairs
+    model = session.get(DetectionModel, outcome["model_id"])
+    assert model is not None and "optical" in model.name
+    # it is a detection model of the survey's classes, ready for the optical detection job
+    response = client.post(
+        "/api/jobs",
+        json={"kind": "detect", "survey_id": survey["id"], "params": {"model_id": model.id, "conf": 0.0}},
+    )
+    assert response.status_code == 202
+    assert wait_for(client, response.json()["id"], timeout_s=120)["status"] == "done"

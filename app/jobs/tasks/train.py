@@ -28,7 +28,7 @@ from app.db import engine_for
 from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk
 from app.models import DetectionModel, Job, Survey
 from app.services.errors import NotFoundError
-from app.services.exchange import BOX_CHOICES, export_items, pair_rows, select_pairs
+from app.services.exchange import BOX_CHOICES, export_items, optical_export_items, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
 from app.store import ImageStore, sha256_file
 
@@ -47,6 +47,7 @@ PARAM_KEYS = {
     "test_manual",
     "filters",
     "name",
+    "modality",
 }
 VIEWS = ("polar", "fan")
 
@@ -71,7 +72,12 @@ class TrainTask:
         boxes = params.get("boxes", "reviewed_else_auto")
         if boxes not in BOX_CHOICES:
             raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")
+        modality = params.get("modality", "sonar")
+        if modality not in ("sonar", "optical"):
+            raise InputError("'modality' must be 'sonar' or 'optical'", field="modality")
         views = params.get("views", ["polar"])
+        if modality == "optical" and views != ["polar"]:
+            raise InputError("an optical model trains on the raw frames: leave 'views' out", field="views")
         if (
             not isinstance(views, list)
             or not views
@@ -92,6 +98,7 @@ class TrainTask:
         PairFilters.from_dict(params.get("filters"))
         return {
             "boxes": boxes,
+            "modality": modality,
             "views": views,
             "model": model,
             "epochs": _int(params, "epochs", 100, 1),
@@ -135,13 +142,14 @@ class TrainTask:
             assert job is not None and survey is not None
             p = dict(job.params)
             classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
-            rows = select_pairs(
-                pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=ctx["pair_ids"]),  # type: ignore[arg-type]
-                p["boxes"],
-            )
-            items = export_items(
-                session=session, survey=survey, rows=rows, choice=p["boxes"], test_manual=p["test_manual"]
-            )
+            all_rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=ctx["pair_ids"])  # type: ignore[arg-type]
+            rows = all_rows if p.get("modality") == "optical" else select_pairs(all_rows, p["boxes"])
+            if p.get("modality", "sonar") == "optical":
+                items = optical_export_items(session=session, survey=survey, rows=rows)
+            else:
+                items = export_items(
+                    session=session, survey=survey, rows=rows, choice=p["boxes"], test_manual=p["test_manual"]
+                )
         view = p["views"][spec.item_ids[0]]
         n_views = len(p["views"])
         work = data_dir / "training" / f"job_{spec.job_id}" / view
@@ -207,12 +215,12 @@ class TrainTask:
             detector = load_detector(result.best_weights, classes, device=p["device"])
             images, refs = [], []
             for it in test:
-                image = cv2.imread(str(it.image_path), cv2.IMREAD_GRAYSCALE)
+                flags = cv2.IMREAD_GRAYSCALE if it.geometry is not None else cv2.IMREAD_COLOR
+                image = cv2.imread(str(it.image_path), flags)
                 if image is None:
-                    raise InputError(f"stored sonar frame {it.image_path.name} cannot be read")
+                    raise InputError(f"stored frame {it.image_path.name} cannot be read")
                 geometry = it.geometry
-                assert geometry is not None
-                if view == "fan":
+                if view == "fan" and geometry is not None:
                     image = polar_to_fan(image, geometry)
                     refs.append([CoreBox(*polar_box_to_fan(b.xyxy, geometry), b.label) for b in it.boxes])
                 else:
@@ -230,7 +238,8 @@ class TrainTask:
             tmp.replace(final)
         with Session(engine_for(spec.db_url, immediate=True)) as session:
             claim_chunk(session, spec)
-            name = p["name"] or f"{ctx['survey_name']} {view} (job {spec.job_id})"
+            kind = "optical" if p.get("modality") == "optical" else f"sonar {view}"
+            name = p["name"] or f"{ctx['survey_name']} {kind} (job {spec.job_id})"
             model = DetectionModel(
                 name=f"{name} {view}" if p["name"] and n_views > 1 else name,
                 survey_id=ctx["survey_id"],
