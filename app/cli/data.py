@@ -149,6 +149,35 @@ def bundle_items(
     return bundle, items
 
 
+def optical_items(bundle_path: Path) -> tuple[Any, list[Any]]:
+    """The bundle's optical frames that have a label file (labels/optical), as export items."""
+    from app.core.bundle import load_bundle
+    from app.core.exchange import ExportItem
+
+    bundle = load_bundle(bundle_path)
+    width, height = bundle.optical_size
+    items = []
+    for rec in bundle.optical_frames:
+        boxes = bundle.optical_boxes(rec)
+        if boxes is None:
+            continue
+        items.append(
+            ExportItem(
+                stem=rec.stem,
+                image_path=bundle.optical_path(rec),
+                width=width,
+                height=height,
+                timestamp_s=rec.timestamp_s,
+                boxes=[Box(*b.xyxy, b.label) for b in boxes],
+            )
+        )
+    if not items:
+        raise InputError(
+            "the bundle has no optical label files (labels/optical/<stem>.txt)", file=str(bundle_path)
+        )
+    return bundle, items
+
+
 @cli.command("export")
 @friendly_errors
 def export_command(
@@ -181,13 +210,26 @@ def export_command(
     ] = False,
     model_version: Annotated[str, typer.Option(help="Label Studio: model_version of predictions.")] = "",
     workers: Annotated[int, typer.Option(help="Processes for the transfer.")] = max(1, os.cpu_count() or 1),
+    optical: Annotated[
+        bool,
+        typer.Option(
+            "--optical",
+            help="Export the optical frames and their labels "
+            "(labels/optical) instead, to train an optical detector.",
+        ),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Export a bundle's sonar frames and boxes as Ultralytics YOLO, Label Studio or COCO."""
     from app.core.exchange import export_coco, export_labelstudio, export_yolo
 
-    with _progress("transfer", boxes in (BoxSource.auto, BoxSource.manual_else_auto)) as progress:
-        survey, items = bundle_items(bundle, boxes, preset=preset, workers=workers, progress=progress)
+    if optical:
+        if view is View.fan:
+            raise InputError("--optical exports the raw optical frames; leave out --view fan", field="view")
+        survey, items = optical_items(bundle)
+    else:
+        with _progress("transfer", boxes in (BoxSource.auto, BoxSource.manual_else_auto)) as progress:
+            survey, items = bundle_items(bundle, boxes, preset=preset, workers=workers, progress=progress)
     with _progress("export") as progress:
         if fmt is Format.yolo:
             report = export_yolo(
@@ -327,8 +369,17 @@ def train_command(
         return True
 
     with contextlib.redirect_stdout(sys.stderr):  # Ultralytics' bars and logs; stdout stays for the result
-        result = train(data, out, model=model, epochs=epochs, patience=patience, imgsz=imgsz, batch=batch,
-                       device=device, on_epoch=on_epoch)
+        result = train(
+            data,
+            out,
+            model=model,
+            epochs=epochs,
+            patience=patience,
+            imgsz=imgsz,
+            batch=batch,
+            device=device,
+            on_epoch=on_epoch,
+        )
     summary = {
         "best_weights": str(result.best_weights),
         "epochs_run": result.epochs_run,

@@ -84,3 +84,15 @@ def test_export_of_missing_manual_labels_is_a_clear_error(tmp_path: Path) -> Non
     bundle = make_bundle(tmp_path / "b", 4, manual_every=0)
     result = runner.invoke(cli, ["export", str(bundle), "--out", str(tmp_path / "y"), "--boxes", "manual"])
     assert result.exit_code == 2 and "no frames with manual boxes" in result.output
+
+
+def test_export_of_optical_frames_for_an_optical_detector(tmp_path: Path) -> None:
+    from tests.bundles import OPTICAL_BOX, OPTICAL_H, OPTICAL_W
+
+    bundle = make_bundle(tmp_path / "b", 6)
+    result = runner.invoke(cli, ["export", str(bundle), "--out", str(tmp_path / "o"), "--optical", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["n_items"] == 6
+    label = next((tmp_path / "o" / "labels").rglob("o_0002.txt"))
+    (box,) = read_yolo(label, OPTICAL_W, OPTICAL_H, CLASSES)
+    assert box.label == "pot" and max(abs(a - b) for a, b in zip(box.xyxy, OPTICAL_BOX, strict=True)) < 0.01
