@@ -121,3 +121,21 @@ def test_import_of_garbage_is_a_clear_error(client: TestClient, survey: dict) ->
         headers={"Content-Type": "application/octet-stream"},
     )
     assert response.status_code == 422 and "malformed JSON" in response.text
+
+
+def test_fan_yolo_export_with_manual_test_set(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    import cv2
+    import numpy as np
+
+    job = _run(client, survey["id"], format="yolo", view="fan", test_manual=True, boxes="auto")
+    archive = _zip(client, job)
+    assert job["result"]["splits"]["test"] == 3  # the manually labelled pairs, with their manual boxes
+    test_labels = [n for n in archive.namelist() if n.startswith("labels/test/")]
+    assert len(test_labels) == 3 and all(archive.read(n).strip() for n in test_labels)
+    image = cv2.imdecode(
+        np.frombuffer(
+            archive.read(test_labels[0].replace("labels/", "images/").replace(".txt", ".png")), np.uint8
+        ),
+        cv2.IMREAD_UNCHANGED,
+    )
+    assert image.shape != (200, 64)  # rendered fan frames, not the polar ones
