@@ -19,6 +19,18 @@ def pair_ids(server: Server, **filters: str) -> list[int]:
     return [p["id"] for p in res["data"]]
 
 
+_FRESH: dict[str, list[int]] = {}
+
+
+def fresh_pair(server: Server, k: int) -> int:
+    """The k-th pair that had no manual sonar boxes when the session started (tests own one each)."""
+    if server.url not in _FRESH:
+        _FRESH[server.url] = pair_ids(server, has_manual="false")
+    ids = _FRESH[server.url]
+    assert len(ids) > k, f"the simulated survey needs more pairs without manual boxes ({ids})"
+    return ids[k]
+
+
 def near(a: tuple[float, ...], b: tuple[float, ...], tol: float = 1.0) -> bool:
     return all(abs(p - q) <= tol for p, q in zip(a, b, strict=True))
 
@@ -30,7 +42,7 @@ def only_manual(server: Server, pair_id: int) -> dict[str, Any]:
 
 
 def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) -> None:
-    pid = pair_ids(server)[1]
+    pid = fresh_pair(server, 0)
     open_review(page, pid)
     page.keyboard.press("Escape")
     if page.evaluate("window.knotsReview.state.view") != "polar":
@@ -78,7 +90,7 @@ def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) ->
 
 
 def test_edge_nudging_by_key_and_by_click(page: Any, server: Server) -> None:
-    pid = pair_ids(server)[2]
+    pid = fresh_pair(server, 1)
     open_review(page, pid)
     drag(page, "sonar", (60, 300), (90, 340))
     settle(page)
@@ -126,7 +138,8 @@ def test_edge_nudging_by_key_and_by_click(page: Any, server: Server) -> None:
 
 
 def test_accept_auto_box_and_class_by_number(page: Any, server: Server) -> None:
-    pid = pair_ids(server, has_auto="true", has_manual="false")[0]
+    owned = {fresh_pair(server, k) for k in range(4)}
+    pid = next(p for p in pair_ids(server, has_auto="true", has_manual="false") if p not in owned)
     auto = db_boxes(server, pid, "auto")
     assert auto
     open_review(page, pid)
@@ -147,7 +160,7 @@ def test_accept_auto_box_and_class_by_number(page: Any, server: Server) -> None:
 
 
 def test_fan_view_edits_are_stored_in_polar(page: Any, server: Server) -> None:
-    pid = pair_ids(server)[3]
+    pid = fresh_pair(server, 2)
     open_review(page, pid)
     if page.evaluate("window.knotsReview.state.view") != "fan":
         page.keyboard.press("v")
@@ -181,7 +194,7 @@ def test_fan_view_edits_are_stored_in_polar(page: Any, server: Server) -> None:
 
 
 def test_conflict_shows_both_versions_and_loses_nothing(page: Any, server: Server) -> None:
-    pid = pair_ids(server)[4]
+    pid = fresh_pair(server, 3)
     page.expected_statuses.add(409)  # the browser logs the refused save; the page handles it
     open_review(page, pid)
     drag(page, "sonar", (30, 100), (60, 150))
@@ -343,3 +356,26 @@ def test_a_viewer_can_look_but_not_edit(browser: Any, server: Server) -> None:
     assert db_boxes(server, pid) == before
     context.close()
     assert not errors
+
+
+def test_held_arrow_key_saves_every_nudge_without_flooding(page: Any, server: Server) -> None:
+    pid = pair_ids(server)[6]
+    known = {b["id"] for b in db_boxes(server, pid)}
+    open_review(page, pid)
+    drag(page, "sonar", (20, 400), (50, 440))
+    settle(page)
+    (box,) = [b for b in db_boxes(server, pid) if b["id"] not in known]
+
+    def current() -> tuple[float, float, float, float]:
+        return xyxy(next(b for b in db_boxes(server, pid) if b["id"] == box["id"]))
+
+    patches: list[str] = []
+    page.on("request", lambda r: patches.append(r.url) if r.method == "PATCH" else None)
+    for _ in range(40):  # like a held key: no waiting between presses
+        page.keyboard.press("ArrowRight")
+    settle(page)
+    assert current() == (box["x0"] + 40, box["y0"], box["x1"] + 40, box["y1"])
+    assert 1 <= len(patches) <= 40
+    page.keyboard.press("Control+z")  # the whole run is one step
+    settle(page)
+    assert current() == xyxy(box)
