@@ -73,6 +73,12 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
     async def handle_domain_error(_request: Request, exc: KnotsError) -> JSONResponse:
         return error_response(exc)
 
+    @app.exception_handler(OverflowError)
+    async def handle_overflow(_request: Request, _exc: OverflowError) -> JSONResponse:
+        # An id past what SQLite can hold (2**63) is the caller's input, not a server fault (fuzzing).
+        detail = "a number in the request is out of range: ids and counts fit in 64 bits"
+        return JSONResponse({"detail": detail}, status_code=422)
+
     install_auth_errors(app)
     include_routers(app)
     if STATIC_DIR.is_dir():
