@@ -61,13 +61,20 @@ def test_no_operation_answers_500(fuzz_app: object) -> None:
         seen: list[str] = []
 
         @given(case=operation.as_strategy())
-        @hypothesis_settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
-                             phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+        @hypothesis_settings(
+            max_examples=MAX_EXAMPLES,
+            deadline=None,
+            derandomize=True,
+            database=None,
+            phases=[Phase.explicit, Phase.generate],
+            suppress_health_check=list(HealthCheck),
+        )
         def check(case) -> None:  # type: ignore[no-untyped-def]
             response = case.call(headers=bearer(str(_state["token"])))
-            if response.status_code >= 500 and len(seen) < 2:  # noqa: B023  (runs within this iteration)
+            if response.status_code >= 500 and len(seen) < 2:  # noqa: B023
                 seen.append(  # noqa: B023f"{case.method} {case.formatted_path} {case.query or ''}: {response.status_code} "
-                            f"{response.text[:300]}")
+                    f"{response.text[:300]}"
+                )
 
         start_s = time.perf_counter()
         check()

@@ -1,0 +1,56 @@
+"""A real `knots serve` process on a free loopback port, with login on, for crash tests and the load script."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def start(data_dir: Path, port: int, log: Path, **env: str) -> subprocess.Popen[bytes]:
+    """Start the server in a session of its own, so a kill takes its job workers down too, as a crash would."""
+    full_env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"} | env
+    full_env.pop("KNOTS_AUTH", None)
+    return subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+        env=full_env,
+        stdout=log.open("ab"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        cwd=ROOT,
+    )
+
+
+def wait_up(base: str, server: subprocess.Popen[bytes], log: Path, timeout_s: float = 90) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if server.poll() is not None:
+            raise AssertionError(f"the server exited during start-up: {log.read_text()[-2000:]}")
+        try:
+            # 401 means it is up and checking logins.
+            if httpx.get(f"{base}/api/surveys", timeout=1).status_code in (200, 401):
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"the server did not start: {log.read_text()[-2000:]}")
+
+
+def kill(server: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
+    if server.poll() is None:
+        os.killpg(server.pid, sig)
+    server.wait(timeout=30)
