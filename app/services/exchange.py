@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import delete, insert, select
@@ -48,53 +48,85 @@ class PairRow:
     optical_timestamp_s: float = 0.0
 
 
+def _stem(file: str) -> str:
+    base = file.rsplit("/", 1)[-1]
+    dot = base.rfind(".")
+    return base[:dot] if dot > 0 else base
+
+
 def _stems(files: Sequence[str]) -> list[str]:
     """File stems, unique within the survey (prefixed with the position when two would clash)."""
-    stems = [PurePosixPath(f).stem for f in files]
+    stems = [_stem(f) for f in files]
     if len(set(stems)) == len(stems):
         return stems
     return [f"{i:06d}_{s}" for i, s in enumerate(stems)]
 
 
-def pair_rows(
-    *, session: Session, store: ImageStore, survey_id: int, pair_ids: Sequence[int] | None = None
-) -> list[PairRow]:
-    """Pairs in time order with their frame files and whether a person labelled them."""
-    stmt = (
-        select(
-            Pair.id,
-            Pair.index,
-            Pair.status,
-            Pair.n_manual,
-            SonarFrame.file,
-            SonarFrame.sha256,
-            SonarFrame.ext,
-            SonarFrame.timestamp_s,
-            OpticalFrame.sha256,
-            OpticalFrame.ext,
-            OpticalFrame.id,
-            OpticalFrame.file,
-            OpticalFrame.timestamp_s,
-        )
+def frame_stems(*, session: Session, survey_id: int) -> tuple[dict[int, str], dict[int, str]]:
+    """Sonar stem per pair id and optical stem per optical frame id, unique within the survey."""
+    names = session.execute(
+        select(Pair.id, SonarFrame.file, OpticalFrame.id, OpticalFrame.file)
         .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
         .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
         .where(Pair.survey_id == survey_id)
         .order_by(Pair.index)
-    )
-    rows = session.execute(stmt).all()
-    stems = dict(zip([r[0] for r in rows], _stems([r[4] for r in rows]), strict=True))
-    optical_files = dict(sorted({(r[10], r[11]) for r in rows}))
+    ).all()
+    stems = dict(zip([r[0] for r in names], _stems([r[1] for r in names]), strict=True))
+    optical_files = dict(sorted({(r[2], r[3]) for r in names}))
     optical_stems = dict(zip(optical_files, _stems(list(optical_files.values())), strict=True))
-    wanted = set(pair_ids) if pair_ids is not None else None
+    return stems, optical_stems
+
+
+def pair_rows(
+    *,
+    session: Session,
+    store: ImageStore,
+    survey_id: int,
+    pair_ids: Sequence[int] | None = None,
+    stems: tuple[dict[int, str], dict[int, str]] | None = None,
+) -> list[PairRow]:
+    """Pairs in time order with their frame files and whether a person labelled them.
+
+    Stems are unique over the whole survey; pass ``stems`` (from :func:`frame_stems`) to reuse them
+    across many calls, as a job's chunks do.
+    """
+    sonar_stems, optical_stems = (
+        stems if stems is not None else frame_stems(session=session, survey_id=survey_id)
+    )
+    columns = (
+        Pair.id,
+        Pair.index,
+        Pair.status,
+        Pair.n_manual,
+        SonarFrame.sha256,
+        SonarFrame.ext,
+        SonarFrame.timestamp_s,
+        OpticalFrame.sha256,
+        OpticalFrame.ext,
+        OpticalFrame.id,
+        OpticalFrame.timestamp_s,
+    )
+    base = (
+        select(*columns)
+        .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
+        .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
+        .where(Pair.survey_id == survey_id)
+    )
+    if pair_ids is None:
+        rows = list(session.execute(base.order_by(Pair.index)).all())
+    else:
+        ids = list(pair_ids)
+        rows = []
+        for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
+            rows.extend(session.execute(base.where(Pair.id.in_(ids[start : start + 900]))).all())
+        rows.sort(key=lambda r: r[1])
     out = []
-    for pid, index, status, n_manual, _file, s_sha, s_ext, t_s, o_sha, o_ext, o_id, _o_file, o_t in rows:
-        if wanted is not None and pid not in wanted:
-            continue
+    for pid, index, status, n_manual, s_sha, s_ext, t_s, o_sha, o_ext, o_id, o_t in rows:
         out.append(
             PairRow(
                 pid,
                 index,
-                stems[pid],
+                sonar_stems[pid],
                 float(t_s),
                 store.path(s_sha, s_ext),
                 store.path(o_sha, o_ext),

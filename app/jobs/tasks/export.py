@@ -25,7 +25,7 @@ from app.db import engine_for
 from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk, record_progress
 from app.models import Job, Survey
 from app.services.errors import NotFoundError
-from app.services.exchange import BOX_CHOICES, FORMATS, export_items, pair_rows, select_pairs
+from app.services.exchange import BOX_CHOICES, FORMATS, export_items, frame_stems, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
 from app.store import ImageStore
 
@@ -138,14 +138,25 @@ class ExportTask:
         if survey is None:
             raise NotFoundError("the survey was deleted")
         p = job.params
+        sonar_stems, optical_stems = frame_stems(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+        planned = set(job.plan or [])
         context: dict[str, Any] = {
             "survey_id": survey.id,
             "classes": survey_classes(session=session, survey_id=survey.id),
+            # computed once: a chunk would otherwise read every pair of the survey to make names unique
+            "stems": {str(k): v for k, v in sonar_stems.items() if k in planned},
+            "optical_stems": {str(k): v for k, v in optical_stems.items()},
         }
         staging = _staging(settings.data_dir, job.id)  # type: ignore[arg-type]
         if p["format"] == "yolo":
             store = ImageStore(settings.store_dir)
-            rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=job.plan)  # type: ignore[arg-type]
+            rows = pair_rows(
+                session=session,
+                store=store,
+                survey_id=survey.id,
+                pair_ids=job.plan,  # type: ignore[arg-type]
+                stems=(sonar_stems, optical_stems),
+            )
             assignment, n_groups = plan_yolo_split(
                 [r.timestamp_s for r in rows],
                 [r.is_manual for r in rows],
@@ -173,7 +184,17 @@ class ExportTask:
             survey = session.get(Survey, ctx["survey_id"])
             assert job is not None and survey is not None
             p = job.params
-            rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=spec.item_ids)  # type: ignore[arg-type]
+            stems = (
+                {int(k): v for k, v in ctx["stems"].items()},
+                {int(k): v for k, v in ctx["optical_stems"].items()},
+            )
+            rows = pair_rows(
+                session=session,
+                store=store,
+                survey_id=survey.id,
+                pair_ids=spec.item_ids,  # type: ignore[arg-type]
+                stems=stems,
+            )
             items = export_items(
                 session=session, survey=survey, rows=rows, choice=p["boxes"], test_manual=p["test_manual"]
             )
