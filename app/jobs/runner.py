@@ -46,6 +46,10 @@ class Executor(Protocol):
 
 def run_chunk(kind: str, spec: ChunkSpec) -> int:
     """Worker entry point: run one chunk; returns the number of items it committed (0 if skipped)."""
+    import cv2
+
+    # One process per core already: OpenCV's own threads would only oversubscribe the cores.
+    cv2.setNumThreads(1)
     try:
         get_task(kind).run_chunk(spec)
     except ChunkSkipped:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import logging
 import math
 import shutil
+import struct
 import tempfile
 import uuid
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from hashlib import sha256
@@ -60,6 +62,18 @@ def _hash_and_decode(path: Path, rel: str, shape: tuple[int, int], grey: bool) -
     refused = header_problem(data, shape)
     if refused:
         return refused
+    if data[:3] == b"\xff\xd8\xff":
+        # JPEG: decoding at 1/8 scale still entropy-decodes the whole stream, at a fraction of the cost;
+        # the header check above has already matched its size.
+        if data.rstrip(b"\0")[-2:] != b"\xff\xd9":
+            return "truncated JPEG (no end-of-image marker); export it again"
+        if cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
+            return "cannot decode the image (truncated or not an image); export it again"
+        return StoredImage(digest, path.suffix.lower(), shape[1], shape[0], len(data))
+    if data[:8] == PNG_SIGNATURE:
+        # PNG: every chunk's CRC and the chunk structure prove the file whole at ~1/50 of a decode
+        # (inflating the pixels is 90% of decoding); the header check above has matched its size.
+        return _png_problem(data) or StoredImage(digest, path.suffix.lower(), shape[1], shape[0], len(data))
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if image is None:
         return "cannot decode the image (truncated or not an image); export it again"
@@ -69,6 +83,33 @@ def _hash_and_decode(path: Path, rel: str, shape: tuple[int, int], grey: bool) -
         what = "the survey's sonar frames" if grey else "camera.json"
         return f"image is {image.shape[1]}x{image.shape[0]}, but {what} say {shape[1]}x{shape[0]}"
     return StoredImage(digest, path.suffix.lower(), image.shape[1], image.shape[0], len(data))
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_problem(data: bytes) -> str | None:
+    """Why a PNG is damaged (truncated, a chunk CRC wrong, no pixels, not 8-bit), or None."""
+    pos, seen_idat, first = 8, False, True
+    while pos + 12 <= len(data):
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        kind = data[pos + 4 : pos + 8]
+        end = pos + 12 + length
+        if end > len(data):
+            return "truncated PNG (a chunk runs past the end of the file); export it again"
+        (crc,) = struct.unpack(">I", data[end - 4 : end])
+        if zlib.crc32(data[pos + 4 : end - 4]) != crc:
+            return f"damaged PNG (the {kind.decode('latin-1')} chunk at byte {pos} fails its CRC)"
+        if first and (kind != b"IHDR" or length < 13):
+            return "damaged PNG (no IHDR header first)"
+        if first and data[pos + 16] != 8:
+            return f"{data[pos + 16]}-bit pixels; frames must be 8-bit"
+        first = False
+        seen_idat |= kind == b"IDAT"
+        if kind == b"IEND":
+            return None if seen_idat else "PNG without pixel data (no IDAT chunk)"
+        pos = end
+    return "truncated PNG (no IEND chunk at the end); export it again"
 
 
 def _check_images(bundle: Bundle, workers: int) -> tuple[list[StoredImage], list[StoredImage]]:
@@ -159,7 +200,12 @@ def ingest_bundle(
             root = path
         else:
             raise InputError("not found: give a bundle folder or a .zip", file=str(path))
-        bundle = load_bundle(root, check_images=True)
+        try:
+            # No image pass here: _check_images reads and checks every frame once, in parallel.
+            bundle = load_bundle(root, check_images=False)
+        except InputError:
+            # Report the images' problems together with the rest (slower, but only for a bad bundle).
+            bundle = load_bundle(root, check_images=True)
         gap_limit_s = settings.max_gap_s if max_gap_s is None else max_gap_s
         if not math.isfinite(gap_limit_s) or gap_limit_s < 0:
             raise InputError("max_gap_s must be a non-negative number of seconds", field="max_gap_s")

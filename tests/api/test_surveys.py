@@ -128,3 +128,19 @@ def test_same_images_twice_are_stored_once(client: TestClient, bundle_zip: Path,
     # The second survey still shows its frames.
     pair_id = client.get(f"/api/surveys/{second['id']}/pairs").json()["data"][0]["id"]
     assert client.get(f"/api/pairs/{pair_id}/image/sonar").status_code == 200
+
+
+def test_damaged_frames_with_good_headers_are_refused(client: TestClient, tmp_path: Path, session: Session,
+                                                      settings: Settings) -> None:
+    folder = make_bundle(tmp_path / "damaged")
+    sonar = folder / "sonar" / "s_0003.png"
+    data = bytearray(sonar.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte inside the pixel data
+    sonar.write_bytes(bytes(data))
+    cut = folder / "sonar" / "s_0004.png"
+    cut.write_bytes(cut.read_bytes()[:-200])  # truncated, header intact
+    response = upload(client, zip_folder(folder, tmp_path / "damaged.zip"))
+    assert response.status_code == 422
+    by_file = {p["file"]: p["message"] for p in response.json()["detail"]}
+    assert "CRC" in by_file["sonar/s_0003.png"] and "truncated" in by_file["sonar/s_0004.png"]
+    _assert_nothing_left(session, settings)
