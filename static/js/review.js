@@ -315,7 +315,9 @@ function renderSide() {
 function fetchDetail(id) {
   let p = state.cache.get(id);
   if (!p) {
-    p = api.pair(id);
+    // A pair just left may still be saving: read it back only after its saves are answered.
+    const saving = [...state.stores].filter((s) => s.pairId === id && s.pending());
+    p = saving.length ? Promise.all(saving.map((s) => s.settle())).then(() => api.pair(id)) : api.pair(id);
     p.catch(() => state.cache.delete(id));
     state.cache.set(id, p);
     if (state.cache.size > 12) state.cache.delete(state.cache.keys().next().value);
@@ -343,13 +345,14 @@ function newStore() {
   const store = new BoxStore(api, {
     onChange: () => { if (store === state.store) drawAll(); else renderSaveOnly(); },
     onSaved: (key, box, prev, retransferred) => {
+      // The cached detail of this pair no longer matches the server.
+      state.cache.delete(store.pairId);
       if (store !== state.store) return;
       // Optical boxes drive the transfer: re-run it so the automatic sonar boxes follow.
       // (The server re-runs it on every optical edit; a delete answers no detail, so fetch it.)
       if ((box || prev)?.modality === "optical" && !retransferred) {
         if (box) scheduleRetransfer(); else refreshDetail(store);
       }
-      state.cache.delete(state.detail.id);
     },
     onRetransfer: (detail) => { if (store === state.store) applyRetransfer(detail); },
     onConflict: (c) => showConflict(store, c),
@@ -465,7 +468,7 @@ function applyRetransfer(nd) {
   const selBox = state.sel ? state.store.get(state.sel) : null;
   state.store.replaceSource("auto", nd.boxes || [], "sonar");
   if (selBox && selBox.source === "auto") { state.sel = null; state.edge = null; }
-  state.cache.set(d.id, Promise.resolve(d));
+  state.cache.delete(d.id);
   d.boxes = nd.boxes;
   const n = (nd.boxes || []).filter((b) => b.source === "auto").length;
   status(`transfer re-run: ${n} automatic box${n === 1 ? "" : "es"}`);
@@ -621,7 +624,8 @@ async function setReview(statusValue, noObject = false, advance = false) {
   try {
     const res = await api.review(d.id, body);
     d.review = res.review || res;
-    state.cache.set(d.id, Promise.resolve(d));
+    // Read the pair back when it is shown again: its boxes may have changed since it was loaded.
+    state.cache.delete(d.id);
     drawAll();
     announce(`pair marked ${statusValue}${noObject ? ", no object" : ""}`);
     if (advance) await go(1);

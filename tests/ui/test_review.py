@@ -379,3 +379,20 @@ def test_held_arrow_key_saves_every_nudge_without_flooding(page: Any, server: Se
     page.keyboard.press("Control+z")  # the whole run is one step
     settle(page)
     assert current() == xyxy(box)
+
+
+def test_going_back_shows_the_edits_made_before_leaving(page: Any, server: Server) -> None:
+    pid = fresh_pair(server, 4)
+    open_review(page, pid)
+    drag(page, "sonar", (150, 150), (180, 200))
+    drawn = selected(page)
+    for _ in range(5):
+        page.keyboard.press("ArrowDown")
+    page.keyboard.press("Enter")  # reviewed and on, while the nudges may still be saving
+    page.wait_for_function(f"document.body.dataset.pairId !== '{pid}'")
+    page.keyboard.press("p")
+    page.wait_for_function(f"document.body.dataset.pairId === '{pid}'")
+    settle(page)
+    shown = page.evaluate(f"{R}.boxes().filter(b => b.source === 'manual' && b.modality === 'sonar')")
+    assert [xyxy(b) for b in shown] == [xyxy(b) for b in db_boxes(server, pid)]
+    assert xyxy(only_manual(server, pid))[1] == drawn["y0"] + 5
