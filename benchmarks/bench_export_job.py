@@ -4,7 +4,7 @@ The survey's rows reuse the frames of a small simulated survey (as benchmarks/be
 its 20,000-pair survey), so the images are few but every pair is a database row, a hard link, a label
 file and a zip entry. The time covers planning the split, the chunks (in the job's worker processes),
 data.yaml and packing the .zip.
-Run: .venv/bin/python benchmarks/bench_export_job.py [--pairs 10000] [--chunk-pairs 250] [--json]
+Run: .venv/bin/python benchmarks/bench_export_job.py [--pairs 10000] [--chunk-pairs 500] [--json]
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def run_export(settings: Settings, survey_id: int, params: dict) -> tuple[float,
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--pairs", type=int, default=10_000)
-    parser.add_argument("--chunk-pairs", type=int, default=250)
+    parser.add_argument("--chunk-pairs", type=int, default=500)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     from app.core.sim.config import SimConfig

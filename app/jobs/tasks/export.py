@@ -49,6 +49,15 @@ PARAM_KEYS = {
 # settings the executor was started with; chunks take them from their ChunkSpec.
 
 
+DEFAULT_CHUNK_PAIRS = 500
+
+
+def _chunk_pairs(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise InputError("'chunk_pairs' must be an integer >= 1", field="chunk_pairs")
+    return value
+
+
 def export_dir(data_dir: Path) -> Path:
     return Path(data_dir) / "exports"
 
@@ -109,7 +118,10 @@ class ExportTask:
             "link": bool(params.get("link", True)),
             "bundle_images": bool(params.get("bundle_images", False)),
             "model_version": str(params.get("model_version") or "knots-auto"),
-        } | ({"chunk_pairs": params["chunk_pairs"]} if "chunk_pairs" in params else {})
+            # Writing a pair is cheap (a link and a small file), so chunks are large: per-chunk overhead
+            # would otherwise dominate (25 pairs per chunk: 184 pairs/s; 500: over 800 pairs/s).
+            "chunk_pairs": _chunk_pairs(params.get("chunk_pairs", DEFAULT_CHUNK_PAIRS)),
+        }
 
     def plan(self, *, session: Session, job: Job) -> list[int]:
         assert job.survey_id is not None
