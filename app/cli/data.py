@@ -270,19 +270,133 @@ def export_command(
             typer.echo(f"dropped a box of {stem}: {reason}", err=True)
 
 
+def _guess_format(source: Path) -> Format:
+    if source.is_dir() or (source.suffix.lower() == ".zip" and _zip_has_txt(source)):
+        return Format.yolo
+    if source.suffix.lower() == ".json":
+        try:
+            head = json.loads(source.read_text(encoding="utf-8"))
+            if isinstance(head, dict) and "images" in head:
+                return Format.coco
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            pass  # the importer reports the problem with its file and line
+    return Format.labelstudio
+
+
+def _zip_has_txt(path: Path) -> bool:
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return any(n.endswith(".txt") for n in zf.namelist()) and not any(
+                n.rsplit("/", 1)[-1] == "tasks.json" for n in zf.namelist()
+            )
+    except zipfile.BadZipFile:
+        return False
+
+
+def _print_import(report: Any, where: str, as_json: bool, extra: dict[str, Any] | None = None) -> None:
+    if as_json:
+        typer.echo(json.dumps(report.as_dict() | (extra or {}), indent=1))
+        return
+    typer.echo(f"imported {report.n_boxes} boxes for {len(report.matched)} frames into {where}")
+    for name, reason in report.unmatched[:20]:
+        typer.echo(f"not matched: {name}: {reason}", err=True)
+    for name, reason in report.skipped_boxes[:20]:
+        typer.echo(f"skipped: {name}: {reason}", err=True)
+    for name, reason in (extra or {}).get("stored", {}).get("skipped_pairs", [])[:20]:
+        typer.echo(f"not stored: {name}: {reason}", err=True)
+
+
+def _import_into_survey(
+    source: Path,
+    fmt: Format,
+    survey_id: int,
+    modality: str,
+    box_source: str,
+    replace: bool,
+    ls_source: str,
+    as_json: bool,
+) -> None:
+    """Import into a survey of the server's database (KNOTS_DATA_DIR), as the import endpoint does."""
+    from sqlmodel import Session
+
+    from app.config import get_settings
+    from app.core.bundle import safe_extract_zip
+    from app.core.exchange import import_coco, import_labelstudio, import_yolo
+    from app.db import engine_for
+    from app.migrate import upgrade_head
+    from app.models import BoxSource as DbSource
+    from app.models import Modality
+    from app.services.exchange import import_frames, store_imported
+    from app.services.pairs import get_survey, survey_classes
+
+    if modality not in ("sonar", "optical"):
+        raise InputError("--modality must be sonar or optical", field="modality")
+    if box_source not in ("imported", "manual"):
+        raise InputError("--as must be imported or manual", field="as")
+    settings = get_settings()
+    settings.ensure_dirs()
+    upgrade_head(settings.db_url)
+    with Session(engine_for(settings.db_url, immediate=True)) as session:
+        survey = get_survey(session=session, survey_id=survey_id)
+        classes = survey_classes(session=session, survey_id=survey_id)
+        frames, pairs_by_stem = import_frames(session=session, survey=survey, modality=Modality(modality))
+        with tempfile.TemporaryDirectory(dir=settings.staging_dir) as work:
+            if fmt is Format.yolo:
+                folder = source
+                if source.is_file():
+                    folder = Path(work) / "labels"
+                    folder.mkdir()
+                    safe_extract_zip(source, folder, max_total_bytes=4 * 2**30)
+                report = import_yolo(folder, frames, classes)
+            elif fmt is Format.labelstudio:
+                report = import_labelstudio(source, frames, classes, source=ls_source)
+            else:
+                report = import_coco(source, frames, classes)
+        stored = store_imported(
+            session=session,
+            survey=survey,
+            report=report,
+            pairs_by_stem=pairs_by_stem,
+            modality=Modality(modality),
+            source=DbSource(box_source),
+            user_id=None,
+            replace=replace,
+        )
+    _print_import(report, f"survey {survey_id} ({stored['boxes']} stored)", as_json, {"stored": stored})
+
+
 @cli.command("import")
 @friendly_errors
 def import_command(
-    source: Annotated[Path, typer.Argument(help="Label Studio JSON/.zip, YOLO label folder or COCO JSON.")],
-    bundle: Annotated[Path, typer.Option("--bundle", help="The survey bundle the labels belong to.")],
+    source: Annotated[
+        Path, typer.Argument(help="Label Studio JSON/.zip, YOLO label folder (or .zip) or COCO JSON.")
+    ],
+    bundle: Annotated[
+        Path | None, typer.Option("--bundle", help="The survey bundle the labels belong to.")
+    ] = None,
     out: Annotated[
-        Path,
+        Path | None,
         typer.Option(
             "--out",
-            help="Folder for the imported boxes as YOLO label files "
-            "(<stem>.txt with the bundle's class ids).",
+            help="With --bundle: folder for the imported boxes as YOLO "
+            "label files (<stem>.txt with the bundle's class ids).",
         ),
-    ],
+    ] = None,
+    survey_id: Annotated[
+        int | None,
+        typer.Option(
+            "--survey", help="Import into this survey of the server's database (KNOTS_DATA_DIR) instead."
+        ),
+    ] = None,
+    modality: Annotated[str, typer.Option(help="--survey: sonar or optical boxes.")] = "sonar",
+    box_source: Annotated[
+        str, typer.Option("--as", help="--survey: store as imported or manual boxes.")
+    ] = "imported",
+    replace: Annotated[
+        bool, typer.Option(help="--survey: replace existing manual boxes of matched pairs.")
+    ] = False,
     fmt: Annotated[
         Format | None, typer.Option("--format", help="Input format (guessed when left out).")
     ] = None,
@@ -292,23 +406,32 @@ def import_command(
     ] = "annotations",
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
-    """Import sonar boxes from another tool and report which frames they matched."""
+    """Import boxes from another tool and report which frames they matched."""
     from app.core.bundle import load_bundle
     from app.core.exchange import import_coco, import_labelstudio, import_yolo
 
+    if ls_source not in ("annotations", "predictions"):
+        raise InputError("--ls-source must be annotations or predictions", field="ls-source")
+    fmt = fmt or _guess_format(source)
+    if survey_id is not None:
+        if bundle is not None or out is not None:
+            raise InputError("give either --survey, or --bundle with --out", field="survey")
+        if view is View.fan:
+            raise InputError(
+                "fan-view labels are imported against a bundle (--bundle --out --view fan)", field="view"
+            )
+        _import_into_survey(source, fmt, survey_id, modality, box_source, replace, ls_source, as_json)
+        return
+    if bundle is None or out is None:
+        raise InputError(
+            "give --bundle and --out (or --survey ID to import into the database)", field="bundle"
+        )
     survey = load_bundle(bundle, check_images=False)
     rows, cols = survey.sonar_shape
     frames = {rec.stem: (cols, rows) for rec in survey.sonar_frames}
-    if fmt is None:
-        fmt = Format.yolo if source.is_dir() else Format.labelstudio
-        if fmt is Format.labelstudio and source.suffix == ".json":
-            try:
-                head = json.loads(source.read_text(encoding="utf-8"))
-                if isinstance(head, dict) and "images" in head:
-                    fmt = Format.coco
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-                pass  # the importer reports the problem with its file and line
     if fmt is Format.yolo:
+        if not source.is_dir():
+            raise InputError("with --bundle, give YOLO labels as a folder", file=str(source))
         geometry = survey.geometry()
         report = import_yolo(
             source,
@@ -330,14 +453,7 @@ def import_command(
     if out.exists():
         out.rmdir()
     tmp.rename(out)
-    if as_json:
-        typer.echo(json.dumps(report.as_dict(), indent=1))
-    else:
-        typer.echo(f"imported {report.n_boxes} boxes for {len(report.matched)} frames into {out}")
-        for name, reason in report.unmatched[:20]:
-            typer.echo(f"not matched: {name}: {reason}", err=True)
-        for name, reason in report.skipped_boxes[:20]:
-            typer.echo(f"skipped: {name}: {reason}", err=True)
+    _print_import(report, str(out), as_json)
 
 
 @cli.command("train")

@@ -96,3 +96,33 @@ def test_export_of_optical_frames_for_an_optical_detector(tmp_path: Path) -> Non
     label = next((tmp_path / "o" / "labels").rglob("o_0002.txt"))
     (box,) = read_yolo(label, OPTICAL_W, OPTICAL_H, CLASSES)
     assert box.label == "pot" and max(abs(a - b) for a, b in zip(box.xyxy, OPTICAL_BOX, strict=True)) < 0.01
+
+
+def test_import_into_a_survey_of_the_database(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from app.config import get_settings
+
+    monkeypatch.setenv("KNOTS_DATA_DIR", str(tmp_path / "data"))
+    get_settings.cache_clear()
+    try:
+        bundle = make_bundle(tmp_path / "b", 6, manual_every=2)
+        assert runner.invoke(cli, ["ingest", str(bundle)]).exit_code == 0
+        tasks = tmp_path / "ls"
+        assert (
+            runner.invoke(
+                cli,
+                ["export", str(bundle), "--out", str(tasks), "--format", "labelstudio", "--boxes", "manual"],
+            ).exit_code
+            == 0
+        )
+        result = runner.invoke(cli, ["import", str(tasks / "tasks.json"), "--survey", "1", "--json"])
+        assert result.exit_code == 0, result.output
+        report = json.loads(result.stdout)
+        assert sorted(report["matched"]) == ["s_0000", "s_0002", "s_0004"] and report["stored"]["boxes"] == 3
+        again = runner.invoke(cli, ["import", str(tasks / "tasks.json"), "--survey", "1", "--as", "manual"])
+        assert (
+            again.exit_code == 0 and "already has manual boxes" in again.output
+        )  # never overwritten silently
+        missing = runner.invoke(cli, ["import", str(tasks / "tasks.json"), "--survey", "7"])
+        assert missing.exit_code == 2 and "survey 7 not found" in missing.output
+    finally:
+        get_settings.cache_clear()
