@@ -328,11 +328,13 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
                 )
 
     warnings: list[str] = []
-    if classes and camera is not None and sonar is not None:
+    if classes:
+        # Normalised labels parse without the image size; each folder is checked on its own.
+        sonar_wh = (sonar_shape[1], sonar_shape[0]) if sonar is not None else (1, 1)
         stems = {
-            "labels/optical": ({r.stem for r in optical_frames}, optical_size),
-            "labels/sonar": ({r.stem for r in sonar_frames}, (sonar_shape[1], sonar_shape[0])),
-            "truth/sonar": ({r.stem for r in sonar_frames}, (sonar_shape[1], sonar_shape[0])),
+            "labels/optical": ({r.stem for r in optical_frames}, optical_size if camera else (1, 1)),
+            "labels/sonar": ({r.stem for r in sonar_frames}, sonar_wh),
+            "truth/sonar": ({r.stem for r in sonar_frames}, sonar_wh),
         }
         for folder, (known, (width, height)) in stems.items():
             label_dir = root / folder

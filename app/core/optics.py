@@ -20,6 +20,9 @@ from app.core.errors import InputError
 from app.core.geometry import read_json
 
 
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
 @dataclass(frozen=True)
 class CameraModel:
     width: int
@@ -81,7 +84,10 @@ class CameraModel:
         pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 1, 2)
         if pts.size == 0:
             return np.zeros((0, 2))
-        return cv2.undistortPoints(pts, self.matrix, self.dist_coeffs).reshape(-1, 2)
+        # OpenCV's default 5 fixed-point iterations leave pixels of error near the corners of a
+        # strongly distorted wide-angle frame; iterate to convergence instead.
+        return cv2.undistortPoints(pts, self.matrix, self.dist_coeffs,
+                                   criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
 
     def undistort_points(self, points_px: np.ndarray) -> np.ndarray:
         """Raw pixels to pixels of the undistorted image (same camera matrix)."""

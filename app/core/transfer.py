@@ -300,6 +300,8 @@ def _find(
         return f"every range cluster extends more than {outside} columns outside the azimuth band"
     evidence = [float(np.count_nonzero(band[a:b])) for a, b in kept]
     chosen = _choose(kept, geometry, request, params, evidence)
+    if chosen is None:
+        return _TOO_NEAR
     start, end = chosen
     labels, stats = finder.get()
     counts = np.bincount(labels[start:end, col0:col1].ravel(), minlength=stats.shape[0])
@@ -315,6 +317,9 @@ def _find(
         if x1 <= x0:
             x0, x1 = col0, col1
     return x0, y0, x1, y1
+
+
+_TOO_NEAR = "every range cluster is much nearer than the optical box size implies for its class"
 
 
 def _find_by_profile(
@@ -357,7 +362,10 @@ def _find_by_profile(
             evidence.append(own * (end - start) * range_step)
     if not kept:
         return "every bright range segment continues outside the azimuth band (sidelobes or seabed)"
-    start, end = _choose(kept, geometry, request, params, evidence)
+    chosen = _choose(kept, geometry, request, params, evidence)
+    if chosen is None:
+        return _TOO_NEAR
+    start, end = chosen
     return col0, start, col1, end
 
 
@@ -378,7 +386,7 @@ def _choose(
     request: _Request,
     params: TransferParams,
     evidence: list[float] | None = None,
-) -> tuple[int, int]:
+) -> tuple[int, int] | None:
     """The nearest cluster (paper), or the best by evidence times the optical size prior.
 
     The prior is log-normal about the expected range (``prior_sigma`` in natural-log units);
@@ -390,7 +398,7 @@ def _choose(
     centres_m = [float(geometry.range_m_at((a + b) / 2)) for a, b in runs]
     plausible = [i for i, r in enumerate(centres_m) if r >= params.prior_tolerance * expected]
     if not plausible:
-        return runs[0]
+        return None
     weights = evidence if evidence is not None else [float(b - a) for a, b in runs]
 
     def score(i: int) -> float:

@@ -221,7 +221,8 @@ def _simulate_into(out: Path, config: SimConfig, progress: Progress | None) -> N
         iterator: Iterator[list[dict]] = map(_run_task, tasks)
         pool = None
     else:
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        # Not "fork": forking a process whose OpenCV thread pool has run can deadlock the children.
+        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
         pool = multiprocessing.get_context(method).Pool(workers)
         iterator = pool.imap_unordered(_run_task, tasks)
     try:

@@ -1,0 +1,176 @@
+"""Optical-to-sonar box transfer (paper III.C) on synthetic frames and a simulated survey."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.core.bench import SyntheticObject, bench_camera, bench_geometry, synthetic_pair
+from app.core.boxes import Box, iou
+from app.core.bundle import load_bundle
+from app.core.errors import InputError
+from app.core.geometry import SonarGeometry, bearing_table_deg
+from app.core.optics import CameraModel
+from app.core.params import preset
+from app.core.transfer import (
+    bearing_band,
+    expected_range_m,
+    label_bundle,
+    optical_band,
+    transfer,
+    transfer_azimuths,
+)
+
+SMALL = SonarGeometry(0.0, 10.0, 200, bearing_table_deg(60, 64, "uniform"))
+
+
+def _frame_with_object(rows: tuple[int, int], cols: tuple[int, int], value: int = 200) -> np.ndarray:
+    image = np.full((200, 64), 5, np.uint8)
+    image[rows[0] : rows[1], cols[0] : cols[1]] = value
+    return image
+
+
+def test_geometric_band_follows_the_bearing_table_and_yaw_offset() -> None:
+    geometry = bench_geometry()
+    c0, c1 = bearing_band(-10.0, 10.0, geometry)
+    assert float(geometry.bearing_deg_at(c0)) == pytest.approx(-10.0, abs=1e-6)
+    assert float(geometry.bearing_deg_at(c1)) == pytest.approx(10.0, abs=1e-6)
+    yawed = dataclasses.replace(geometry, yaw_offset_deg=5.0)
+    y0, _ = bearing_band(-10.0, 10.0, yawed)
+    # The sonar looks 5 degrees to starboard of the camera: the same point is 5 degrees further port.
+    assert float(yawed.bearing_deg_at(y0)) == pytest.approx(-15.0, abs=1e-6)
+
+
+def test_linear_band_is_the_normalised_undistorted_x_times_the_sonar_width() -> None:
+    camera = CameraModel(640, 480, 300.0, 300.0, 320.0, 240.0)
+    box = Box(160.0, 100.0, 320.0, 200.0, "pot")
+    c0, c1 = optical_band(box, camera, bench_geometry(), preset("paper"))
+    assert (c0, c1) == pytest.approx((128.0, 256.0))
+
+
+def test_size_prior_gives_the_range_of_a_known_object() -> None:
+    camera = bench_camera()
+    pair = synthetic_pair([SyntheticObject("pot", 4.0, 0.0, 0.4, 150.0)], bench_geometry(), camera, seed=1)
+    assert expected_range_m(pair.optical_boxes[0], camera, {"pot": 0.4}) == pytest.approx(4.0, rel=0.1)
+    assert expected_range_m(pair.optical_boxes[0], camera, {}) is None
+
+
+def test_boxes_land_on_the_objects() -> None:
+    geometry, camera = bench_geometry(), bench_camera()
+    objects = [
+        SyntheticObject("person", 5.0, -20.0, 1.2, 150.0),
+        SyntheticObject("pot", 3.0, 15.0, 0.4, 170.0),
+    ]
+    pair = synthetic_pair(objects, geometry, camera, seed=4, seabed_m=None)
+    result = transfer(pair.image, geometry, pair.optical_boxes, camera, preset("default"))
+    assert len(result.bands) == 2
+    found = {d.box.label: d for d in result.boxes}
+    for truth in pair.truth_boxes:
+        assert truth.label in found, result.misses
+        det = found[truth.label]
+        assert iou(det.box.xyxy, truth.xyxy) > 0.3
+        # Range and bearing extents agree with the pixel box.
+        assert det.range_m[0] == pytest.approx(float(geometry.range_m_at(det.box.y0)), abs=1e-9)
+        assert det.bearing_deg[0] < det.bearing_deg[1]
+
+
+def test_default_is_closer_to_the_truth_than_paper_on_synthetic_frames() -> None:
+    geometry, camera = bench_geometry(), bench_camera()
+    rng = np.random.default_rng(0)
+    scores: dict[str, list[float]] = {"paper": [], "default": []}
+    for seed in range(4):
+        objects = [
+            SyntheticObject("person", float(rng.uniform(3, 7)), float(rng.uniform(-35, -5)), 1.2, 120.0),
+            SyntheticObject("pan", float(rng.uniform(2.5, 6)), float(rng.uniform(5, 35)), 0.5, 90.0),
+        ]
+        pair = synthetic_pair(objects, geometry, camera, seed=seed)
+        for name in scores:
+            result = transfer(pair.image, geometry, pair.optical_boxes, camera, preset(name))
+            by_label = {d.box.label: d.box for d in result.boxes}
+            for truth in pair.truth_boxes:
+                box = by_label.get(truth.label)
+                scores[name].append(iou(box.xyxy, truth.xyxy) if box else 0.0)
+    assert np.mean(scores["default"]) > np.mean(scores["paper"])
+
+
+def test_the_paper_chooses_the_nearest_cluster() -> None:
+    image = np.full((200, 64), 5, np.uint8)
+    image[40:50, 30:34] = 200  # something near the sonar in the same band
+    image[120:140, 30:34] = 200  # the object further out
+    paper = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], preset("paper"))
+    assert 40 <= paper.boxes[0].box.y0 <= 42 and paper.boxes[0].box.y1 <= 52
+
+
+def test_a_cluster_spilling_far_outside_the_band_is_rejected() -> None:
+    image = np.full((200, 64), 5, np.uint8)
+    image[100:110, 5:60] = 200  # a wide return crossing the whole band: not the object
+    params = dataclasses.replace(preset("paper"), pixel_sigma=0.0)
+    result = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], params)
+    assert not result.boxes
+    assert "outside the azimuth band" in result.misses[0].reason
+
+
+def test_short_clusters_are_not_objects() -> None:
+    image = _frame_with_object((100, 106), (30, 34))  # 6 rows: the paper needs more than 6
+    result = transfer_azimuths(
+        image,
+        SMALL,
+        [("pot", -3.0, 3.0)],
+        dataclasses.replace(preset("paper"), closing_px=1, diffusion_iterations=0),
+    )
+    assert not result.boxes and "longer than 6 rows" in result.misses[0].reason
+    image = _frame_with_object((100, 107), (30, 34))
+    result = transfer_azimuths(
+        image,
+        SMALL,
+        [("pot", -3.0, 3.0)],
+        dataclasses.replace(preset("paper"), closing_px=1, diffusion_iterations=0),
+    )
+    assert result.boxes and result.boxes[0].box.xyxy == (30.0, 100.0, 34.0, 107.0)
+
+
+@pytest.mark.parametrize("name", ["paper", "default"])
+@pytest.mark.parametrize("value", [0, 77, 255])
+def test_empty_or_constant_frames_give_no_box_and_a_reason(name: str, value: int) -> None:
+    image = np.full((200, 64), value, np.uint8)
+    result = transfer_azimuths(image, SMALL, [("pot", -5.0, 5.0)], preset(name))
+    assert not result.boxes
+    assert result.misses[0].reason
+
+
+def test_band_outside_the_sonar_sector_is_a_miss() -> None:
+    image = _frame_with_object((100, 120), (30, 34))
+    result = transfer_azimuths(image, SMALL, [("pot", 40.0, 50.0)], preset("paper"))
+    assert result.misses[0].reason == "outside the sonar field of view"
+
+
+@pytest.mark.parametrize(
+    ("box", "needle"),
+    [
+        (Box(math.nan, 0, 10, 10, "pot"), "finite"),
+        (Box(50, 0, 10, 10, "pot"), "reversed"),
+        (Box(2000, 10, 2100, 20, "pot"), "outside"),
+    ],
+)
+def test_bad_optical_boxes_are_refused(box: Box, needle: str) -> None:
+    with pytest.raises(InputError, match=needle):
+        transfer(np.zeros((1500, 512), np.uint8), bench_geometry(), [box], bench_camera(), preset("default"))
+
+
+def test_bad_azimuths_are_refused() -> None:
+    with pytest.raises(InputError, match="DEG0 < DEG1"):
+        transfer_azimuths(np.zeros((200, 64), np.uint8), SMALL, [("pot", 5.0, -5.0)], preset("default"))
+
+
+def test_label_bundle_over_processes_matches_one_process(sim_bundle: Path) -> None:
+    bundle = load_bundle(sim_bundle)
+    params = preset("default")
+    one = list(label_bundle(bundle, params, workers=1))
+    two = list(label_bundle(bundle, params, workers=2))
+    assert [r.sonar_index for r in one] == list(range(len(bundle.sonar_frames)))
+    assert [[d.box for d in r.boxes] for r in one] == [[d.box for d in r.boxes] for r in two]
+    assert any(r.boxes for r in one)
