@@ -42,10 +42,17 @@ async function load() {
   try {
     const history = await api.get(`/api/pairs/${id}/history`);
     if (!history.data.length) { list.replaceChildren(el("li", { class: "muted", text: "no changes yet" })); return; }
+    // The newest entry of a box is its current state: restoring it would change nothing (unless deleted).
+    const newest = new Set();
+    const current = new Set(history.data.filter((e) => {
+      if (e.box_id == null || newest.has(e.box_id)) return false;
+      newest.add(e.box_id);
+      return e.action !== "delete";
+    }).map((e) => e.id));
     list.replaceChildren(...history.data.map((entry) => el("li", {},
       el("time", { datetime: entry.at, text: new Date(entry.at).toLocaleString() }), " ",
       el("strong", { text: entry.user ?? "job" }), " ", describe(entry), " ",
-      entry.restorable && entry.action !== "create"
+      entry.restorable && !current.has(entry.id)
         ? el("button", { type: "button", text: entry.action === "delete" ? "Undelete" : "Restore this",
           "aria-label": `restore box ${entry.box_id} as of ${entry.at}`, onclick: (ev) => restore(entry, ev.target) })
         : null)));
