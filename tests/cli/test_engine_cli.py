@@ -1,0 +1,203 @@
+"""The engine commands: transfer, autolabel, evaluate, calibrate, bench."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from app.cli import cli
+from app.core.bundle import load_bundle
+
+runner = CliRunner()
+
+
+def _sonar_files(tmp_path: Path) -> tuple[Path, Path]:
+    image = np.full((200, 64), 5, np.uint8)
+    image[120:140, 30:34] = 200
+    png = tmp_path / "frame.png"
+    cv2.imwrite(str(png), image)
+    spec = tmp_path / "sonar.json"
+    spec.write_text(
+        json.dumps({"range_min_m": 0, "range_max_m": 10, "fov_deg": 60, "n_beams": 64, "spacing": "uniform"})
+    )
+    return png, spec
+
+
+def _run(*args: str) -> tuple[int, str, str]:
+    result = runner.invoke(cli, list(args))
+    assert "Traceback" not in (result.stdout + result.stderr), result.stderr
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_transfer_by_azimuth_prints_boxes_and_misses_as_json(tmp_path: Path) -> None:
+    png, spec = _sonar_files(tmp_path)
+    code, out, _ = _run(
+        "transfer",
+        str(png),
+        "--sonar-json",
+        str(spec),
+        "--azimuth",
+        "pot:-3:3",
+        "--azimuth",
+        "pan:20:25",
+        "--preset",
+        "paper",
+        "--json",
+    )
+    assert code == 0
+    data = json.loads(out)
+    assert set(data) == {"boxes", "misses"}
+    box = data["boxes"][0]
+    assert box["class"] == "pot" and 118 <= box["y0"] <= 122 and 138 <= box["y1"] <= 142
+    assert box["range_m"][0] == pytest.approx(6.0, abs=0.2)
+    assert data["misses"][0]["class"] == "pan" and data["misses"][0]["reason"]
+
+
+def test_transfer_with_optical_boxes_and_a_camera(tmp_path: Path) -> None:
+    png, spec = _sonar_files(tmp_path)
+    camera = tmp_path / "camera.json"
+    camera.write_text(
+        json.dumps({"width": 640, "height": 480, "fx": 554.3, "fy": 554.3, "cx": 320, "cy": 240})
+    )
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps([{"class": "pot", "x0": 290, "y0": 200, "x1": 350, "y1": 260}]))
+    code, out, _ = _run(
+        "transfer",
+        str(png),
+        "--sonar-json",
+        str(spec),
+        "--optical-boxes",
+        str(boxes),
+        "--camera-json",
+        str(camera),
+        "--param",
+        "cluster_choice=nearest",
+        "--json",
+    )
+    assert code == 0, out
+    assert json.loads(out)["boxes"][0]["class"] == "pot"
+
+
+@pytest.mark.parametrize(
+    ("make", "needle"),
+    [
+        ("wrong_size", "sonar.json declares 64 beams"),
+        ("sixteen_bit", "not 8-bit"),
+        ("bad_json", "sonar.json:1: malformed JSON"),
+        ("bad_param", "[row_sigmas]"),
+        ("bad_value", "[diffusion_step]"),
+        ("bad_azimuth", "expected CLASS:DEG0:DEG1"),
+        ("reversed_box", "reversed"),
+        ("nan_box", "finite"),
+        ("outside_box", "outside"),
+        ("unknown_class", "unknown class id 5"),
+    ],
+)
+def test_bad_input_gets_a_clear_error_and_exit_code_2(tmp_path: Path, make: str, needle: str) -> None:
+    png, spec = _sonar_files(tmp_path)
+    camera = tmp_path / "camera.json"
+    camera.write_text(
+        json.dumps({"width": 640, "height": 480, "fx": 554.3, "fy": 554.3, "cx": 320, "cy": 240})
+    )
+    args = ["transfer", str(png), "--sonar-json", str(spec), "--azimuth", "pot:-3:3"]
+    boxes = tmp_path / "boxes.json"
+    if make == "wrong_size":
+        cv2.imwrite(str(png), np.zeros((200, 60), np.uint8))
+    elif make == "sixteen_bit":
+        cv2.imwrite(str(png), np.zeros((200, 64), np.uint16))
+    elif make == "bad_json":
+        spec.write_text('{"range_max_m": 10,, }')
+    elif make == "bad_param":
+        args += ["--param", "row_sigmas=3"]
+    elif make == "bad_value":
+        args += ["--param", "diffusion_step=2"]
+    elif make == "bad_azimuth":
+        args[-1] = "pot-3"
+    elif make in ("reversed_box", "nan_box", "outside_box"):
+        values = {
+            "reversed_box": [350, 200, 290, 260],
+            "nan_box": [float("nan"), 200, 290, 260],
+            "outside_box": [900, 200, 950, 260],
+        }[make]
+        boxes.write_text(
+            json.dumps([dict(zip(("x0", "y0", "x1", "y1"), values, strict=True), **{"class": "pot"})])
+        )
+        args = args[:4] + ["--optical-boxes", str(boxes), "--camera-json", str(camera)]
+    elif make == "unknown_class":
+        labels = tmp_path / "boxes.txt"
+        labels.write_text("5 0.5 0.5 0.1 0.1\n")
+        args = args[:4] + ["--optical-boxes", str(labels), "--camera-json", str(camera)]
+    code, _, err = _run(*args)
+    assert code == 2
+    assert err.startswith("error: ") and needle in err
+
+
+def test_autolabel_writes_yolo_labels_per_sonar_frame(sim_bundle: Path, tmp_path: Path) -> None:
+    out = tmp_path / "auto"
+    code, stdout, _ = _run("autolabel", str(sim_bundle), "--out", str(out), "--workers", "1")
+    assert code == 0, stdout
+    bundle = load_bundle(sim_bundle)
+    files = sorted(p.stem for p in out.glob("*.txt"))
+    assert files and set(files) <= {r.stem for r in bundle.sonar_frames}
+    lines = [line for p in out.glob("*.txt") for line in p.read_text().splitlines()]
+    assert lines
+    for line in lines:
+        class_id, *values = line.split()
+        assert 0 <= int(class_id) < len(bundle.classes)
+        assert all(0.0 <= float(v) <= 1.0 for v in values[:4])
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left behind
+
+
+def test_evaluate_prints_table_one_and_default_beats_paper(sim_bundle: Path) -> None:
+    tables = {}
+    for name in ("paper", "default"):
+        code, out, _ = _run(
+            "evaluate", str(sim_bundle), "--against", "truth", "--preset", name, "--json", "--workers", "1"
+        )
+        assert code == 0, out
+        tables[name] = json.loads(out)
+    keys = {
+        "n",
+        "n_overlap",
+        "n_iou_gt_05",
+        "mean_iou",
+        "mean_iou_se",
+        "mean_iou_overlap",
+        "mean_iou_overlap_se",
+        "misses",
+        "false_positives",
+    }
+    assert set(tables["default"]) == {"person", "pot", "pan", "all"}
+    assert keys <= set(tables["default"]["all"])
+    assert tables["default"]["all"]["n"] > 0
+    assert tables["default"]["all"]["mean_iou"] > tables["paper"]["all"]["mean_iou"]
+    code, out, _ = _run("evaluate", str(sim_bundle), "--against", "manual", "--workers", "1")
+    assert code == 0 and "mean IOU" in out
+
+
+def test_evaluate_without_references_says_where_they_go(tmp_path: Path, sim_bundle: Path) -> None:
+    code, _, err = _run("evaluate", str(sim_bundle), "--against", "ground")
+    assert code == 2 and "--against" in err
+
+
+def test_calibrate_writes_camera_json_and_reports_rms(sim_bundle: Path, tmp_path: Path) -> None:
+    out = tmp_path / "camera.json"
+    code, stdout, _ = _run("calibrate", str(sim_bundle), "--out", str(out), "--json")
+    assert code == 0, stdout
+    report = json.loads(stdout)
+    assert report["rms_px"] < 1.0 and report["n_views"] >= 3
+    assert json.loads(out.read_text())["width"] == report["camera"]["width"]
+
+
+def test_bench_reports_the_whole_per_pair_path() -> None:
+    code, out, _ = _run("bench", "--json", "--pairs", "2", "--workers", "2")
+    assert code == 0, out
+    report = json.loads(out)
+    assert report["frame"] == {"beams": 512, "ranges": 1500, "optical_boxes": 2}
+    assert report["ms_per_pair"] > 0 and report["pairs_per_s"] > 0 and report["pairs_per_s_all_cores"] > 0
+    assert {"brighten", "diffuse", "binarise", "close", "transfer"} <= set(report["stages_ms"])
