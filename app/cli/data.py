@@ -178,13 +178,53 @@ def optical_items(bundle_path: Path) -> tuple[Any, list[Any]]:
     return bundle, items
 
 
+def _export_survey(survey_id: int, params: dict[str, Any], out: Path) -> dict[str, Any]:
+    """Run an export job on a stored survey in this process and copy its .zip to ``out``."""
+    import shutil
+
+    from sqlmodel import Session
+
+    from app.cli.server import run_job_with_progress
+    from app.config import get_settings
+    from app.db import engine_for
+    from app.jobs.tasks.export import TASK, export_zip
+    from app.migrate import upgrade_head
+    from app.models import Job, JobKind
+
+    if out.suffix.lower() != ".zip":
+        raise InputError("with --survey, --out names the .zip to write", field="out")
+    if out.exists():
+        raise InputError("output exists; choose a new file", file=str(out))
+    settings = get_settings()
+    settings.ensure_dirs()
+    upgrade_head(settings.db_url)
+    with Session(engine_for(settings.db_url, immediate=True)) as session:
+        job = Job(
+            kind=JobKind.export,
+            survey_id=survey_id,
+            params=TASK.validate(session=session, survey_id=survey_id, params=params),
+        )
+        session.add(job)
+        session.commit()
+        job_id = int(job.id)  # type: ignore[arg-type]
+    with contextlib.redirect_stdout(sys.stderr):  # the progress bar; stdout stays for the result
+        row = run_job_with_progress(job_id, "export")
+    if row["status"] != "done":
+        raise InputError(f"the export job {row['status']}: {row.get('error') or ''}".strip())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    shutil.copyfile(export_zip(settings.data_dir, job_id), tmp)
+    tmp.replace(out)
+    return dict(row["result"] or {}) | {"out": str(out), "job_id": job_id}
+
+
 @cli.command("export")
 @friendly_errors
 def export_command(
-    bundle: Annotated[Path, typer.Argument(help="Survey bundle (folder or .zip).")],
     out: Annotated[
         Path, typer.Option("--out", help="Output folder (YOLO, Label Studio) or file (.zip, .json).")
     ],
+    bundle: Annotated[Path | None, typer.Argument(help="Survey bundle (folder or .zip).")] = None,
     fmt: Annotated[Format, typer.Option("--format", help="Export format.")] = Format.yolo,
     boxes: Annotated[
         BoxSource, typer.Option("--boxes", help="Which sonar boxes to export.")
@@ -218,11 +258,45 @@ def export_command(
             "(labels/optical) instead, to train an optical detector.",
         ),
     ] = False,
+    survey_id: Annotated[
+        int | None,
+        typer.Option(
+            "--survey",
+            help="Export this survey of the server's database (as the export job; --out is the .zip).",
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
-    """Export a bundle's sonar frames and boxes as Ultralytics YOLO, Label Studio or COCO."""
+    """Export a bundle's (or a stored survey's) sonar frames and boxes as YOLO, Label Studio or COCO."""
     from app.core.exchange import export_coco, export_labelstudio, export_yolo
 
+    if survey_id is not None:
+        if bundle is not None:
+            raise InputError("give either a bundle or --survey", field="survey")
+        choice = {
+            BoxSource.auto: "auto",
+            BoxSource.manual: "manual",
+            BoxSource.manual_else_auto: "reviewed_else_auto",
+        }.get(boxes)
+        if choice is None:
+            raise InputError("a stored survey exports auto, manual or manual-else-auto boxes", field="boxes")
+        params = {
+            "format": fmt.value,
+            "boxes": choice,
+            "view": view.value,
+            "split": list(_parse_split(split)),
+            "seed": seed,
+            "group_gap_s": group_gap_s,
+            "test_manual": test_manual,
+            "link": not copy,
+            "bundle_images": bundle_images,
+            "model_version": model_version or "knots-auto",
+        }
+        result = _export_survey(survey_id, params, out)
+        typer.echo(json.dumps(result, indent=1) if as_json else f"exported survey {survey_id} to {out}")
+        return
+    if bundle is None:
+        raise InputError("give a survey bundle (or --survey ID)", field="bundle")
     if optical:
         if view is View.fan:
             raise InputError("--optical exports the raw optical frames; leave out --view fan", field="view")

@@ -122,6 +122,27 @@ def test_import_into_a_survey_of_the_database(tmp_path: Path, monkeypatch) -> No
         assert (
             again.exit_code == 0 and "already has manual boxes" in again.output
         )  # never overwritten silently
+        exported = runner.invoke(
+            cli,
+            [
+                "export",
+                "--survey",
+                "1",
+                "--out",
+                str(tmp_path / "s.zip"),
+                "--boxes",
+                "manual",
+                "--format",
+                "coco",
+                "--json",
+            ],
+        )
+        assert exported.exit_code == 0, exported.output
+        assert json.loads(exported.stdout)["annotations"] == 3
+        import zipfile
+
+        doc = json.loads(zipfile.ZipFile(tmp_path / "s.zip").read("coco.json"))
+        assert len(doc["images"]) == 3 and len(doc["annotations"]) == 3
         missing = runner.invoke(cli, ["import", str(tasks / "tasks.json"), "--survey", "7"])
         assert missing.exit_code == 2 and "survey 7 not found" in missing.output
     finally:
