@@ -143,7 +143,8 @@ def main() -> None:
     else:
         print(
             f"{result['reviewers']} reviewers, {result['seconds']} s: {result['saves']} saves "
-            f"({result['saves_per_s']}/s), {result['errors']} errors; save latency p50 {result['p50_ms']} ms, "
+            f"({result['saves_per_s']}/s), {result['errors']} errors; "
+            f"save latency p50 {result['p50_ms']} ms, "
             f"p99 {result['p99_ms']} ms, max {result['max_ms']} ms"
         )
         for line in errors[:5]:

@@ -37,7 +37,10 @@ def anon(app, tokens: dict[str, str]) -> Iterator[TestClient]:  # type: ignore[n
 
 @pytest.fixture
 def survey(anon: TestClient, tokens: dict[str, str], bundle_zip) -> dict:  # type: ignore[no-untyped-def,type-arg]  # noqa: F811
-    response = anon.post("/api/surveys", content=bundle_zip.read_bytes(),
-                         headers={"Content-Type": "application/zip", **bearer(tokens["admin"])})
+    response = anon.post(
+        "/api/surveys",
+        content=bundle_zip.read_bytes(),
+        headers={"Content-Type": "application/zip", **bearer(tokens["admin"])},
+    )
     assert response.status_code == 201, response.text
     return response.json()  # type: ignore[no-any-return]

@@ -1,4 +1,4 @@
-"""Signing in: argon2 hashes, session cookies, CSRF, API tokens, the login rate limit, users admin, no-auth."""
+"""Signing in: argon2 hashes, session cookies, CSRF, API tokens, login rate limit, users admin, no-auth."""
 
 from __future__ import annotations
 
@@ -34,8 +34,12 @@ def test_login_sets_httponly_lax_cookie_and_session_works(anon: TestClient) -> N
     session_cookie = next(c for c in cookies if c.startswith("knots_session="))
     assert "HttpOnly" in session_cookie and "SameSite=lax" in session_cookie.replace("Lax", "lax")
     assert "Secure" not in session_cookie  # plain http on loopback
-    assert anon.get("/api/auth/me").json() == {"id": anon.get("/api/auth/me").json()["id"],
-                                               "name": "reviewer-user", "role": "reviewer", "via": "session"}
+    assert anon.get("/api/auth/me").json() == {
+        "id": anon.get("/api/auth/me").json()["id"],
+        "name": "reviewer-user",
+        "role": "reviewer",
+        "via": "session",
+    }
 
 
 def test_cookie_is_secure_over_tls(app, tokens: dict[str, str]) -> None:  # type: ignore[no-untyped-def]
@@ -58,7 +62,9 @@ def test_state_changing_cookie_request_needs_csrf_token(anon: TestClient, survey
     assert anon.cookies.get("knots_csrf") == csrf  # the cookie the pages' script echoes
 
 
-def test_api_token_needs_no_csrf_and_revoked_token_is_refused(anon: TestClient, tokens: dict[str, str]) -> None:
+def test_api_token_needs_no_csrf_and_revoked_token_is_refused(
+    anon: TestClient, tokens: dict[str, str]
+) -> None:
     made = anon.post("/api/auth/tokens", json={"name": "nightly export"}, headers=bearer(tokens["viewer"]))
     assert made.status_code == 201
     new = made.json()["token"]

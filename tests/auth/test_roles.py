@@ -56,7 +56,9 @@ def call(client: TestClient, method: str, path: str, headers: dict[str, str]):  
 
 
 @pytest.mark.parametrize("role", [None, "viewer", "reviewer", "admin"])
-def test_every_api_route_checks_the_role(app, anon: TestClient, tokens: dict[str, str], role: str | None) -> None:  # type: ignore[no-untyped-def]
+def test_every_api_route_checks_the_role(
+    app, anon: TestClient, tokens: dict[str, str], role: str | None
+) -> None:  # type: ignore[no-untyped-def]
     headers = bearer(tokens[role]) if role else {}
     routes = api_routes(app)
     assert len(routes) > 25, routes
@@ -108,18 +110,26 @@ def test_every_page_checks_the_role(anon: TestClient, tokens: dict[str, str], ro
     assert not wrong, "\n".join(wrong)
 
 
-def test_viewer_exports_but_cannot_start_autolabel(anon: TestClient, tokens: dict[str, str], survey: dict) -> None:  # type: ignore[type-arg]
+def test_viewer_exports_but_cannot_start_autolabel(
+    anon: TestClient, tokens: dict[str, str], survey: dict
+) -> None:  # type: ignore[type-arg]
     viewer = bearer(tokens["viewer"])
-    autolabel = anon.post("/api/jobs", json={"kind": "autolabel", "survey_id": survey["id"], "params": {}},
-                          headers=viewer)
+    autolabel = anon.post(
+        "/api/jobs", json={"kind": "autolabel", "survey_id": survey["id"], "params": {}}, headers=viewer
+    )
     assert autolabel.status_code == 403 and "reviewer" in autolabel.json()["detail"]
-    export = anon.post("/api/jobs", json={"kind": "export", "survey_id": survey["id"], "params": {}},
-                       headers=viewer)
+    export = anon.post(
+        "/api/jobs", json={"kind": "export", "survey_id": survey["id"], "params": {}}, headers=viewer
+    )
     assert export.status_code not in (401, 403), export.text
 
 
-def test_viewer_cannot_edit_boxes_reviewer_can(anon: TestClient, tokens: dict[str, str], survey: dict) -> None:  # type: ignore[type-arg]
-    pair_id = anon.get(f"/api/surveys/{survey['id']}/pairs", headers=bearer(tokens["viewer"])).json()["data"][0]["id"]
+def test_viewer_cannot_edit_boxes_reviewer_can(
+    anon: TestClient, tokens: dict[str, str], survey: dict
+) -> None:  # type: ignore[type-arg]
+    pair_id = anon.get(f"/api/surveys/{survey['id']}/pairs", headers=bearer(tokens["viewer"])).json()["data"][
+        0
+    ]["id"]
     body = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
     refused = anon.post(f"/api/pairs/{pair_id}/boxes", json=body, headers=bearer(tokens["viewer"]))
     assert refused.status_code == 403

@@ -1,4 +1,4 @@
-"""A real `knots serve` process on a free loopback port, with login on, for crash tests and the load script."""
+"""A real `knots serve` on a free loopback port, with login on, for the crash tests and the load script."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def free_port() -> int:
 
 
 def start(data_dir: Path, port: int, log: Path, **env: str) -> subprocess.Popen[bytes]:
-    """Start the server in a session of its own, so a kill takes its job workers down too, as a crash would."""
+    """Start the server in a session of its own, so a kill takes its job workers down too, like a crash."""
     full_env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"} | env
     full_env.pop("KNOTS_AUTH", None)
     return subprocess.Popen(

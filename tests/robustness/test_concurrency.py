@@ -1,4 +1,4 @@
-"""Optimistic concurrency: two reviewers racing on one box; one wins, the other gets 409 with both versions."""
+"""Optimistic concurrency: two reviewers race on one box; one wins, the other gets 409 with both versions."""
 
 from __future__ import annotations
 
@@ -41,7 +41,8 @@ def test_two_clients_racing_on_one_box(client: TestClient, survey: dict, setting
         ).json()
         responses = _race(
             [client, other],
-            lambda c, i: c.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x0": 30 + i, "x1": 50 + i}),
+            lambda c, i, box_id=box["id"]: c.patch(f"/api/boxes/{box_id}", json={"version": 1, "x0": 30 + i,
+                                                                                 "x1": 50 + i}),
         )
         codes = sorted(r.status_code for r in responses)
         assert codes == [200, 409], (attempt, [r.text for r in responses])

@@ -58,7 +58,7 @@ def test_no_operation_answers_500(fuzz_app: object) -> None:
     failures: list[str] = []
     timings: list[tuple[float, str]] = []
     for operation in _operations(fuzz_app):
-        seen: list[str] = []
+        _state["found"] = []
 
         @given(case=operation.as_strategy())
         @hypothesis_settings(
@@ -71,14 +71,14 @@ def test_no_operation_answers_500(fuzz_app: object) -> None:
         )
         def check(case) -> None:  # type: ignore[no-untyped-def]
             response = case.call(headers=bearer(str(_state["token"])))
-            if response.status_code >= 500 and len(seen) < 2:  # noqa: B023
-                seen.append(  # noqa: B023f"{case.method} {case.formatted_path} {case.query or ''}: {response.status_code} "
-                    f"{response.text[:300]}"
-                )
+            found: list[str] = _state["found"]  # type: ignore[assignment]
+            if response.status_code >= 500 and len(found) < 2:
+                where = f"{case.method} {case.formatted_path} {case.query or ''}"
+                found.append(f"{where}: {response.status_code} {response.text[:300]}")
 
         start_s = time.perf_counter()
         check()
         timings.append((time.perf_counter() - start_s, operation.label))
-        failures.extend(seen)
+        failures.extend(_state["found"])  # type: ignore[arg-type]
     assert len(timings) > 25
     assert not failures, "\n".join(failures)
