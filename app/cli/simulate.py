@@ -34,7 +34,7 @@ def simulate(
     spacing: str = typer.Option("sine", help="Beam spacing: sine (Gemini default) or uniform."),
     range_max_m: float = typer.Option(20.0, help="Sonar range setting (m)."),
     vertical_aperture_deg: float = typer.Option(20.0, help="Sonar vertical beamwidth (deg)."),
-    sidelobe_db: float = typer.Option(-13.3, help="Level of the first across-beam sidelobe (dB)."),
+    sidelobe_db: float = typer.Option(-20.0, help="Level of the first across-beam sidelobe (dB; -13.3 = unwindowed)."),
     snr_db: float = typer.Option(None, help="Echo of a pot at 3 m over the noise floor there (dB); default 30."),
     turbidity: float = typer.Option(None, help="Optical beam attenuation by particles (1/m); default 0.15."),
     same_bearing: float = typer.Option(None, help="Fraction of approaches with a diver on the object's bearing."),

@@ -38,9 +38,9 @@ class SimConfig:
     beamwidth_deg: float = 1.0
     sonar_rate_min_hz: float = 7.5
     sonar_rate_max_hz: float = 11.0
-    elevation_samples: int = 96
+    elevation_samples: int = 128
     pulse_m: float = 0.025
-    sidelobe_db: float = -13.3
+    sidelobe_db: float = -20.0
     near_field_m: float = 0.4
     snr_db: float = 30.0
     # Mounting: both sensors tilted down, camera below the sonar (body axes right, forward, up).

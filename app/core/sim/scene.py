@@ -61,7 +61,7 @@ def _rope(top: np.ndarray, bottom: np.ndarray, object_id: int, segment_m: float 
     count = max(1, int(math.ceil(length / segment_m)))
     half = length / count / 2
     return [_prim("cylinder", bottom + axis * ((i + 0.5) / count), rotation, (0.008, 0.008, half), object_id,
-                  0.05, 0.0, (0.75, 0.7, 0.2)) for i in range(count)]
+                  0.01, 0.0, (0.75, 0.7, 0.2)) for i in range(count)]
 
 
 def pot(object_id: int, center: np.ndarray, rotation: np.ndarray | None = None) -> SceneObject:
@@ -150,7 +150,7 @@ class Scene:
         ripple_dir = rng.uniform(0, math.pi)
         ripples = np.sin((xx * math.cos(ripple_dir) + yy * math.sin(ripple_dir)) * 2 * math.pi / 0.6)
         strength = 1.0 + self.config.clutter
-        self.bed_texture = np.exp(0.35 * strength * patches + 0.25 * fine + 0.15 * ripples).astype(np.float32)
+        self.bed_texture = np.exp(0.25 * strength * patches + 0.1 * strength * fine + 0.1 * ripples).astype(np.float32)
 
     def _init_rocks(self, rng: np.random.Generator) -> None:
         count = int(round(6 + 40 * self.config.clutter))

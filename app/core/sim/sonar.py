@@ -26,14 +26,14 @@ from app.core.sim.sensors import SensorPose
 
 BedValue = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-SEABED_REFLECTIVITY = 0.10
-SURFACE_REFLECTIVITY = 0.25
+SEABED_REFLECTIVITY = 0.008
+SURFACE_REFLECTIVITY = 0.10
 # Vertical sidelobes never vanish completely; the surface and nadir seabed arrive through them.
-VERTICAL_FLOOR_DB = -30.0
+VERTICAL_FLOOR_DB = -35.0
 ABSORPTION_DB_PER_M = 0.1
 # Chosen so that a pot broadside at 3 m peaks near intensity 1 (see calibrate_object_gain in the tests).
 OBJECT_GAIN = 2.2
-DISPLAY_GAIN = 190.0
+DISPLAY_GAIN = 280.0
 REFERENCE_RANGE_M = 3.0
 
 
@@ -44,7 +44,7 @@ class SonarView:
     object_id: int
     box: tuple[float, float, float, float]
     cells: int
-    peak_snr_db: float
+    contrast_db: float
     range_m: tuple[float, float]
     bearing_deg: tuple[float, float]
 
@@ -57,21 +57,25 @@ class SonarFrame:
 
 
 def noise_floor(ranges_m: np.ndarray, snr_db: float, range_max_m: float) -> np.ndarray:
-    """Mean noise intensity per range: low in the near field, growing with range (as after TVG)."""
-    reference = 0.3 + (REFERENCE_RANGE_M / 10.0) ** 2
-    level = 10 ** (-snr_db / 10) / reference
-    return level * (0.3 + (ranges_m / 10.0) ** 2) * (1.0 + 0.0 * range_max_m)
+    """Mean noise intensity per range: lowest in the near field, rising gently with range (as after TVG)."""
+    def shape(r: np.ndarray | float) -> np.ndarray:
+        return 0.6 + 0.4 * np.minimum(np.asarray(r, dtype=np.float64) / range_max_m, 1.0) ** 1.5
+
+    return 10 ** (-snr_db / 10) * shape(ranges_m) / shape(REFERENCE_RANGE_M)
 
 
 @lru_cache(maxsize=8)
 def elevation_grid(config: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Elevation cell edges (deg), each cell's weight for its width, and which cells are in the main lobe."""
-    half = config.vertical_aperture_deg / 2
-    extent = 2.5 * half
+    """Elevation cell edges (deg), each cell's weight for its width, and which cells are finely sampled.
+
+    The fine part spans the vertical beam down to its sidelobe floor; beyond it a few coarse rays
+    carry the floor (they bring the surface and the seabed below the vehicle).
+    """
+    extent = main_extent_deg(config.vertical_aperture_deg)
     main = np.linspace(-extent, extent, config.elevation_samples + 1)
     side_count = max(4, config.elevation_samples // 8)
-    lower = np.linspace(-80.0, -extent, side_count + 1)
-    upper = np.linspace(extent, 80.0, side_count + 1)
+    lower = np.linspace(-85.0, -extent, side_count + 1)
+    upper = np.linspace(extent, 85.0, side_count + 1)
     edges = np.concatenate([lower[:-1], main, upper[1:]])
     widths = np.diff(edges)
     weights = widths / (main[1] - main[0])
@@ -80,22 +84,34 @@ def elevation_grid(config: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return edges, weights, inside
 
 
+def main_extent_deg(aperture_deg: float) -> float:
+    """Elevation at which the vertical pattern reaches its floor."""
+    return aperture_deg * math.sqrt(-VERTICAL_FLOOR_DB / 10 * math.log(10) / (4 * math.log(2)))
+
+
 def vertical_pattern(elevation_deg: np.ndarray, aperture_deg: float) -> np.ndarray:
-    """Two-way intensity weight of the vertical beam: sinc^2 with HPBW = aperture, over a floor."""
-    arg = 0.884 * np.sin(np.radians(elevation_deg)) / math.sin(math.radians(aperture_deg))
-    return np.maximum(np.sinc(arg) ** 2, 10 ** (VERTICAL_FLOOR_DB / 10))
+    """Two-way intensity weight of the vertical beam: a shaded (low-sidelobe) array's Gaussian-like
+    main lobe whose half-power width is the aperture, over a sidelobe floor."""
+    lobe = np.exp(-4 * math.log(2) * (np.asarray(elevation_deg) / aperture_deg) ** 2)
+    return np.maximum(lobe, 10 ** (VERTICAL_FLOOR_DB / 10))
 
 
-@lru_cache(maxsize=8)
-def azimuth_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
-    """Spectrum of the across-beam point-spread function: main lobe plus sidelobes (the ringing)."""
+def main_lobe_cols(config: SimConfig) -> float:
+    """Half-power width of a beam, in columns (at the centre for uniform spacing)."""
     beams = config.n_beams
     if config.spacing == "sine":
         step = 2 * math.sin(math.radians(config.sonar_fov_deg / 2)) / (beams - 1)
         width_cols = math.sin(math.radians(config.beamwidth_deg)) / step
     else:
         width_cols = config.beamwidth_deg / (config.sonar_fov_deg / (beams - 1))
-    width_cols = max(width_cols, 1.0)
+    return max(width_cols, 1.0)
+
+
+@lru_cache(maxsize=8)
+def azimuth_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
+    """Spectrum of the across-beam point-spread function: main lobe plus sidelobes (the ringing)."""
+    beams = config.n_beams
+    width_cols = main_lobe_cols(config)
     offsets = np.arange(-(beams - 1), beams)
     x = 0.886 * offsets / width_cols
     kernel = np.sinc(x) ** 2
@@ -225,19 +241,26 @@ def render_sonar(snapshot: Snapshot, pose: SensorPose, geometry: SonarGeometry, 
     amplitude = cv2.sqrt(intensity)
     image = np.clip(amplitude * DISPLAY_GAIN + 0.5, 0, 255).astype(np.uint8)
 
-    views = truth_views(snapshot, geometry, config, flat0, e, object_ids, main_lobe, pulsed, floor)
+    views = truth_views(snapshot, geometry, config, flat0, e, object_ids, main_lobe, pulsed, spread, floor)
     return SonarFrame(image, views, spread if keep_signal else None)
 
 
 def truth_views(snapshot: Snapshot, geometry: SonarGeometry, config: SimConfig, flat: np.ndarray,
                 energy: np.ndarray, object_ids: np.ndarray, main_lobe: np.ndarray, pulsed: np.ndarray,
-                floor: np.ndarray) -> list[SonarView]:
-    """Truth boxes from each object's own hits: cells of its main-lobe returns that rise above the noise.
+                spread: np.ndarray, floor: np.ndarray) -> list[SonarView]:
+    """Truth boxes from each object's own echo: where it stands out of its surroundings.
 
-    This is the geometry of the echo (which ranges and beams the object's surface returns from),
-    not a threshold on the rendered image: sidelobes, seabed and speckle never enter it.
+    Each object's echo is rendered on its own (its hits, spread by the pulse and by the main lobe
+    of the beam, without sidelobes, seabed or speckle). Its box covers the cells that beat the
+    noise and the clutter at those ranges (seabed, other echoes) by 6 dB, within 20 dB of the
+    object's strongest cell, as a person looking at the frame would see it. No threshold of the
+    KnOTS engine enters it.
     """
     n_rows, n_beams = geometry.shape
+    sigma_rows = config.pulse_m / 2.355 / geometry.range_step_m
+    sigma_cols = main_lobe_cols(config) / 2.355
+    margin_rows = int(math.ceil(3 * sigma_rows)) + 1
+    margin_cols = int(math.ceil(3 * sigma_cols)) + 1
     views: list[SonarView] = []
     for obj in snapshot.objects:
         if obj.object_id >= CLUTTER_ID:
@@ -245,28 +268,31 @@ def truth_views(snapshot: Snapshot, geometry: SonarGeometry, config: SimConfig, 
         mine = (object_ids == obj.object_id) & main_lobe
         if not mine.any():
             continue
-        cell_energy = np.bincount(flat[mine], weights=energy[mine], minlength=n_rows * n_beams)
-        used = np.flatnonzero(cell_energy)
-        rows, cols = used // n_beams, used % n_beams
-        values = cell_energy[used]
-        peak = float(values.max())
-        visible = (values >= floor[rows] * 0.5) & (values >= peak * 10 ** (-25 / 10))
+        cells = flat[mine]
+        rows, cols = cells // n_beams, cells % n_beams
+        r0, r1 = max(int(rows.min()) - margin_rows, 0), min(int(rows.max()) + 1 + margin_rows, n_rows)
+        c0, c1 = max(int(cols.min()) - margin_cols, 0), min(int(cols.max()) + 1 + margin_cols, n_beams)
+        local = np.zeros((r1 - r0, c1 - c0), np.float32)
+        np.add.at(local, (rows - r0, cols - c0), energy[mine])
+        ky = 2 * int(math.ceil(3 * sigma_rows)) + 1 if sigma_rows > 0.3 else 1
+        kx = 2 * int(math.ceil(3 * sigma_cols)) + 1
+        echo = cv2.GaussianBlur(local, (kx, ky), sigmaX=max(sigma_cols, 0.3), sigmaY=max(sigma_rows, 0.3),
+                                borderType=cv2.BORDER_CONSTANT)
+        # Typical level around the object at its ranges: the row medians of everything plus noise.
+        surround = (np.median(spread[r0:r1], axis=1) + floor[r0:r1])[:, None]
+        peak = float(echo.max())
+        visible = (echo >= 4.0 * surround) & (echo >= peak * 10 ** (-20 / 10))
         if visible.sum() < 3:
             continue
-        rows, cols = rows[visible], cols[visible]
-        if cols.max() - cols.min() < 1:
+        vis_rows = np.flatnonzero(visible.any(axis=1))
+        vis_cols = np.flatnonzero(visible.any(axis=0))
+        if vis_cols[-1] - vis_cols[0] < 1 or vis_rows[-1] - vis_rows[0] < 1 or visible.sum() < 6:
             continue
-        # Peak SNR of the object as it shows after the pulse spreads it along range.
-        window = pulsed[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
-        snr = float(window.max() / floor[rows.min() : rows.max() + 1].mean())
-        if snr < 2.0:
-            continue
-        pad = max(0, int(round(config.pulse_m / 2 / geometry.range_step_m)))
-        y0 = max(int(rows.min()) - pad, 0)
-        y1 = min(int(rows.max()) + 1 + pad, n_rows)
-        x0, x1 = int(cols.min()), int(cols.max()) + 1
+        contrast = float((echo / surround).max())
+        y0, y1 = r0 + int(vis_rows[0]), r0 + int(vis_rows[-1]) + 1
+        x0, x1 = c0 + int(vis_cols[0]), c0 + int(vis_cols[-1]) + 1
         box = (float(x0), float(y0), float(x1), float(y1))
-        views.append(SonarView(obj.object_id, box, int(visible.sum()), 10 * math.log10(snr),
+        views.append(SonarView(obj.object_id, box, int(visible.sum()), 10 * math.log10(contrast),
                                (float(geometry.range_m_at(y0)), float(geometry.range_m_at(y1))),
                                (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1)))))
     return views

@@ -54,8 +54,8 @@ def test_sidelobes_ring_on_both_sides_at_the_objects_range() -> None:
     assert left < peak / 20 and right < peak / 20  # sidelobes are weaker than the main lobe
     # The ringing shows in the 8-bit frame too: brighter than noise at the same columns elsewhere.
     image = frame.image.astype(float)
-    ring = np.r_[image[rows, max(x0 - 40, 0) : x0 - 8].ravel(), image[rows, x1 + 8 : x1 + 40].ravel()]
-    assert ring.mean() > 1.3 * image[y1 + 60 : y1 + 120, max(x0 - 40, 0) : x1 + 40].mean()
+    ring = np.r_[image[rows, max(x0 - 30, 0) : x0 - 8].ravel(), image[rows, x1 + 8 : x1 + 30].ravel()]
+    assert ring.mean() > 1.15 * image[y1 + 60 : y1 + 120, max(x0 - 30, 0) : x1 + 30].mean()
     quiet = render(replace(config, sidelobe_db=-45.0), snapshot, pose, keep_signal=True).signal
     assert quiet[rows, x1 + 10 : x1 + 60].mean() < right / 30
 
@@ -86,9 +86,9 @@ def test_near_field_holds_only_noise_and_noise_grows_with_range() -> None:
     assert frame.views == []
     assert abs(frame.image[:near_rows].mean() - empty.image[:near_rows].mean()) < 1.5
     floor = noise_floor(geometry.ranges_m(), config.snr_db, config.range_max_m)
-    assert floor[-1] > 3 * floor[0]
+    assert floor[-1] > 1.5 * floor[0]
     far = empty.image[-50:].astype(float)
-    assert far.mean() > 1.5 * empty.image[:near_rows].mean()
+    assert far.mean() > 1.1 * empty.image[:near_rows].mean()
     # Speckle: the empty frame is grainy, not flat.
     assert far.std() > 0.3 * far.mean()
 
@@ -97,11 +97,14 @@ def test_seabed_shows_as_a_band_of_speckled_returns() -> None:
     config = replace(SMALL, water_depth_m=3.5)
     geometry = sonar_geometry(config)
     snapshot, pose, _ = pot_scene(config, 2.8, 25.0)
-    image = render(config, snapshot_of([]), pose).image.astype(float)
+    frame = render(replace(config, clutter=2.0), snapshot_of([]), pose, keep_signal=True)
     # Sonar 3 m above the bed looking 45 deg down with a 20 deg beam: the bed fills about 3.7-5.2 m.
-    bed = image[int(geometry.y_at_range(3.9)) : int(geometry.y_at_range(4.8))]
-    water = image[int(geometry.y_at_range(1.5)) : int(geometry.y_at_range(2.5))]
-    assert bed.mean() > 2 * water.mean()
+    bed_rows = slice(int(geometry.y_at_range(3.9)), int(geometry.y_at_range(4.8)))
+    water_rows = slice(int(geometry.y_at_range(1.5)), int(geometry.y_at_range(2.5)))
+    assert frame.signal[bed_rows].mean() > 100 * frame.signal[water_rows].mean()
+    image = frame.image.astype(float)
+    assert image[bed_rows].mean() > 1.5 * image[water_rows].mean()
+    assert image[bed_rows].std() > 0.4 * image[bed_rows].mean()  # speckled, not smooth
 
 
 def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
@@ -109,4 +112,4 @@ def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
     snapshot, pose, _ = pot_scene(config, 3.0, 0.0)
     loud = render(config, snapshot, pose)
     quiet = render(replace(config, snr_db=10.0), snapshot, pose)
-    assert loud.views[0].peak_snr_db > quiet.views[0].peak_snr_db + 15
+    assert loud.views[0].contrast_db > quiet.views[0].contrast_db + 15

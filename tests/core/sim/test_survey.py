@@ -96,12 +96,17 @@ def test_pairing_gaps_follow_the_frame_rate_jitter(sim_bundle_full: Path) -> Non
 def test_full_size_frames_look_like_gemini_data(sim_bundle_full: Path) -> None:
     spec = SonarSpec.load(sim_bundle_full / "sonar.json")
     assert spec.n_beams == 512
-    images = [cv2.imread(str(sim_bundle_full / "sonar" / name), cv2.IMREAD_UNCHANGED)
-              for name, _ in frames(sim_bundle_full, "sonar")]
-    stack = np.stack(images).astype(float)
-    assert stack.shape[1:] == (1500, 512)
-    # Sparse bright returns on dark speckle.
-    assert np.median(stack) < 25 and np.percentile(stack, 99.9) > 60
+    bright = []
+    for name, _ in frames(sim_bundle_full, "sonar"):
+        image = cv2.imread(str(sim_bundle_full / "sonar" / name), cv2.IMREAD_UNCHANGED)
+        assert image.shape == (1500, 512)
+        # Sparse bright returns on dark speckle: the frame is dark, its objects are not.
+        assert np.median(image) < 25 and np.percentile(image, 99) < 60
+        for box in read_yolo(sim_bundle_full / "truth" / "sonar" / f"{Path(name).stem}.txt", 512, 1500,
+                             ["person", "pot", "pan"]):
+            patch = image[int(box.y0) : int(box.y1), int(box.x0) : int(box.x1)]
+            bright.append(np.percentile(patch, 95) > 3 * np.median(image))
+    assert bright and np.mean(bright) > 0.8
 
 
 def test_calibration_views_recover_the_camera(sim_bundle: Path) -> None:
