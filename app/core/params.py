@@ -89,6 +89,9 @@ class TransferParams:
     profile_smooth_m: float = 0.1
     # Reject a profile segment whose contrast just outside the band reaches this share of its own.
     profile_outside_ratio: float = 0.8
+    # With a profile, a segment longer than this many times its class's size is cut to the
+    # strongest stretch of that length (None: keep it whole).
+    max_extent_factor: float | None = None
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -131,6 +134,7 @@ class TransferParams:
             "outside_deg",
             "trim_bearing_deg",
             "merge_gap_m",
+            "max_extent_factor",
         ):
             value = getattr(self, name)
             if value is not None and value < 0:
@@ -291,6 +295,7 @@ _DEFAULT = dataclasses.replace(
     binarisation="robust",
     range_method="profile",
     merge_gap_m=0.05,
+    max_extent_factor=1.0,
 )
 
 

@@ -366,6 +366,15 @@ def _find_by_profile(
     if chosen is None:
         return _TOO_NEAR
     start, end = chosen
+    size_m = params.class_sizes_m.get(request.label)
+    if params.max_extent_factor is not None and size_m is not None:
+        # A segment far longer than the object (rope, weight, seabed behind it): keep the
+        # strongest stretch of the object's own length.
+        longest = max(1, int(round(params.max_extent_factor * size_m / range_step)))
+        if end - start > longest:
+            sums = np.convolve(inside[start:end], np.ones(longest, np.float32), mode="valid")
+            start += int(np.argmax(sums))
+            end = start + longest
     return col0, start, col1, end
 
 
