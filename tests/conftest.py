@@ -9,9 +9,20 @@ import pytest
 from app.core.sim import SimConfig, simulate_survey
 
 # Small frames keep the session fixture to a few seconds; the full-size one mirrors real data.
-SMALL = SimConfig(pairs=24, seed=7, n_beams=128, n_ranges=400, optical_width=320, optical_height=240,
-                  calibration_images=8, manual_fraction=0.5, name="small simulated survey")
-FULL = SimConfig(pairs=12, seed=11, calibration_images=0, manual_fraction=0.5, name="full-size simulated survey")
+SMALL = SimConfig(
+    pairs=24,
+    seed=7,
+    n_beams=128,
+    n_ranges=400,
+    optical_width=320,
+    optical_height=240,
+    calibration_images=8,
+    manual_fraction=0.5,
+    name="small simulated survey",
+)
+FULL = SimConfig(
+    pairs=12, seed=11, calibration_images=0, manual_fraction=0.5, name="full-size simulated survey"
+)
 
 
 @pytest.fixture(scope="session")

@@ -10,8 +10,10 @@ import typer
 
 from app.cli.base import cli, friendly_errors
 
-SCENARIO_HELP = ("default | same-bearing (a diver on an object's line of sight) | beyond-optical (turbid water) | "
-                 "fov-edge | clutter (strong seabed clutter) | low-snr | hard (a mix)")
+SCENARIO_HELP = (
+    "default | same-bearing (a diver on an object's line of sight) | beyond-optical (turbid water) | "
+    "fov-edge | clutter (strong seabed clutter) | low-snr | hard (a mix)"
+)
 
 
 @cli.command()
@@ -34,17 +36,29 @@ def simulate(
     spacing: str = typer.Option("sine", help="Beam spacing: sine (Gemini default) or uniform."),
     range_max_m: float = typer.Option(20.0, help="Sonar range setting (m)."),
     vertical_aperture_deg: float = typer.Option(20.0, help="Sonar vertical beamwidth (deg)."),
-    sidelobe_db: float = typer.Option(-20.0, help="Level of the first across-beam sidelobe (dB; -13.3 = unwindowed)."),
-    snr_db: float = typer.Option(None, help="Echo of a pot at 3 m over the noise floor there (dB); default 30."),
+    sidelobe_db: float = typer.Option(
+        -20.0, help="Level of the first across-beam sidelobe (dB; -13.3 = unwindowed)."
+    ),
+    snr_db: float = typer.Option(
+        None, help="Echo of a pot at 3 m over the noise floor there (dB); default 30."
+    ),
     turbidity: float = typer.Option(None, help="Optical beam attenuation by particles (1/m); default 0.15."),
-    same_bearing: float = typer.Option(None, help="Fraction of approaches with a diver on the object's bearing."),
-    fov_edge: float = typer.Option(None, help="Fraction of approaches that pass objects at the edge of view."),
+    same_bearing: float = typer.Option(
+        None, help="Fraction of approaches with a diver on the object's bearing."
+    ),
+    fov_edge: float = typer.Option(
+        None, help="Fraction of approaches that pass objects at the edge of view."
+    ),
     clutter: float = typer.Option(None, help="Seabed clutter strength (0 = plain sand, 2-3 = rocky)."),
     divers: int = typer.Option(None, help="Number of divers in the water (default 2)."),
     tilt_deg: float = typer.Option(45.0, help="Downward tilt of camera and sonar (deg)."),
     yaw_offset_deg: float = typer.Option(0.0, help="Sonar boresight minus camera boresight (deg)."),
-    lever_arm_m: str = typer.Option("0,0.02,-0.10", help="Camera position from the sonar: right,forward,up (m)."),
-    optical_jitter: float = typer.Option(0.04, help="Detector box-edge jitter, as a fraction of the box size."),
+    lever_arm_m: str = typer.Option(
+        "0,0.02,-0.10", help="Camera position from the sonar: right,forward,up (m)."
+    ),
+    optical_jitter: float = typer.Option(
+        0.04, help="Detector box-edge jitter, as a fraction of the box size."
+    ),
     optical_miss_rate: float = typer.Option(0.03, help="Detector miss rate for clearly visible objects."),
     optical_false_rate: float = typer.Option(0.02, help="Detector false boxes per frame."),
     optical_confusion: float = typer.Option(0.01, help="Probability that the detector swaps pot and pan."),
@@ -62,21 +76,47 @@ def simulate(
     try:
         arm = tuple(float(v) for v in lever_arm_m.split(","))
     except ValueError:
-        raise InputError(f"expected three numbers like 0,0.02,-0.10, got {lever_arm_m!r}", field="lever-arm-m") from None
+        raise InputError(
+            f"expected three numbers like 0,0.02,-0.10, got {lever_arm_m!r}", field="lever-arm-m"
+        ) from None
     if len(arm) != 3:
         raise InputError(f"expected three numbers right,forward,up, got {lever_arm_m!r}", field="lever-arm-m")
     given: dict[str, Any] = dict(
-        pairs=pairs, seed=seed, name=name, optical_width=optical_width, optical_height=optical_height,
-        optical_hfov_deg=optical_hfov_deg, k1=k1, k2=k2, optical_format=optical_format, n_beams=n_beams,
-        n_ranges=n_ranges, sonar_fov_deg=sonar_fov_deg, spacing=spacing, range_max_m=range_max_m,
-        vertical_aperture_deg=vertical_aperture_deg, sidelobe_db=sidelobe_db, tilt_deg=tilt_deg,
-        yaw_offset_deg=yaw_offset_deg, lever_arm_m=arm, optical_jitter=optical_jitter,
-        optical_miss_rate=optical_miss_rate, optical_false_rate=optical_false_rate,
-        optical_confusion=optical_confusion, manual_fraction=manual_fraction, calibration_images=calibration_images,
+        pairs=pairs,
+        seed=seed,
+        name=name,
+        optical_width=optical_width,
+        optical_height=optical_height,
+        optical_hfov_deg=optical_hfov_deg,
+        k1=k1,
+        k2=k2,
+        optical_format=optical_format,
+        n_beams=n_beams,
+        n_ranges=n_ranges,
+        sonar_fov_deg=sonar_fov_deg,
+        spacing=spacing,
+        range_max_m=range_max_m,
+        vertical_aperture_deg=vertical_aperture_deg,
+        sidelobe_db=sidelobe_db,
+        tilt_deg=tilt_deg,
+        yaw_offset_deg=yaw_offset_deg,
+        lever_arm_m=arm,
+        optical_jitter=optical_jitter,
+        optical_miss_rate=optical_miss_rate,
+        optical_false_rate=optical_false_rate,
+        optical_confusion=optical_confusion,
+        manual_fraction=manual_fraction,
+        calibration_images=calibration_images,
         workers=workers,
     )
-    knobs = dict(snr_db=snr_db, turbidity=turbidity, same_bearing=same_bearing, fov_edge=fov_edge, clutter=clutter,
-                 divers=divers)
+    knobs: dict[str, Any] = dict(
+        snr_db=snr_db,
+        turbidity=turbidity,
+        same_bearing=same_bearing,
+        fov_edge=fov_edge,
+        clutter=clutter,
+        divers=divers,
+    )
     explicit = {k for k, v in knobs.items() if v is not None}
     known = {f.name for f in fields(SimConfig)}
     config = SimConfig(**{k: v for k, v in given.items() if k in known})
@@ -84,8 +124,14 @@ def simulate(
     config = replace(config, **{k: v for k, v in knobs.items() if v is not None})
     config.validate()
     check_output(out)
-    with Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TextColumn("frames"),
-                  TimeRemainingColumn(), transient=False) as bar:
+    with Progress(
+        TextColumn("simulating"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("frames"),
+        TimeRemainingColumn(),
+        transient=False,
+    ) as bar:
         task = bar.add_task("simulate", total=None)
 
         def report(done: int, total: int) -> None:

@@ -27,20 +27,36 @@ def _board_pose(camera: CameraModel, rng: np.random.Generator) -> tuple[np.ndarr
     # Distance at which the board spans about 45 % of the frame width.
     base_z = size_u / (0.45 * camera.width / camera.fx)
     for _ in range(400):
-        rotation = rot_z(rng.uniform(-0.3, 0.3)) @ rot_x(rng.uniform(-0.6, 0.6)) @ rot_y(rng.uniform(-0.6, 0.6))
+        rotation = (
+            rot_z(rng.uniform(-0.3, 0.3)) @ rot_x(rng.uniform(-0.6, 0.6)) @ rot_y(rng.uniform(-0.6, 0.6))
+        )
         z = base_z * rng.uniform(0.75, 1.3)
         half_w = math.tan(math.atan(camera.cx / camera.fx) * 0.9) * z
         half_h = math.tan(math.atan(camera.cy / camera.fy) * 0.9) * z
         centre = np.array([rng.uniform(-half_w, half_w), rng.uniform(-half_h, half_h), z])
         origin = centre - rotation @ np.array([size_u / 2, size_v / 2, 0.0])
-        corners = np.array([[-1, -1, 0], [squares_u + 1, -1, 0], [-1, squares_v + 1, 0],
-                            [squares_u + 1, squares_v + 1, 0]], dtype=np.float64) * SQUARE_M
+        corners = (
+            np.array(
+                [
+                    [-1, -1, 0],
+                    [squares_u + 1, -1, 0],
+                    [-1, squares_v + 1, 0],
+                    [squares_u + 1, squares_v + 1, 0],
+                ],
+                dtype=np.float64,
+            )
+            * SQUARE_M
+        )
         points = origin + corners @ rotation.T
         if np.any(points[:, 2] < 0.05):
             continue
         px = distort_normalised(camera, points[:, :2] / points[:, 2:3])
-        if (px[:, 0].min() > 4 and px[:, 0].max() < camera.width - 5 and px[:, 1].min() > 4
-                and px[:, 1].max() < camera.height - 5):
+        if (
+            px[:, 0].min() > 4
+            and px[:, 0].max() < camera.width - 5
+            and px[:, 1].min() > 4
+            and px[:, 1].max() < camera.height - 5
+        ):
             return origin, rotation
     raise RuntimeError("could not place a calibration board in view")
 

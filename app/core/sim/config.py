@@ -82,8 +82,11 @@ class SimConfig:
             if isinstance(value, float) and not math.isfinite(value):
                 problems.add(f"must be a finite number, got {value}", field=f.name.replace("_", "-"))
         need(self.pairs >= 1, "pairs", f"needs at least 1 pair, got {self.pairs}")
-        need(16 <= self.optical_width <= 4096 and 16 <= self.optical_height <= 4096, "optical_width",
-             "optical frames must be 16..4096 px on each side")
+        need(
+            16 <= self.optical_width <= 4096 and 16 <= self.optical_height <= 4096,
+            "optical_width",
+            "optical frames must be 16..4096 px on each side",
+        )
         need(40 <= self.optical_hfov_deg <= 150, "optical_hfov_deg", "optical HFOV must be 40..150 degrees")
         need(-0.6 <= self.k1 <= 0.3, "k1", "k1 must be in -0.6..0.3 (the lens would fold over)")
         need(4 <= self.n_beams <= 2048, "n_beams", f"n_beams must be 4..2048, got {self.n_beams}")
@@ -91,11 +94,18 @@ class SimConfig:
         need(20 <= self.sonar_fov_deg <= 130, "sonar_fov_deg", "sonar FOV must be 20..130 degrees")
         need(self.spacing in ("sine", "uniform"), "spacing", "spacing must be 'sine' or 'uniform'")
         need(2 <= self.range_max_m <= 120, "range_max_m", "range-max-m must be 2..120 m")
-        need(0 < self.sonar_rate_min_hz <= self.sonar_rate_max_hz <= 60, "sonar_rate_min_hz",
-             "need 0 < sonar-rate-min-hz <= sonar-rate-max-hz <= 60")
+        need(
+            0 < self.sonar_rate_min_hz <= self.sonar_rate_max_hz <= 60,
+            "sonar_rate_min_hz",
+            "need 0 < sonar-rate-min-hz <= sonar-rate-max-hz <= 60",
+        )
         need(1 <= self.optical_rate_hz <= 120, "optical_rate_hz", "optical rate must be 1..120 Hz")
         need(8 <= self.elevation_samples <= 512, "elevation_samples", "elevation samples must be 8..512")
-        need(self.near_field_m * 4 < self.range_max_m, "near_field_m", "near field must be well inside the range")
+        need(
+            self.near_field_m * 4 < self.range_max_m,
+            "near_field_m",
+            "near field must be well inside the range",
+        )
         need(0 <= self.tilt_deg <= 80, "tilt_deg", "tilt must be 0..80 degrees")
         need(1 <= self.water_depth_m <= 50, "water_depth_m", "water depth must be 1..50 m")
         need(0 <= self.divers <= 8, "divers", "divers must be 0..8")
@@ -104,14 +114,30 @@ class SimConfig:
         for name in ("same_bearing", "fov_edge", "optical_miss_rate", "optical_confusion", "manual_fraction"):
             need(0 <= getattr(self, name) <= 1, name, f"{name.replace('_', '-')} must be a fraction 0..1")
         need(0 <= self.clutter <= 5, "clutter", "clutter must be 0..5")
-        need(0 <= self.optical_false_rate <= 5, "optical_false_rate", "optical false rate must be 0..5 per frame")
-        need(0 <= self.optical_jitter <= 0.5, "optical_jitter", "optical jitter must be 0..0.5 of the box size")
+        need(
+            0 <= self.optical_false_rate <= 5,
+            "optical_false_rate",
+            "optical false rate must be 0..5 per frame",
+        )
+        need(
+            0 <= self.optical_jitter <= 0.5, "optical_jitter", "optical jitter must be 0..0.5 of the box size"
+        )
         need(0 <= self.calibration_images <= 60, "calibration_images", "calibration images must be 0..60")
-        need(self.mooring_spacing_m[0] <= self.mooring_spacing_m[1], "mooring_spacing_m", "spacing range reversed")
-        need(0 < self.object_drop_m[0] <= self.object_drop_m[1] < self.water_depth_m - 0.3, "object_drop_m",
-             "objects must hang between the surface and the seabed")
-        need(0 <= self.auv_depth_m[0] <= self.auv_depth_m[1] < self.water_depth_m - 1.0, "auv_depth_m",
-             "the AUV must run at least 1 m above the seabed")
+        need(
+            self.mooring_spacing_m[0] <= self.mooring_spacing_m[1],
+            "mooring_spacing_m",
+            "spacing range reversed",
+        )
+        need(
+            0 < self.object_drop_m[0] <= self.object_drop_m[1] < self.water_depth_m - 0.3,
+            "object_drop_m",
+            "objects must hang between the surface and the seabed",
+        )
+        need(
+            0 <= self.auv_depth_m[0] <= self.auv_depth_m[1] < self.water_depth_m - 1.0,
+            "auv_depth_m",
+            "the AUV must run at least 1 m above the seabed",
+        )
         need(0.1 <= self.auv_speed_mps <= 5, "auv_speed_mps", "AUV speed must be 0.1..5 m/s")
         need(self.optical_format in ("jpg", "png"), "optical_format", "optical format must be jpg or png")
         problems.raise_if_any()
@@ -136,7 +162,9 @@ SCENARIOS: dict[str, dict[str, Any]] = {
 def apply_scenario(config: SimConfig, scenario: str, *, explicit: set[str] | None = None) -> SimConfig:
     """Set a scenario's knobs, keeping any option the user gave explicitly."""
     if scenario not in SCENARIOS:
-        raise InputError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}", field="scenario")
+        raise InputError(
+            f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}", field="scenario"
+        )
     explicit = explicit or set()
     changes = {k: v for k, v in SCENARIOS[scenario].items() if k not in explicit}
     return replace(config, **changes)

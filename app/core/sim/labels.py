@@ -11,7 +11,9 @@ from app.core.sim.optical import OpticalView
 CONFUSABLE = {"pot": "pan", "pan": "pot"}
 
 
-def _clip(box: tuple[float, float, float, float], width: int, height: int) -> tuple[float, float, float, float] | None:
+def _clip(
+    box: tuple[float, float, float, float], width: int, height: int
+) -> tuple[float, float, float, float] | None:
     x0, y0, x1, y1 = box
     x0, x1 = max(0.0, min(x0, x1)), min(float(width), max(x0, x1))
     y0, y1 = max(0.0, min(y0, y1)), min(float(height), max(y0, y1))
@@ -30,8 +32,14 @@ def optical_truth(views: list[OpticalView], labels: dict[int, str], width: int, 
     return out
 
 
-def detect(views: list[OpticalView], labels: dict[int, str], config: SimConfig, width: int, height: int,
-           rng: np.random.Generator) -> list[Box]:
+def detect(
+    views: list[OpticalView],
+    labels: dict[int, str],
+    config: SimConfig,
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+) -> list[Box]:
     """What a trained optical detector reports: jittered boxes, misses (more when faint or small),
     pot/pan confusions and occasional false boxes, each with a score."""
     boxes: list[Box] = []
@@ -64,13 +72,16 @@ def detect(views: list[OpticalView], labels: dict[int, str], config: SimConfig, 
     return boxes
 
 
-def manual(truth: list[Box], config: SimConfig, width: int, height: int, rng: np.random.Generator) -> list[Box]:
+def manual(
+    truth: list[Box], config: SimConfig, width: int, height: int, rng: np.random.Generator
+) -> list[Box]:
     """A careful human's sonar boxes: the truth with a pixel or two of hand jitter on each edge."""
     out = []
     for box in truth:
         jitter = rng.normal(0.0, config.manual_jitter_px, 4)
-        clipped = _clip((box.x0 + jitter[0], box.y0 + jitter[1], box.x1 + jitter[2], box.y1 + jitter[3]), width,
-                        height)
+        clipped = _clip(
+            (box.x0 + jitter[0], box.y0 + jitter[1], box.x1 + jitter[2], box.y1 + jitter[3]), width, height
+        )
         if clipped is None:
             continue
         x0, y0, x1, y1 = (float(round(v)) for v in clipped)

@@ -11,7 +11,7 @@ import numpy as np
 
 from app.core.optics import CameraModel
 from app.core.sim.config import SimConfig
-from app.core.sim.raycast import CoarseGrid, Primitive, cast
+from app.core.sim.raycast import CoarseGrid, cast
 from app.core.sim.scene import CLUTTER_ID, Snapshot
 from app.core.sim.sensors import SensorPose, camera_rays
 
@@ -57,15 +57,21 @@ def _vignette(camera: CameraModel) -> np.ndarray:
 def _noise_field(camera: CameraModel) -> np.ndarray:
     """Sensor noise twice the frame size; each frame takes a randomly shifted window of it."""
     rng = np.random.default_rng([camera.width, camera.height, 2203])
-    return (rng.standard_normal((2 * camera.height, 2 * camera.width, 3), dtype=np.float32) * 0.012)
+    return rng.standard_normal((2 * camera.height, 2 * camera.width, 3), dtype=np.float32) * 0.012
 
 
-def render_optical(snapshot: Snapshot, pose: SensorPose, camera: CameraModel, config: SimConfig,
-                   rng: np.random.Generator, bed_value: BedValue,
-                   turbidity: float | None = None) -> tuple[np.ndarray, list[OpticalView]]:
+def render_optical(
+    snapshot: Snapshot,
+    pose: SensorPose,
+    camera: CameraModel,
+    config: SimConfig,
+    rng: np.random.Generator,
+    bed_value: BedValue,
+    turbidity: float | None = None,
+) -> tuple[np.ndarray, list[OpticalView]]:
     """Render one raw (distorted) BGR frame and where each labelled object appears in it."""
     turbidity = config.turbidity if turbidity is None else turbidity
-    rays = (camera_rays(camera) @ pose.rotation.T.astype(np.float32))
+    rays = camera_rays(camera) @ pose.rotation.T.astype(np.float32)
     prims = list(snapshot.primitives)
     coarse = _coarse(camera)
     windows = [coarse.window(pose.origin, pose.rotation, p) for p in prims]
@@ -101,8 +107,9 @@ def render_optical(snapshot: Snapshot, pose: SensorPose, camera: CameraModel, co
         radiance[on_prim] += (0.5 * specular * gloss * shade[on_prim])[:, None]
 
     transmittance = cv2.exp(t[..., None] * -attenuation_rgb(turbidity)[::-1].astype(np.float32))
-    ambient = (WATER_RGB[::-1] * np.exp(-light_att * max(-pose.origin[2], 0.0)) * (1.0 + 0.6 * min(turbidity, 2.0))
-               ).astype(np.float32)
+    ambient = (
+        WATER_RGB[::-1] * np.exp(-light_att * max(-pose.origin[2], 0.0)) * (1.0 + 0.6 * min(turbidity, 2.0))
+    ).astype(np.float32)
     colour = radiance - ambient
     colour *= transmittance
     colour += ambient

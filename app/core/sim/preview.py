@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from app.core.boxes import read_yolo
+from app.core.errors import InputError
 from app.core.geometry import SonarSpec, polar_box_to_fan, polar_to_fan
 from app.core.optics import CameraModel
 
@@ -34,26 +35,45 @@ def pair_preview(bundle: Path, sonar_file: str, *, height_px: int = 360, labels:
     optical_file = nearest_optical(bundle, sonar_file)
     optical = cv2.imread(str(bundle / "optical" / optical_file), cv2.IMREAD_COLOR)
     polar = cv2.imread(str(bundle / "sonar" / sonar_file), cv2.IMREAD_GRAYSCALE)
+    if optical is None or polar is None:
+        raise InputError("cannot read the frame image", file=optical_file if optical is None else sonar_file)
     geometry = spec.geometry(polar.shape[0])
     folder = "truth/optical" if labels == "truth" else "labels/optical"
-    optical_boxes = read_yolo(bundle / folder / f"{Path(optical_file).stem}.txt", camera.width, camera.height, classes)
-    sonar_boxes = read_yolo(bundle / "truth" / "sonar" / f"{Path(sonar_file).stem}.txt", geometry.n_beams,
-                            geometry.n_ranges, classes)
+    optical_boxes = read_yolo(
+        bundle / folder / f"{Path(optical_file).stem}.txt", camera.width, camera.height, classes
+    )
+    sonar_boxes = read_yolo(
+        bundle / "truth" / "sonar" / f"{Path(sonar_file).stem}.txt",
+        geometry.n_beams,
+        geometry.n_ranges,
+        classes,
+    )
     for box in optical_boxes:
-        cv2.rectangle(optical, (int(box.x0), int(box.y0)), (int(box.x1) - 1, int(box.y1) - 1), COLOURS[box.label], 1)
+        cv2.rectangle(
+            optical, (int(box.x0), int(box.y0)), (int(box.x1) - 1, int(box.y1) - 1), COLOURS[box.label], 1
+        )
     fan = cv2.cvtColor(polar_to_fan(polar, geometry), cv2.COLOR_GRAY2BGR)
     polar_bgr = cv2.cvtColor(polar, cv2.COLOR_GRAY2BGR)
     for box in sonar_boxes:
-        cv2.rectangle(polar_bgr, (int(box.x0), int(box.y0)), (int(box.x1) - 1, int(box.y1) - 1),
-                      COLOURS[box.label], max(1, polar.shape[1] // 256))
+        cv2.rectangle(
+            polar_bgr,
+            (int(box.x0), int(box.y0)),
+            (int(box.x1) - 1, int(box.y1) - 1),
+            COLOURS[box.label],
+            max(1, polar.shape[1] // 256),
+        )
         u0, v0, u1, v1 = polar_box_to_fan(box.xyxy, geometry)
-        cv2.rectangle(fan, (int(u0), int(v0)), (int(u1), int(v1)), COLOURS[box.label], max(1, polar.shape[1] // 256))
+        cv2.rectangle(
+            fan, (int(u0), int(v0)), (int(u1), int(v1)), COLOURS[box.label], max(1, polar.shape[1] // 256)
+        )
     # Polar frames are shown with range increasing upwards, like the fan.
     polar_bgr = polar_bgr[::-1]
 
     def fit(image: np.ndarray) -> np.ndarray:
         scale = height_px / image.shape[0]
-        return cv2.resize(image, (max(1, int(round(image.shape[1] * scale))), height_px), interpolation=cv2.INTER_AREA)
+        return cv2.resize(
+            image, (max(1, int(round(image.shape[1] * scale))), height_px), interpolation=cv2.INTER_AREA
+        )
 
     gap = np.full((height_px, 6, 3), 255, np.uint8)
     return np.hstack([fit(optical), gap, fit(polar_bgr), gap, fit(fan)])

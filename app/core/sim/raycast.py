@@ -124,9 +124,15 @@ class Hits:
     prim_index: np.ndarray
 
 
-def cast(origin: np.ndarray, dirs: np.ndarray, prims: list[Primitive],
-         windows: list[tuple[int, int, int, int] | None], *, seabed_z: float,
-         surface_z: float = 0.0) -> Hits:
+def cast(
+    origin: np.ndarray,
+    dirs: np.ndarray,
+    prims: list[Primitive],
+    windows: list[tuple[int, int, int, int] | None],
+    *,
+    seabed_z: float,
+    surface_z: float = 0.0,
+) -> Hits:
     """First hit of every ray in the grid ``dirs`` against the seabed, the surface and the primitives."""
     rows, cols = dirs.shape[:2]
     dz = dirs[..., 2]
@@ -170,12 +176,16 @@ class CoarseGrid:
     def of(cls, dirs: np.ndarray, step: int) -> CoarseGrid:
         coarse = np.ascontiguousarray(dirs[::step, ::step]).astype(np.float64)
         # Widest angle between neighbouring coarse rays: a sphere narrower than that cannot slip between them.
-        gaps = [np.einsum("...i,...i->...", coarse[1:, :], coarse[:-1, :]),
-                np.einsum("...i,...i->...", coarse[:, 1:], coarse[:, :-1])]
+        gaps = [
+            np.einsum("...i,...i->...", coarse[1:, :], coarse[:-1, :]),
+            np.einsum("...i,...i->...", coarse[:, 1:], coarse[:, :-1]),
+        ]
         cos_min = min(float(g.min()) for g in gaps if g.size)
         return cls(coarse, step, float(np.arccos(np.clip(cos_min, -1, 1))), dirs.shape[:2])
 
-    def window(self, origin: np.ndarray, rotation: np.ndarray, prim: Primitive) -> tuple[int, int, int, int] | None:
+    def window(
+        self, origin: np.ndarray, rotation: np.ndarray, prim: Primitive
+    ) -> tuple[int, int, int, int] | None:
         """Grid rows and columns (of the full grid) whose rays can hit the primitive's bounding sphere."""
         offset = (prim.center - origin) @ rotation
         distance = float(np.linalg.norm(offset))

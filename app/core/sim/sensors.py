@@ -36,14 +36,22 @@ def camera_model(config: SimConfig) -> CameraModel:
     x_d = x_n * (1 + config.k1 * r2 + config.k2 * r2 * r2)
     fx = (width / 2) / x_d
     # A principal point slightly off centre, as real calibrations find.
-    return CameraModel(width, height, round(fx, 4), round(fx, 4), round(width * 0.505, 4), round(height * 0.494, 4),
-                       (config.k1, config.k2, 0.0, 0.0, 0.0))
+    return CameraModel(
+        width,
+        height,
+        round(fx, 4),
+        round(fx, 4),
+        round(width * 0.505, 4),
+        round(height * 0.494, 4),
+        (config.k1, config.k2, 0.0, 0.0, 0.0),
+    )
 
 
 def sonar_spec(config: SimConfig) -> SonarSpec:
     bearings = bearing_table_deg(config.sonar_fov_deg, config.n_beams, config.spacing)
-    return SonarSpec(0.0, config.range_max_m, tuple(float(b) for b in bearings), config.yaw_offset_deg,
-                     config.n_ranges)
+    return SonarSpec(
+        0.0, config.range_max_m, tuple(float(b) for b in bearings), config.yaw_offset_deg, config.n_ranges
+    )
 
 
 def sonar_geometry(config: SimConfig) -> SonarGeometry:
@@ -51,14 +59,18 @@ def sonar_geometry(config: SimConfig) -> SonarGeometry:
 
 
 def sonar_pose(config: SimConfig, pose: Pose) -> SensorPose:
-    rotation = pose.rotation @ rot_x(-math.radians(config.tilt_deg)) @ rot_z(-math.radians(config.yaw_offset_deg))
+    rotation = (
+        pose.rotation @ rot_x(-math.radians(config.tilt_deg)) @ rot_z(-math.radians(config.yaw_offset_deg))
+    )
     return SensorPose(pose.position.copy(), rotation)
 
 
 def camera_pose(config: SimConfig, pose: Pose) -> SensorPose:
     """The camera sits at the lever arm (body right, forward, up) from the sonar."""
     rotation = pose.rotation @ rot_x(-math.radians(config.tilt_deg))
-    return SensorPose(pose.position + pose.rotation @ np.asarray(config.lever_arm_m, dtype=np.float64), rotation)
+    return SensorPose(
+        pose.position + pose.rotation @ np.asarray(config.lever_arm_m, dtype=np.float64), rotation
+    )
 
 
 def undistort_normalised(camera: CameraModel, points_px: np.ndarray) -> np.ndarray:
@@ -81,8 +93,10 @@ def distort_normalised(camera: CameraModel, xy_n: np.ndarray) -> np.ndarray:
     k1, k2 = camera.dist[0], camera.dist[1]
     r2 = xy_n[..., 0] ** 2 + xy_n[..., 1] ** 2
     factor = 1 + k1 * r2 + k2 * r2 * r2
-    return np.stack([xy_n[..., 0] * factor * camera.fx + camera.cx, xy_n[..., 1] * factor * camera.fy + camera.cy],
-                    axis=-1)
+    return np.stack(
+        [xy_n[..., 0] * factor * camera.fx + camera.cx, xy_n[..., 1] * factor * camera.fy + camera.cy],
+        axis=-1,
+    )
 
 
 @lru_cache(maxsize=4)
@@ -98,7 +112,7 @@ def camera_rays(camera: CameraModel) -> np.ndarray:
 
 
 def project_to_camera(camera: CameraModel, points_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Raw pixel coordinates (OpenCV convention) of sensor-frame points and their depth along the boresight."""
+    """Raw pixel coordinates (OpenCV convention) of sensor-frame points and their depth along boresight."""
     depth = points_sensor[..., 1]
     safe = np.where(depth > 1e-6, depth, 1e-6)
     xy_n = np.stack([points_sensor[..., 0] / safe, -points_sensor[..., 2] / safe], axis=-1)

@@ -58,6 +58,7 @@ class SonarFrame:
 
 def noise_floor(ranges_m: np.ndarray, snr_db: float, range_max_m: float) -> np.ndarray:
     """Mean noise intensity per range: lowest in the near field, rising gently with range (as after TVG)."""
+
     def shape(r: np.ndarray | float) -> np.ndarray:
         return 0.6 + 0.4 * np.minimum(np.asarray(r, dtype=np.float64) / range_max_m, 1.0) ** 1.5
 
@@ -119,14 +120,15 @@ def azimuth_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
     kernel[np.abs(x) > 1.0] *= 10 ** ((config.sidelobe_db + 13.26) / 10)
     kernel /= kernel.sum()
     padded = np.zeros(n_fft)
-    padded[: beams] = kernel[beams - 1 :]
+    padded[:beams] = kernel[beams - 1 :]
     padded[n_fft - beams + 1 :] = kernel[: beams - 1]
     return scipy.fft.rfft(padded).astype(np.complex64)
 
 
-def beam_window(pose: SensorPose, prim: Primitive, bearings_deg: np.ndarray, elevation_edges: np.ndarray
-                ) -> tuple[int, int, int, int] | None:
-    """Elevation rows and beam columns of the ray grid whose rays can reach the primitive's bounding sphere."""
+def beam_window(
+    pose: SensorPose, prim: Primitive, bearings_deg: np.ndarray, elevation_edges: np.ndarray
+) -> tuple[int, int, int, int] | None:
+    """Elevation rows and beam columns of the ray grid whose rays can reach the bounding sphere."""
     offset = (prim.center - pose.origin) @ pose.rotation
     distance = float(np.linalg.norm(offset))
     radius = prim.bounding_radius
@@ -158,9 +160,17 @@ def beam_window(pose: SensorPose, prim: Primitive, bearings_deg: np.ndarray, ele
     return (r0, r1, c0, c1)
 
 
-def render_sonar(snapshot: Snapshot, pose: SensorPose, geometry: SonarGeometry, config: SimConfig,
-                 rng: np.random.Generator, bed_value: BedValue, *, snr_db: float | None = None,
-                 keep_signal: bool = False) -> SonarFrame:
+def render_sonar(
+    snapshot: Snapshot,
+    pose: SensorPose,
+    geometry: SonarGeometry,
+    config: SimConfig,
+    rng: np.random.Generator,
+    bed_value: BedValue,
+    *,
+    snr_db: float | None = None,
+    keep_signal: bool = False,
+) -> SonarFrame:
     """Render one 8-bit polar frame (row 0 = range_min_m) and each labelled object's truth box."""
     snr_db = config.snr_db if snr_db is None else snr_db
     n_rows, n_beams = geometry.shape
@@ -173,8 +183,9 @@ def render_sonar(snapshot: Snapshot, pose: SensorPose, geometry: SonarGeometry, 
     beam_width = np.gradient(bearings)
     bearing = bearings[None, :] + (rng.random((n_elev, n_beams)) - 0.5) * beam_width[None, :]
     el_rad, be_rad = np.radians(elevation), np.radians(bearing)
-    dirs_sensor = np.stack([np.cos(el_rad) * np.sin(be_rad), np.cos(el_rad) * np.cos(be_rad), np.sin(el_rad)],
-                           axis=-1)
+    dirs_sensor = np.stack(
+        [np.cos(el_rad) * np.sin(be_rad), np.cos(el_rad) * np.cos(be_rad), np.sin(el_rad)], axis=-1
+    )
     dirs = dirs_sensor @ pose.rotation.T
     prims = list(snapshot.primitives)
     windows = [beam_window(pose, p, bearings, edges) for p in prims]
@@ -213,24 +224,27 @@ def render_sonar(snapshot: Snapshot, pose: SensorPose, geometry: SonarGeometry, 
     e = energy[deposit]
     f = frac[deposit]
     cells = n_rows * n_beams
-    signal = (np.bincount(flat0, weights=e * (1 - f), minlength=cells)
-              + np.bincount(flat1, weights=e * f, minlength=cells)).reshape(n_rows, n_beams)
+    signal = (
+        np.bincount(flat0, weights=e * (1 - f), minlength=cells)
+        + np.bincount(flat1, weights=e * f, minlength=cells)
+    ).reshape(n_rows, n_beams)
     object_ids = hits.object_id[deposit]
     main_lobe = np.broadcast_to(inside_main[:, None], range_m.shape)[deposit]
 
     # Range spread by the pulse (Gaussian with FWHM = pulse length).
     sigma_rows = config.pulse_m / 2.355 / geometry.range_step_m
-    signal = signal.astype(np.float32)
+    pulsed: np.ndarray = signal.astype(np.float32)
     if sigma_rows > 0.3:
         ksize = 2 * int(math.ceil(3 * sigma_rows)) + 1
-        signal = cv2.GaussianBlur(signal, (1, ksize), sigmaX=0, sigmaY=sigma_rows, borderType=cv2.BORDER_CONSTANT)
-    pulsed = signal
+        pulsed = cv2.GaussianBlur(
+            pulsed, (1, ksize), sigmaX=0, sigmaY=sigma_rows, borderType=cv2.BORDER_CONSTANT
+        )
     # Across-beam point-spread function with sidelobes, applied to the rows that hold echoes.
-    busy = np.flatnonzero(signal.max(axis=1) > 1e-7)
-    spread = np.zeros_like(signal)
+    busy = np.flatnonzero(pulsed.max(axis=1) > 1e-7)
+    spread = np.zeros_like(pulsed)
     if busy.size:
         n_fft = int(2 ** math.ceil(math.log2(2 * n_beams)))
-        spectrum = scipy.fft.rfft(signal[busy], n=n_fft, axis=1) * azimuth_kernel_fft(config, n_fft)[None, :]
+        spectrum = scipy.fft.rfft(pulsed[busy], n=n_fft, axis=1) * azimuth_kernel_fft(config, n_fft)[None, :]
         spread[busy] = np.maximum(scipy.fft.irfft(spectrum, n=n_fft, axis=1)[:, :n_beams], 0.0)
 
     ranges = geometry.ranges_m().astype(np.float32)
@@ -245,9 +259,18 @@ def render_sonar(snapshot: Snapshot, pose: SensorPose, geometry: SonarGeometry, 
     return SonarFrame(image, views, spread if keep_signal else None)
 
 
-def truth_views(snapshot: Snapshot, geometry: SonarGeometry, config: SimConfig, flat: np.ndarray,
-                energy: np.ndarray, object_ids: np.ndarray, main_lobe: np.ndarray, pulsed: np.ndarray,
-                spread: np.ndarray, floor: np.ndarray) -> list[SonarView]:
+def truth_views(
+    snapshot: Snapshot,
+    geometry: SonarGeometry,
+    config: SimConfig,
+    flat: np.ndarray,
+    energy: np.ndarray,
+    object_ids: np.ndarray,
+    main_lobe: np.ndarray,
+    pulsed: np.ndarray,
+    spread: np.ndarray,
+    floor: np.ndarray,
+) -> list[SonarView]:
     """Truth boxes from each object's own echo: where it stands out of its surroundings.
 
     Each object's echo is rendered on its own (its hits, spread by the pulse and by the main lobe
@@ -276,8 +299,13 @@ def truth_views(snapshot: Snapshot, geometry: SonarGeometry, config: SimConfig, 
         np.add.at(local, (rows - r0, cols - c0), energy[mine])
         ky = 2 * int(math.ceil(3 * sigma_rows)) + 1 if sigma_rows > 0.3 else 1
         kx = 2 * int(math.ceil(3 * sigma_cols)) + 1
-        echo = cv2.GaussianBlur(local, (kx, ky), sigmaX=max(sigma_cols, 0.3), sigmaY=max(sigma_rows, 0.3),
-                                borderType=cv2.BORDER_CONSTANT)
+        echo = cv2.GaussianBlur(
+            local,
+            (kx, ky),
+            sigmaX=max(sigma_cols, 0.3),
+            sigmaY=max(sigma_rows, 0.3),
+            borderType=cv2.BORDER_CONSTANT,
+        )
         # Typical level around the object at its ranges: the row medians of everything plus noise.
         surround = (np.median(spread[r0:r1], axis=1) + floor[r0:r1])[:, None]
         peak = float(echo.max())
@@ -292,7 +320,14 @@ def truth_views(snapshot: Snapshot, geometry: SonarGeometry, config: SimConfig, 
         y0, y1 = r0 + int(vis_rows[0]), r0 + int(vis_rows[-1]) + 1
         x0, x1 = c0 + int(vis_cols[0]), c0 + int(vis_cols[-1]) + 1
         box = (float(x0), float(y0), float(x1), float(y1))
-        views.append(SonarView(obj.object_id, box, int(visible.sum()), 10 * math.log10(contrast),
-                               (float(geometry.range_m_at(y0)), float(geometry.range_m_at(y1))),
-                               (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1)))))
+        views.append(
+            SonarView(
+                obj.object_id,
+                box,
+                int(visible.sum()),
+                10 * math.log10(contrast),
+                (float(geometry.range_m_at(y0)), float(geometry.range_m_at(y1))),
+                (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1))),
+            )
+        )
     return views

@@ -79,17 +79,27 @@ def _scene(config: SimConfig, duration_s: float) -> Scene:
     return _WORKER["scene"]  # type: ignore[return-value]
 
 
-def _object_rows(sensor: str, name: str, stamp: float, scene: Scene, snapshot_objects: tuple, pose_origin: np.ndarray,
-                 pose_rotation: np.ndarray, in_truth: set[int]) -> list[str]:
+def _object_rows(
+    sensor: str,
+    name: str,
+    stamp: float,
+    scene: Scene,
+    snapshot_objects: tuple,
+    pose_origin: np.ndarray,
+    pose_rotation: np.ndarray,
+    in_truth: set[int],
+) -> list[str]:
     rows = []
     for obj in snapshot_objects:
         local = (obj.center - pose_origin) @ pose_rotation
         range_m = float(np.linalg.norm(local))
         bearing = math.degrees(math.atan2(local[0], local[1]))
         elevation = math.degrees(math.asin(max(-1.0, min(1.0, local[2] / max(range_m, 1e-9)))))
-        rows.append(f"{sensor},{name},{EPOCH_S + stamp:.6f},{obj.object_id},{obj.label},{obj.center[0]:.4f},"
-                    f"{obj.center[1]:.4f},{obj.center[2]:.4f},{range_m:.4f},{bearing:.3f},{elevation:.3f},"
-                    f"{int(obj.object_id in in_truth)}")
+        rows.append(
+            f"{sensor},{name},{EPOCH_S + stamp:.6f},{obj.object_id},{obj.label},{obj.center[0]:.4f},"
+            f"{obj.center[1]:.4f},{obj.center[2]:.4f},{range_m:.4f},{bearing:.3f},{elevation:.3f},"
+            f"{int(obj.object_id in in_truth)}"
+        )
     return rows
 
 
@@ -102,8 +112,14 @@ def _render_sonar_chunk(config: SimConfig, times: Timeline, indices: list[int], 
         snapshot = scene.at(stamp)
         pose = scene.trajectory.pose(stamp)
         sensor = sonar_pose(config, pose)
-        frame = render_sonar(snapshot, sensor, geometry, config, np.random.default_rng([config.seed, SEED_SONAR, index]),
-                             scene.bed_value)
+        frame = render_sonar(
+            snapshot,
+            sensor,
+            geometry,
+            config,
+            np.random.default_rng([config.seed, SEED_SONAR, index]),
+            scene.bed_value,
+        )
         name = sonar_name(index)
         # Speckle hardly compresses: Huffman coding alone is smaller and faster than deflate here.
         ok, data = cv2.imencode(".png", frame.image, PNG_FAST)
@@ -111,15 +127,31 @@ def _render_sonar_chunk(config: SimConfig, times: Timeline, indices: list[int], 
         labels = {o.object_id: o.label for o in snapshot.objects}
         truth = [Box(*v.box, labels[v.object_id]) for v in frame.views]
         rng = np.random.default_rng([config.seed, SEED_MANUAL, index])
-        human = manual(truth, config, geometry.n_beams, geometry.n_ranges, rng) \
-            if rng.random() < config.manual_fraction else None
-        results.append({
-            "kind": "sonar", "index": index, "truth": truth, "manual": human,
-            "objects": _object_rows("sonar", name, stamp, scene, snapshot.objects, sensor.origin, sensor.rotation,
-                                    {v.object_id for v in frame.views}),
-            "pose": f"{name},{EPOCH_S + stamp:.6f},{pose.position[0]:.4f},{pose.position[1]:.4f},"
-                    f"{pose.position[2]:.4f},{math.degrees(pose.heading_rad) % 360:.3f}",
-        })
+        human = (
+            manual(truth, config, geometry.n_beams, geometry.n_ranges, rng)
+            if rng.random() < config.manual_fraction
+            else None
+        )
+        results.append(
+            {
+                "kind": "sonar",
+                "index": index,
+                "truth": truth,
+                "manual": human,
+                "objects": _object_rows(
+                    "sonar",
+                    name,
+                    stamp,
+                    scene,
+                    snapshot.objects,
+                    sensor.origin,
+                    sensor.rotation,
+                    {v.object_id for v in frame.views},
+                ),
+                "pose": f"{name},{EPOCH_S + stamp:.6f},{pose.position[0]:.4f},{pose.position[1]:.4f},"
+                f"{pose.position[2]:.4f},{math.degrees(pose.heading_rad) % 360:.3f}",
+            }
+        )
     return results
 
 
@@ -131,19 +163,44 @@ def _render_optical_chunk(config: SimConfig, times: Timeline, indices: list[int]
         stamp = float(times.optical_s[index])
         snapshot = scene.at(stamp)
         pose = camera_pose(config, scene.trajectory.pose(stamp))
-        image, views = render_optical(snapshot, pose, camera, config,
-                                      np.random.default_rng([config.seed, SEED_OPTICAL, index]), scene.bed_value)
+        image, views = render_optical(
+            snapshot,
+            pose,
+            camera,
+            config,
+            np.random.default_rng([config.seed, SEED_OPTICAL, index]),
+            scene.bed_value,
+        )
         name = optical_name(index, config)
         (out / "optical" / name).write_bytes(encode_image(image, config.optical_format))
         labels = {o.object_id: o.label for o in snapshot.objects if o.object_id < CLUTTER_ID}
         truth = optical_truth(views, labels, camera.width, camera.height)
-        detected = detect(views, labels, config, camera.width, camera.height,
-                          np.random.default_rng([config.seed, SEED_DETECT, index]))
-        results.append({
-            "kind": "optical", "index": index, "truth": truth, "detected": detected,
-            "objects": _object_rows("optical", name, stamp, scene, snapshot.objects, pose.origin, pose.rotation,
-                                    {v.object_id for v in views if v.transmittance >= 0.05 and v.pixels >= 6}),
-        })
+        detected = detect(
+            views,
+            labels,
+            config,
+            camera.width,
+            camera.height,
+            np.random.default_rng([config.seed, SEED_DETECT, index]),
+        )
+        results.append(
+            {
+                "kind": "optical",
+                "index": index,
+                "truth": truth,
+                "detected": detected,
+                "objects": _object_rows(
+                    "optical",
+                    name,
+                    stamp,
+                    scene,
+                    snapshot.objects,
+                    pose.origin,
+                    pose.rotation,
+                    {v.object_id for v in views if v.transmittance >= 0.05 and v.pixels >= 6},
+                ),
+            }
+        )
     return results
 
 
@@ -174,8 +231,9 @@ def _write_yolo(path: Path, boxes: list[Box], width: int, height: int) -> None:
 def check_output(out_dir: Path) -> None:
     """Refuse an output path that holds anything, so no survey is ever overwritten."""
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise InputError("already exists and is not an empty folder; choose a new output folder",
-                         file=str(out_dir))
+        raise InputError(
+            "already exists and is not an empty folder; choose a new output folder", file=str(out_dir)
+        )
 
 
 def simulate_survey(out_dir: Path, config: SimConfig, *, progress: Progress | None = None) -> Path:
@@ -199,13 +257,23 @@ def simulate_survey(out_dir: Path, config: SimConfig, *, progress: Progress | No
 
 
 def _simulate_into(out: Path, config: SimConfig, progress: Progress | None) -> None:
-    for sub in ("optical", "sonar", "labels/optical", "labels/sonar", "truth/sonar", "truth/optical", "calibration"):
+    for sub in (
+        "optical",
+        "sonar",
+        "labels/optical",
+        "labels/sonar",
+        "truth/sonar",
+        "truth/optical",
+        "calibration",
+    ):
         (out / sub).mkdir(parents=True, exist_ok=True)
     times = timeline(config)
     camera = camera_model(config)
     spec = sonar_spec(config)
-    (out / "survey.json").write_text(json.dumps({"name": config.name, "classes": list(CLASSES),
-                                                 "simulator": config.to_json()}, indent=2) + "\n")
+    (out / "survey.json").write_text(
+        json.dumps({"name": config.name, "classes": list(CLASSES), "simulator": config.to_json()}, indent=2)
+        + "\n"
+    )
     (out / "camera.json").write_text(json.dumps(camera.to_json(), indent=2) + "\n")
     (out / "sonar.json").write_text(json.dumps(spec.to_json()) + "\n")
 
@@ -240,7 +308,9 @@ def _simulate_into(out: Path, config: SimConfig, progress: Progress | None) -> N
     geometry = spec.geometry()
     sonar_lines = ["file,timestamp"]
     pose_lines = ["file,timestamp,x_m,y_m,z_m,heading_deg"]
-    object_lines = ["sensor,file,timestamp,object_id,class,x_m,y_m,z_m,range_m,bearing_deg,elevation_deg,in_truth"]
+    object_lines = [
+        "sensor,file,timestamp,object_id,class,x_m,y_m,z_m,range_m,bearing_deg,elevation_deg,in_truth"
+    ]
     for index in range(times.sonar_s.size):
         item = results[("sonar", index)]
         name = sonar_name(index)
@@ -248,9 +318,13 @@ def _simulate_into(out: Path, config: SimConfig, progress: Progress | None) -> N
         sonar_lines.append(f"{name},{EPOCH_S + times.sonar_s[index]:.6f}")
         pose_lines.append(item["pose"])
         object_lines += item["objects"]
-        _write_yolo(out / "truth" / "sonar" / f"{stem}.txt", item["truth"], geometry.n_beams, geometry.n_ranges)
+        _write_yolo(
+            out / "truth" / "sonar" / f"{stem}.txt", item["truth"], geometry.n_beams, geometry.n_ranges
+        )
         if item["manual"] is not None:
-            _write_yolo(out / "labels" / "sonar" / f"{stem}.txt", item["manual"], geometry.n_beams, geometry.n_ranges)
+            _write_yolo(
+                out / "labels" / "sonar" / f"{stem}.txt", item["manual"], geometry.n_beams, geometry.n_ranges
+            )
     optical_lines = ["file,timestamp"]
     for index in range(times.optical_s.size):
         item = results[("optical", index)]

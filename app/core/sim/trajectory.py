@@ -53,7 +53,9 @@ class Pose:
 class Trajectory:
     """Position and attitude of the AUV at any time of the survey (seconds from its start)."""
 
-    def __init__(self, config: SimConfig, moorings_xy: np.ndarray, duration_s: float, rng: np.random.Generator):
+    def __init__(
+        self, config: SimConfig, moorings_xy: np.ndarray, duration_s: float, rng: np.random.Generator
+    ):
         self.config = config
         speed = config.auv_speed_mps
         needed_m = speed * (duration_s + 20.0)
@@ -98,7 +100,7 @@ class Trajectory:
         self.depth_period_s = rng.uniform(30, 60)
         self.depth_phase = rng.uniform(0, 2 * math.pi)
         self.pitch_phase, self.roll_phase = rng.uniform(0, 2 * math.pi, 2)
-        # The recording starts partway into the first approach, when the first object is about to come into view.
+        # The recording starts partway into the first approach, just before the first object comes into view.
         first_start, first_end = raw_legs[0][1], raw_legs[0][2]
         self.arc_offset_m = max(0.0, float(np.linalg.norm(first_end - first_start)) - rng.uniform(4.0, 5.0))
         self.legs: list[Leg] = []
@@ -115,8 +117,11 @@ class Trajectory:
         speed = self.config.auv_speed_mps
         period = 25.0
         wobble = 0.1 * speed * period / (2 * math.pi)
-        return self.arc_offset_m + speed * t_s + wobble * (math.sin(2 * math.pi * t_s / period + self.speed_phase)
-                                                           - math.sin(self.speed_phase))
+        return (
+            self.arc_offset_m
+            + speed * t_s
+            + wobble * (math.sin(2 * math.pi * t_s / period + self.speed_phase) - math.sin(self.speed_phase))
+        )
 
     def time_at_arc(self, arc: float) -> float:
         t = (arc - self.arc_offset_m) / self.config.auv_speed_mps
@@ -130,7 +135,9 @@ class Trajectory:
         y = float(np.interp(arc, self.arc_m, self.path_xy[:, 1]))
         heading = float(np.interp(arc, self.arc_m, self.heading_rad))
         lo, hi = self.config.auv_depth_m
-        depth = lo + (hi - lo) * (0.5 + 0.5 * math.sin(2 * math.pi * t_s / self.depth_period_s + self.depth_phase))
+        depth = lo + (hi - lo) * (
+            0.5 + 0.5 * math.sin(2 * math.pi * t_s / self.depth_period_s + self.depth_phase)
+        )
         pitch = math.radians(2.0) * math.sin(2 * math.pi * t_s / 7.0 + self.pitch_phase)
         roll = math.radians(1.5) * math.sin(2 * math.pi * t_s / 5.0 + self.roll_phase)
         return Pose(np.array([x, y, -depth]), body_rotation(heading, pitch, roll), heading)

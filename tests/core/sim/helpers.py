@@ -24,8 +24,9 @@ def auv_pose(depth_m: float = 0.5) -> Pose:
     return Pose(np.array([0.0, 0.0, -depth_m]), body_rotation(0.0, 0.0, 0.0), 0.0)
 
 
-def point_in_sonar(config: SimConfig, range_m: float, bearing_deg: float, elevation_deg: float = 0.0,
-                   depth_m: float = 0.5) -> np.ndarray:
+def point_in_sonar(
+    config: SimConfig, range_m: float, bearing_deg: float, elevation_deg: float = 0.0, depth_m: float = 0.5
+) -> np.ndarray:
     """World position of a point at a given range, bearing and elevation from the sonar."""
     sensor = sonar_pose(config, auv_pose(depth_m))
     b, e = math.radians(bearing_deg), math.radians(elevation_deg)
@@ -33,8 +34,9 @@ def point_in_sonar(config: SimConfig, range_m: float, bearing_deg: float, elevat
     return sensor.origin + sensor.rotation @ local
 
 
-def pot_scene(config: SimConfig, range_m: float, bearing_deg: float, elevation_deg: float = 0.0,
-              depth_m: float = 0.5) -> tuple[Snapshot, SensorPose, SensorPose]:
+def pot_scene(
+    config: SimConfig, range_m: float, bearing_deg: float, elevation_deg: float = 0.0, depth_m: float = 0.5
+) -> tuple[Snapshot, SensorPose, SensorPose]:
     """A pot whose centre lies at (range, bearing, elevation) from the sonar; both sensor poses."""
     center = point_in_sonar(config, range_m, bearing_deg, elevation_deg, depth_m)
     snapshot = snapshot_of([pot(1, center)])

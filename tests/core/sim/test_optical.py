@@ -18,10 +18,12 @@ def contrast(config, range_m: float, turbidity: float) -> float:
     """Mean colour difference between the pot and the same pixels without it."""
     snapshot, _, camera_pose = pot_scene(config, range_m, 0.0)
     camera = camera_model(config)
-    image, views = render_optical(snapshot, camera_pose, camera, config, np.random.default_rng(0), flat_bed,
-                                  turbidity=turbidity)
-    empty, _ = render_optical(snapshot_of([]), camera_pose, camera, config, np.random.default_rng(0), flat_bed,
-                              turbidity=turbidity)
+    image, views = render_optical(
+        snapshot, camera_pose, camera, config, np.random.default_rng(0), flat_bed, turbidity=turbidity
+    )
+    empty, _ = render_optical(
+        snapshot_of([]), camera_pose, camera, config, np.random.default_rng(0), flat_bed, turbidity=turbidity
+    )
     x0, y0, x1, y1 = (int(v) for v in views[0].box)
     diff = np.abs(image[y0:y1, x0:x1].astype(float) - empty[y0:y1, x0:x1].astype(float))
     return float(diff.mean())
@@ -67,7 +69,9 @@ def test_lens_distortion_bends_the_frame_like_the_camera_model() -> None:
     # ...and a pot straight ahead appears where the camera model projects it.
     snapshot, _, camera_pose = pot_scene(replace(config, water_depth_m=30.0), 3.0, 25.0)
     _, views = render_optical(snapshot, camera_pose, camera, config, np.random.default_rng(0), flat_bed)
-    centre = camera.project(camera_pose.to_sensor(snapshot.objects[0].center[None]) @ np.array(
-        [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]))[0]
+    centre = camera.project(
+        camera_pose.to_sensor(snapshot.objects[0].center[None])
+        @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    )[0]
     x0, y0, x1, y1 = views[0].box
     assert x0 < centre[0] < x1 and y0 < centre[1] < y1

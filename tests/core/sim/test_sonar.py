@@ -14,12 +14,15 @@ from tests.core.sim.helpers import SMALL, flat_bed, pot_scene
 
 
 def render(config, snapshot, pose, seed: int = 0, **kwargs):
-    return render_sonar(snapshot, pose, sonar_geometry(config), config, np.random.default_rng(seed), flat_bed,
-                        **kwargs)
+    return render_sonar(
+        snapshot, pose, sonar_geometry(config), config, np.random.default_rng(seed), flat_bed, **kwargs
+    )
 
 
 @pytest.mark.parametrize(("range_m", "bearing_deg"), [(2.5, 0.0), (4.0, 20.0), (3.0, -30.0)])
-def test_object_at_known_range_and_bearing_lands_on_its_row_and_column(range_m: float, bearing_deg: float) -> None:
+def test_object_at_known_range_and_bearing_lands_on_its_row_and_column(
+    range_m: float, bearing_deg: float
+) -> None:
     config = replace(SMALL, water_depth_m=30.0)  # seabed out of reach: the pot alone
     snapshot, pose, _ = pot_scene(config, range_m, bearing_deg)
     frame = render(config, snapshot, pose)

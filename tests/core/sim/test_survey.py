@@ -20,8 +20,9 @@ from app.core.geometry import SonarSpec
 from app.core.optics import CameraModel
 from app.core.sim import SimConfig, simulate_survey
 
-TINY = SimConfig(pairs=6, seed=3, n_beams=64, n_ranges=200, optical_width=160, optical_height=120,
-                 calibration_images=2)
+TINY = SimConfig(
+    pairs=6, seed=3, n_beams=64, n_ranges=200, optical_width=160, optical_height=120, calibration_images=2
+)
 
 
 def frames(bundle: Path, sensor: str) -> list[tuple[str, float]]:
@@ -30,8 +31,11 @@ def frames(bundle: Path, sensor: str) -> list[tuple[str, float]]:
 
 
 def digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_bundle_has_the_documented_layout(sim_bundle: Path) -> None:
@@ -51,8 +55,12 @@ def test_bundle_has_the_documented_layout(sim_bundle: Path) -> None:
     for name, _ in optical[:3]:
         image = cv2.imread(str(sim_bundle / "optical" / name), cv2.IMREAD_COLOR)
         assert image.shape == (camera.height, camera.width, 3)
-        read_yolo(sim_bundle / "labels" / "optical" / f"{Path(name).stem}.txt", camera.width, camera.height,
-                  survey["classes"])
+        read_yolo(
+            sim_bundle / "labels" / "optical" / f"{Path(name).stem}.txt",
+            camera.width,
+            camera.height,
+            survey["classes"],
+        )
     board = json.loads((sim_bundle / "calibration" / "board.json").read_text())
     assert set(board) == {"cols", "rows", "square_m"}
     with open(sim_bundle / "truth" / "objects.csv") as handle:
@@ -62,8 +70,11 @@ def test_bundle_has_the_documented_layout(sim_bundle: Path) -> None:
 
 
 def test_objects_appear_in_sonar_truth_over_the_survey(sim_bundle: Path) -> None:
-    labels = [line.split()[0] for p in (sim_bundle / "truth" / "sonar").glob("*.txt")
-              for line in p.read_text().splitlines()]
+    labels = [
+        line.split()[0]
+        for p in (sim_bundle / "truth" / "sonar").glob("*.txt")
+        for line in p.read_text().splitlines()
+    ]
     assert len(labels) >= 6
 
 
@@ -102,8 +113,12 @@ def test_full_size_frames_look_like_gemini_data(sim_bundle_full: Path) -> None:
         assert image.shape == (1500, 512)
         # Sparse bright returns on dark speckle: the frame is dark, its objects are not.
         assert np.median(image) < 25 and np.percentile(image, 99) < 60
-        for box in read_yolo(sim_bundle_full / "truth" / "sonar" / f"{Path(name).stem}.txt", 512, 1500,
-                             ["person", "pot", "pan"]):
+        for box in read_yolo(
+            sim_bundle_full / "truth" / "sonar" / f"{Path(name).stem}.txt",
+            512,
+            1500,
+            ["person", "pot", "pan"],
+        ):
             patch = image[int(box.y0) : int(box.y1), int(box.x0) : int(box.x1)]
             bright.append(np.percentile(patch, 95) > 3 * np.median(image))
     assert bright and np.mean(bright) > 0.8
@@ -120,13 +135,19 @@ def test_calibration_views_recover_the_camera(sim_bundle: Path) -> None:
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         found, corners = cv2.findChessboardCorners(image, pattern)
         if found:
-            corners = cv2.cornerSubPix(image, corners, (5, 5), (-1, -1),
-                                       (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))
+            corners = cv2.cornerSubPix(
+                image,
+                corners,
+                (5, 5),
+                (-1, -1),
+                (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3),
+            )
             object_points.append(grid)
             image_points.append(corners)
     assert len(object_points) >= 6
-    rms, matrix, dist, _, _ = cv2.calibrateCamera(object_points, image_points, (camera.width, camera.height),
-                                                  None, None)
+    rms, matrix, dist, _, _ = cv2.calibrateCamera(
+        object_points, image_points, (camera.width, camera.height), None, None
+    )
     assert rms < 0.5
     assert matrix[0, 0] == pytest.approx(camera.fx, rel=0.03)
     assert dist[0, 0] < 0 and dist[0, 0] == pytest.approx(camera.dist[0], abs=0.1)
@@ -159,9 +180,29 @@ def test_refuses_to_overwrite_and_leaves_nothing_half_written(tmp_path: Path) ->
 
 def test_cli_writes_a_bundle_and_explains_bad_options(tmp_path: Path) -> None:
     runner = CliRunner()
-    result = runner.invoke(cli, ["simulate", str(tmp_path / "b"), "--pairs", "3", "--n-beams", "64", "--n-ranges",
-                                 "200", "--optical-width", "160", "--optical-height", "120", "--calibration-images",
-                                 "0", "--scenario", "low-snr", "--workers", "1"])
+    result = runner.invoke(
+        cli,
+        [
+            "simulate",
+            str(tmp_path / "b"),
+            "--pairs",
+            "3",
+            "--n-beams",
+            "64",
+            "--n-ranges",
+            "200",
+            "--optical-width",
+            "160",
+            "--optical-height",
+            "120",
+            "--calibration-images",
+            "0",
+            "--scenario",
+            "low-snr",
+            "--workers",
+            "1",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert json.loads((tmp_path / "b" / "survey.json").read_text())["simulator"]["snr_db"] == 14.0
     bad = runner.invoke(cli, ["simulate", str(tmp_path / "c"), "--pairs", "0", "--turbidity", "-1"])
