@@ -248,40 +248,43 @@ def list_pairs(
     page_ids = list(session.execute(page_stmt).scalars())
     more = len(page_ids) > limit
     page_ids = page_ids[:limit]
-    rows_stmt = select(Pair).where(Pair.id.in_(page_ids)).order_by(Pair.index, Pair.id)
-    rows = session.execute(rows_stmt).scalars().all() if page_ids else []
-    summaries = summarise(session=session, survey_id=survey_id, pairs=list(rows))
-    next_cursor = encode_cursor(rows[-1].index, rows[-1].id, total) if more and rows else None  # type: ignore[arg-type]
+    rows_stmt = select(*SUMMARY_COLUMNS).where(Pair.id.in_(page_ids)).order_by(Pair.index, Pair.id)
+    rows = session.execute(rows_stmt).all() if page_ids else []
+    summaries = summarise(session=session, survey_id=survey_id, rows=list(rows))
+    last = summaries[-1] if summaries else None
+    next_cursor = encode_cursor(last.index, last.id, total) if more and last else None
     return summaries, next_cursor, total
 
 
-def summarise(*, session: Session, survey_id: int, pairs: list[Pair]) -> list[PairSummary]:
-    if not pairs:
+SUMMARY_COLUMNS = (Pair.id, Pair.index.label("pair_index"), Pair.sonar_frame_id, Pair.optical_frame_id,
+                   Pair.timestamp_s, Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou,
+                   Pair.sonar_classes)
+
+
+def summarise(*, session: Session, survey_id: int, pairs: list[Pair] | None = None,
+              rows: list[Any] | None = None) -> list[PairSummary]:
+    """Summaries of ORM pairs, or of `SUMMARY_COLUMNS` rows (the list's fast path: no ORM objects)."""
+    values = [dict(r._mapping) for r in rows] if rows is not None else [
+        {"id": p.id, "pair_index": p.index, "sonar_frame_id": p.sonar_frame_id,
+         "optical_frame_id": p.optical_frame_id, "timestamp_s": p.timestamp_s, "gap_s": p.gap_s,
+         "status": p.status, "n_auto": p.n_auto, "n_manual": p.n_manual, "min_iou": p.min_iou,
+         "sonar_classes": p.sonar_classes} for p in pairs or []]
+    if not values:
         return []
-    lo, hi = min(p.index for p in pairs) - 1, max(p.index for p in pairs) + 1
+    lo, hi = min(v["pair_index"] for v in values) - 1, max(v["pair_index"] for v in values) + 1
     by_index = dict(
         session.execute(
             select(Pair.index, Pair.id).where(Pair.survey_id == survey_id, Pair.index.between(lo, hi))
         ).all()
     )
-    return [
-        PairSummary(
-            id=p.id,
-            index=p.index,
-            sonar_frame_id=p.sonar_frame_id,  # type: ignore[arg-type]
-            optical_frame_id=p.optical_frame_id,
-            timestamp_s=p.timestamp_s,
-            gap_s=p.gap_s,
-            status=p.status,
-            n_auto=p.n_auto,
-            n_manual=p.n_manual,
-            min_iou=p.min_iou,
-            classes=[c for c in p.sonar_classes.split(",") if c],
-            prev_id=by_index.get(p.index - 1),  # type: ignore[index]
-            next_id=by_index.get(p.index + 1),
-        )
-        for p in pairs
-    ]
+    out = []
+    for v in values:
+        index = v.pop("pair_index")
+        # Values straight from the database: construct without re-validating every field.
+        out.append(PairSummary.model_construct(
+            index=index, classes=[c for c in v.pop("sonar_classes").split(",") if c],
+            prev_id=by_index.get(index - 1), next_id=by_index.get(index + 1), **v))
+    return out
 
 
 def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
