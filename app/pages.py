@@ -11,7 +11,7 @@ from urllib.parse import urlencode
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
-from sqlmodel import Session, select
+from sqlmodel import Session, col, select
 
 from app.db import get_session
 from app.models import LabelClass, Pair, Survey
@@ -85,7 +85,7 @@ def error_page(request: Request, status_code: int, title: str, message: str) -> 
 
 def survey_classes(session: Session, survey_id: int) -> list[str]:
     rows = session.exec(
-        select(LabelClass).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
+        select(LabelClass).where(LabelClass.survey_id == survey_id).order_by(col(LabelClass.position))
     ).all()  # type: ignore[arg-type]
     return [r.name for r in rows]
 
@@ -148,7 +148,9 @@ def review_page(request: Request, pair_id: int, session: Session = Depends(get_s
 
 @router.get("/dashboard", response_class=HTMLResponse)
 def dashboard_all(request: Request, session: Session = Depends(get_session)) -> HTMLResponse:
-    surveys = [{"id": s.id, "name": s.name} for s in session.exec(select(Survey).order_by(Survey.id)).all()]  # type: ignore[arg-type]
+    surveys = [
+        {"id": s.id, "name": s.name} for s in session.exec(select(Survey).order_by(col(Survey.id))).all()
+    ]
     return render(request, "dashboard.html", {"survey_id": None, "surveys": surveys}, nav="dashboard")
 
 
@@ -159,7 +161,9 @@ def dashboard_survey(
     survey = session.get(Survey, survey_id)
     if survey is None:
         return error_page(request, 404, "Survey not found", f"There is no survey {survey_id}.")
-    surveys = [{"id": s.id, "name": s.name} for s in session.exec(select(Survey).order_by(Survey.id)).all()]  # type: ignore[arg-type]
+    surveys = [
+        {"id": s.id, "name": s.name} for s in session.exec(select(Survey).order_by(col(Survey.id))).all()
+    ]
     data = {
         "survey_id": survey_id,
         "survey_name": survey.name,

@@ -12,8 +12,8 @@ from typing import Any
 
 from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
-from sqlalchemy import func, or_, select
-from sqlmodel import Session
+from sqlalchemy import func, or_
+from sqlmodel import Session, col, select
 
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
@@ -33,33 +33,25 @@ MAX_COMPARE_PAIRS = 2000
 
 
 def _classes(session: Session, survey_id: int) -> list[str]:
-    rows = (
-        session.execute(
-            select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
-        )
-        .scalars()
-        .all()
+    query = (
+        select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(col(LabelClass.position))
     )
-    return list(rows)
+    return list(session.exec(query).all())
 
 
 def _reference_pairs(session: Session, survey_id: int) -> list[int]:
     has_manual = select(Box.pair_id).where(
         Box.survey_id == survey_id, Box.modality == Modality.sonar, Box.source == BoxSource.manual
     )
-    rows = (
-        session.execute(
-            select(Pair.id)
-            .where(
-                Pair.survey_id == survey_id,
-                or_(Pair.status == ReviewStatus.reviewed, Pair.id.in_(has_manual)),
-            )
-            .order_by(Pair.index)
+    query = (
+        select(Pair.id)
+        .where(
+            Pair.survey_id == survey_id,
+            or_(col(Pair.status) == ReviewStatus.reviewed, col(Pair.id).in_(has_manual)),
         )
-        .scalars()
-        .all()
-    )  # type: ignore[union-attr]
-    return list(rows)
+        .order_by(col(Pair.index))
+    )
+    return [pid for pid in session.exec(query).all() if pid is not None]
 
 
 def _sonar_boxes(
@@ -68,16 +60,12 @@ def _sonar_boxes(
     out: dict[int, list[core_boxes.Box]] = {pid: [] for pid in pair_ids}
     for start in range(0, len(pair_ids), 500):
         chunk = list(pair_ids[start : start + 500])
-        rows = session.execute(
+        query = (
             select(Box)
-            .where(
-                Box.pair_id.in_(chunk),
-                Box.modality == Modality.sonar,  # type: ignore[attr-defined]
-                Box.source == source,
-            )
-            .order_by(Box.pair_id, Box.id)
-        ).scalars()
-        for box in rows:
+            .where(col(Box.pair_id).in_(chunk), Box.modality == Modality.sonar, Box.source == source)
+            .order_by(col(Box.pair_id), col(Box.id))
+        )
+        for box in session.exec(query):
             out[box.pair_id].append(to_core(box))
     return out
 
@@ -118,8 +106,8 @@ def _summary(
 
 
 def _progress(session: Session, survey_id: int) -> dict[str, int]:
-    rows = session.execute(
-        select(Pair.status, func.count()).where(Pair.survey_id == survey_id).group_by(Pair.status)
+    rows = session.exec(
+        select(Pair.status, func.count()).where(Pair.survey_id == survey_id).group_by(col(Pair.status))
     ).all()
     counts = {str(getattr(s, "value", s)): int(n) for s, n in rows}
     total = sum(counts.values())
@@ -148,9 +136,7 @@ def _rerun(
     camera = CameraModel.from_json(survey.camera)
     sources = optical_sources(session=session, survey_id=survey.id)  # type: ignore[arg-type]
     optical = optical_boxes_by_pair(session=session, pair_ids=pair_ids, sources=sources)
-    frames = {
-        p.id: p.sonar_frame_id for p in session.execute(select(Pair).where(Pair.id.in_(pair_ids))).scalars()
-    }  # type: ignore[attr-defined]
+    frames = {p.id: p.sonar_frame_id for p in session.exec(select(Pair).where(col(Pair.id).in_(pair_ids)))}
     out: dict[int, list[core_boxes.Box]] = {}
     for pid in pair_ids:
         sonar = session.get(SonarFrame, frames[pid])
@@ -245,7 +231,7 @@ async def read_all_dashboards(
 ) -> dict[str, Any]:
     """Every survey's dashboard and the tables over all surveys together."""
     names = _presets(compare)
-    ids = list(session.execute(select(Survey.id).order_by(Survey.id)).scalars())
+    ids = [sid for sid in session.exec(select(Survey.id).order_by(col(Survey.id))) if sid is not None]
 
     def work() -> dict[str, Any]:
         with Session(get_engine()) as s:
