@@ -222,7 +222,8 @@ def bench_latency(data_dir: Path, survey_id: int, duration_s: float) -> dict[str
     base = f"http://127.0.0.1:{port}"
     env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_RUN_JOBS": "false"}
     server = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+        # Loopback without login: the benchmark measures the API, not the sign-in.
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth"],
         env=env,
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
@@ -310,7 +311,9 @@ def main() -> None:
         settings.ensure_dirs()
         upgrade_head(settings.db_url)
         survey_id, ingest_rate = bench_ingest(settings, bundle)
+        print(f"ingest:     {ingest_rate:.1f} pairs/s", file=sys.stderr, flush=True)
         autolabel_rate, result = bench_autolabel(settings, survey_id)
+        print(f"auto-label: {autolabel_rate:.1f} pairs/s", file=sys.stderr, flush=True)
         big_id = build_big_survey(settings, survey_id, args.big_pairs)
         latency = bench_latency(settings.data_dir, big_id, args.duration_s)
     out = {
