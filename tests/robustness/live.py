@@ -51,6 +51,11 @@ def wait_up(base: str, server: subprocess.Popen[bytes], log: Path, timeout_s: fl
 
 
 def kill(server: subprocess.Popen[bytes], sig: int = signal.SIGKILL) -> None:
+    """Send `sig` to the server's process group; SIGKILL it if it has not ended within 30 s."""
     if server.poll() is None:
         os.killpg(server.pid, sig)
-    server.wait(timeout=30)
+    try:
+        server.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait(timeout=30)
