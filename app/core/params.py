@@ -79,6 +79,8 @@ class TransferParams:
     trim_bearing_deg: float | None = None
     # Join range clusters separated by at most this gap (None: the paper's consecutive rows only).
     merge_gap_m: float | None = None
+    # With a profile: the join gap as a fraction of the class size instead (None: use merge_gap_m).
+    merge_gap_per_size: float | None = None
     # The box's range extent: the chosen connected component's (paper) or the chosen cluster's.
     box_rows: BoxRows = "component"
     # How the range extent is found: the paper's clusters of the closed image, or the band's contrast
@@ -92,6 +94,8 @@ class TransferParams:
     # With a profile, a segment longer than this many times its class's size is cut to the
     # strongest stretch of that length (None: keep it whole).
     max_extent_factor: float | None = None
+    # With a profile, trim the chosen segment to the rows above this fraction of its peak (0: off).
+    profile_peak_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -135,6 +139,7 @@ class TransferParams:
             "trim_bearing_deg",
             "merge_gap_m",
             "max_extent_factor",
+            "merge_gap_per_size",
         ):
             value = getattr(self, name)
             if value is not None and value < 0:
@@ -295,6 +300,7 @@ _DEFAULT = dataclasses.replace(
     binarisation="robust",
     range_method="profile",
     merge_gap_m=0.05,
+    merge_gap_per_size=0.1,
     max_extent_factor=1.0,
 )
 

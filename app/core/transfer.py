@@ -346,8 +346,12 @@ def _find_by_profile(
     right = (min(n_cols, col1 + outside_cols), min(n_cols, col1 + 2 * outside_cols))
     sides = [cv2.blur(contrast(a, b).reshape(-1, 1), (1, window)).ravel() for a, b in (left, right) if b > a]
     segments = _segments(inside > params.profile_sigma)
-    if params.merge_gap_m:
-        segments = _merge(segments, int(round(params.merge_gap_m / range_step)))
+    gap_m = params.merge_gap_m or 0.0
+    if params.merge_gap_per_size is not None and request.label in params.class_sizes_m:
+        # Larger objects break up over larger gaps (a diver's limbs and fins).
+        gap_m = params.merge_gap_per_size * params.class_sizes_m[request.label]
+    if gap_m > 0:
+        segments = _merge(segments, int(round(gap_m / range_step)))
     min_run = params.min_run(range_step)
     runs = [(a, b) for a, b in segments if b - a > min_run]
     if not runs:
@@ -366,6 +370,12 @@ def _find_by_profile(
     if chosen is None:
         return _TOO_NEAR
     start, end = chosen
+    if params.profile_peak_fraction > 0:
+        # The object's own rows: those within a fraction of the segment's peak contrast.
+        strong = np.flatnonzero(
+            inside[start:end] >= params.profile_peak_fraction * float(inside[start:end].max())
+        )
+        start, end = start + int(strong[0]), start + int(strong[-1]) + 1
     size_m = params.class_sizes_m.get(request.label)
     if params.max_extent_factor is not None and size_m is not None:
         # A segment far longer than the object (rope, weight, seabed behind it): keep the
