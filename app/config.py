@@ -25,7 +25,7 @@ class Settings(BaseSettings):
     max_gap_s: float = Field(default=0.05, description="largest sonar-optical timestamp gap for a pair")
     busy_timeout_ms: int = Field(default=30_000, description="SQLite busy timeout")
     run_jobs: bool = Field(default=True, description="run the job dispatcher inside the server")
-    auth: bool = Field(default=True, description="require login; off only on loopback (knots serve --no-auth)")
+    auth: bool = Field(default=True, description="require login (off only on loopback, --no-auth)")
     session_ttl_s: int = Field(default=7 * 24 * 3600, description="how long a browser login lasts")
     login_max_failures: int = Field(default=5, description="failed logins per user name per window")
     login_window_s: float = Field(default=60.0, description="the login rate-limit window")
