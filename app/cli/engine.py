@@ -86,7 +86,16 @@ def _read_optical_boxes(path: Path, camera: Any, classes: list[str]) -> list[Any
                 )
             values.append(float(value))
         score = item.get("score")
-        boxes.append(Box(*values, label, float(score) if isinstance(score, int | float) else None))
+        boxes.append(
+            Box(
+                values[0],
+                values[1],
+                values[2],
+                values[3],
+                label,
+                float(score) if isinstance(score, int | float) else None,
+            )
+        )
     return boxes
 
 

@@ -274,17 +274,18 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
 
     camera: CameraModel | None = None
     sonar: SonarSpec | None = None
-    for loader, rel in ((CameraModel, "camera.json"), (SonarSpec, "sonar.json")):
-        try:
-            if not (root / rel).is_file():
-                raise InputError("missing", file=rel)
-            value = loader.from_json(read_json(root / rel), file=rel)  # type: ignore[attr-defined]
-            if rel == "camera.json":
-                camera = value
-            else:
-                sonar = value
-        except InputError as exc:
-            problems.problems.extend(exc.problems)
+    try:
+        if not (root / "camera.json").is_file():
+            raise InputError("missing", file="camera.json")
+        camera = CameraModel.from_json(read_json(root / "camera.json"), file="camera.json")
+    except InputError as exc:
+        problems.problems.extend(exc.problems)
+    try:
+        if not (root / "sonar.json").is_file():
+            raise InputError("missing", file="sonar.json")
+        sonar = SonarSpec.from_json(read_json(root / "sonar.json"), file="sonar.json")
+    except InputError as exc:
+        problems.problems.extend(exc.problems)
 
     optical_frames = _read_frames_csv(
         root / "optical" / "frames.csv", "optical/frames.csv", root / "optical", problems, True
@@ -455,7 +456,7 @@ def parse_board(data: Any, *, file: str = "board.json") -> dict[str, Any]:
             f"'square_m' must be a positive number of metres, got {square!r}", file=file, field="square_m"
         )
     problems.raise_if_any()
-    return {"cols": int(data["cols"]), "rows": int(data["rows"]), "square_m": float(square)}
+    return {"cols": int(data["cols"]), "rows": int(data["rows"]), "square_m": float(data["square_m"])}
 
 
 def safe_extract_zip(zip_path: Path, dest: Path, *, max_total_bytes: int, max_files: int = 200_000) -> None:

@@ -103,8 +103,8 @@ def calibrate(
         float(matrix[1, 1]),
         float(matrix[0, 2]),
         float(matrix[1, 2]),
-        tuple(coeffs),
-    )  # type: ignore[arg-type]
+        (coeffs[0], coeffs[1], coeffs[2], coeffs[3], coeffs[4]),
+    )
     return CalibrationResult(camera, float(rms), len(used), used, rejected)
 
 

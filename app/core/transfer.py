@@ -334,10 +334,11 @@ def _find_by_profile(
     range_step = geometry.range_step_m
     floor = max(stages.background_std, 0.5)
     spread = np.maximum(stages.row_spread, floor)[:, None]
+    median = stages.row_median[:, None]
 
     def contrast(lo: int, hi: int) -> np.ndarray:
         block = stages.brightened[:, lo:hi].astype(np.float32)
-        return ((block - stages.row_median[:, None]) / spread).mean(axis=1)
+        return np.asarray(((block - median) / spread).mean(axis=1), dtype=np.float32)
 
     window = max(1, int(round(params.profile_smooth_m / range_step)))
     inside = cv2.blur(contrast(col0, col1).reshape(-1, 1), (1, window)).ravel()
@@ -382,7 +383,8 @@ def _find_by_profile(
         # strongest stretch of the object's own length.
         longest = max(1, int(round(params.max_extent_factor * size_m / range_step)))
         if end - start > longest:
-            sums = np.convolve(inside[start:end], np.ones(longest, np.float32), mode="valid")
+            stretch = np.asarray(inside[start:end], dtype=np.float64)
+            sums = np.convolve(stretch, np.ones(longest), mode="valid")
             start += int(np.argmax(sums))
             end = start + longest
     return col0, start, col1, end
