@@ -21,7 +21,7 @@ from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatc
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from sqlalchemy import delete, func, select, update
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.errors import InputError, KnotsError
@@ -152,7 +152,10 @@ def create_user(
         role = Role(role)
     except ValueError:
         raise InputError(f"unknown role {role!r}; use admin, reviewer or viewer", field="role") from None
-    if session.execute(select(User.id).where(func.lower(User.name) == name.lower())).first() is not None:
+    if (
+        session.execute(select(col(User.id)).where(func.lower(col(User.name)) == name.lower())).first()
+        is not None
+    ):
         raise InputError(f"a user named {name!r} already exists", field="name")
     password = password or generate_password()
     if len(password) < 8:
@@ -166,10 +169,10 @@ def create_user(
 
 def ensure_first_admin(*, session: Session, name: str = "admin") -> tuple[str, str] | None:
     """With no account that can sign in yet, create an admin; returns (name, password) to print once."""
-    has_login = session.execute(select(User.id).where(User.password_hash.is_not(None))).first()  # type: ignore[union-attr]
+    has_login = session.execute(select(col(User.id)).where(col(User.password_hash).is_not(None))).first()
     if has_login is not None:
         return None
-    while session.execute(select(User.id).where(User.name == name)).first() is not None:
+    while session.execute(select(col(User.id)).where(col(User.name) == name)).first() is not None:
         name = f"{name}-{secrets.token_hex(2)}"
     _, password = create_user(session=session, name=name, role=Role.admin)
     return name, password
@@ -177,7 +180,7 @@ def ensure_first_admin(*, session: Session, name: str = "admin") -> tuple[str, s
 
 def local_user(*, session: Session) -> User:
     """The account that acts when the server runs without login (`--no-auth` on loopback)."""
-    user = session.execute(select(User).where(User.name == LOCAL_USER)).scalar_one_or_none()
+    user = session.execute(select(User).where(col(User.name) == LOCAL_USER)).scalar_one_or_none()
     if user is None:
         user = User(name=LOCAL_USER, role=Role.admin, password_hash=None)
         session.add(user)
@@ -272,7 +275,7 @@ def create_session(*, session: Session, user: User, ttl_s: float) -> tuple[str, 
     session.add(
         AuthSession(
             token_hash=digest(token),
-            user_id=user.id,
+            user_id=user.id,  # type: ignore[arg-type]
             csrf_token=csrf,  # type: ignore[arg-type]
             expires_at=utcnow() + timedelta(seconds=ttl_s),
         )
@@ -320,8 +323,8 @@ def _aware(moment: datetime) -> datetime:
 def _from_token(session: Session, token: str) -> Principal | None:
     row = session.execute(
         select(ApiToken, User)
-        .join(User, User.id == ApiToken.user_id)
-        .where(ApiToken.token_hash == digest(token))
+        .join(User, col(User.id) == col(ApiToken.user_id))
+        .where(col(ApiToken.token_hash) == digest(token))
     ).first()
     if row is None or not row[1].active:
         return None
@@ -353,8 +356,8 @@ def _touch_token(token_id: int, now: datetime) -> None:
 def _from_cookie(session: Session, token: str) -> Principal | None:
     row = session.execute(
         select(AuthSession, User)
-        .join(User, User.id == AuthSession.user_id)
-        .where(AuthSession.token_hash == digest(token))
+        .join(User, col(User.id) == col(AuthSession.user_id))
+        .where(col(AuthSession.token_hash) == digest(token))
     ).first()
     if row is None or not row[1].active or _aware(row[0].expires_at) < utcnow():
         return None

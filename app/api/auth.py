@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, Field
 from sqlalchemy import select
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.auth import (
     SESSION_COOKIE,
@@ -108,7 +108,7 @@ def change_password(body: PasswordChange, session: WriteSessionDep, principal: P
 def list_tokens(session: WriteSessionDep, principal: PrincipalDep) -> list[ApiToken]:
     return list(
         session.execute(
-            select(ApiToken).where(ApiToken.user_id == principal.user_id).order_by(ApiToken.id)
+            select(ApiToken).where(col(ApiToken.user_id) == principal.user_id).order_by(col(ApiToken.id))
         ).scalars()
     )  # type: ignore[arg-type]
 

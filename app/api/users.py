@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, status
 from sqlalchemy import func, select, update
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.auth import create_user, hash_password, public_user
 from app.core.errors import InputError
@@ -36,10 +36,10 @@ def _admins_left(session: Session, *, without: int) -> int:
             select(func.count())
             .select_from(User)
             .where(
-                User.role == Role.admin,
-                User.active.is_(True),
-                User.id != without,  # type: ignore[attr-defined]
-                User.password_hash.is_not(None),
+                col(User.role) == Role.admin,
+                col(User.active).is_(True),
+                col(User.id) != without,
+                col(User.password_hash).is_not(None),
             )
         ).scalar_one()
     )  # type: ignore[union-attr]
@@ -69,7 +69,7 @@ def update_user(*, session: Session, user_id: int, data: UserUpdate) -> User:
         values["password_hash"] = hash_password(data.password)
     result = session.execute(
         update(User)
-        .where(User.id == user_id, User.version == data.version)
+        .where(col(User.id) == user_id, col(User.version) == data.version)
         .values(**values, version=User.version + 1)
     )  # type: ignore[arg-type]
     if result.rowcount != 1:  # type: ignore[attr-defined]

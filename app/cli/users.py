@@ -106,7 +106,7 @@ def token(
 ) -> None:
     """Make an API token for a user (send it as `Authorization: Bearer <token>`); printed once."""
     from sqlalchemy import select
-    from sqlmodel import Session
+    from sqlmodel import Session, col
 
     from app.auth import create_api_token
     from app.db import get_engine
@@ -114,7 +114,7 @@ def token(
 
     _settings()
     with Session(get_engine(write=True)) as session:
-        user = session.execute(select(User).where(User.name == name)).scalar_one_or_none()
+        user = session.execute(select(User).where(col(User.name) == name)).scalar_one_or_none()
         if user is None:
             raise InputError(f"no user named {name!r}; see knots users list", field="name")
         plain, _ = create_api_token(session=session, user_id=user.id, name=label)  # type: ignore[arg-type]

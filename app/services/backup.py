@@ -121,7 +121,7 @@ def backup(*, settings: Settings, out: Path) -> BackupReport:
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
-    return BackupReport(out, manifest["db_bytes"], files, size)
+    return BackupReport(out, int(manifest["db_bytes"]), files, size)  # type: ignore[call-overload]
 
 
 def restore(*, settings: Settings, source: Path, force: bool = False) -> BackupReport:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from sqlalchemy import select
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User, utcnow
@@ -20,10 +20,10 @@ def pair_history(*, session: Session, pair_id: int, limit: int = 200) -> list[di
     if session.get(Pair, pair_id) is None:
         raise NotFoundError(f"pair {pair_id} not found")
     rows = session.execute(
-        select(BoxRevision, User.name)
-        .outerjoin(User, User.id == BoxRevision.user_id)
-        .where(BoxRevision.pair_id == pair_id)
-        .order_by(BoxRevision.id.desc())
+        select(BoxRevision, col(User.name))
+        .outerjoin(User, col(User.id) == col(BoxRevision.user_id))
+        .where(col(BoxRevision.pair_id) == pair_id)
+        .order_by(col(BoxRevision.id).desc())
         .limit(limit)  # type: ignore[union-attr]
     ).all()
     out = []
