@@ -11,7 +11,7 @@ import numpy as np
 
 from app.core.boxes import read_yolo
 from app.core.errors import InputError
-from app.core.geometry import SonarSpec, polar_box_to_fan, polar_to_fan
+from app.core.geometry import SonarGeometry, SonarSpec, polar_box_to_fan, polar_to_fan
 from app.core.optics import CameraModel
 
 COLOURS = {"person": (80, 220, 80), "pot": (60, 160, 255), "pan": (255, 120, 200)}
@@ -27,8 +27,19 @@ def nearest_optical(bundle: Path, sonar_file: str) -> str:
     return min(optical, key=lambda item: abs(item[1] - stamp))[0]
 
 
-def pair_preview(bundle: Path, sonar_file: str, *, height_px: int = 360, labels: str = "truth") -> np.ndarray:
-    """One BGR picture: optical frame with its boxes, polar sonar and fan sonar with the truth boxes."""
+def pair_preview(
+    bundle: Path,
+    sonar_file: str,
+    *,
+    height_px: int = 360,
+    labels: str = "truth",
+    max_range_m: float | None = None,
+    gain: float = 1.0,
+) -> np.ndarray:
+    """One BGR picture: optical frame with its boxes, polar sonar and fan sonar with the truth boxes.
+
+    ``max_range_m`` crops the sonar to the near ranges and ``gain`` brightens it, for display only.
+    """
     classes = json.loads((bundle / "survey.json").read_text())["classes"]
     spec = SonarSpec.load(bundle / "sonar.json")
     camera = CameraModel.load(bundle / "camera.json")
@@ -48,6 +59,19 @@ def pair_preview(bundle: Path, sonar_file: str, *, height_px: int = 360, labels:
         geometry.n_ranges,
         classes,
     )
+    if max_range_m is not None and max_range_m < geometry.range_max_m:
+        rows = int(np.searchsorted(geometry.ranges_m(), max_range_m)) + 1
+        polar = polar[:rows]
+        geometry = SonarGeometry(
+            geometry.range_min_m,
+            float(geometry.ranges_m()[rows - 1]),
+            rows,
+            geometry.bearings_deg,
+            geometry.yaw_offset_deg,
+        )
+        sonar_boxes = [b for b in sonar_boxes if b.y0 < rows]
+    if gain != 1.0:
+        polar = np.clip(polar.astype(np.float32) * gain, 0, 255).astype(np.uint8)
     for box in optical_boxes:
         cv2.rectangle(
             optical, (int(box.x0), int(box.y0)), (int(box.x1) - 1, int(box.y1) - 1), COLOURS[box.label], 1

@@ -214,7 +214,7 @@ class Scene:
                     rot_z(rng.uniform(0, 2 * math.pi)),
                     tuple(size),  # type: ignore[arg-type]
                     CLUTTER_ID + 10 + index,
-                    rng.uniform(0.15, 0.5),
+                    rng.uniform(0.03, 0.12) * (1.0 + self.config.clutter),
                     0.1,
                     (grey, grey * 0.95, grey * 0.85),
                 )
@@ -399,7 +399,7 @@ class Scene:
                     rot_z(0.3 * index),
                     (0.14, 0.11, 0.08),
                     CLUTTER_ID + 2 * index + 1,
-                    0.7,
+                    0.35,
                     0.2,
                     (0.3, 0.3, 0.32),
                 ),
