@@ -288,7 +288,7 @@ _PAPER = TransferParams()
 # `default`: measured on simulated surveys against truth (docs/engine.md lists the numbers).
 _DEFAULT = dataclasses.replace(
     _PAPER,
-    diffusion_iterations=4,
+    diffusion_iterations=2,
     diffusion_step=0.25,
     closing_range_m=0.24,
     closing_bearing_deg=2.5,

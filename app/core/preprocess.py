@@ -78,7 +78,7 @@ def brighten(image: np.ndarray, params: TransferParams) -> np.ndarray:
     """
     levels = np.arange(256, dtype=np.float64)
     bright = np.clip(np.rint(levels * (1.0 + params.brightness_gain)), 0, 255)
-    hist = np.bincount(image.ravel(), minlength=256).astype(np.float64)
+    hist = cv2.calcHist([image], [0], None, [256], [0, 256]).ravel().astype(np.float64)
     mean = float(hist @ bright / max(hist.sum(), 1.0))
     table = np.clip(np.rint(mean + (1.0 + params.contrast_gain) * (bright - mean)), 0, 255).astype(np.uint8)
     return cv2.LUT(image, table)
@@ -178,9 +178,9 @@ def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
 def robust_row_stats(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per row: median and a robust standard deviation (interquartile range / 1.349).
 
-    Taken over every fourth column, which is plenty for 512 beams and keeps it cheap.
+    Taken over about 64 evenly spread columns, plenty for a robust estimate and cheap.
     """
-    sample = image[:, ::4] if image.shape[1] >= 64 else image
+    sample = image[:, :: max(1, image.shape[1] // 64)]
     n = sample.shape[1]
     kth = [n // 4, n // 2, (3 * n) // 4]
     part = np.partition(sample, kth, axis=1)
