@@ -2,8 +2,8 @@
 
 Run: `.venv/bin/python benchmarks/bench_load.py [--reviewers 8] [--seconds 60] [--json]`. It starts
 `knots serve` (login on, each reviewer with an API token) on a temporary data directory with a small
-survey; each reviewer draws boxes on its own pairs and moves them, as a reviewer does, each save
-acknowledged before the next. It prints errors, saves/s and p50/p99/max save latency in ms.
+survey; each reviewer draws boxes on its own pairs, nudges each four times and deletes every other one,
+each save acknowledged before the next. It prints errors, saves/s and p50/p99/max save latency in ms.
 """
 
 from __future__ import annotations
@@ -62,6 +62,13 @@ def reviewer(
                 errors.append(f"update {moved.status_code}: {moved.text[:200]}")
                 break
             box = moved.json()
+        if step % 2 and not stop.is_set():
+            # Every other box is thrown away again, so pairs keep a reviewer's few boxes, not hundreds.
+            start = time.perf_counter()
+            gone = client.delete(f"/api/boxes/{box['id']}", params={"version": box["version"]})
+            latencies_ms.append((time.perf_counter() - start) * 1000)
+            if gone.status_code != 204:
+                errors.append(f"delete {gone.status_code}: {gone.text[:200]}")
         step += 1
     client.close()
 
