@@ -78,7 +78,9 @@ def manual(
     """A careful human's sonar boxes: the truth with a pixel or two of hand jitter on each edge."""
     out = []
     for box in truth:
-        jitter = rng.normal(0.0, config.manual_jitter_px, 4)
+        # A labeller zooms in on small objects, so small boxes get proportionally smaller errors.
+        scale = min(1.0, min(box.width, box.height) / 20.0)
+        jitter = rng.normal(0.0, config.manual_jitter_px * max(scale, 0.25), 4)
         clipped = _clip(
             (box.x0 + jitter[0], box.y0 + jitter[1], box.x1 + jitter[2], box.y1 + jitter[3]), width, height
         )

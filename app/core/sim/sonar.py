@@ -26,7 +26,7 @@ from app.core.sim.sensors import SensorPose
 
 BedValue = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-SEABED_REFLECTIVITY = 0.008
+SEABED_REFLECTIVITY = 0.004
 SURFACE_REFLECTIVITY = 0.10
 # Vertical sidelobes never vanish completely; the surface and nadir seabed arrive through them.
 VERTICAL_FLOOR_DB = -35.0
