@@ -27,9 +27,14 @@ demo: install
 test: install browser
 	$(BIN)/python -m pytest
 
+# Speed targets are measured here, never in tests. Run on a quiet machine.
 bench: install
-	$(BIN)/knots bench
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/knots bench --json
+	$(BIN)/python benchmarks/bench_formats.py
+	$(BIN)/python benchmarks/bench_export.py --json
+	$(BIN)/python benchmarks/bench_server.py --pairs 1000
+	$(BIN)/python benchmarks/bench_load.py --seconds 60
+	$(BIN)/python benchmarks/bench_ui.py
 
 lint: install
 	$(BIN)/ruff check app tests benchmarks
