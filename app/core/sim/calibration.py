@@ -24,15 +24,15 @@ def _board_pose(camera: CameraModel, rng: np.random.Generator) -> tuple[np.ndarr
     """A board pose (origin, rotation in OpenCV camera axes) whose whole board and margin are in view."""
     squares_u, squares_v = BOARD_COLS + 1, BOARD_ROWS + 1
     size_u, size_v = squares_u * SQUARE_M, squares_v * SQUARE_M
-    # Distance at which the board spans about 45 % of the frame width.
-    base_z = size_u / (0.45 * camera.width / camera.fx)
+    # Distance at which the board spans about 55 % of the frame width (squares of 15+ px at 320 wide).
+    base_z = size_u / (0.55 * camera.width / camera.fx)
     for _ in range(400):
         rotation = (
-            rot_z(rng.uniform(-0.3, 0.3)) @ rot_x(rng.uniform(-0.6, 0.6)) @ rot_y(rng.uniform(-0.6, 0.6))
+            rot_z(rng.uniform(-0.3, 0.3)) @ rot_x(rng.uniform(-0.45, 0.45)) @ rot_y(rng.uniform(-0.45, 0.45))
         )
-        z = base_z * rng.uniform(0.75, 1.3)
-        half_w = math.tan(math.atan(camera.cx / camera.fx) * 0.9) * z
-        half_h = math.tan(math.atan(camera.cy / camera.fy) * 0.9) * z
+        z = base_z * rng.uniform(0.85, 1.2)
+        half_w = math.tan(math.atan(camera.cx / camera.fx) * 0.8) * z
+        half_h = math.tan(math.atan(camera.cy / camera.fy) * 0.8) * z
         centre = np.array([rng.uniform(-half_w, half_w), rng.uniform(-half_h, half_h), z])
         origin = centre - rotation @ np.array([size_u / 2, size_v / 2, 0.0])
         corners = (

@@ -210,11 +210,27 @@ def _run_task(task: tuple[str, SimConfig, Timeline, list[int], str]) -> list[dic
     cv2.setNumThreads(1)
     if kind == "sonar":
         return _render_sonar_chunk(config, times, indices, Path(out))
+    if kind == "calibration":
+        return _render_boards(config, indices, Path(out))
     return _render_optical_chunk(config, times, indices, Path(out))
+
+
+def _render_boards(config: SimConfig, indices: list[int], out: Path) -> list[dict]:
+    camera = camera_model(config)
+    results = []
+    for index in indices:
+        image = calibration.render_board(camera, np.random.default_rng([config.seed, SEED_CALIB, index]))
+        ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        (out / "calibration" / f"board_{index:02d}.png").write_bytes(data.tobytes())
+        results.append({"kind": "calibration", "index": index})
+    return results
 
 
 def _tasks(config: SimConfig, times: Timeline, out: Path, chunk: int = 8) -> Iterator[tuple]:
     n_sonar, n_optical = times.sonar_s.size, times.optical_s.size
+    # Checkerboards first: they are the slowest frames, so they should not be left for the end.
+    for index in range(config.calibration_images):
+        yield ("calibration", config, times, [index], str(out))
     sonar_chunks = [list(range(i, min(i + chunk, n_sonar))) for i in range(0, n_sonar, chunk)]
     optical_chunks = [list(range(i, min(i + 2 * chunk, n_optical))) for i in range(0, n_optical, 2 * chunk)]
     for k in range(max(len(sonar_chunks), len(optical_chunks))):
@@ -339,12 +355,4 @@ def _simulate_into(out: Path, config: SimConfig, progress: Progress | None) -> N
     (out / "truth" / "objects.csv").write_text("\n".join(object_lines) + "\n")
     (out / "truth" / "trajectory.csv").write_text("\n".join(pose_lines) + "\n")
 
-    rng = np.random.default_rng([config.seed, SEED_CALIB])
-    for index in range(config.calibration_images):
-        image = calibration.render_board(camera, rng)
-        ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-        (out / "calibration" / f"board_{index:02d}.png").write_bytes(data.tobytes())
-        done += 1
-        if progress:
-            progress(done, total)
     (out / "calibration" / "board.json").write_text(json.dumps(calibration.board_json()) + "\n")
