@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
@@ -28,6 +29,73 @@ def _sqlite_pragmas(busy_timeout_ms: int) -> Any:
     return on_connect
 
 
+_WRITE_LOCKS: dict[str, threading.Lock] = {}
+_WRITE_LOCKS_GUARD = threading.Lock()
+
+
+def _write_lock(url: str) -> threading.Lock:
+    """The process's lock for writers to `url`, shared by every immediate engine on it."""
+    with _WRITE_LOCKS_GUARD:
+        return _WRITE_LOCKS.setdefault(url, threading.Lock())
+
+
+def _serialise_writers(engine: Engine, url: str, wait_s: float) -> None:
+    """Queue this process's writers on a lock held from BEGIN IMMEDIATE to COMMIT or ROLLBACK.
+
+    SQLite's busy handler retries a blocked writer after sleeps growing to 100 ms, so under a
+    steady stream of saves an unlucky request waits many rounds while others slip in. Threads of
+    one process instead wait on a lock that wakes the next one as soon as the writer commits;
+    writers in other processes (job workers) still meet each other through busy_timeout.
+    """
+    lock = _write_lock(url)
+    holders: set[int] = set()
+    dialect = engine.dialect
+    plain_commit, plain_rollback = dialect.do_commit, dialect.do_rollback
+
+    def raw(dbapi_connection: Any) -> Any:
+        # The pool hands its proxy to do_rollback on reset; the lock is keyed by the real connection.
+        return getattr(dbapi_connection, "dbapi_connection", dbapi_connection)
+
+    def release(dbapi_connection: Any) -> None:
+        key = id(raw(dbapi_connection))
+        if key in holders:
+            holders.discard(key)
+            lock.release()
+
+    def begin(connection: Any) -> None:
+        key = id(raw(connection.connection.dbapi_connection))
+        # A timeout, not a deadlock, if one thread ever nests two write transactions.
+        acquired = key not in holders and lock.acquire(timeout=wait_s)
+        if acquired:
+            holders.add(key)
+        try:
+            connection.exec_driver_sql("BEGIN IMMEDIATE")
+        except BaseException:
+            if acquired:
+                holders.discard(key)
+                lock.release()
+            raise
+
+    def do_commit(dbapi_connection: Any) -> None:
+        try:
+            plain_commit(dbapi_connection)
+        finally:
+            release(dbapi_connection)
+
+    def do_rollback(dbapi_connection: Any) -> None:
+        try:
+            plain_rollback(dbapi_connection)
+        finally:
+            release(dbapi_connection)
+
+    dialect.do_commit = do_commit  # type: ignore[method-assign]
+    dialect.do_rollback = do_rollback  # type: ignore[method-assign]
+    event.listen(engine, "begin", begin)
+    # A connection dropped mid-transaction (closed or invalidated) must not keep the lock.
+    event.listen(engine, "close", lambda dbapi_connection, _record: release(dbapi_connection))
+    event.listen(engine, "invalidate", lambda dbapi_connection, _record, _exc: release(dbapi_connection))
+
+
 @lru_cache(maxsize=16)
 def engine_for(url: str, busy_timeout_ms: int = 30_000, *, immediate: bool = False) -> Engine:
     """One engine per database URL, kind and process (job workers open their own).
@@ -51,11 +119,11 @@ def engine_for(url: str, busy_timeout_ms: int = 30_000, *, immediate: bool = Fal
         # Let SQLAlchemy's "begin" event issue BEGIN rather than the driver's own guesswork.
         dbapi_connection.isolation_level = None
 
-    def on_begin(connection: Any) -> None:
-        connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
-
     event.listen(engine, "connect", on_connect)
-    event.listen(engine, "begin", on_begin)
+    if immediate:
+        _serialise_writers(engine, url, busy_timeout_ms / 1000)
+    else:
+        event.listen(engine, "begin", lambda connection: connection.exec_driver_sql("BEGIN"))
     return engine
 
 
