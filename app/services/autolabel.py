@@ -24,7 +24,7 @@ from app.core.geometry import SonarGeometry
 from app.core.optics import CameraModel
 from app.core.params import TransferParams, preset
 from app.models import Box, BoxSource, Modality, ParamSet, TransferOutcome, utcnow
-from app.services.boxes import refresh_pair_stats, sonar_extents, to_core
+from app.services.boxes import refresh_pair_stats, refresh_pairs_stats, sonar_extents, to_core
 from app.store import ImageStore
 
 OpticalChoice = Literal["auto", "imported", "optical_detection"]
@@ -223,6 +223,59 @@ def write_transfer(
             outcome_rows.append({"pair_id": pair_id, "job_id": job_id, "param_set_id": param_set, **values})
         session.execute(insert(TransferOutcome), outcome_rows)
     refresh_pair_stats(session=session, pair_id=pair_id)
+    return len(box_ids)
+
+
+def write_transfers(
+    *,
+    session: Session,
+    survey_id: int,
+    results: list[PairTransfer],
+    job_id: int | None,
+    param_set: int | None,
+) -> int:
+    """`write_transfer` for a chunk of pairs: the same rows, in a handful of batched statements."""
+    if not results:
+        return 0
+    pair_ids = [r.pair_id for r in results]
+    session.execute(delete(Box).where(Box.pair_id.in_(pair_ids), Box.source == BoxSource.auto))
+    session.execute(delete(TransferOutcome).where(TransferOutcome.pair_id.in_(pair_ids)))
+    now = utcnow()
+    rows = [
+        {
+            "pair_id": result.pair_id,
+            "survey_id": survey_id,
+            "modality": Modality.sonar,
+            "source": BoxSource.auto,
+            "job_id": job_id,
+            "param_set_id": param_set,
+            "version": 1,
+            "created_at": now,
+            "updated_at": now,
+            **box,
+        }
+        for result in results
+        for box in result.boxes
+    ]
+    box_ids: list[int] = []
+    if rows:
+        box_ids = list(
+            session.execute(insert(Box).returning(Box.id, sort_by_parameter_order=True), rows).scalars()
+        )
+    outcome_rows = []
+    first = 0  # index in box_ids of the current pair's first new box
+    for result in results:
+        for outcome in result.outcomes:
+            values = dict(outcome)
+            box_index = values.pop("box_index")
+            values["sonar_box_id"] = box_ids[first + box_index] if box_index is not None else None
+            outcome_rows.append(
+                {"pair_id": result.pair_id, "job_id": job_id, "param_set_id": param_set, **values}
+            )
+        first += len(result.boxes)
+    if outcome_rows:
+        session.execute(insert(TransferOutcome), outcome_rows)
+    refresh_pairs_stats(session=session, pair_ids=pair_ids)
     return len(box_ids)
 
 

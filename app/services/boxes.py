@@ -113,24 +113,46 @@ def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
             "sonar_classes": ",".join(["", *labels, ""])}
 
 
+_STATS_COLUMNS = (Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score)
+
+
 def refresh_pair_stats(*, session: Session, pair_id: int) -> None:
     """Recompute the pair's filter columns from its sonar boxes (call inside the writing transaction)."""
-    rows = (
-        session.execute(
-            select(Box)
-            .where(
-                Box.pair_id == pair_id,
-                Box.modality == Modality.sonar,
-                Box.source.in_([BoxSource.auto, BoxSource.manual]),
-            )
-            .order_by(Box.id)
+    # Plain rows with the columns pair_stats reads: no ORM objects built on every save.
+    rows = session.execute(
+        select(*_STATS_COLUMNS)
+        .where(
+            Box.pair_id == pair_id,
+            Box.modality == Modality.sonar,
+            Box.source.in_([BoxSource.auto, BoxSource.manual]),
         )
-        .scalars()
-        .all()
-    )
+        .order_by(Box.id)
+    ).all()
     auto = [b for b in rows if b.source == BoxSource.auto]
     manual = [b for b in rows if b.source == BoxSource.manual]
-    session.execute(update(Pair).where(Pair.id == pair_id).values(**pair_stats(auto, manual)))
+    session.execute(update(Pair).where(Pair.id == pair_id).values(**pair_stats(auto, manual)))  # type: ignore[arg-type]
+
+
+def refresh_pairs_stats(*, session: Session, pair_ids: Sequence[int]) -> None:
+    """`refresh_pair_stats` for many pairs with one read and one batched update (a job chunk's write)."""
+    if not pair_ids:
+        return
+    rows = session.execute(
+        select(*_STATS_COLUMNS)
+        .where(
+            Box.pair_id.in_(pair_ids),
+            Box.modality == Modality.sonar,
+            Box.source.in_([BoxSource.auto, BoxSource.manual]),
+        )
+        .order_by(Box.id)
+    ).all()
+    sides: dict[int, tuple[list[Any], list[Any]]] = {pid: ([], []) for pid in pair_ids}
+    for row in rows:
+        sides[row.pair_id][0 if row.source == BoxSource.auto else 1].append(row)
+    session.execute(
+        update(Pair),
+        [{"id": pid, **pair_stats(auto, manual)} for pid, (auto, manual) in sides.items()],
+    )
 
 
 def _survey_classes(session: Session, survey_id: int) -> list[str]:

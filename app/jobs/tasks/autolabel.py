@@ -22,7 +22,7 @@ from app.services.autolabel import (
     param_set_id,
     read_grey,
     resolve_params,
-    write_transfer,
+    write_transfers,
 )
 from app.services.errors import NotFoundError
 from app.services.pairs import PairFilters, filtered_pair_ids
@@ -138,14 +138,13 @@ class AutolabelTask:
         # One transaction: the chunk's mark, every pair's boxes, and the job's progress.
         with Session(engine) as session:
             claim_chunk(session, spec)
-            for result in results:
-                write_transfer(
-                    session=session,
-                    survey_id=ctx["survey_id"],
-                    result=result,
-                    job_id=spec.job_id,
-                    param_set=ctx["param_set_id"],
-                )
+            write_transfers(
+                session=session,
+                survey_id=ctx["survey_id"],
+                results=results,
+                job_id=spec.job_id,
+                param_set=ctx["param_set_id"],
+            )
             record_progress(session, spec.job_id, len(spec.item_ids))
             session.commit()
 
