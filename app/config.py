@@ -34,7 +34,7 @@ class Settings(BaseSettings):
     def db_url(self) -> str:
         if self.database_url:
             return self.database_url
-        return f"sqlite:///{(self.data_dir / 'knots.db').resolve()}"
+        return _sqlite_url(str(self.data_dir), os.getcwd())
 
     @property
     def store_dir(self) -> Path:
@@ -55,6 +55,12 @@ class Settings(BaseSettings):
     def ensure_dirs(self) -> None:
         for path in (self.data_dir, self.store_dir, self.cache_dir, self.staging_dir, self.models_dir):
             path.mkdir(parents=True, exist_ok=True)
+
+
+@lru_cache(maxsize=64)
+def _sqlite_url(data_dir: str, cwd: str) -> str:
+    """The database URL of a data directory; cached because every request asks (resolve() walks the path)."""
+    return f"sqlite:///{(Path(cwd) / data_dir / 'knots.db').resolve()}"
 
 
 @lru_cache

@@ -257,6 +257,8 @@ def bench_latency(data_dir: Path, survey_id: int, duration_s: float) -> dict[str
             {"t_from": 1500, "t_to": 2500},
         ]
         timings: dict[str, list[float]] = {"list": [], "detail": []}
+        # The server's own time per request (its Server-Timing header), apart from queueing for the CPU.
+        server_ms: dict[str, list[float]] = {"list": [], "detail": []}
         lock = threading.Lock()
         stop_at = time.monotonic() + duration_s
 
@@ -278,8 +280,11 @@ def bench_latency(data_dir: Path, survey_id: int, duration_s: float) -> dict[str
                     elapsed_ms = (time.perf_counter() - start_s) * 1000
                     if response.status_code != 200:
                         raise SystemExit(f"{url} answered {response.status_code}: {response.text[:200]}")
+                    served_ms = _server_ms(response.headers.get("server-timing", ""))
                     with lock:
                         timings[kind].append(elapsed_ms)
+                        if served_ms is not None:
+                            server_ms[kind].append(served_ms)
 
         threads = [threading.Thread(target=client_loop, args=(i,)) for i in range(N_CLIENTS)]
         for thread in threads:
@@ -289,20 +294,40 @@ def bench_latency(data_dir: Path, survey_id: int, duration_s: float) -> dict[str
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
-    return {
-        kind: {"n": len(v), "p50_ms": float(np.percentile(v, 50)), "p95_ms": float(np.percentile(v, 95))}
-        for kind, v in timings.items()
-    }
+    out: dict[str, dict[str, float]] = {}
+    for kind, values in timings.items():
+        out[kind] = {
+            "n": len(values),
+            "p50_ms": float(np.percentile(values, 50)),
+            "p95_ms": float(np.percentile(values, 95)),
+        }
+        if server_ms[kind]:
+            out[kind] |= {
+                "server_p50_ms": float(np.percentile(server_ms[kind], 50)),
+                "server_p95_ms": float(np.percentile(server_ms[kind], 95)),
+            }
+    return out
+
+
+def _server_ms(header: str) -> float | None:
+    """The `dur` of a `Server-Timing: app;dur=12.3` header, in ms."""
+    for part in header.split(";"):
+        if part.strip().startswith("dur="):
+            return float(part.strip()[4:])
+    return None
 
 
 def main() -> None:
+    global N_CLIENTS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=1000)
     parser.add_argument("--big-pairs", type=int, default=20_000)
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--bundle", type=Path, default=None)
+    parser.add_argument("--clients", type=int, default=N_CLIENTS, help="clients of the latency run")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    N_CLIENTS = args.clients
     bundle = simulated_bundle(
         args.bundle or Path(tempfile.gettempdir()) / f"knots-bench-bundle-{args.pairs}", args.pairs
     )
@@ -318,6 +343,7 @@ def main() -> None:
         latency = bench_latency(settings.data_dir, big_id, args.duration_s)
     out = {
         "cpu_count": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "workers": settings.workers,
         "pairs": args.pairs,
         "ingest_pairs_per_s": round(ingest_rate, 1),
@@ -340,8 +366,11 @@ def main() -> None:
         row = latency[kind]
         print(
             f"pair {kind:6s}: p50 {row['p50_ms']:.1f} ms, p95 {row['p95_ms']:.1f} ms, {row['n']} requests, "
-            f"{N_CLIENTS} clients, {args.big_pairs} pairs (target p95 < 50 ms)"
+            f"{N_CLIENTS} clients, {args.big_pairs} pairs (target p95 < 50 ms); server's own time "
+            f"p50 {row.get('server_p50_ms', float('nan')):.1f} ms, "
+            f"p95 {row.get('server_p95_ms', float('nan')):.1f} ms"
         )
+    print(f"load average (1 min) at the end: {out['load_average_1min']} on {out['cpu_count']} cores")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Response, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
 from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
@@ -38,7 +40,7 @@ def read_pairs(
     t_to: float | None = None,
     limit: int = Query(default=100, ge=1, le=1000),
     cursor: str | None = None,
-) -> PairsPublic:
+) -> Response:
     filters = PairFilters(
         status=status,
         cls=cls,
@@ -52,13 +54,20 @@ def read_pairs(
     data, next_cursor, count = list_pairs(
         session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor
     )
-    return PairsPublic(data=data, next_cursor=next_cursor, count=count)
+    # Rows come straight from the database: serialise once, without validating the page again.
+    page = PairsPublic.model_construct(data=data, next_cursor=next_cursor, count=count)
+    return Response(page.model_dump_json(), media_type="application/json")
 
 
 @router.get("/api/pairs/{pair_id}")
 def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
     """PairDetail: both frames, every box, IOU matches, misses and azimuth bands, review state."""
-    return pair_detail(session=session, pair_id=pair_id)
+    detail = pair_detail(session=session, pair_id=pair_id)
+    # The grid (hundreds of bearings) is cached JSON-ready per survey: encode only the rest.
+    geometry = detail["sonar"].pop("geometry")
+    out = jsonable_encoder(detail)
+    out["sonar"]["geometry"] = geometry
+    return JSONResponse(out)  # type: ignore[return-value]
 
 
 @router.put("/api/pairs/{pair_id}/review", response_model=ReviewPublic)

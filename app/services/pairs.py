@@ -287,6 +287,39 @@ def summarise(*, session: Session, survey_id: int, pairs: list[Pair] | None = No
     return out
 
 
+_GRID_JSON_CACHE: dict[tuple[int, Any], tuple[dict[str, Any], dict[str, Any]]] = {}
+
+
+def _sonar_grid_json(survey: Survey) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The survey's sonar grid and fan layout as JSON-ready dicts (a survey's geometry never changes).
+
+    Keyed on id and creation time, so a new survey that reuses a deleted one's id is not served stale.
+    Callers must not modify the dicts.
+    """
+    key = (int(survey.id), survey.created_at)  # type: ignore[arg-type]
+    cached = _GRID_JSON_CACHE.get(key)
+    if cached is None:
+        geometry = survey_geometry(survey)
+        layout = fan_layout(geometry)
+        cached = (
+            {
+                "range_min_m": geometry.range_min_m,
+                "range_max_m": geometry.range_max_m,
+                "bearings_deg": [float(b) for b in geometry.bearings_deg],
+                "yaw_offset_deg": geometry.yaw_offset_deg,
+            },
+            {
+                "px_per_m": layout.px_per_m,
+                "width_px": layout.width_px,
+                "height_px": layout.height_px,
+                "x_left_m": layout.x_left_m,
+                "y_top_m": layout.y_top_m,
+            },
+        )
+        _GRID_JSON_CACHE[key] = cached
+    return cached
+
+
 def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
     """Everything the review page needs for one pair, in one answer."""
     pair = get_pair(session=session, pair_id=pair_id)
@@ -313,8 +346,7 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
         .scalars()
         .all()
     )
-    geometry = survey_geometry(survey)
-    layout = fan_layout(geometry)
+    geometry_json, fan_json = _sonar_grid_json(survey)
     reviewer = session.get(User, pair.reviewer_id) if pair.reviewer_id is not None else None
     base = f"/api/pairs/{pair_id}"
     return summary.model_dump() | {
@@ -325,19 +357,8 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
             "url_polar": f"{base}/image/sonar?view=polar",
             "url_fan": f"{base}/image/sonar?view=fan",
             "url_stage": f"{base}/image/stage/{{stage}}",
-            "geometry": {
-                "range_min_m": geometry.range_min_m,
-                "range_max_m": geometry.range_max_m,
-                "bearings_deg": [float(b) for b in geometry.bearings_deg],
-                "yaw_offset_deg": geometry.yaw_offset_deg,
-            },
-            "fan": {
-                "px_per_m": layout.px_per_m,
-                "width_px": layout.width_px,
-                "height_px": layout.height_px,
-                "x_left_m": layout.x_left_m,
-                "y_top_m": layout.y_top_m,
-            },
+            "geometry": geometry_json,
+            "fan": fan_json,
         },
         "optical": {
             "width": survey.optical_width,
