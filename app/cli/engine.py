@@ -238,9 +238,10 @@ def evaluate_bundle(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Transfer over a bundle and compare with truth or manual boxes: the paper's Table I."""
+    from app.core.boxes import iou
     from app.core.bundle import load_bundle
     from app.core.metrics import iou_table
-    from app.core.transfer import label_bundle
+    from app.core.transfer import in_camera_view, label_bundle
 
     if against not in ("truth", "manual"):
         raise InputError(f"--against must be 'truth' or 'manual', got {against!r}", field="against")
@@ -250,18 +251,55 @@ def evaluate_bundle(
     if not indices:
         folder = "truth/sonar" if against == "truth" else "labels/sonar"
         raise InputError(f"the bundle has no reference boxes under {folder}/", file=folder)
+    # Against simulator truth, objects the paired optical frame does not show (outside the camera's
+    # view, past its visibility, or no optical frame within max_gap_s) are counted apart: the
+    # paper's manual labels were drawn looking at the optical frames (docs/engine.md).
+    split_view = against == "truth" and (bundle.root / "truth" / "optical").is_dir()
+    geometry = bundle.geometry()
     frames = []
+    frames_all = []
+    not_in_optical = dict.fromkeys(bundle.classes, 0)
     misses: dict[str, int] = {}
     with _progress() as bar:
         task = bar.add_task(f"evaluating against {against}", total=len(indices), visible=progress)
         for result in label_bundle(bundle, params, max_gap_s=max_gap_s, workers=workers, indices=indices):
             bar.advance(task)
             ref = reference(bundle.sonar_frames[result.sonar_index]) or []
-            frames.append(([d.box for d in result.boxes], ref))
+            autos = [d.box for d in result.boxes]
             for miss in result.misses:
                 misses[miss.reason] = misses.get(miss.reason, 0) + 1
+            frames_all.append((autos, ref))
+            if not split_view:
+                frames.append((autos, ref))
+                continue
+            optical_truth = (
+                bundle.truth_optical_boxes(bundle.optical_frames[result.optical_index]) or []
+                if result.optical_index >= 0
+                else []
+            )
+            seen = in_camera_view(ref, optical_truth, bundle.camera, geometry)
+            shown = [r for r, s in zip(ref, seen, strict=True) if s]
+            hidden = [r for r, s in zip(ref, seen, strict=True) if not s]
+            for r in hidden:
+                not_in_optical[r.label] = not_in_optical.get(r.label, 0) + 1
+            # An automatic box on an object the camera cannot show is neither a hit nor a false positive.
+            kept = [
+                a
+                for a in autos
+                if not any(r.label == a.label and iou(a.xyxy, r.xyxy) > 0 for r in hidden)
+                or any(r.label == a.label and iou(a.xyxy, r.xyxy) > 0 for r in shown)
+            ]
+            frames.append((kept, shown))
     table = iou_table(frames, bundle.classes)
-    return {"table": table, "frames": len(frames), "transfer_misses": misses}
+    if split_view:
+        everything = iou_table(frames_all, bundle.classes)
+        for name, row in table.items():
+            full = everything[name]
+            row["not_in_optical"] = (
+                sum(not_in_optical.values()) if name == "all" else not_in_optical.get(name, 0)
+            )
+            row["all_truth"] = {k: full[k] for k in ("n", "n_overlap", "mean_iou", "mean_iou_se")}
+    return {"table": table, "frames": len(frames), "transfer_misses": misses, "split_view": split_view}
 
 
 @cli.command("evaluate")
@@ -289,7 +327,10 @@ def evaluate_command(
     from rich.console import Console
     from rich.table import Table
 
-    view = Table(title=f"IOU against {against} ({preset_name} preset, {report['frames']} frames)")
+    scope = ", objects the paired optical frame shows" if report["split_view"] else ""
+    view = Table(
+        title=f"IOU against {against} ({preset_name} preset, {report['frames']} frames{scope})"
+    )
     for column in (
         "class",
         "n",
@@ -299,6 +340,7 @@ def evaluate_command(
         "mean IOU (overlapping)",
         "misses",
         "false pos.",
+        *(("not in optical", "all truth: n, mean IOU") if report["split_view"] else ()),
     ):
         view.add_column(column, justify="left" if column == "class" else "right")
     for name, row in table.items():
@@ -311,6 +353,14 @@ def evaluate_command(
             f"{row['mean_iou_overlap']:.3f} ± {row['mean_iou_overlap_se']:.4f}",
             str(row["misses"]),
             str(row["false_positives"]),
+            *(
+                (
+                    str(row["not_in_optical"]),
+                    f"{row['all_truth']['n']}, {row['all_truth']['mean_iou']:.3f}",
+                )
+                if report["split_view"]
+                else ()
+            ),
         )
     Console().print(view)
     if report["transfer_misses"]:

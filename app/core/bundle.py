@@ -117,6 +117,9 @@ class Bundle:
     def truth_sonar_boxes(self, rec: FrameRecord) -> list[Box] | None:
         return self._labels("truth/sonar", rec, self.sonar_shape[1], self.sonar_shape[0])
 
+    def truth_optical_boxes(self, rec: FrameRecord) -> list[Box] | None:
+        return self._labels("truth/optical", rec, self.optical_size[0], self.optical_size[1])
+
 
 def _imread(path: Path, name: str) -> np.ndarray:
     if not path.is_file():

@@ -96,6 +96,14 @@ class TransferParams:
     max_extent_factor: float | None = None
     # With a profile, trim the chosen segment to the rows above this fraction of its peak (0: off).
     profile_peak_fraction: float = 0.0
+    # With a profile: once the range is chosen, fit the box to the object's own returns, searching
+    # columns up to this many degrees outside the band (None: the box spans the band's columns),
+    # keeping the columns, then rows, whose contrast (smoothed over refine_smooth_deg across the
+    # beams) is above refine_fraction of the peak.
+    refine_margin_deg: float | None = None
+    refine_smooth_deg: float = 0.5
+    refine_fraction: float = 0.3
+    refine_row_fraction: float = 0.3
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -140,6 +148,7 @@ class TransferParams:
             "merge_gap_m",
             "max_extent_factor",
             "merge_gap_per_size",
+            "refine_margin_deg",
         ):
             value = getattr(self, name)
             if value is not None and value < 0:
@@ -148,6 +157,11 @@ class TransferParams:
             bad("min_run_rows" if self.min_run_rows < 0 else "outside_px", "must not be negative")
         if not 0 <= self.peak_fraction < 1:
             bad("peak_fraction", "must be in [0, 1)")
+        for name in ("refine_fraction", "refine_row_fraction"):
+            if not 0 <= getattr(self, name) < 1:
+                bad(name, "must be in [0, 1)")
+        if self.refine_smooth_deg <= 0:
+            bad("refine_smooth_deg", "must be positive (degrees)")
         if self.robust_sigma < 0:
             bad("robust_sigma", "must not be negative")
         if not 0 <= self.outside_row_fraction <= 1:
@@ -302,6 +316,9 @@ _DEFAULT = dataclasses.replace(
     merge_gap_m=0.05,
     merge_gap_per_size=0.1,
     max_extent_factor=1.0,
+    refine_margin_deg=1.5,
+    refine_fraction=0.1,
+    refine_row_fraction=0.1,
 )
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -108,6 +108,31 @@ def bearing_band(az0_deg: float, az1_deg: float, geometry: SonarGeometry) -> tup
     c0 = float(geometry.x_at_bearing(lo - geometry.yaw_offset_deg))
     c1 = float(geometry.x_at_bearing(hi - geometry.yaw_offset_deg))
     return c0, c1
+
+
+def in_camera_view(
+    references: list[Box],
+    optical_truth: list[Box],
+    camera: CameraModel,
+    geometry: SonarGeometry,
+    *,
+    tolerance_deg: float = 1.0,
+) -> list[bool]:
+    """Per sonar reference box: does the paired optical frame show an object of its class over its columns?
+
+    A sonar labeller "looking at the corresponding optical images" (paper II.C) can only label what
+    the camera shows; objects outside the camera's view or past its visibility are counted apart.
+    ``tolerance_deg`` allows for the lever-arm parallax and the time gap between the two frames.
+    """
+    bands: dict[str, list[tuple[float, float]]] = {}
+    for box in optical_truth:
+        az0, az1 = camera.box_azimuth_deg(box.xyxy)
+        bands.setdefault(box.label, []).append(
+            bearing_band(az0 - tolerance_deg, az1 + tolerance_deg, geometry)
+        )
+    return [
+        any(c0 < ref.x1 and ref.x0 < c1 for c0, c1 in bands.get(ref.label, [])) for ref in references
+    ]
 
 
 def expected_range_m(box: Box, camera: CameraModel, class_sizes_m: dict[str, float]) -> float | None:
@@ -340,6 +365,10 @@ def _find_by_profile(
         block = stages.brightened[:, lo:hi].astype(np.float32)
         return np.asarray(((block - median) / spread).mean(axis=1), dtype=np.float32)
 
+    def contrast_block(r0: int, r1: int, lo: int, hi: int) -> np.ndarray:
+        block = stages.brightened[r0:r1, lo:hi].astype(np.float32)
+        return np.asarray((block - median[r0:r1]) / spread[r0:r1], dtype=np.float32)
+
     window = max(1, int(round(params.profile_smooth_m / range_step)))
     inside = cv2.blur(contrast(col0, col1).reshape(-1, 1), (1, window)).ravel()
     outside_cols = max(1, params.outside(_beam_step_deg(geometry)))
@@ -387,7 +416,49 @@ def _find_by_profile(
             sums = np.convolve(stretch, np.ones(longest), mode="valid")
             start += int(np.argmax(sums))
             end = start + longest
-    return col0, start, col1, end
+    if params.refine_margin_deg is None:
+        return col0, start, col1, end
+    return _refine(stages, geometry, params, contrast_block, col0, col1, start, end)
+
+
+def _refine(
+    stages: Stages,
+    geometry: SonarGeometry,
+    params: TransferParams,
+    contrast_block: Callable[[int, int, int, int], np.ndarray],
+    col0: int,
+    col1: int,
+    start: int,
+    end: int,
+) -> tuple[int, int, int, int]:
+    """Shrink or widen the box to the object's own returns: columns, then rows, above a share of the peak.
+
+    The optical band is only as good as the detector's box edges, the lever-arm parallax and the
+    time gap; the echo itself shows where the object is across the beams once its range is known.
+    """
+    n_rows, n_cols = stages.brightened.shape
+    margin = max(1, int(round(params.refine_margin_deg / _beam_step_deg(geometry))))
+    lo, hi = max(0, col0 - margin), min(n_cols, col1 + margin)
+    block = contrast_block(start, end, lo, hi)  # (rows, cols) in robust row sigmas
+    beam_cols = max(1, int(round(params.refine_smooth_deg / _beam_step_deg(geometry))))
+    across = cv2.blur(block.mean(axis=0).reshape(1, -1), (beam_cols, 1)).ravel()
+    inner = across[col0 - lo : col1 - lo]
+    peak_at = col0 - lo + int(np.argmax(inner)) if inner.size else int(np.argmax(across))
+    keep = across >= params.refine_fraction * float(across[peak_at])
+    a = b = peak_at
+    while a > 0 and keep[a - 1]:
+        a -= 1
+    while b + 1 < keep.size and keep[b + 1]:
+        b += 1
+    x0, x1 = lo + a, lo + b + 1
+    along = block[:, a : b + 1].mean(axis=1)
+    range_rows = max(1, int(round(params.profile_smooth_m / geometry.range_step_m)))
+    along = cv2.blur(along.reshape(-1, 1).astype(np.float32), (1, range_rows)).ravel()
+    strong = np.flatnonzero(along >= params.refine_row_fraction * float(along.max()))
+    y0, y1 = start + int(strong[0]), start + int(strong[-1]) + 1
+    if x1 - x0 < 1 or y1 - y0 < 1:
+        return col0, start, col1, end
+    return x0, y0, x1, y1
 
 
 def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, int]]:
