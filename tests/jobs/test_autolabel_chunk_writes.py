@@ -18,7 +18,8 @@ def _written(detail: dict[str, Any]) -> dict[str, Any]:
     return {
         "auto": sorted(coords.values()),
         "bands": sorted(
-            (a["class"], a["col0"], a["col1"], coords.get(a["sonar_box_id"], ())) for a in detail["azimuth_bands"]
+            (a["class"], a["col0"], a["col1"], coords.get(a["sonar_box_id"], ()))
+            for a in detail["azimuth_bands"]
         ),
         "misses": sorted((m["cls"], m["reason"]) for m in detail["misses"]),
         "stats": (detail["n_auto"], detail["n_manual"], detail["min_iou"], detail["classes"]),
