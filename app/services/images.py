@@ -196,6 +196,10 @@ def thumbnail(*, session: Session, settings: Settings, pair_id: int) -> ImageFil
         small = cv2.resize(
             fan, (THUMB_WIDTH_PX, max(1, round(fan.shape[0] * scale))), interpolation=cv2.INTER_AREA
         )
+        # Sonar frames are mostly dark speckle: stretch so the returns show at thumbnail size.
+        bright = float(np.percentile(small, 99.5))
+        if bright > 0:
+            small = cv2.convertScaleAbs(small, alpha=min(8.0, 255.0 / bright))
         canvas = cv2.cvtColor(small, cv2.COLOR_GRAY2BGR)
         for source, x0, y0, x1, y1 in boxes:
             u0, v0, u1, v1 = polar_box_to_fan((x0, y0, x1, y1), geometry)
@@ -210,5 +214,5 @@ def thumbnail(*, session: Session, settings: Settings, pair_id: int) -> ImageFil
         return _encode_png(canvas)
 
     box_key = hashlib.sha256(repr(boxes).encode()).hexdigest()[:16]
-    path, etag = _cached(settings, f"thumb:{sonar.sha256}:{survey.id}:{box_key}", ".png", render)
+    path, etag = _cached(settings, f"thumb2:{sonar.sha256}:{survey.id}:{box_key}", ".png", render)
     return ImageFile(path, etag, "image/png", False)
