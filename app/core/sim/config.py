@@ -61,7 +61,8 @@ class SimConfig:
     clutter: float = 0.0
     # Detector-like optical labels and human-like manual sonar labels.
     optical_jitter: float = 0.04
-    optical_miss_rate: float = 0.03
+    # The paper's detector (mAP50 0.985, Fig. 5): misses, false boxes and pot/pan swaps of ~1-2 %.
+    optical_miss_rate: float = 0.015
     optical_false_rate: float = 0.02
     optical_confusion: float = 0.01
     manual_fraction: float = 0.15

@@ -46,9 +46,11 @@ def detect(
     for view in views:
         x0, y0, x1, y1 = view.box
         size = min(x1 - x0, y1 - y0)
-        contrast = np.clip((view.transmittance - 0.05) / 0.25, 0.0, 1.0)
-        small = np.clip((size - 3.0) / 12.0, 0.0, 1.0)
-        p_detect = (1 - config.optical_miss_rate) * contrast * small * (0.85 if view.touches_border else 1.0)
+        contrast = np.clip((view.transmittance - 0.05) / 0.1, 0.0, 1.0)
+        # A YOLO model trained on the survey (paper: mAP50 0.985) misses little but the tiniest or
+        # faintest objects and some cut off by the frame's edge.
+        small = np.clip((size - 2.0) / 6.0, 0.0, 1.0)
+        p_detect = (1 - config.optical_miss_rate) * contrast * small * (0.9 if view.touches_border else 1.0)
         if rng.random() >= p_detect:
             continue
         w, h = x1 - x0, y1 - y0

@@ -295,9 +295,12 @@ class Scene:
             )
 
         eye = np.eye(3)
-        part("ellipsoid", (0, 0, 0.70), eye, (0.11, 0.12, 0.13), 0.28, SUIT_ALBEDO)
-        part("ellipsoid", (0, 0, 0.30), eye, (0.21, 0.13, 0.34), 0.30, SUIT_ALBEDO)
-        part("cylinder", (0, -0.19, 0.33), eye, (0.085, 0.085, 0.30), 0.55, (0.85, 0.72, 0.12))
+        # Acoustically a diver is not weak: gas in the neoprene, the BCD and the lungs and the metal
+        # tank contrast strongly with water (the paper sees more signal at the person than at the
+        # pot: larger, over more elevations). Per square metre a suit still returns less than metal.
+        part("ellipsoid", (0, 0, 0.70), eye, (0.11, 0.12, 0.13), 0.5, SUIT_ALBEDO)
+        part("ellipsoid", (0, 0, 0.30), eye, (0.21, 0.13, 0.34), 0.6, SUIT_ALBEDO)
+        part("cylinder", (0, -0.19, 0.33), eye, (0.085, 0.085, 0.30), 0.9, (0.85, 0.72, 0.12))
         for side, sign in ((-0.1, 1.0), (0.1, -1.0)):
             leg_rot = rot_x(sign * kick)
             hip = np.array([side, 0.0, -0.02])
@@ -309,7 +312,7 @@ class Scene:
                     body @ leg_rot,
                     (0.085, 0.085, 0.43),
                     object_id,
-                    0.26,
+                    0.45,
                     0.1,
                     SUIT_ALBEDO,
                 )
@@ -322,7 +325,7 @@ class Scene:
                     body @ leg_rot,
                     (0.09, 0.015, 0.16),
                     object_id,
-                    0.2,
+                    0.3,
                     0.1,
                     (0.1, 0.12, 0.35),
                 )
