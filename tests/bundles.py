@@ -16,9 +16,9 @@ RANGE_MAX_M = 10.0
 FOV_DEG = 60.0
 OPTICAL_W, OPTICAL_H = 160, 120
 CLASSES = ["person", "pot", "pan"]
-# The object: sonar columns and rows, and the optical box over the same azimuth.
+# The object (a pot at 5 m): sonar columns and rows, and the optical box over the same azimuth.
 OBJECT_COLS = (35, 42)
-OBJECT_ROWS = (100, 114)
+OBJECT_ROWS = (100, 108)  # 0.4 m of range at 0.05 m per row: the size of the pot
 OPTICAL_BOX = (88.0, 50.0, 104.0, 70.0)
 
 

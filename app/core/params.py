@@ -88,6 +88,9 @@ class TransferParams:
     # over profile_smooth_m), which also catches weak returns that binarisation breaks up.
     range_method: RangeMethod = "clusters"
     profile_sigma: float = 0.6
+    # Per class, a profile threshold that replaces profile_sigma (a diver's echo is spread over
+    # more rows and beams, so its mean contrast per cell is lower than a pot's glint).
+    profile_sigma_by_class: dict[str, float] = field(default_factory=dict)
     profile_smooth_m: float = 0.1
     # Reject a profile segment whose contrast just outside the band reaches this share of its own.
     profile_outside_ratio: float = 0.8
@@ -170,6 +173,8 @@ class TransferParams:
             bad("prior_tolerance", "must be in (0, 1]")
         if any((not isinstance(v, int | float)) or v <= 0 for v in self.class_sizes_m.values()):
             bad("class_sizes_m", "sizes must be positive metres")
+        if any((not isinstance(v, int | float)) or v < 0 for v in self.profile_sigma_by_class.values()):
+            bad("profile_sigma_by_class", "thresholds must be non-negative numbers")
         for name, allowed in (
             ("mapping", ("linear", "geometric")),
             ("diffusion_conduction", ("exp", "rational")),
@@ -319,6 +324,8 @@ _DEFAULT = dataclasses.replace(
     refine_margin_deg=1.5,
     refine_fraction=0.1,
     refine_row_fraction=0.1,
+    profile_sigma=1.3,
+    profile_sigma_by_class={"person": 0.4},
 )
 
 

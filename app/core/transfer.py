@@ -375,7 +375,7 @@ def _find_by_profile(
     left = (max(0, col0 - 2 * outside_cols), max(0, col0 - outside_cols))
     right = (min(n_cols, col1 + outside_cols), min(n_cols, col1 + 2 * outside_cols))
     sides = [cv2.blur(contrast(a, b).reshape(-1, 1), (1, window)).ravel() for a, b in (left, right) if b > a]
-    segments = _segments(inside > params.profile_sigma)
+    segments = _segments(inside > params.profile_sigma_by_class.get(request.label, params.profile_sigma))
     gap_m = params.merge_gap_m or 0.0
     if params.merge_gap_per_size is not None and request.label in params.class_sizes_m:
         # Larger objects break up over larger gaps (a diver's limbs and fins).

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from tests.bundles import OBJECT_COLS, OBJECT_ROWS
+
 
 def _decode(content: bytes) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(content, np.uint8), cv2.IMREAD_UNCHANGED)
@@ -52,7 +54,8 @@ def test_fan_view_matches_the_detail_layout(client: TestClient, pair_id: int) ->
 def test_closed_stage_shows_the_object(client: TestClient, pair_id: int) -> None:
     closed = _decode(client.get(f"/api/pairs/{pair_id}/image/stage/closed").content)
     assert set(np.unique(closed)) <= {0, 255}
-    assert closed[100:114, 35:42].mean() > 200 and closed[150:, :].mean() < 10
+    (c0, c1), (r0, r1) = OBJECT_COLS, OBJECT_ROWS
+    assert closed[r0:r1, c0:c1].mean() > 200 and closed[150:, :].mean() < 10
     assert client.get(f"/api/pairs/{pair_id}/image/stage/sharpened").status_code == 422
 
 
