@@ -238,7 +238,11 @@ def write_transfers(
     if not results:
         return 0
     pair_ids = [r.pair_id for r in results]
-    session.execute(delete(Box).where(Box.pair_id.in_(pair_ids), Box.source == BoxSource.auto))
+    old_ids = list(
+        session.execute(
+            select(Box.id).where(Box.pair_id.in_(pair_ids), Box.source == BoxSource.auto)
+        ).scalars()
+    )
     session.execute(delete(TransferOutcome).where(TransferOutcome.pair_id.in_(pair_ids)))
     now = utcnow()
     rows = [
@@ -262,6 +266,10 @@ def write_transfers(
         box_ids = list(
             session.execute(insert(Box).returning(Box.id, sort_by_parameter_order=True), rows).scalars()
         )
+    # Old boxes go after the new ones are in: new ids then lie above every old one, as with
+    # write_transfer pair by pair, instead of reusing the ids just freed (a page may still hold them).
+    if old_ids:
+        session.execute(delete(Box).where(Box.id.in_(old_ids)))
     outcome_rows = []
     first = 0  # index in box_ids of the current pair's first new box
     for result in results:

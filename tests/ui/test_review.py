@@ -302,7 +302,9 @@ def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None
     page.wait_for_function("window.knotsReview.state.detail._rev >= 1", timeout=15000)
     optical = db_boxes(server, pid, "manual", "optical")
     assert len(optical) == 1
-    page_auto = page.evaluate(f"{R}.boxes().filter(b => b.source === 'auto').map(b => b.id).sort()")
+    page_auto = page.evaluate(
+        f"{R}.boxes().filter(b => b.source === 'auto').map(b => b.id).sort((a, b) => a - b)"
+    )
     assert page_auto == sorted(b["id"] for b in db_boxes(server, pid, "auto"))
     bands = page.evaluate("window.knotsReview.state.detail.azimuth_bands.map(b => b.optical_box_id)")
     assert optical[0]["id"] in bands
@@ -311,7 +313,9 @@ def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None
     )
 
     def page_matches_db() -> None:
-        ids = page.evaluate(f"{R}.boxes().filter(b => b.source === 'auto').map(b => b.id).sort()")
+        ids = page.evaluate(
+            f"{R}.boxes().filter(b => b.source === 'auto').map(b => b.id).sort((a, b) => a - b)"
+        )
         assert ids == sorted(b["id"] for b in db_boxes(server, pid, "auto"))
 
     # Moving the optical box to the right moves its azimuth band to starboard.
