@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import sys
 from pathlib import Path
 
@@ -31,8 +30,14 @@ def main() -> None:
     args = parser.parse_args()
     params = preset(args.preset)
     report = evaluate_bundle(args.bundle, "truth", params, progress=False)
-    print(json.dumps({k: {kk: (round(vv, 3) if isinstance(vv, float) else vv) for kk, vv in v.items()}
-                      for k, v in report["table"].items()}, indent=1))
+    print(f"{'class':8} {'n':>4} {'overlap':>7} {'>0.5':>5} {'mean IOU':>14} {'overlapping':>14} "
+          f"{'not in optical':>14} {'all truth':>14}")
+    for name, row in report["table"].items():
+        full = row.get("all_truth", row)
+        print(f"{name:8} {row['n']:4d} {row['n_overlap']:7d} {row['n_iou_gt_05']:5d} "
+              f"{row['mean_iou']:.3f}+-{row['mean_iou_se']:.3f} {row['mean_iou_overlap']:.3f}+-"
+              f"{row['mean_iou_overlap_se']:.3f} {row.get('not_in_optical', 0):14d} "
+              f"{full['n']:5d}: {full['mean_iou']:.3f}")
 
     bundle = load_bundle(args.bundle, check_images=False)
     geometry, camera = bundle.geometry(), bundle.camera
