@@ -59,7 +59,9 @@ def simulate(
     optical_jitter: float = typer.Option(
         0.04, help="Detector box-edge jitter, as a fraction of the box size."
     ),
-    optical_miss_rate: float = typer.Option(0.03, help="Detector miss rate for clearly visible objects."),
+    optical_miss_rate: float = typer.Option(
+        0.015, help="Detector miss rate for clearly visible objects (the paper's model: ~1-2 %)."
+    ),
     optical_false_rate: float = typer.Option(0.02, help="Detector false boxes per frame."),
     optical_confusion: float = typer.Option(0.01, help="Probability that the detector swaps pot and pan."),
     manual_fraction: float = typer.Option(0.15, help="Fraction of sonar frames with manual (human) labels."),
