@@ -19,6 +19,7 @@ from app.core.params import preset
 from app.core.transfer import (
     bearing_band,
     expected_range_m,
+    in_camera_view,
     label_bundle,
     optical_band,
     transfer,
@@ -95,6 +96,39 @@ def test_default_is_closer_to_the_truth_than_paper_on_synthetic_frames() -> None
                 box = by_label.get(truth.label)
                 scores[name].append(iou(box.xyxy, truth.xyxy) if box else 0.0)
     assert np.mean(scores["default"]) > np.mean(scores["paper"])
+
+
+def test_default_fits_the_box_columns_to_the_echo_when_the_optical_band_is_off() -> None:
+    geometry, camera = bench_geometry(), bench_camera()
+    pair = synthetic_pair(
+        [SyntheticObject("pot", 3.0, 15.0, 0.4, 170.0)], geometry, camera, seed=4, seabed_m=None
+    )
+    truth = pair.truth_boxes[0]
+    # A detector box whose edges sit 25 % of its width to the right (jitter, parallax, time gap).
+    b = pair.optical_boxes[0]
+    shifted = Box(b.x0 + 0.25 * b.width, b.y0, b.x1 + 0.25 * b.width, b.y1, b.label, b.score)
+    unfitted = dataclasses.replace(preset("default"), refine_margin_deg=None)
+    fitted = transfer(pair.image, geometry, [shifted], camera, preset("default")).boxes[0].box
+    plain = transfer(pair.image, geometry, [shifted], camera, unfitted).boxes[0].box
+    assert iou(fitted.xyxy, truth.xyxy) > iou(plain.xyxy, truth.xyxy) + 0.05
+    assert abs(fitted.x0 - truth.x0) < abs(plain.x0 - truth.x0)
+
+
+def test_objects_the_camera_does_not_show_are_told_apart() -> None:
+    geometry, camera = bench_geometry(), bench_camera()
+    pair = synthetic_pair(
+        [SyntheticObject("person", 5.0, -20.0, 1.2, 150.0), SyntheticObject("pot", 3.0, 15.0, 0.4, 170.0)],
+        geometry,
+        camera,
+        seed=1,
+    )
+    person, pot = sorted(pair.truth_boxes, key=lambda t: t.label)
+    optical_person = [o for o in pair.optical_boxes if o.label == "person"]
+    # Only the person is in the optical truth: the pot is outside the camera's view or too far.
+    assert in_camera_view([person, pot], optical_person, camera, geometry) == [True, False]
+    # A box of another class over the same columns does not count.
+    as_pan = [dataclasses.replace(o, label="pan") for o in optical_person]
+    assert in_camera_view([person], as_pan, camera, geometry) == [False]
 
 
 def test_the_paper_chooses_the_nearest_cluster() -> None:
