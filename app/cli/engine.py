@@ -290,7 +290,7 @@ def evaluate_bundle(
                 or any(r.label == a.label and iou(a.xyxy, r.xyxy) > 0 for r in shown)
             ]
             frames.append((kept, shown))
-    table = iou_table(frames, bundle.classes)
+    table: dict[str, dict[str, Any]] = dict(iou_table(frames, bundle.classes))
     if split_view:
         everything = iou_table(frames_all, bundle.classes)
         for name, row in table.items():

@@ -436,8 +436,9 @@ def _refine(
     The optical band is only as good as the detector's box edges, the lever-arm parallax and the
     time gap; the echo itself shows where the object is across the beams once its range is known.
     """
-    n_rows, n_cols = stages.brightened.shape
-    margin = max(1, int(round(params.refine_margin_deg / _beam_step_deg(geometry))))
+    n_cols = stages.brightened.shape[1]
+    margin_deg = params.refine_margin_deg or 0.0
+    margin = max(1, int(round(margin_deg / _beam_step_deg(geometry))))
     lo, hi = max(0, col0 - margin), min(n_cols, col1 + margin)
     block = contrast_block(start, end, lo, hi)  # (rows, cols) in robust row sigmas
     beam_cols = max(1, int(round(params.refine_smooth_deg / _beam_step_deg(geometry))))
