@@ -37,8 +37,8 @@ bench: install
 	$(BIN)/python benchmarks/bench_ui.py
 
 lint: install
-	$(BIN)/ruff check app tests benchmarks
-	$(BIN)/mypy app
+	$(BIN)/python -m ruff check app tests benchmarks
+	$(BIN)/python -m mypy app/core
 
 clean:
 	rm -rf $(VENV) knots-data .pytest_cache

@@ -9,6 +9,7 @@ from sqlalchemy import insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session
 
+from app.core.errors import InputError
 from app.models import Job, JobChunk, JobStatus, utcnow
 
 
@@ -84,3 +85,20 @@ def record_progress(session: Session, job_id: int, n_items: int) -> None:
     rate = (done - run_start_done) / elapsed_s
     eta = (total - done) / rate if rate > 0 else None
     session.execute(update(Job).where(Job.id == job_id).values(rate_per_s=rate, eta_s=eta))
+
+
+def check_survey_and_params(
+    *, session: Session, survey_id: int | None, params: dict[str, Any], allowed: set[str], job_name: str
+) -> None:
+    """Refuse a job for a missing survey or with parameters the task does not know."""
+    from app.models import Survey
+    from app.services.errors import NotFoundError
+
+    if survey_id is None or session.get(Survey, survey_id) is None:
+        raise NotFoundError(f"survey {survey_id} not found; {job_name} needs an existing survey_id")
+    unknown = sorted(set(params) - allowed)
+    if unknown:
+        raise InputError(
+            f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(allowed))}",
+            field="params",
+        )

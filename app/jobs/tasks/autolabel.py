@@ -13,7 +13,7 @@ from app.core.geometry import SonarSpec
 from app.core.optics import CameraModel
 from app.core.params import TransferParams
 from app.db import engine_for
-from app.jobs.base import ChunkSpec, chunk_may_run, claim_chunk, record_progress
+from app.jobs.base import ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk, record_progress
 from app.models import Box, BoxSource, Job, Pair, SonarFrame, Survey, TransferOutcome
 from app.services.autolabel import (
     compute_transfer,
@@ -33,16 +33,13 @@ PARAM_KEYS = {"preset", "params", "filters", "pair_ids", "optical_source", "chun
 
 class AutolabelTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
-        if survey_id is None or session.get(Survey, survey_id) is None:
-            raise NotFoundError(
-                f"survey {survey_id} not found; an auto-label job needs an existing survey_id"
-            )
-        unknown = sorted(set(params) - PARAM_KEYS)
-        if unknown:
-            raise InputError(
-                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                field="params",
-            )
+        check_survey_and_params(
+            session=session,
+            survey_id=survey_id,
+            params=params,
+            allowed=PARAM_KEYS,
+            job_name="an auto-label job",
+        )
         preset_name = params.get("preset", "default")
         transfer_params = resolve_params(preset_name, params.get("params"))
         PairFilters.from_dict(params.get("filters"))

@@ -14,7 +14,14 @@ from sqlmodel import Session
 from app.core.errors import InputError
 from app.core.optics import CameraModel
 from app.db import engine_for
-from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk, record_progress
+from app.jobs.base import (
+    ChunkSkipped,
+    ChunkSpec,
+    check_survey_and_params,
+    chunk_may_run,
+    claim_chunk,
+    record_progress,
+)
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, OpticalFrame, Pair, Survey, utcnow
 from app.services.errors import NotFoundError
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
@@ -47,14 +54,13 @@ def _redistort(box: Any, camera: CameraModel) -> tuple[float, float, float, floa
 
 class DetectTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
-        if survey_id is None or session.get(Survey, survey_id) is None:
-            raise NotFoundError(f"survey {survey_id} not found; a detection job needs an existing survey_id")
-        unknown = sorted(set(params) - PARAM_KEYS)
-        if unknown:
-            raise InputError(
-                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                field="params",
-            )
+        check_survey_and_params(
+            session=session,
+            survey_id=survey_id,
+            params=params,
+            allowed=PARAM_KEYS,
+            job_name="a detection job",
+        )
         model_id = params.get("model_id")
         if not isinstance(model_id, int) or session.get(DetectionModel, model_id) is None:
             raise InputError("'model_id' must name a registered model (POST /api/models)", field="model_id")

@@ -25,7 +25,14 @@ from app.core.errors import InputError
 from app.core.geometry import fan_box_to_polar, polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
-from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk, record_progress
+from app.jobs.base import (
+    ChunkSkipped,
+    ChunkSpec,
+    check_survey_and_params,
+    chunk_may_run,
+    claim_chunk,
+    record_progress,
+)
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, Survey, utcnow
 from app.services.boxes import sonar_extents, survey_geometry
 from app.services.errors import NotFoundError
@@ -56,14 +63,9 @@ def _threshold(params: dict[str, Any], key: str, default: float) -> float:
 
 class EvaluateTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
-        if survey_id is None or session.get(Survey, survey_id) is None:
-            raise NotFoundError(f"survey {survey_id} not found; an evaluation needs an existing survey_id")
-        unknown = sorted(set(params) - PARAM_KEYS)
-        if unknown:
-            raise InputError(
-                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                field="params",
-            )
+        check_survey_and_params(
+            session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="an evaluation"
+        )
         model_id = params.get("model_id")
         if not isinstance(model_id, int) or session.get(DetectionModel, model_id) is None:
             raise InputError(

@@ -22,7 +22,14 @@ from app.core.exchange.coco import coco_document
 from app.core.exchange.labelstudio import labeling_config, labelstudio_tasks, paired_labeling_config
 from app.core.exchange.yolo import IMAGE_SUFFIXES, YoloWriter, plan_yolo_split
 from app.db import engine_for
-from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk, record_progress
+from app.jobs.base import (
+    ChunkSkipped,
+    ChunkSpec,
+    check_survey_and_params,
+    chunk_may_run,
+    claim_chunk,
+    record_progress,
+)
 from app.models import Job, Survey
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, FORMATS, export_items, frame_stems, pair_rows, select_pairs
@@ -72,14 +79,9 @@ def _staging(data_dir: Path, job_id: int) -> Path:
 
 class ExportTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
-        if survey_id is None or session.get(Survey, survey_id) is None:
-            raise NotFoundError(f"survey {survey_id} not found; an export needs an existing survey_id")
-        unknown = sorted(set(params) - PARAM_KEYS)
-        if unknown:
-            raise InputError(
-                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                field="params",
-            )
+        check_survey_and_params(
+            session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="an export"
+        )
         fmt = params.get("format", "yolo")
         if fmt not in FORMATS:
             raise InputError(f"'format' must be one of {', '.join(FORMATS)}", field="format")

@@ -25,7 +25,7 @@ from app.core.exchange import export_yolo
 from app.core.geometry import polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
-from app.jobs.base import ChunkSkipped, ChunkSpec, chunk_may_run, claim_chunk
+from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk
 from app.models import DetectionModel, Job, Survey
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, export_items, optical_export_items, pair_rows, select_pairs
@@ -61,14 +61,9 @@ def _int(params: dict[str, Any], key: str, default: int, low: int) -> int:
 
 class TrainTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
-        if survey_id is None or session.get(Survey, survey_id) is None:
-            raise NotFoundError(f"survey {survey_id} not found; a training job needs an existing survey_id")
-        unknown = sorted(set(params) - PARAM_KEYS)
-        if unknown:
-            raise InputError(
-                f"unknown job parameter(s) {', '.join(unknown)}; use {', '.join(sorted(PARAM_KEYS))}",
-                field="params",
-            )
+        check_survey_and_params(
+            session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="a training job"
+        )
         boxes = params.get("boxes", "reviewed_else_auto")
         if boxes not in BOX_CHOICES:
             raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")
