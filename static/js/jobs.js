@@ -28,7 +28,9 @@ export class JobList {
     } });
     const extra = el("div", { class: "job-extra" });
     const li = el("li", { "data-job": job.id }, el("strong", { text: `${job.kind} #${job.id}` }), bar, text, cancel, extra);
-    this.list.prepend(li);
+    // Newest first, whatever order the rows arrive in (the recent list may load after a new job starts).
+    const older = [...this.list.querySelectorAll("li[data-job]")].find((other) => Number(other.dataset.job) < job.id);
+    if (older) this.list.insertBefore(li, older); else if (this.rows.size) this.list.append(li); else this.list.prepend(li);
     this.rows.set(job.id, { li, bar, text, cancel, extra, last: null });
     this.update(job);
     if (!TERMINAL.has(job.status)) followJob(job.id, (j) => this.update(j));

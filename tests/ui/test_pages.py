@@ -22,11 +22,19 @@ def test_surveys_page_lists_counts_and_starts_a_job(page: Any, server: Server) -
     counts = server.client.get(f"/api/surveys/{server.survey_id}").json()["counts"]
     cells = row.locator("td.num").all_inner_texts()
     assert cells == [str(counts[k]) for k in ("pairs", "reviewed", "auto_boxes", "manual_boxes")]
+    before = server.client.get("/api/jobs", params={"survey_id": server.survey_id}).json()["data"]
+    newest_before = max((j["id"] for j in before), default=0)
     row.get_by_label(re.compile("Preset for")).select_option("paper")
     row.get_by_role("button", name="Auto-label").click()
-    job = page.locator(".job-list li").first
-    job.wait_for()
-    page.wait_for_function("document.querySelector('.job-list li')?.dataset.status === 'done'", timeout=60000)
+    # The row of the job this click started, wherever earlier jobs of the list landed.
+    job = page.locator(".job-list li[data-job]").first
+    page.wait_for_function(
+        "(n) => { const li = document.querySelector('.job-list li[data-job]');"
+        " return li && Number(li.dataset.job) > n && li.dataset.status === 'done'; }",
+        arg=newest_before,
+        timeout=60000,
+    )
+    assert int(job.get_attribute("data-job") or 0) > newest_before
     assert "done" in job.inner_text()
     # Put the survey back on the default preset for the other tests.
     done = server.client.post(
