@@ -14,52 +14,28 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_server import build_big_survey  # noqa: E402
+from bench_server import build_big_survey, run_job  # noqa: E402
 from sqlmodel import Session  # noqa: E402
 
 from app.config import Settings, get_settings  # noqa: E402
 from app.db import engine_for  # noqa: E402
-from app.jobs.runner import FINISHED, LocalExecutor  # noqa: E402
 from app.migrate import upgrade_head  # noqa: E402
 from app.models import Job, JobKind  # noqa: E402
 from app.services.ingest import ingest_bundle  # noqa: E402
 
 
 def run_export(settings: Settings, survey_id: int, params: dict) -> tuple[float, dict]:  # type: ignore[type-arg]
-    engine = engine_for(settings.db_url, immediate=True)
     from app.jobs.tasks.export import TASK
 
-    with Session(engine) as session:
+    with Session(engine_for(settings.db_url)) as session:
         params = TASK.validate(session=session, survey_id=survey_id, params=params)
-        job = Job(kind=JobKind.export, survey_id=survey_id, params=params)
-        session.add(job)
-        session.commit()
-        job_id = job.id
-    executor = LocalExecutor(settings)
-    start_s = time.perf_counter()
-    executor.start()
-    executor.submit(job_id)  # type: ignore[arg-type]
-    try:
-        while True:
-            with Session(engine_for(settings.db_url)) as session:
-                row = session.get(Job, job_id)
-                assert row is not None
-                if row.status in FINISHED:
-                    break
-            time.sleep(0.05)
-        elapsed_s = time.perf_counter() - start_s
-    finally:
-        executor.shutdown()
-    if row.status != "done":
-        raise SystemExit(f"export job ended {row.status}: {row.error}")
-    return row.total / elapsed_s, dict(row.result or {})
+    return run_job(settings, Job(kind=JobKind.export, survey_id=survey_id, params=params), "export")
 
 
 def main() -> None:

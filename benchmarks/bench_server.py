@@ -60,10 +60,10 @@ def bench_ingest(settings: Settings, bundle: Path) -> tuple[int, float]:
     return int(survey.id), len(n_pairs) / elapsed_s  # type: ignore[arg-type]
 
 
-def bench_autolabel(settings: Settings, survey_id: int) -> tuple[float, dict]:  # type: ignore[type-arg]
+def run_job(settings: Settings, job: Job, what: str) -> tuple[float, dict]:  # type: ignore[type-arg]
+    """Store `job`, run it on a local executor to its end, and answer items/s and its result."""
     engine = engine_for(settings.db_url, immediate=True)
     with Session(engine) as session:
-        job = Job(kind=JobKind.autolabel, survey_id=survey_id, params={"preset": "default", "params": {}})
         session.add(job)
         session.commit()
         job_id = job.id
@@ -83,8 +83,13 @@ def bench_autolabel(settings: Settings, survey_id: int) -> tuple[float, dict]:  
     finally:
         executor.shutdown()
     if row.status != "done":
-        raise SystemExit(f"auto-label job ended {row.status}: {row.error}")
+        raise SystemExit(f"{what} job ended {row.status}: {row.error}")
     return row.total / elapsed_s, dict(row.result or {})
+
+
+def bench_autolabel(settings: Settings, survey_id: int) -> tuple[float, dict]:  # type: ignore[type-arg]
+    job = Job(kind=JobKind.autolabel, survey_id=survey_id, params={"preset": "default", "params": {}})
+    return run_job(settings, job, "auto-label")
 
 
 def build_big_survey(settings: Settings, source_survey_id: int, n_pairs: int) -> int:

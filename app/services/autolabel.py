@@ -24,7 +24,7 @@ from app.core.geometry import SonarGeometry
 from app.core.optics import CameraModel
 from app.core.params import TransferParams, preset
 from app.models import Box, BoxSource, Modality, ParamSet, TransferOutcome, utcnow
-from app.services.boxes import refresh_pair_stats, refresh_pairs_stats, sonar_extents, to_core
+from app.services.boxes import refresh_pairs_stats, sonar_extents, to_core
 from app.store import ImageStore
 
 OpticalChoice = Literal["auto", "imported", "optical_detection"]
@@ -189,41 +189,9 @@ def write_transfer(
     *, session: Session, survey_id: int, result: PairTransfer, job_id: int | None, param_set: int | None
 ) -> int:
     """Replace the pair's automatic boxes with `result` (same transaction; manual boxes untouched)."""
-    pair_id = result.pair_id
-    # Writes first: in a BEGIN IMMEDIATE session the lock is already held; nothing is read stale.
-    session.execute(delete(Box).where(Box.pair_id == pair_id, Box.source == BoxSource.auto))
-    session.execute(delete(TransferOutcome).where(TransferOutcome.pair_id == pair_id))
-    now = utcnow()
-    box_ids: list[int] = []
-    if result.boxes:
-        rows = [
-            {
-                "pair_id": pair_id,
-                "survey_id": survey_id,
-                "modality": Modality.sonar,
-                "source": BoxSource.auto,
-                "job_id": job_id,
-                "param_set_id": param_set,
-                "version": 1,
-                "created_at": now,
-                "updated_at": now,
-                **box,
-            }
-            for box in result.boxes
-        ]
-        box_ids = list(
-            session.execute(insert(Box).returning(Box.id, sort_by_parameter_order=True), rows).scalars()
-        )
-    if result.outcomes:
-        outcome_rows = []
-        for outcome in result.outcomes:
-            values = dict(outcome)
-            box_index = values.pop("box_index")
-            values["sonar_box_id"] = box_ids[box_index] if box_index is not None else None
-            outcome_rows.append({"pair_id": pair_id, "job_id": job_id, "param_set_id": param_set, **values})
-        session.execute(insert(TransferOutcome), outcome_rows)
-    refresh_pair_stats(session=session, pair_id=pair_id)
-    return len(box_ids)
+    return write_transfers(
+        session=session, survey_id=survey_id, results=[result], job_id=job_id, param_set=param_set
+    )
 
 
 def write_transfers(
@@ -234,7 +202,7 @@ def write_transfers(
     job_id: int | None,
     param_set: int | None,
 ) -> int:
-    """`write_transfer` for a chunk of pairs: the same rows, in a handful of batched statements."""
+    """Replace the automatic boxes of a chunk of pairs, in a handful of batched statements."""
     if not results:
         return 0
     pair_ids = [r.pair_id for r in results]

@@ -70,7 +70,7 @@ def test_cancel_stops_training_between_epochs(client: TestClient, survey: dict, 
     assert job["total"] == 200 and job["result"]["progress"]["epoch"] >= 1
     client.post(f"/api/jobs/{job_id}/cancel")
     job = wait_for(client, job_id, timeout_s=120)
-    assert job["status"] == "cancelled" and job["done"] < 200
+    assert job["status"] == "cancelled" and job["done"] < 200, job
     assert session.exec(select(func.count()).select_from(DetectionModel)).one() == 0
 
 
