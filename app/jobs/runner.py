@@ -225,6 +225,7 @@ class LocalExecutor:
         in_flight: set[Future[int]] = set()
         queue = list(reversed(pending))
         stopping = False
+        skipped = False  # a chunk that returned without committing (cancelled inside, or already done)
         while queue or in_flight:
             if not stopping and (self._stop.is_set() or self._cancel_requested(job_id)):
                 stopping = True
@@ -236,7 +237,7 @@ class LocalExecutor:
             finished, in_flight = wait(in_flight, timeout=1.0, return_when=FIRST_COMPLETED)
             for future in finished:
                 try:
-                    future.result()
+                    skipped |= future.result() == 0
                 except BrokenProcessPool:
                     self._pool = None
                     for other in in_flight:
@@ -250,6 +251,8 @@ class LocalExecutor:
                     raise
         if stopping:
             return "stopped" if self._stop.is_set() else "cancelled"
+        if skipped and self._cancel_requested(job_id):
+            return "cancelled"  # the cancel arrived while the last chunks ran and they stopped for it
         return "done"
 
 
