@@ -43,9 +43,15 @@ class _OneChunkTask:
         return {"finished": True}
 
 
-@pytest.mark.parametrize(("stop_for_cancel", "expected"), [(True, JobStatus.cancelled), (False, JobStatus.done)])
+@pytest.mark.parametrize(
+    ("stop_for_cancel", "expected"), [(True, JobStatus.cancelled), (False, JobStatus.done)]
+)
 def test_cancel_during_the_last_chunk(
-    settings: Settings, session: Session, monkeypatch: pytest.MonkeyPatch, stop_for_cancel: bool, expected: JobStatus
+    settings: Settings,
+    session: Session,
+    monkeypatch: pytest.MonkeyPatch,
+    stop_for_cancel: bool,
+    expected: JobStatus,
 ) -> None:
     task = _OneChunkTask(stop_for_cancel)
     monkeypatch.setattr(runner, "get_task", lambda kind: task)
