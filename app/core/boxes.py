@@ -98,8 +98,11 @@ def parse_yolo(text: str, width: int, height: int, class_names: Sequence[str], *
             continue
         parts = line.split()
         if len(parts) not in (5, 6):
-            problems.append(Problem(f"expected 'class_id cx cy w h [score]', got {len(parts)} fields",
-                                    file=file, line=line_no))
+            problems.append(
+                Problem(
+                    f"expected 'class_id cx cy w h [score]', got {len(parts)} fields", file=file, line=line_no
+                )
+            )
             continue
         try:
             class_id = int(parts[0])
@@ -108,27 +111,47 @@ def parse_yolo(text: str, width: int, height: int, class_names: Sequence[str], *
             problems.append(Problem(f"not numbers: {line!r}", file=file, line=line_no))
             continue
         if not 0 <= class_id < len(class_names):
-            problems.append(Problem(f"unknown class id {class_id}; survey.json lists {len(class_names)} classes "
-                                    f"({', '.join(class_names)})", file=file, line=line_no))
+            problems.append(
+                Problem(
+                    f"unknown class id {class_id}; survey.json lists {len(class_names)} classes "
+                    f"({', '.join(class_names)})",
+                    file=file,
+                    line=line_no,
+                )
+            )
             continue
         if not all(math.isfinite(v) for v in values):
             problems.append(Problem("values must be finite", file=file, line=line_no))
             continue
         cx, cy, w, h = values[:4]
         if w <= 0 or h <= 0 or w > 1.0001 or h > 1.0001 or not (0 <= cx <= 1 and 0 <= cy <= 1):
-            problems.append(Problem(f"box {cx, cy, w, h} is not a normalised box inside the image (0..1)",
-                                    file=file, line=line_no))
+            problems.append(
+                Problem(
+                    f"box {cx, cy, w, h} is not a normalised box inside the image (0..1)",
+                    file=file,
+                    line=line_no,
+                )
+            )
             continue
         score = values[4] if len(values) == 5 else None
-        boxes.append(Box(max(0.0, (cx - w / 2) * width), max(0.0, (cy - h / 2) * height),
-                         min(float(width), (cx + w / 2) * width), min(float(height), (cy + h / 2) * height),
-                         class_names[class_id], score))
+        boxes.append(
+            Box(
+                max(0.0, (cx - w / 2) * width),
+                max(0.0, (cy - h / 2) * height),
+                min(float(width), (cx + w / 2) * width),
+                min(float(height), (cy + h / 2) * height),
+                class_names[class_id],
+                score,
+            )
+        )
     if problems:
         raise InputError(problems)
     return boxes
 
 
-def read_yolo(path: Path, width: int, height: int, class_names: Sequence[str], *, name: str | None = None) -> list[Box]:
+def read_yolo(
+    path: Path, width: int, height: int, class_names: Sequence[str], *, name: str | None = None
+) -> list[Box]:
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:

@@ -120,8 +120,9 @@ class SonarGeometry:
         lo_step = self.bearings_deg[1] - self.bearings_deg[0]
         hi_step = self.bearings_deg[-1] - self.bearings_deg[-2]
         result = np.where(col < 0, self.bearings_deg[0] + col * lo_step, inside)
-        result = np.where(col > self.n_beams - 1, self.bearings_deg[-1] + (col - self.n_beams + 1) * hi_step,
-                          result)
+        result = np.where(
+            col > self.n_beams - 1, self.bearings_deg[-1] + (col - self.n_beams + 1) * hi_step, result
+        )
         return result
 
     def x_at_bearing(self, bearing_deg: np.ndarray | float) -> np.ndarray | float:
@@ -132,8 +133,11 @@ class SonarGeometry:
         lo_step = self.bearings_deg[1] - self.bearings_deg[0]
         hi_step = self.bearings_deg[-1] - self.bearings_deg[-2]
         col = np.where(bearing < self.bearings_deg[0], (bearing - self.bearings_deg[0]) / lo_step, inside)
-        col = np.where(bearing > self.bearings_deg[-1],
-                       self.n_beams - 1 + (bearing - self.bearings_deg[-1]) / hi_step, col)
+        col = np.where(
+            bearing > self.bearings_deg[-1],
+            self.n_beams - 1 + (bearing - self.bearings_deg[-1]) / hi_step,
+            col,
+        )
         return col + 0.5
 
     def beam_width_deg(self) -> np.ndarray:
@@ -141,7 +145,9 @@ class SonarGeometry:
         return np.gradient(self.bearings_deg)
 
     def with_rows(self, n_ranges: int) -> SonarGeometry:
-        return SonarGeometry(self.range_min_m, self.range_max_m, n_ranges, self.bearings_deg, self.yaw_offset_deg)
+        return SonarGeometry(
+            self.range_min_m, self.range_max_m, n_ranges, self.bearings_deg, self.yaw_offset_deg
+        )
 
 
 @dataclass(frozen=True)
@@ -157,10 +163,12 @@ class SonarSpec:
     def geometry(self, n_ranges: int | None = None) -> SonarGeometry:
         rows = n_ranges if n_ranges is not None else self.n_ranges
         if rows is None:
-            raise InputError("the number of range rows is unknown; give an image or 'n_ranges'",
-                             field="n_ranges")
-        return SonarGeometry(self.range_min_m, self.range_max_m, rows, np.asarray(self.bearings_deg),
-                             self.yaw_offset_deg)
+            raise InputError(
+                "the number of range rows is unknown; give an image or 'n_ranges'", field="n_ranges"
+            )
+        return SonarGeometry(
+            self.range_min_m, self.range_max_m, rows, np.asarray(self.bearings_deg), self.yaw_offset_deg
+        )
 
     @property
     def n_beams(self) -> int:
@@ -198,37 +206,56 @@ class SonarSpec:
         if "bearings_deg" in data:
             raw = data["bearings_deg"]
             if not isinstance(raw, list) or len(raw) < 2:
-                raise InputError("'bearings_deg' must be a list of at least 2 numbers", file=file,
-                                 field="bearings_deg")
+                raise InputError(
+                    "'bearings_deg' must be a list of at least 2 numbers", file=file, field="bearings_deg"
+                )
             try:
                 bearings = np.asarray(raw, dtype=np.float64)
             except (TypeError, ValueError):
-                raise InputError("'bearings_deg' must hold numbers only", file=file, field="bearings_deg") from None
+                raise InputError(
+                    "'bearings_deg' must hold numbers only", file=file, field="bearings_deg"
+                ) from None
             if not np.all(np.isfinite(bearings)) or not np.all(np.diff(bearings) > 0):
-                raise InputError("'bearings_deg' must be finite and strictly ascending (port to starboard)",
-                                 file=file, field="bearings_deg")
+                raise InputError(
+                    "'bearings_deg' must be finite and strictly ascending (port to starboard)",
+                    file=file,
+                    field="bearings_deg",
+                )
         elif "fov_deg" in data or "n_beams" in data:
             fov = number("fov_deg")
             n_beams = data.get("n_beams")
             if isinstance(n_beams, bool) or not isinstance(n_beams, int) or n_beams < 2:
-                raise InputError(f"'n_beams' must be an integer >= 2, got {n_beams!r}", file=file, field="n_beams")
+                raise InputError(
+                    f"'n_beams' must be an integer >= 2, got {n_beams!r}", file=file, field="n_beams"
+                )
             spacing = data.get("spacing", "sine")
             if spacing not in ("sine", "uniform"):
-                raise InputError(f"'spacing' must be 'sine' or 'uniform', got {spacing!r}", file=file,
-                                 field="spacing")
+                raise InputError(
+                    f"'spacing' must be 'sine' or 'uniform', got {spacing!r}", file=file, field="spacing"
+                )
             try:
                 bearings = bearing_table_deg(fov, n_beams, spacing)
             except InputError as exc:
-                raise InputError([Problem(p.message, file=file, field=p.field) for p in exc.problems]) from None
+                raise InputError(
+                    [Problem(p.message, file=file, field=p.field) for p in exc.problems]
+                ) from None
         else:
-            raise InputError("give either 'bearings_deg' or 'fov_deg' with 'n_beams'", file=file,
-                             field="bearings_deg")
+            raise InputError(
+                "give either 'bearings_deg' or 'fov_deg' with 'n_beams'", file=file, field="bearings_deg"
+            )
         if not 0 <= range_min < range_max:
-            raise InputError(f"need 0 <= range_min_m < range_max_m, got {range_min} and {range_max}",
-                             file=file, field="range_max_m")
+            raise InputError(
+                f"need 0 <= range_min_m < range_max_m, got {range_min} and {range_max}",
+                file=file,
+                field="range_max_m",
+            )
         n_ranges = data.get("n_ranges")
-        if n_ranges is not None and (isinstance(n_ranges, bool) or not isinstance(n_ranges, int) or n_ranges < 2):
-            raise InputError(f"'n_ranges' must be an integer >= 2, got {n_ranges!r}", file=file, field="n_ranges")
+        if n_ranges is not None and (
+            isinstance(n_ranges, bool) or not isinstance(n_ranges, int) or n_ranges < 2
+        ):
+            raise InputError(
+                f"'n_ranges' must be an integer >= 2, got {n_ranges!r}", file=file, field="n_ranges"
+            )
         return cls(range_min, range_max, tuple(float(b) for b in bearings), yaw, n_ranges)
 
     @classmethod
@@ -248,8 +275,9 @@ def read_json(path: Path) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name,
-                         line=exc.lineno) from None
+        raise InputError(
+            f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -264,7 +292,9 @@ class FanLayout:
 
     def to_px(self, x_m: np.ndarray, y_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Metres (x right, y forward) to fan pixel-edge coordinates (u, v)."""
-        return (np.asarray(x_m) - self.x_left_m) * self.px_per_m, (self.y_top_m - np.asarray(y_m)) * self.px_per_m
+        return (np.asarray(x_m) - self.x_left_m) * self.px_per_m, (
+            self.y_top_m - np.asarray(y_m)
+        ) * self.px_per_m
 
     def to_m(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fan pixel-edge coordinates (u, v) to metres (x right, y forward)."""
@@ -273,8 +303,11 @@ class FanLayout:
 
 def fan_layout(geometry: SonarGeometry, px_per_m: float | None = None) -> FanLayout:
     """Fan image layout; by default one fan pixel per range bin along the boresight."""
-    scale = px_per_m if px_per_m is not None else (geometry.n_ranges - 1) / (geometry.range_max_m
-                                                                              - geometry.range_min_m)
+    scale = (
+        px_per_m
+        if px_per_m is not None
+        else (geometry.n_ranges - 1) / (geometry.range_max_m - geometry.range_min_m)
+    )
     theta = np.radians(geometry.bearings_deg)
     r_max = geometry.range_max_m
     r_min = geometry.range_min_m
@@ -300,23 +333,28 @@ def _fan_maps(geometry: SonarGeometry, px_per_m: float | None) -> tuple[FanLayou
     map_col = np.asarray(geometry.x_at_bearing(bearing_deg)) - 0.5
     map_row = np.asarray(geometry.y_at_range(range_m)) - 0.5
     outside = (
-        (map_col < -0.5) | (map_col > geometry.n_beams - 0.5)
-        | (map_row < -0.5) | (map_row > geometry.n_ranges - 0.5)
+        (map_col < -0.5)
+        | (map_col > geometry.n_beams - 0.5)
+        | (map_row < -0.5)
+        | (map_row > geometry.n_ranges - 0.5)
     )
     map_col[outside] = -10
     map_row[outside] = -10
     return layout, map_col.astype(np.float32), map_row.astype(np.float32)
 
 
-def polar_to_fan(image: np.ndarray, geometry: SonarGeometry, px_per_m: float | None = None, *,
-                 nearest: bool = False) -> np.ndarray:
+def polar_to_fan(
+    image: np.ndarray, geometry: SonarGeometry, px_per_m: float | None = None, *, nearest: bool = False
+) -> np.ndarray:
     """Resample a polar image into the fan view (cached ``cv2.remap`` maps).
 
     Use ``nearest=True`` for masks and label images, which must not be blended.
     """
     if image.shape[:2] != geometry.shape:
-        raise InputError(f"image is {image.shape[1]}x{image.shape[0]} (beams x ranges), geometry expects "
-                         f"{geometry.n_beams}x{geometry.n_ranges}")
+        raise InputError(
+            f"image is {image.shape[1]}x{image.shape[0]} (beams x ranges), geometry expects "
+            f"{geometry.n_beams}x{geometry.n_ranges}"
+        )
     _, map_col, map_row = _fan_maps(geometry, px_per_m)
     interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
     return cv2.remap(image, map_col, map_row, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -335,8 +373,9 @@ def _edge_samples(x0: float, y0: float, x1: float, y1: float, n: int = 33) -> tu
     return xs, ys
 
 
-def polar_box_to_fan(box: tuple[float, float, float, float], geometry: SonarGeometry,
-                     px_per_m: float | None = None) -> tuple[float, float, float, float]:
+def polar_box_to_fan(
+    box: tuple[float, float, float, float], geometry: SonarGeometry, px_per_m: float | None = None
+) -> tuple[float, float, float, float]:
     """Axis-aligned fan box (pixel edges) that encloses a polar box's annular sector."""
     layout = fan_layout(geometry, px_per_m)
     x0, y0, x1, y1 = box
@@ -353,8 +392,9 @@ def polar_box_to_fan(box: tuple[float, float, float, float], geometry: SonarGeom
     return float(u.min()), float(v.min()), float(u.max()), float(v.max())
 
 
-def fan_box_to_polar(box: tuple[float, float, float, float], geometry: SonarGeometry,
-                     px_per_m: float | None = None) -> tuple[float, float, float, float]:
+def fan_box_to_polar(
+    box: tuple[float, float, float, float], geometry: SonarGeometry, px_per_m: float | None = None
+) -> tuple[float, float, float, float]:
     """Polar box (pixel edges) that covers a fan rectangle, clipped to the image."""
     layout = fan_layout(geometry, px_per_m)
     u0, v0, u1, v1 = box
@@ -363,8 +403,11 @@ def fan_box_to_polar(box: tuple[float, float, float, float], geometry: SonarGeom
     range_m = np.hypot(x_m, y_m)
     bearing_deg = np.degrees(np.arctan2(x_m, y_m))
     origin_u, origin_v = layout.to_px(np.array(0.0), np.array(0.0))
-    r_lo = 0.0 if (min(u0, u1) <= origin_u <= max(u0, u1) and min(v0, v1) <= origin_v <= max(v0, v1)) \
+    r_lo = (
+        0.0
+        if (min(u0, u1) <= origin_u <= max(u0, u1) and min(v0, v1) <= origin_v <= max(v0, v1))
         else float(range_m.min())
+    )
     cols = np.asarray(geometry.x_at_bearing(bearing_deg))
     y_lo = float(geometry.y_at_range(r_lo))
     y_hi = float(geometry.y_at_range(float(range_m.max())))
@@ -372,10 +415,16 @@ def fan_box_to_polar(box: tuple[float, float, float, float], geometry: SonarGeom
     return clip_box((x_lo, y_lo, x_hi, y_hi), geometry.n_beams, geometry.n_ranges)
 
 
-def clip_box(box: tuple[float, float, float, float], width: int, height: int) -> tuple[float, float, float, float]:
+def clip_box(
+    box: tuple[float, float, float, float], width: int, height: int
+) -> tuple[float, float, float, float]:
     x0, y0, x1, y1 = box
-    return (min(max(x0, 0.0), width), min(max(y0, 0.0), height), min(max(x1, 0.0), width),
-            min(max(y1, 0.0), height))
+    return (
+        min(max(x0, 0.0), width),
+        min(max(y0, 0.0), height),
+        min(max(x1, 0.0), width),
+        min(max(y1, 0.0), height),
+    )
 
 
 def polar_point_to_xy_m(row: float, col: float, geometry: SonarGeometry) -> tuple[float, float]:
