@@ -82,7 +82,7 @@ class CameraModel:
             raise InputError(
                 "'dist' must be a list of 4 or 5 finite numbers [k1, k2, p1, p2, k3]", file=file, field="dist"
             )
-        coeffs = [float(d) for d in dist] + [0.0] * (5 - len(dist))
+        k1, k2, p1, p2, k3 = [float(d) for d in dist] + [0.0] * (5 - len(dist))
         return cls(
             int(values["width"]),
             int(values["height"]),
@@ -90,8 +90,8 @@ class CameraModel:
             values["fy"],
             values["cx"],
             values["cy"],
-            tuple(coeffs),
-        )  # type: ignore[arg-type]
+            (k1, k2, p1, p2, k3),
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> CameraModel:
