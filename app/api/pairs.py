@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Query, Response, status
-from fastapi.encoders import jsonable_encoder
-from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
+
+from app.api.responses import FastJSONResponse
 
 from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, Modality, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
@@ -54,20 +54,14 @@ def read_pairs(
     data, next_cursor, count = list_pairs(
         session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor
     )
-    # Rows come straight from the database: serialise once, without validating the page again.
-    page = PairsPublic.model_construct(data=data, next_cursor=next_cursor, count=count)
-    return Response(page.model_dump_json(), media_type="application/json")
+    # Rows come straight from the database as JSON-ready dicts: encode once, without validating them.
+    return FastJSONResponse({"data": data, "next_cursor": next_cursor, "count": count})
 
 
 @router.get("/api/pairs/{pair_id}")
 def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
     """PairDetail: both frames, every box, IOU matches, misses and azimuth bands, review state."""
-    detail = pair_detail(session=session, pair_id=pair_id)
-    # The grid (hundreds of bearings) is cached JSON-ready per survey: encode only the rest.
-    geometry = detail["sonar"].pop("geometry")
-    out = jsonable_encoder(detail)
-    out["sonar"]["geometry"] = geometry
-    return JSONResponse(out)  # type: ignore[return-value]
+    return FastJSONResponse(pair_detail(session=session, pair_id=pair_id))  # type: ignore[return-value]
 
 
 @router.put("/api/pairs/{pair_id}/review", response_model=ReviewPublic)

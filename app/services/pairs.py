@@ -22,7 +22,6 @@ from app.models import (
     Modality,
     OpticalFrame,
     Pair,
-    PairSummary,
     ReviewStatus,
     ReviewUpdate,
     SonarFrame,
@@ -230,9 +229,14 @@ def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters)
 
 def list_pairs(
     *, session: Session, survey_id: int, filters: PairFilters, limit: int = 100, cursor: str | None = None
-) -> tuple[list[PairSummary], str | None, int]:
-    """One keyset page on (index, id): as fast at the last page of 100k pairs as at the first."""
-    get_survey(session=session, survey_id=survey_id)
+) -> tuple[list[dict[str, Any]], str | None, int]:
+    """One keyset page on (index, id): as fast at the last page of 100k pairs as at the first.
+
+    The rows are PairSummary-shaped dicts, JSON-ready: the list is the busiest read of the API, so it
+    builds no ORM or pydantic objects.
+    """
+    if session.execute(select(Survey.id).where(Survey.id == survey_id)).first() is None:
+        raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
     if not 1 <= limit <= MAX_LIMIT:
         raise InputError(f"limit must be between 1 and {MAX_LIMIT}", field="limit")
     where = filters.conditions(survey_id, session)
@@ -252,39 +256,31 @@ def list_pairs(
     rows = session.execute(rows_stmt).all() if page_ids else []
     summaries = summarise(session=session, survey_id=survey_id, rows=list(rows))
     last = summaries[-1] if summaries else None
-    next_cursor = encode_cursor(last.index, last.id, total) if more and last else None
+    next_cursor = encode_cursor(last["index"], last["id"], total) if more and last else None
     return summaries, next_cursor, total
 
 
-SUMMARY_COLUMNS = (Pair.id, Pair.index.label("pair_index"), Pair.sonar_frame_id, Pair.optical_frame_id,
-                   Pair.timestamp_s, Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou,
-                   Pair.sonar_classes)
+SUMMARY_COLUMNS = (Pair.id, Pair.index, Pair.sonar_frame_id, Pair.optical_frame_id, Pair.timestamp_s,
+                   Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.sonar_classes)
 
 
-def summarise(*, session: Session, survey_id: int, pairs: list[Pair] | None = None,
-              rows: list[Any] | None = None) -> list[PairSummary]:
-    """Summaries of ORM pairs, or of `SUMMARY_COLUMNS` rows (the list's fast path: no ORM objects)."""
-    values = [dict(r._mapping) for r in rows] if rows is not None else [
-        {"id": p.id, "pair_index": p.index, "sonar_frame_id": p.sonar_frame_id,
-         "optical_frame_id": p.optical_frame_id, "timestamp_s": p.timestamp_s, "gap_s": p.gap_s,
-         "status": p.status, "n_auto": p.n_auto, "n_manual": p.n_manual, "min_iou": p.min_iou,
-         "sonar_classes": p.sonar_classes} for p in pairs or []]
-    if not values:
+def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict[str, Any]]:
+    """PairSummary dicts of `SUMMARY_COLUMNS` rows, with each pair's neighbours in time order."""
+    if not rows:
         return []
-    lo, hi = min(v["pair_index"] for v in values) - 1, max(v["pair_index"] for v in values) + 1
+    lo, hi = min(r[1] for r in rows) - 1, max(r[1] for r in rows) + 1
     by_index = dict(
         session.execute(
             select(Pair.index, Pair.id).where(Pair.survey_id == survey_id, Pair.index.between(lo, hi))
         ).all()
     )
-    out = []
-    for v in values:
-        index = v.pop("pair_index")
-        # Values straight from the database: construct without re-validating every field.
-        out.append(PairSummary.model_construct(
-            index=index, classes=[c for c in v.pop("sonar_classes").split(",") if c],
-            prev_id=by_index.get(index - 1), next_id=by_index.get(index + 1), **v))
-    return out
+    return [
+        {"id": pid, "index": index, "sonar_frame_id": sonar_id, "optical_frame_id": optical_id,
+         "timestamp_s": t_s, "gap_s": gap_s, "status": status.value, "n_auto": n_auto, "n_manual": n_manual,
+         "min_iou": min_iou, "classes": [c for c in classes.split(",") if c],
+         "prev_id": by_index.get(index - 1), "next_id": by_index.get(index + 1)}
+        for pid, index, sonar_id, optical_id, t_s, gap_s, status, n_auto, n_manual, min_iou, classes in rows
+    ]
 
 
 _GRID_JSON_CACHE: dict[tuple[int, Any], tuple[dict[str, Any], dict[str, Any]]] = {}
@@ -325,7 +321,8 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
     pair = get_pair(session=session, pair_id=pair_id)
     survey = session.get(Survey, pair.survey_id)
     assert survey is not None and pair.id is not None
-    summary = summarise(session=session, survey_id=survey.id, pairs=[pair])[0]  # type: ignore[arg-type]
+    row = tuple(getattr(pair, column.key) for column in SUMMARY_COLUMNS)
+    summary = summarise(session=session, survey_id=survey.id, rows=[row])[0]  # type: ignore[arg-type]
     boxes = session.execute(select(Box).where(Box.pair_id == pair_id).order_by(Box.id)).scalars().all()
     names = user_names(session, boxes)
     auto = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.auto]
@@ -349,7 +346,7 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
     geometry_json, fan_json = _sonar_grid_json(survey)
     reviewer = session.get(User, pair.reviewer_id) if pair.reviewer_id is not None else None
     base = f"/api/pairs/{pair_id}"
-    return summary.model_dump() | {
+    return summary | {
         "survey_id": survey.id,
         "sonar": {
             "width": survey.sonar_width,
