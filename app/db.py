@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
-from sqlalchemy import event
+from sqlalchemy import event, make_url
 from sqlalchemy.engine import Engine
 from sqlmodel import Session, create_engine
 
@@ -31,6 +35,8 @@ def _sqlite_pragmas(busy_timeout_ms: int) -> Any:
 
 _WRITE_LOCKS: dict[str, threading.Lock] = {}
 _WRITE_LOCKS_GUARD = threading.Lock()
+# How often a writer waiting for another process's write lock tries again.
+FILE_LOCK_POLL_S = 0.0005
 
 
 def _write_lock(url: str) -> threading.Lock:
@@ -39,16 +45,102 @@ def _write_lock(url: str) -> threading.Lock:
         return _WRITE_LOCKS.setdefault(url, threading.Lock())
 
 
+def lock_file_path(url: str) -> Path | None:
+    """`<database file>.writelock` for a file-backed SQLite URL; None for memory or other databases."""
+    parsed = make_url(url)
+    if not parsed.drivername.startswith("sqlite"):
+        return None
+    database = parsed.database or ""
+    if not database or database == ":memory:" or database.startswith("file:") or "mode=memory" in url:
+        return None
+    return Path(database).resolve().with_name(Path(database).name + ".writelock")
+
+
+class FileWriteLock:
+    """An exclusive flock on a file next to the database: writers of every process queue on it.
+
+    flock belongs to an open file, so one file per path and process is shared by its threads; the
+    thread lock (held first, released last) lets only one thread of the process touch it at a time.
+    Python's flock blocks without a timeout, so the lock is polled non-blocking in short steps. A
+    poller waits at most 0.5 ms after a release, while the process that released can take the lock
+    again within microseconds; so a waiter also holds a shared lock on `<lock file>.wait`, and a
+    writer that finds someone waiting there lets them go first (two poll steps) before trying.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.wait_path = path.with_name(path.name + ".wait")
+        self._fds: tuple[int, int] | None = None
+        self._pid = 0
+
+    def _files(self) -> tuple[int, int]:
+        if self._fds is None or self._pid != os.getpid():
+            # A forked child must not share its parent's open files (and so their locks).
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            flags = os.O_RDWR | os.O_CREAT | os.O_CLOEXEC
+            self._fds = (os.open(self.path, flags, 0o644), os.open(self.wait_path, flags, 0o644))
+            self._pid = os.getpid()
+        return self._fds
+
+    @staticmethod
+    def _try(fd: int, operation: int) -> bool:
+        try:
+            fcntl.flock(fd, operation | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+    def acquire(self, timeout_s: float) -> bool:
+        fd, wait_fd = self._files()
+        if self._try(wait_fd, fcntl.LOCK_EX):
+            fcntl.flock(wait_fd, fcntl.LOCK_UN)  # nobody waits: try at once
+            if self._try(fd, fcntl.LOCK_EX):
+                return True
+        else:
+            time.sleep(2 * FILE_LOCK_POLL_S)  # another process waits: its turn first
+        deadline = time.monotonic() + timeout_s
+        waiting = self._try(wait_fd, fcntl.LOCK_SH)
+        try:
+            while True:
+                if self._try(fd, fcntl.LOCK_EX):
+                    return True
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(FILE_LOCK_POLL_S)
+        finally:
+            if waiting:
+                fcntl.flock(wait_fd, fcntl.LOCK_UN)
+
+    def release(self) -> None:
+        if self._fds is not None and self._pid == os.getpid():
+            fcntl.flock(self._fds[0], fcntl.LOCK_UN)
+
+
+_FILE_LOCKS: dict[Path, FileWriteLock] = {}
+
+
+def _file_lock(url: str) -> FileWriteLock | None:
+    path = lock_file_path(url)
+    if path is None:
+        return None
+    with _WRITE_LOCKS_GUARD:
+        return _FILE_LOCKS.setdefault(path, FileWriteLock(path))
+
+
 def _serialise_writers(engine: Engine, url: str, wait_s: float) -> None:
-    """Queue this process's writers on a lock held from BEGIN IMMEDIATE to COMMIT or ROLLBACK.
+    """Queue writers on locks held from BEGIN IMMEDIATE to COMMIT or ROLLBACK.
 
     SQLite's busy handler retries a blocked writer after sleeps growing to 100 ms, so under a
     steady stream of saves an unlucky request waits many rounds while others slip in. Threads of
-    one process instead wait on a lock that wakes the next one as soon as the writer commits;
-    writers in other processes (job workers) still meet each other through busy_timeout.
+    one process instead wait on a lock that wakes the next one as soon as the writer commits, and
+    the thread holding it then takes an flock on `<db>.writelock` that writers of the other processes
+    (other web workers, job workers) take too, polled every 0.5 ms. SQLite's own lock is then free
+    whenever a writer gets there, and busy_timeout only covers writers that use neither lock.
     """
     lock = _write_lock(url)
-    holders: set[int] = set()
+    file_lock = _file_lock(url)
+    # Connection -> whether it holds the file lock too (a timed-out wait proceeds without it).
+    holders: dict[int, bool] = {}
     dialect = engine.dialect
     plain_commit, plain_rollback = dialect.do_commit, dialect.do_rollback
 
@@ -56,24 +148,34 @@ def _serialise_writers(engine: Engine, url: str, wait_s: float) -> None:
         # The pool hands its proxy to do_rollback on reset; the lock is keyed by the real connection.
         return getattr(dbapi_connection, "dbapi_connection", dbapi_connection)
 
+    def release_key(key: int) -> None:
+        has_file_lock = holders.pop(key)
+        try:
+            # The file lock first: the next thread of this process must not find it still held by us.
+            if has_file_lock and file_lock is not None:
+                file_lock.release()
+        finally:
+            lock.release()
+
     def release(dbapi_connection: Any) -> None:
         key = id(raw(dbapi_connection))
         if key in holders:
-            holders.discard(key)
-            lock.release()
+            release_key(key)
 
     def begin(connection: Any) -> None:
         key = id(raw(connection.connection.dbapi_connection))
+        deadline = time.monotonic() + wait_s
         # A timeout, not a deadlock, if one thread ever nests two write transactions.
         acquired = key not in holders and lock.acquire(timeout=wait_s)
         if acquired:
-            holders.add(key)
+            holders[key] = False
         try:
+            if acquired and file_lock is not None:
+                holders[key] = file_lock.acquire(max(0.0, deadline - time.monotonic()))
             connection.exec_driver_sql("BEGIN IMMEDIATE")
         except BaseException:
             if acquired:
-                holders.discard(key)
-                lock.release()
+                release_key(key)
             raise
 
     def do_commit(dbapi_connection: Any) -> None:

@@ -67,3 +67,89 @@ def test_a_failed_or_abandoned_write_does_not_block_the_next_writer(url: str) ->
     assert done.is_set()
     with Session(engine_for(url)) as session:
         assert session.execute(text("SELECT n FROM counter")).scalar_one() == 9
+
+
+def _count_in_a_loop(url: str, n: int, hold_s: float, busy_timeout_ms: int) -> list[str]:
+    """One process's writer: n read-then-write increments that hold the write lock hold_s each."""
+    import time
+
+    from sqlalchemy.exc import OperationalError
+
+    errors: list[str] = []
+    engine = engine_for(url, busy_timeout_ms, immediate=True)
+    for _ in range(n):
+        try:
+            with Session(engine) as session:
+                value = session.execute(text("SELECT n FROM counter WHERE id = 1")).scalar_one()
+                time.sleep(hold_s)
+                session.execute(text("UPDATE counter SET n = :n WHERE id = 1"), {"n": value + 1})
+                session.commit()
+        except OperationalError as exc:
+            errors.append(str(exc.orig))
+    return errors
+
+
+def test_writers_in_several_processes_queue_on_the_file_lock(url: str) -> None:
+    """Without the cross-process lock these writers meet in SQLite's busy handler (sleeps growing to
+    100 ms while the other process keeps taking the lock) and some fail with "database is locked"
+    within the short busy timeout; with it they take turns and all commit."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    n, processes = 150, 3
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+        results = list(
+            pool.map(
+                _count_in_a_loop, [url] * processes, [n] * processes, [0.001] * processes, [250] * processes
+            )
+        )
+    assert [errors for errors in results if errors] == []
+    with Session(engine_for(url)) as session:
+        assert session.execute(text("SELECT n FROM counter")).scalar_one() == processes * n
+
+
+def _try_lock(path: str) -> bool:
+    """Whether another open file (as another process holds it) gets the write lock right now."""
+    import fcntl
+    import os
+
+    fd = os.open(path, os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    finally:
+        os.close(fd)  # closing the file drops its lock
+    return True
+
+
+def test_the_file_lock_is_held_by_a_write_and_released_after_rollback_or_exception(url: str) -> None:
+    from app.db import lock_file_path
+
+    path = lock_file_path(url)
+    assert path is not None and path.name == "w.db.writelock"
+    engine = engine_for(url, immediate=True, busy_timeout_ms=2_000)
+    with Session(engine) as session:
+        session.execute(text("UPDATE counter SET n = 1"))
+        assert not _try_lock(str(path))  # held from BEGIN IMMEDIATE ...
+        session.commit()
+    assert _try_lock(str(path))  # ... to COMMIT
+    with Session(engine) as session, pytest.raises(IntegrityError):
+        session.execute(text("INSERT INTO counter VALUES (1, 5)"))
+    assert _try_lock(str(path))
+    with pytest.raises(RuntimeError), Session(engine) as session:
+        session.execute(text("UPDATE counter SET n = 2"))
+        raise RuntimeError("a request failing mid-transaction")
+    assert _try_lock(str(path))
+    with Session(engine) as session:
+        session.execute(text("UPDATE counter SET n = 3"))
+        session.rollback()
+    assert _try_lock(str(path))
+
+
+def test_memory_and_other_databases_have_no_lock_file() -> None:
+    from app.db import lock_file_path
+
+    assert lock_file_path("sqlite://") is None
+    assert lock_file_path("sqlite:///:memory:") is None
+    assert lock_file_path("postgresql://u@h/db") is None
