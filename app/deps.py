@@ -1,7 +1,15 @@
-"""`Annotated` dependencies shared by the routers."""
+"""`Annotated` dependencies shared by the routers.
+
+The dependencies every request passes through (the caller, the read session) are `async`: they
+run in the event loop, where they are quick (one short read at most; WAL readers never wait for
+a writer), so a request costs no thread hand-offs before its endpoint. Endpoints that can wait
+(writes queue for the write lock, images are encoded) stay plain functions in the thread pool;
+the hot reads (pair list, pair detail) are `async` too.
+"""
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
 from fastapi import Depends, Request
@@ -9,16 +17,24 @@ from sqlmodel import Session
 
 from app.auth import PUBLIC, AuthRequiredError, Principal, check_role, needed_role, principal_of
 from app.config import Settings, get_settings
-from app.db import get_engine, get_session, get_write_session
+from app.db import get_engine, get_write_session
 from app.jobs.runner import Executor
 from app.models import Role
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-SessionDep = Annotated[Session, Depends(get_session)]
+
+
+async def get_read_session() -> AsyncIterator[Session]:
+    """One read session per request, opened lazily (no connection until the first query)."""
+    with Session(get_engine()) as session:
+        yield session
+
+
+SessionDep = Annotated[Session, Depends(get_read_session)]
 WriteSessionDep = Annotated[Session, Depends(get_write_session)]
 
 
-def current_user_id(request: Request) -> int | None:
+async def current_user_id(request: Request) -> int | None:
     """The acting user's id; None until accounts exist (they replace this dependency)."""
     return getattr(request.state, "user_id", None)
 
@@ -26,7 +42,7 @@ def current_user_id(request: Request) -> int | None:
 UserIdDep = Annotated[int | None, Depends(current_user_id)]
 
 
-def get_executor(request: Request) -> Executor | None:
+async def get_executor(request: Request) -> Executor | None:
     return getattr(request.app.state, "executor", None)
 
 
@@ -46,21 +62,21 @@ def _principal(request: Request, settings: Settings) -> Principal | None:
     return request.state.principal  # type: ignore[no-any-return]
 
 
-def authorize(request: Request, settings: SettingsDep) -> None:
+async def authorize(request: Request) -> None:
     """Every router is included with this: the route's role from app.auth.ROUTE_ROLES, or 401/403."""
     route = request.scope.get("route")
     path = getattr(route, "path", request.url.path)
     needed = needed_role(request.method, path)
     if needed == PUBLIC:
         return
-    principal = _principal(request, settings)
+    principal = _principal(request, request.app.state.settings)
     if principal is None:
         raise AuthRequiredError(SIGN_IN)
     check_role(principal, needed)
 
 
-def current_principal(request: Request, settings: SettingsDep) -> Principal:
-    principal = _principal(request, settings)
+async def current_principal(request: Request) -> Principal:
+    principal = _principal(request, request.app.state.settings)
     if principal is None:
         raise AuthRequiredError(SIGN_IN)
     return principal
@@ -72,7 +88,7 @@ PrincipalDep = Annotated[Principal, Depends(current_principal)]
 def require_role(role: Role | str) -> Any:
     """`Depends` that answers 403 unless the caller has `role` or a higher one."""
 
-    def dependency(principal: PrincipalDep) -> Principal:
+    async def dependency(principal: PrincipalDep) -> Principal:
         check_role(principal, role)
         return principal
 

@@ -104,6 +104,7 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
         detail = "a number in the request is out of range: ids and counts fit in 64 bits"
         return JSONResponse({"detail": detail}, status_code=422)
 
+    app.state.settings = settings
     install_auth_errors(app)
     include_routers(app)
     app.add_middleware(ServerTiming)

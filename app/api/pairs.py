@@ -8,7 +8,6 @@ from fastapi import APIRouter, Query, Response, status
 from pydantic import BaseModel, Field
 
 from app.api.responses import FastJSONResponse
-
 from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, Modality, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_pair
@@ -27,7 +26,7 @@ class RetransferRequest(BaseModel):
 
 
 @router.get("/api/surveys/{survey_id}/pairs", response_model=PairsPublic)
-def read_pairs(
+async def read_pairs(
     survey_id: int,
     session: SessionDep,
     status: ReviewStatus | None = None,
@@ -59,7 +58,7 @@ def read_pairs(
 
 
 @router.get("/api/pairs/{pair_id}")
-def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
+async def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
     """PairDetail: both frames, every box, IOU matches, misses and azimuth bands, review state."""
     return FastJSONResponse(pair_detail(session=session, pair_id=pair_id))  # type: ignore[return-value]
 
