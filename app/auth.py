@@ -9,9 +9,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
-import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -25,7 +23,7 @@ from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.errors import InputError, KnotsError
-from app.models import ApiToken, AuthSession, Role, User, utcnow
+from app.models import ApiToken, AuthSession, LoginFailure, Role, User, utcnow
 
 SESSION_COOKIE = "knots_session"
 CSRF_COOKIE = "knots_csrf"
@@ -193,52 +191,48 @@ def local_user(*, session: Session) -> User:
 
 
 class LoginLimiter:
-    """Failed logins per user name and per client address in a sliding window (in this process)."""
+    """Failed logins per user name and per client address in a sliding window.
+
+    The failures are rows of `login_failure`, so every server process (`--web-workers`) counts the
+    same attempts; times are wall-clock seconds so that processes compare them. The methods run in
+    the caller's session: `failed` and `succeeded` commit.
+    """
 
     def __init__(self, max_failures: int, window_s: float) -> None:
         self.max_failures = max_failures
         self.window_s = window_s
-        self._failures: dict[str, deque[float]] = {}
-        self._lock = threading.Lock()
 
-    def _recent(self, key: str, now: float) -> deque[float]:
-        times = self._failures.setdefault(key, deque())
-        while times and now - times[0] > self.window_s:
-            times.popleft()
-        return times
+    def limit(self, key: str) -> int:
+        # The address gets more room than a name: several people may share one NAT.
+        return self.max_failures * (4 if key.startswith("ip:") else 1)
 
-    def check(self, keys: list[str]) -> None:
-        now = time.monotonic()
-        with self._lock:
-            for key in keys:
-                # The address gets more room than a name: several people may share one NAT.
-                limit = self.max_failures * (4 if key.startswith("ip:") else 1)
-                times = self._recent(key, now)
-                if len(times) >= limit:
-                    retry_s = max(1, int(self.window_s - (now - times[0])) + 1)
-                    raise RateLimitedError(f"too many failed logins; try again in {retry_s} s", retry_s)
+    def check(self, session: Session, keys: list[str]) -> None:
+        now = time.time()
+        rows = session.execute(
+            select(col(LoginFailure.key), func.count(), func.min(col(LoginFailure.at_s)))
+            .where(col(LoginFailure.key).in_(keys), col(LoginFailure.at_s) >= now - self.window_s)
+            .group_by(col(LoginFailure.key))
+        ).all()
+        for key, count, oldest_s in sorted(rows, key=lambda row: keys.index(row[0])):
+            if count >= self.limit(key):
+                retry_s = max(1, int(self.window_s - (now - oldest_s)) + 1)
+                raise RateLimitedError(f"too many failed logins; try again in {retry_s} s", retry_s)
 
-    def failed(self, keys: list[str]) -> None:
-        now = time.monotonic()
-        with self._lock:
-            for key in keys:
-                self._recent(key, now).append(now)
+    def failed(self, session: Session, keys: list[str]) -> None:
+        now = time.time()
+        # Rows past the window count for nobody: prune them with each new failure.
+        session.execute(delete(LoginFailure).where(col(LoginFailure.at_s) < now - self.window_s))
+        session.add_all([LoginFailure(key=key, at_s=now) for key in keys])
+        session.commit()
 
-    def succeeded(self, keys: list[str]) -> None:
-        with self._lock:
-            for key in keys:
-                if not key.startswith("ip:"):
-                    self._failures.pop(key, None)
-
-
-_limiters: dict[tuple[int, float], LoginLimiter] = {}
+    def succeeded(self, session: Session, keys: list[str]) -> None:
+        names = [key for key in keys if not key.startswith("ip:")]
+        session.execute(delete(LoginFailure).where(col(LoginFailure.key).in_(names)))
+        session.commit()
 
 
 def login_limiter(settings: Settings) -> LoginLimiter:
-    key = (settings.login_max_failures, settings.login_window_s)
-    if key not in _limiters:
-        _limiters[key] = LoginLimiter(*key)
-    return _limiters[key]
+    return LoginLimiter(settings.login_max_failures, settings.login_window_s)
 
 
 def client_host(request: Request) -> str:
@@ -249,16 +243,19 @@ def login(*, session: Session, settings: Settings, request: Request, name: str, 
     """Check a name and password, with rate limiting; returns the user or raises."""
     keys = [f"user:{name.strip().lower()}", f"ip:{client_host(request)}"]
     limiter = login_limiter(settings)
-    limiter.check(keys)
+    limiter.check(session, keys)
     user = session.execute(
         select(User).where(func.lower(User.name) == name.strip().lower())
     ).scalar_one_or_none()
-    ok = verify_password(user.password_hash if user else None, password)
-    if user is None or not ok or not user.active:
-        limiter.failed(keys)
+    password_hash, active = (user.password_hash, user.active) if user else (None, False)
+    # End the transaction before the slow hash: a write session would hold the write lock through it.
+    session.commit()
+    ok = verify_password(password_hash, password)
+    if user is None or not ok or not active:
+        limiter.failed(session, keys)
         raise AuthRequiredError("wrong user name or password")
-    limiter.succeeded(keys)
-    if _hasher.check_needs_rehash(user.password_hash):  # type: ignore[arg-type]
+    limiter.succeeded(session, keys)
+    if _hasher.check_needs_rehash(password_hash):  # type: ignore[arg-type]
         user.password_hash = hash_password(password)
         session.add(user)
         session.commit()

@@ -146,6 +146,16 @@ class AuthSession(SQLModel, table=True):
     expires_at: datetime
 
 
+class LoginFailure(SQLModel, table=True):
+    """One failed login, per key (`user:<name>` and `ip:<address>`), shared by every server process."""
+
+    __tablename__ = "login_failure"
+    id: int | None = Field(default=None, primary_key=True)
+    key: str = Field(index=True, max_length=300)
+    # Wall-clock seconds (time.time()): comparable across processes, unlike a monotonic clock.
+    at_s: float
+
+
 # ---- surveys -----------------------------------------------------------------------------------
 
 

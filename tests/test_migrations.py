@@ -26,3 +26,19 @@ def test_upgrade_is_idempotent_and_database_uses_wal(tmp_path: Path) -> None:
     with engine_for(url).connect() as connection:
         assert connection.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert connection.execute(text("PRAGMA foreign_keys")).scalar() == 1
+
+
+def test_login_failure_migration_downgrades_and_upgrades_again(tmp_path: Path) -> None:
+    from alembic import command
+
+    from app.migrate import alembic_config
+
+    url = f"sqlite:///{tmp_path / 'knots.db'}"
+    upgrade_head(url)
+    assert "login_failure" in inspect(create_engine(url)).get_table_names()
+    command.downgrade(alembic_config(url), "0003")
+    assert "login_failure" not in inspect(create_engine(url)).get_table_names()
+    upgrade_head(url)
+    check(url)
+    indexes = {ix["name"] for ix in inspect(create_engine(url)).get_indexes("login_failure")}
+    assert "ix_login_failure_key" in indexes
