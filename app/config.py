@@ -21,10 +21,15 @@ class Settings(BaseSettings):
     unzip_max_bytes: int = Field(default=16 * 1024**3, description="largest total size a zip may expand to")
     unzip_max_files: int = Field(default=500_000, description="most entries a zip may hold")
     workers: int = Field(default_factory=lambda: os.cpu_count() or 1, description="job worker processes")
+    web_workers: int = Field(
+        default_factory=lambda: 2 if (os.cpu_count() or 1) >= 2 else 1,
+        ge=1,
+        description="web server processes of `knots serve` (2 with two cores or more, else 1)",
+    )
     chunk_pairs: int = Field(default=25, description="pairs per job chunk (one commit each)")
     max_gap_s: float = Field(default=0.05, description="largest sonar-optical timestamp gap for a pair")
     busy_timeout_ms: int = Field(default=30_000, description="SQLite busy timeout")
-    run_jobs: bool = Field(default=True, description="run the job dispatcher inside the server")
+    run_jobs: bool = Field(default=True, description="run the job dispatcher (in serve's parent process)")
     auth: bool = Field(default=True, description="require login (off only on loopback, --no-auth)")
     session_ttl_s: int = Field(default=7 * 24 * 3600, description="how long a browser login lasts")
     login_max_failures: int = Field(default=5, description="failed logins per user name per window")

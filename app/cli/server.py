@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from app.cli.base import cli, friendly_errors
+from app.core.errors import InputError
 
 DEMO_PAIRS = 200
 DEMO_SEED = 7
@@ -22,16 +26,47 @@ def _settings():  # type: ignore[no-untyped-def]
     return settings
 
 
-def _serve(host: str, port: int, no_auth: bool = False) -> None:
+def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None = None) -> None:
+    """Serve in one process, or in `web_workers` processes with the job dispatcher in this one."""
     import uvicorn
 
     from app.cli.users import prepare_auth
+    from app.config import get_settings
 
     prepare_auth(host, no_auth)
+    settings = get_settings()
+    workers = settings.web_workers if web_workers is None else web_workers
+    if workers < 1:
+        raise InputError(f"--web-workers must be 1 or more, not {workers}", field="web_workers")
+    where = "" if workers == 1 else f", {workers} web processes"
     typer.echo(
-        f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs; Ctrl+C stops)"
+        f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs{where}; Ctrl+C stops)"
     )
-    uvicorn.run("app.main:app_factory", factory=True, host=host, port=port, log_level="warning")
+    options: dict[str, Any] = {"host": host, "port": port, "log_level": "warning"}
+    if workers == 1:
+        # One process: the app runs the job dispatcher itself (KNOTS_RUN_JOBS), as `create_app` does.
+        uvicorn.run("app.main:app_factory", factory=True, **options)
+        return
+    executor = None
+    if settings.run_jobs:
+        from app.jobs.runner import LocalExecutor
+
+        # The one dispatcher, in this process: it marks the jobs a dead server left running as
+        # interrupted once, before any web process takes a request, and never a live job.
+        executor = LocalExecutor(settings)
+        executor.start()
+    # The web processes are spawned with this environment: none of them runs a dispatcher; a job
+    # they queue is picked up by the dispatcher here within its poll (1 s).
+    os.environ["KNOTS_RUN_JOBS"] = "false"
+    try:
+        uvicorn.run("app.main:app_factory", factory=True, workers=workers, **options)
+    finally:
+        # uvicorn's supervisor has stopped and joined the web processes (SIGINT, SIGTERM); a second
+        # signal now stops this process at once instead of being queued for the supervisor.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if executor is not None:
+            executor.shutdown()
 
 
 @cli.command()
@@ -40,6 +75,11 @@ def serve(
     host: str = typer.Option("127.0.0.1", help="address to listen on"),
     port: int = typer.Option(8000, help="port to listen on"),
     no_auth: bool = typer.Option(False, "--no-auth", help="no login; only with a loopback --host"),
+    web_workers: int | None = typer.Option(
+        None,
+        "--web-workers",
+        help="web server processes (default KNOTS_WEB_WORKERS: 2 with two cores or more, else 1)",
+    ),
 ) -> None:
     """Apply the database migrations and serve the app (pages, API, jobs)."""
     from app.cli.users import check_no_auth
@@ -48,7 +88,7 @@ def serve(
     check_no_auth(host, no_auth)
     settings = _settings()
     upgrade_head(settings.db_url)
-    _serve(host, port, no_auth)
+    _serve(host, port, no_auth, web_workers)
 
 
 @cli.command()
@@ -82,8 +122,7 @@ def ingest(
     )
     if public.calibration:
         typer.echo(
-            f"calibration: RMS {public.calibration['rms_px']:.3f} px, "
-            f"{public.calibration['n_views']} views"
+            f"calibration: RMS {public.calibration['rms_px']:.3f} px, {public.calibration['n_views']} views"
         )
 
 
@@ -130,6 +169,9 @@ def demo(
     port: int = typer.Option(8000, help="port to listen on"),
     pairs: int = typer.Option(DEMO_PAIRS, help="pairs to simulate on the first run"),
     no_auth: bool = typer.Option(False, "--no-auth", help="no login; only with a loopback --host"),
+    web_workers: int | None = typer.Option(
+        None, "--web-workers", help="web server processes (default KNOTS_WEB_WORKERS)"
+    ),
 ) -> None:
     """First run: simulate a survey, ingest it and auto-label it; every run: serve it."""
     from sqlmodel import Session, select
@@ -180,4 +222,4 @@ def demo(
             typer.echo(f"error: the auto-label job ended {row['status']}: {row['error']}", err=True)
             raise typer.Exit(2)
         typer.echo(f"auto-labelled {row['done']} pairs: {row['result']['auto_boxes']} automatic sonar boxes")
-    _serve(host, port, no_auth)
+    _serve(host, port, no_auth, web_workers)

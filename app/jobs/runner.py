@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import signal
 import threading
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -55,6 +56,12 @@ def run_chunk(kind: str, spec: ChunkSpec) -> int:
     except ChunkSkipped:
         return 0
     return len(spec.item_ids)
+
+
+def _ignore_interrupts() -> None:
+    """Worker start: Ctrl+C reaches the terminal's whole process group, workers included; the server
+    process stops them through the pool (after their chunk commits) instead of each dying mid-chunk."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def mark_interrupted(session: Session) -> int:
@@ -124,7 +131,9 @@ class LocalExecutor:
         if self._pool is None:
             # spawn: workers start clean (no copy of the server's threads, sockets or sessions).
             self._pool = ProcessPoolExecutor(
-                max_workers=max(1, self.settings.workers), mp_context=multiprocessing.get_context("spawn")
+                max_workers=max(1, self.settings.workers),
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_ignore_interrupts,
             )
         return self._pool
 

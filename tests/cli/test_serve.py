@@ -1,0 +1,149 @@
+"""`knots serve --web-workers 2`: several web processes answer, the one job dispatcher runs in the
+parent process, and SIGTERM stops every process it started."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from sqlmodel import Session
+
+from app.config import Settings
+from app.db import engine_for
+from app.migrate import upgrade_head
+from app.services.ingest import ingest_bundle
+from tests.bundles import make_bundle
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _processes() -> dict[int, tuple[int, str]]:
+    """pid -> (parent pid, state) of every process, from /proc."""
+    table = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue  # gone meanwhile
+        # "pid (name) state ppid ...": the name may hold spaces, so split after its last ')'.
+        state, ppid = stat[stat.rindex(")") + 2 :].split()[:2]
+        table[int(entry.name)] = (int(ppid), state)
+    return table
+
+
+def _descendants(pid: int) -> dict[int, int]:
+    """Every live process below `pid`: pid -> its parent's pid."""
+    table = _processes()
+    found: dict[int, int] = {}
+    frontier = [pid]
+    while frontier:
+        parent = frontier.pop()
+        for child, (ppid, state) in table.items():
+            if ppid == parent and state != "Z" and child not in found:
+                found[child] = ppid
+                frontier.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    entry = _processes().get(pid)
+    return entry is not None and entry[1] != "Z"
+
+
+def _wait_job(base: str, job_id: int, timeout_s: float = 60) -> dict:  # type: ignore[type-arg]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = httpx.get(f"{base}/api/jobs/{job_id}", timeout=5).json()
+        if job["status"] in ("done", "failed", "cancelled"):
+            return job  # type: ignore[no-any-return]
+        time.sleep(0.1)
+    raise AssertionError(f"job {job_id} did not finish: {job}")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
+def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tmp_path: Path) -> None:
+    data_dir = tmp_path / "data"
+    settings = Settings(data_dir=data_dir, workers=1)
+    settings.ensure_dirs()
+    upgrade_head(settings.db_url)
+    with Session(engine_for(settings.db_url, immediate=True)) as session:
+        survey_id = ingest_bundle(
+            session=session, settings=settings, path=make_bundle(tmp_path / "bundle", 12, unpaired=0)
+        ).id
+    port, log = _free_port(), tmp_path / "server.log"
+    base = f"http://127.0.0.1:{port}"
+    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
+    env.pop("KNOTS_RUN_JOBS", None)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", "--web-workers", "2"],
+        env=env,
+        stdout=log.open("ab"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,  # so that a failed test can still stop the whole group
+        cwd=ROOT,
+    )
+    seen: set[int] = set()
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            assert server.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, "the server did not start: " + log.read_text()
+            try:
+                if httpx.get(f"{base}/api/surveys", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        web = _descendants(server.pid)
+        seen |= set(web)
+        assert len(web) >= 2, web  # the two web processes (and multiprocessing's resource tracker)
+        for _ in range(20):  # many connections: both web processes take some
+            assert httpx.get(f"{base}/api/surveys", timeout=5).status_code == 200
+
+        body = {"kind": "autolabel", "survey_id": survey_id, "params": {"chunk_pairs": 4}}
+        submitted = httpx.post(f"{base}/api/jobs", json=body, timeout=10)
+        assert submitted.status_code == 202, submitted.text
+        job = _wait_job(base, submitted.json()["id"])
+        assert job["status"] == "done" and job["done"] == job["total"] == 12, (job, log.read_text()[-3000:])
+        tree = _descendants(server.pid)
+        seen |= set(tree)
+        # The job workers are the parent's children: the dispatcher runs there, not in a web process.
+        assert set(tree) - set(web), tree
+        assert set(tree.values()) == {server.pid}, tree
+
+        # A web process without a dispatcher still queues and cancels jobs.
+        again = httpx.post(f"{base}/api/jobs", json=body, timeout=10).json()
+        cancelled = httpx.post(f"{base}/api/jobs/{again['id']}/cancel", timeout=10)
+        assert cancelled.status_code == 200, cancelled.text
+        assert _wait_job(base, again["id"])["status"] == "cancelled"
+
+        server.send_signal(signal.SIGTERM)
+        assert server.wait(timeout=30) == 0, log.read_text()[-3000:]
+        deadline = time.monotonic() + 10
+        while any(_alive(pid) for pid in seen) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [pid for pid in seen if _alive(pid)], "processes left behind after SIGTERM"
+        assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
+    finally:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGKILL)
+            server.wait()
+        for pid in seen:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
