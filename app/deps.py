@@ -85,6 +85,16 @@ async def current_principal(request: Request) -> Principal:
 PrincipalDep = Annotated[Principal, Depends(current_principal)]
 
 
+async def actor_names(request: Request) -> dict[int, str]:
+    """{the caller's user id: name}, to name the author of a box this request saved without a query
+    (a write session's query after its commit would take the write lock again)."""
+    principal = _principal(request, request.app.state.settings)
+    return {principal.user_id: principal.name} if principal and principal.user_id is not None else {}
+
+
+ActorNamesDep = Annotated[dict[int, str], Depends(actor_names)]
+
+
 def require_role(role: Role | str) -> Any:
     """`Depends` that answers 403 unless the caller has `role` or a higher one."""
 

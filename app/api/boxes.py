@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, Response, status
 
-from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.models import BoxPublic, BoxUpdate, Modality
 from app.services.autolabel import retransfer_pair
 from app.services.boxes import accept_box, box_public, delete_box, get_box, update_box, user_names
@@ -24,11 +24,16 @@ def read_box(box_id: int, session: SessionDep) -> BoxPublic:
 
 @router.patch("/{box_id}")
 def edit_box(
-    box_id: int, body: BoxUpdate, session: WriteSessionDep, settings: SettingsDep, user_id: UserIdDep
+    box_id: int,
+    body: BoxUpdate,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    user_id: UserIdDep,
+    names: ActorNamesDep,
 ) -> dict[str, Any]:
     """Change a box at `version`; an optical box re-runs the transfer (`retransfer` in the answer)."""
     box = update_box(session=session, box_id=box_id, data=body, user_id=user_id)
-    out = box_public(box, user_names(session, [box])).model_dump(mode="json")
+    out = box_public(box, names).model_dump(mode="json")
     if box.modality == Modality.optical:
         retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
         out["retransfer"] = pair_detail(session=session, pair_id=box.pair_id)
@@ -46,7 +51,7 @@ def remove_box(
 
 
 @router.post("/{box_id}/accept", response_model=BoxPublic, status_code=status.HTTP_201_CREATED)
-def accept(box_id: int, session: WriteSessionDep, user_id: UserIdDep) -> BoxPublic:
+def accept(box_id: int, session: WriteSessionDep, user_id: UserIdDep, names: ActorNamesDep) -> BoxPublic:
     """Copy an automatic box into a manual one (the automatic box stays for the IOU comparison)."""
     box = accept_box(session=session, box_id=box_id, user_id=user_id)
-    return box_public(box, user_names(session, [box]))
+    return box_public(box, names)

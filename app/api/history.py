@@ -7,8 +7,8 @@ from typing import Any
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
-from app.deps import SessionDep, UserIdDep, WriteSessionDep
-from app.services.boxes import box_public, user_names
+from app.deps import ActorNamesDep, SessionDep, UserIdDep, WriteSessionDep
+from app.services.boxes import box_public
 from app.services.history import pair_history, restore_revision
 
 router = APIRouter(tags=["history"])
@@ -31,8 +31,8 @@ def read_history(
 
 @router.post("/api/revisions/{revision_id}/restore")
 def restore(
-    revision_id: int, body: RestoreRequest, session: WriteSessionDep, user_id: UserIdDep
+    revision_id: int, body: RestoreRequest, session: WriteSessionDep, user_id: UserIdDep, names: ActorNamesDep
 ) -> dict[str, Any]:
     """Put a box back as it was in that revision (a stale `version` gets 409 with the current box)."""
     box = restore_revision(session=session, revision_id=revision_id, version=body.version, user_id=user_id)
-    return box_public(box, user_names(session, [box])).model_dump(mode="json")
+    return box_public(box, names).model_dump(mode="json")

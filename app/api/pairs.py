@@ -8,10 +8,10 @@ from fastapi import APIRouter, Query, Response, status
 from pydantic import BaseModel, Field
 
 from app.api.responses import FastJSONResponse
-from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, Modality, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_pair
-from app.services.boxes import box_public, create_box, user_names
+from app.services.boxes import box_public, create_box
 from app.services.pairs import PairFilters, get_pair, list_pairs, pair_detail, set_review
 from app.store import ImageStore
 
@@ -90,12 +90,17 @@ def retransfer(
 
 @router.post("/api/pairs/{pair_id}/boxes", status_code=status.HTTP_201_CREATED)
 def add_box(
-    pair_id: int, body: BoxCreate, session: WriteSessionDep, settings: SettingsDep, user_id: UserIdDep
+    pair_id: int,
+    body: BoxCreate,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    user_id: UserIdDep,
+    names: ActorNamesDep,
 ) -> dict[str, Any]:
     """Draw a box; an optical box re-runs the transfer and the answer carries `retransfer` (PairDetail)."""
     pair = get_pair(session=session, pair_id=pair_id)
     box = create_box(session=session, pair=pair, data=body, user_id=user_id)
-    out = box_public(box, user_names(session, [box])).model_dump(mode="json")
+    out = box_public(box, names).model_dump(mode="json")
     if box.modality == Modality.optical:
         retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=pair_id)
         out["retransfer"] = pair_detail(session=session, pair_id=pair_id)

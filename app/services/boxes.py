@@ -6,7 +6,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, inspect, select, update
 from sqlmodel import Session
 
 from app.core import boxes as core_boxes
@@ -203,6 +203,20 @@ def _record(
     )
 
 
+def commit_keeping(session: Session, box: Box) -> Box:
+    """Commit with `box` loaded and detached, so reading it afterwards runs no query.
+
+    On a write session a query after the commit opens a new write transaction, which holds the
+    write lock until the request ends and makes every other save wait for this answer.
+    """
+    session.flush()
+    if inspect(box).expired_attributes:
+        session.refresh(box)
+    session.expunge(box)
+    session.commit()
+    return box
+
+
 def get_box(*, session: Session, box_id: int) -> Box:
     box = session.get(Box, box_id)
     if box is None:
@@ -255,9 +269,7 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
     )
     if box.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=pair.id)  # type: ignore[arg-type]
-    session.commit()
-    session.refresh(box)
-    return box
+    return commit_keeping(session, box)
 
 
 def update_box(
@@ -319,9 +331,7 @@ def update_box(
     )
     if box.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=box.pair_id)
-    session.commit()
-    session.refresh(box)
-    return box
+    return commit_keeping(session, box)
 
 
 def delete_box(*, session: Session, box_id: int, version: int, user_id: int | None) -> Box:
@@ -385,6 +395,5 @@ def accept_box(*, session: Session, box_id: int, user_id: int | None) -> Box:
     )
     if manual.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=source.pair_id)
-    session.commit()
-    session.refresh(manual)
+    commit_keeping(session, manual)
     return manual

@@ -9,7 +9,7 @@ from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User, utcnow
-from app.services.boxes import _record, get_box, refresh_pair_stats, snapshot, update_box
+from app.services.boxes import _record, commit_keeping, refresh_pair_stats, snapshot, update_box
 from app.services.errors import ConflictError, NotFoundError
 
 RESTORABLE_SOURCES = {BoxSource.manual.value, BoxSource.imported.value, BoxSource.optical_detection.value}
@@ -114,9 +114,7 @@ def restore_revision(*, session: Session, revision_id: int, version: int | None,
     )
     if box.modality == Modality.sonar:
         refresh_pair_stats(session=session, pair_id=revision.pair_id)
-    session.commit()
-    session.refresh(box)
-    return get_box(session=session, box_id=box_id)
+    return commit_keeping(session, box)
 
 
 def _survey_of(session: Session, pair_id: int) -> int:
