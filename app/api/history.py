@@ -7,9 +7,13 @@ from typing import Any
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
-from app.deps import ActorNamesDep, SessionDep, UserIdDep, WriteSessionDep
+from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.models import Modality
+from app.services.autolabel import retransfer_pair
 from app.services.boxes import box_public
 from app.services.history import pair_history, restore_revision
+from app.services.pairs import pair_detail
+from app.store import ImageStore
 
 router = APIRouter(tags=["history"])
 
@@ -31,8 +35,20 @@ def read_history(
 
 @router.post("/api/revisions/{revision_id}/restore")
 def restore(
-    revision_id: int, body: RestoreRequest, session: WriteSessionDep, user_id: UserIdDep, names: ActorNamesDep
+    revision_id: int,
+    body: RestoreRequest,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    user_id: UserIdDep,
+    names: ActorNamesDep,
 ) -> dict[str, Any]:
-    """Put a box back as it was in that revision (a stale `version` gets 409 with the current box)."""
+    """Put a box back as it was in that revision (a stale `version` gets 409 with the current box).
+
+    An optical box re-runs the transfer, as an edit does, and the answer carries `retransfer`.
+    """
     box = restore_revision(session=session, revision_id=revision_id, version=body.version, user_id=user_id)
-    return box_public(box, names).model_dump(mode="json")
+    out = box_public(box, names).model_dump(mode="json")
+    if box.modality == Modality.optical:
+        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
+        out["retransfer"] = pair_detail(session=session, pair_id=box.pair_id)
+    return out

@@ -68,3 +68,37 @@ def test_review_revision_is_not_restorable(client: TestClient, survey: dict) -> 
     entry = client.get(f"/api/pairs/{pair['id']}/history").json()["data"][0]
     assert entry["action"] == "review" and not entry["restorable"]
     assert client.post(f"/api/revisions/{entry['id']}/restore", json={}).status_code == 422
+
+
+def test_restoring_an_optical_box_reruns_the_transfer(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
+    pair = _pair(client, survey)
+    optical = next(b for b in pair["boxes"] if b["modality"] == "optical")
+    on_object = {"x0": optical["x0"], "x1": optical["x1"]}
+
+    def move(version: int, **coords: float) -> dict:  # type: ignore[type-arg]
+        answer = client.patch(f"/api/boxes/{optical['id']}", json={"version": version, **coords})
+        assert answer.status_code == 200, answer.text
+        return answer.json()  # type: ignore[no-any-return]
+
+    # Off the object (the automatic box goes), back on it (it returns), off again.
+    off = move(optical["version"], x0=10, x1=26)
+    assert not [b for b in off["retransfer"]["boxes"] if b["source"] == "auto"]
+    back_on = move(off["version"], **on_object)
+    off_again = move(back_on["version"], x0=10, x1=26)
+    assert not [b for b in off_again["retransfer"]["boxes"] if b["source"] == "auto"]
+    history = client.get(f"/api/pairs/{pair['id']}/history").json()["data"]
+    on_revision = next(
+        h
+        for h in history
+        if h["box_id"] == optical["id"] and h["after"] and h["after"]["x0"] == on_object["x0"]
+    )
+    # Restoring the on-object state must bring the automatic box back, as the edit did.
+    restored = client.post(
+        f"/api/revisions/{on_revision['id']}/restore", json={"version": off_again["version"]}
+    )
+    assert restored.status_code == 200, restored.text
+    assert (restored.json()["x0"], restored.json()["x1"]) == (on_object["x0"], on_object["x1"])
+    auto = [b for b in restored.json()["retransfer"]["boxes"] if b["source"] == "auto"]
+    assert len(auto) == 1 and auto[0]["optical_box_id"] == optical["id"]
+    stored = client.get(f"/api/pairs/{pair['id']}").json()["boxes"]
+    assert [b["id"] for b in stored if b["source"] == "auto"] == [auto[0]["id"]]
