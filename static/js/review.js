@@ -760,7 +760,8 @@ function bindPane(name) {
       return;
     }
     if (ev.button !== 0) return;
-    const hit = hitTest(name, sx, sy);
+    // Shift+drag always draws, so a new box can start inside (or on the edge of) another one.
+    const hit = ev.shiftKey ? null : hitTest(name, sx, sy);
     const [bx, by] = pane.screenToBox(sx, sy);
     if (hit) {
       const b = hit.box;

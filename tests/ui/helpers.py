@@ -19,14 +19,21 @@ def point(page: Any, pane: str, x: float, y: float) -> tuple[float, float]:
     return float(px), float(py)
 
 
-def drag(page: Any, pane: str, start: tuple[float, float], end: tuple[float, float]) -> None:
-    """Press at one stored-pixel point and release at another, moving in small steps like a hand."""
+def drag(
+    page: Any, pane: str, start: tuple[float, float], end: tuple[float, float], *, hold: str | None = None
+) -> None:
+    """Press at one stored-pixel point and release at another, moving in small steps like a hand
+    (holding the key `hold`, e.g. "Shift", throughout)."""
     x0, y0 = point(page, pane, *start)
     x1, y1 = point(page, pane, *end)
     page.mouse.move(x0, y0)
+    if hold:
+        page.keyboard.down(hold)
     page.mouse.down()
     page.mouse.move(x1, y1, steps=6)
     page.mouse.up()
+    if hold:
+        page.keyboard.up(hold)
 
 
 def settle(page: Any) -> None:

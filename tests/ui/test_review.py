@@ -89,6 +89,24 @@ def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) ->
     assert near(xyxy(only_manual(server, pid)), xyxy(drawn), 0)
 
 
+def test_shift_drag_draws_inside_an_existing_box(page: Any, server: Server) -> None:
+    pid = fresh_pair(server, 10)
+    open_review(page, pid)
+    page.keyboard.press("Escape")
+    if page.evaluate("window.knotsReview.state.view") != "polar":
+        page.keyboard.press("v")
+    drag(page, "sonar", (100, 200), (160, 300))
+    settle(page)
+    outer = only_manual(server, pid)
+    # A plain drag inside the box moves it; with Shift held it draws a second, smaller box.
+    drag(page, "sonar", (115, 220), (140, 260), hold="Shift")
+    settle(page)
+    boxes = sorted(db_boxes(server, pid), key=lambda b: b["id"])
+    assert len(boxes) == 2, boxes
+    assert xyxy(boxes[0]) == xyxy(outer)
+    assert near(xyxy(boxes[1]), (115, 220, 140, 260)), boxes[1]
+
+
 def test_edge_nudging_by_key_and_by_click(page: Any, server: Server) -> None:
     pid = fresh_pair(server, 1)
     open_review(page, pid)
