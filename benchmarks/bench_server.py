@@ -222,13 +222,18 @@ def _free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def bench_latency(data_dir: Path, survey_id: int, duration_s: float) -> dict[str, dict[str, float]]:
+def bench_latency(
+    data_dir: Path, survey_id: int, duration_s: float, web_workers: int
+) -> dict[str, dict[str, float]]:
     port = _free_port()
     base = f"http://127.0.0.1:{port}"
     env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_RUN_JOBS": "false"}
     server = subprocess.Popen(
         # Loopback without login: the benchmark measures the API, not the sign-in.
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth"],
+        [
+            sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth",
+            "--web-workers", str(web_workers),
+        ],
         env=env,
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
@@ -330,6 +335,9 @@ def main() -> None:
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--bundle", type=Path, default=None)
     parser.add_argument("--clients", type=int, default=N_CLIENTS, help="clients of the latency run")
+    parser.add_argument(
+        "--web-workers", type=int, default=None, help="server processes (default: the server's setting)"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     N_CLIENTS = args.clients
@@ -345,7 +353,8 @@ def main() -> None:
         autolabel_rate, result = bench_autolabel(settings, survey_id)
         print(f"auto-label: {autolabel_rate:.1f} pairs/s", file=sys.stderr, flush=True)
         big_id = build_big_survey(settings, survey_id, args.big_pairs)
-        latency = bench_latency(settings.data_dir, big_id, args.duration_s)
+        web_workers = args.web_workers or settings.web_workers
+        latency = bench_latency(settings.data_dir, big_id, args.duration_s, web_workers)
     out = {
         "cpu_count": os.cpu_count(),
         "load_average_1min": round(os.getloadavg()[0], 2),
@@ -356,6 +365,7 @@ def main() -> None:
         "auto_boxes": result.get("auto_boxes"),
         "big_survey_pairs": args.big_pairs,
         "clients": N_CLIENTS,
+        "web_workers": web_workers,
         "pair_list": latency["list"],
         "pair_detail": latency["detail"],
     }
@@ -371,7 +381,8 @@ def main() -> None:
         row = latency[kind]
         print(
             f"pair {kind:6s}: p50 {row['p50_ms']:.1f} ms, p95 {row['p95_ms']:.1f} ms, {row['n']} requests, "
-            f"{N_CLIENTS} clients, {args.big_pairs} pairs (target p95 < 50 ms); server's own time "
+            f"{N_CLIENTS} clients, {web_workers} web processes, {args.big_pairs} pairs (target p95 < 50 ms); "
+            "server's own time "
             f"p50 {row.get('server_p50_ms', float('nan')):.1f} ms, "
             f"p95 {row.get('server_p95_ms', float('nan')):.1f} ms"
         )
