@@ -6,7 +6,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import delete, inspect, select, update
+from sqlalchemy import bindparam, delete, inspect, select, update
+from sqlalchemy.orm import load_only
 from sqlmodel import Session
 
 from app.core import boxes as core_boxes
@@ -117,20 +118,30 @@ _STATS_COLUMNS = (Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.l
 
 
 def refresh_pair_stats(*, session: Session, pair_id: int) -> None:
-    """Recompute the pair's filter columns from its sonar boxes (call inside the writing transaction)."""
-    # Plain rows with the columns pair_stats reads: no ORM objects built on every save.
-    rows = session.execute(
-        select(*_STATS_COLUMNS)
-        .where(
-            Box.pair_id == pair_id,
-            Box.modality == Modality.sonar,
-            Box.source.in_([BoxSource.auto, BoxSource.manual]),
-        )
-        .order_by(Box.id)
-    ).all()
+    """Recompute the pair's filter columns from its sonar boxes (call inside the writing transaction).
+
+    Every save runs this: plain Core statements on the session's connection, no ORM objects and no
+    identity-map synchronisation (the pair's loaded object, if any, is expired by the commit).
+    """
+    session.flush()  # Core statements do not autoflush: pending box changes first
+    connection = session.connection()
+    rows = connection.execute(_PAIR_BOXES, {"pair_id": pair_id}).all()
     auto = [b for b in rows if b.source == BoxSource.auto]
     manual = [b for b in rows if b.source == BoxSource.manual]
-    session.execute(update(Pair).where(Pair.id == pair_id).values(**pair_stats(auto, manual)))  # type: ignore[arg-type]
+    connection.execute(_PAIR_STATS.values(**pair_stats(auto, manual)), {"pair_id": pair_id})  # type: ignore[arg-type]
+
+
+_BOX_TABLE, _PAIR_TABLE = Box.__table__, Pair.__table__  # type: ignore[attr-defined]
+_PAIR_BOXES = (
+    select(*(_BOX_TABLE.c[c.key] for c in _STATS_COLUMNS))
+    .where(
+        _BOX_TABLE.c.pair_id == bindparam("pair_id"),
+        _BOX_TABLE.c.modality == Modality.sonar,
+        _BOX_TABLE.c.source.in_([BoxSource.auto, BoxSource.manual]),
+    )
+    .order_by(_BOX_TABLE.c.id)
+)
+_PAIR_STATS = update(_PAIR_TABLE).where(_PAIR_TABLE.c.id == bindparam("pair_id"))
 
 
 def refresh_pairs_stats(*, session: Session, pair_ids: Sequence[int]) -> None:
@@ -161,6 +172,20 @@ def _survey_classes(session: Session, survey_id: int) -> list[str]:
             select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
         ).scalars()
     )
+
+
+def _survey_sizes(session: Session, survey_id: int) -> Survey:
+    """The survey with its image sizes only (what a save checks); the sonar grid loads on first use."""
+    survey = session.get(
+        Survey,
+        survey_id,
+        options=[
+            load_only(Survey.sonar_width, Survey.sonar_height, Survey.optical_width, Survey.optical_height)
+        ],
+    )
+    if survey is None:
+        raise NotFoundError(f"survey {survey_id} not found")
+    return survey
 
 
 def _checked_coords(
@@ -226,8 +251,7 @@ def get_box(*, session: Session, box_id: int) -> Box:
 
 def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | None) -> Box:
     """Add a box drawn by a reviewer (source manual, or imported for optical corrections)."""
-    survey = session.get(Survey, pair.survey_id)
-    assert survey is not None
+    survey = _survey_sizes(session, pair.survey_id)
     if data.source not in (BoxSource.manual, BoxSource.imported):
         raise InputError(
             "only 'manual' (or 'imported' optical) boxes can be created here; automatic "
@@ -290,8 +314,7 @@ def update_box(
             snapshot(box),
             data.model_dump(mode="json", exclude_unset=True),
         )
-    survey = session.get(Survey, box.survey_id)
-    assert survey is not None
+    survey = _survey_sizes(session, box.survey_id)
     changes = data.model_dump(exclude_unset=True, exclude={"version"})
     changes = {k: v for k, v in changes.items() if v is not None}
     merged = {"cls": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
@@ -308,7 +331,8 @@ def update_box(
     result = session.execute(
         update(Box)
         .where(Box.id == box_id, Box.version == data.version)
-        .values(**values, version=Box.version + 1, updated_at=utcnow(), user_id=user_id)
+        .values(**values, version=Box.version + 1, updated_at=utcnow(), user_id=user_id),
+        execution_options={"synchronize_session": False},  # the box is refreshed right after
     )
     if result.rowcount != 1:  # type: ignore[attr-defined]
         session.rollback()
