@@ -71,8 +71,9 @@ def _hash_and_decode(path: Path, rel: str, shape: tuple[int, int], grey: bool) -
             return "cannot decode the image (truncated or not an image); export it again"
         return StoredImage(digest, path.suffix.lower(), shape[1], shape[0], len(data))
     if data[:8] == PNG_SIGNATURE:
-        # PNG: every chunk's CRC and the chunk structure prove the file whole at ~1/50 of a decode
-        # (inflating the pixels is 90% of decoding); the header check above has matched its size.
+        # PNG: the chunk structure and CRCs, then the pixel stream inflated to its end (zlib checks
+        # its Adler-32) at the length the header implies: what a decode would catch, at a fraction
+        # of its cost (no unfiltering, no image in memory); the header check has matched the size.
         return _png_problem(data) or StoredImage(digest, path.suffix.lower(), shape[1], shape[0], len(data))
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if image is None:
@@ -90,7 +91,8 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 def _png_problem(data: bytes) -> str | None:
     """Why a PNG is damaged (truncated, a chunk CRC wrong, no pixels, not 8-bit), or None."""
-    pos, seen_idat, first = 8, False, True
+    pos, first = 8, True
+    idat: list[bytes] = []
     while pos + 12 <= len(data):
         (length,) = struct.unpack(">I", data[pos : pos + 4])
         kind = data[pos + 4 : pos + 8]
@@ -105,11 +107,45 @@ def _png_problem(data: bytes) -> str | None:
         if first and data[pos + 16] != 8:
             return f"{data[pos + 16]}-bit pixels; frames must be 8-bit"
         first = False
-        seen_idat |= kind == b"IDAT"
+        if kind == b"IDAT":
+            idat.append(data[pos + 8 : end - 4])
         if kind == b"IEND":
-            return None if seen_idat else "PNG without pixel data (no IDAT chunk)"
+            return _png_pixels_problem(data, idat) if idat else "PNG without pixel data (no IDAT chunk)"
         pos = end
     return "truncated PNG (no IEND chunk at the end); export it again"
+
+
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> samples per pixel
+
+
+def _png_pixels_problem(data: bytes, idat: list[bytes]) -> str | None:
+    """Inflate the IDAT stream to its end, in bounded pieces; it must hold exactly the header's rows."""
+    width, height = struct.unpack(">II", data[16:24])
+    bit_depth, colour_type, interlace = data[24], data[25], data[28]
+    channels = _PNG_CHANNELS.get(colour_type)
+    if channels is None:
+        return f"damaged PNG (unknown colour type {colour_type})"
+    row_bytes = 1 + (width * channels * bit_depth + 7) // 8
+    expected = height * row_bytes if interlace == 0 else None  # Adam7 rows differ per pass
+    inflater = zlib.decompressobj()
+    total = 0
+    try:
+        for piece in idat:
+            out = inflater.decompress(piece, 1 << 20)
+            total += len(out)
+            while inflater.unconsumed_tail:
+                out = inflater.decompress(inflater.unconsumed_tail, 1 << 20)
+                total += len(out)
+            if expected is not None and total > expected:
+                break
+        total += len(inflater.flush())
+    except zlib.error:
+        return "damaged PNG (the pixel data does not inflate); export it again"
+    if not inflater.eof:
+        return "truncated PNG (the pixel data ends early); export it again"
+    if expected is not None and total != expected:
+        return f"damaged PNG (pixel data holds {total} bytes, the {width}x{height} header needs {expected})"
+    return None
 
 
 def _check_images(bundle: Bundle, workers: int) -> tuple[list[StoredImage], list[StoredImage]]:

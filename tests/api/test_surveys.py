@@ -144,3 +144,50 @@ def test_damaged_frames_with_good_headers_are_refused(client: TestClient, tmp_pa
     by_file = {p["file"]: p["message"] for p in response.json()["detail"]}
     assert "CRC" in by_file["sonar/s_0003.png"] and "truncated" in by_file["sonar/s_0004.png"]
     _assert_nothing_left(session, settings)
+
+
+
+def _png_with_pixels(png: bytes, pixels: bytes) -> bytes:
+    """The same PNG header with another (compressed) pixel stream, every chunk CRC correct."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    ihdr = png[8 : 8 + 25]
+    return png[:8] + ihdr + chunk(b"IDAT", pixels) + chunk(b"IEND", b"")
+
+
+def test_pixel_streams_that_do_not_decode_are_refused_despite_good_crcs(
+    client: TestClient, tmp_path: Path, session: Session, settings: Settings
+) -> None:
+    import zlib
+
+    folder = make_bundle(tmp_path / "badpixels")
+    short, broken = folder / "sonar" / "s_0002.png", folder / "sonar" / "s_0005.png"
+    good = short.read_bytes()
+    raw = zlib.decompress(b"".join(_idat_chunks(good)))
+    # A writer that lost the last rows, and one whose deflate stream is garbage: CRCs recomputed.
+    short.write_bytes(_png_with_pixels(good, zlib.compress(raw[: len(raw) // 2])))
+    stream = bytearray(zlib.compress(raw))
+    stream[len(stream) // 2 :] = bytes(len(stream) - len(stream) // 2)
+    broken.write_bytes(_png_with_pixels(broken.read_bytes(), bytes(stream)))
+    response = upload(client, zip_folder(folder, tmp_path / "badpixels.zip"))
+    assert response.status_code == 422
+    by_file = {p["file"]: p["message"] for p in response.json()["detail"]}
+    assert "needs" in by_file["sonar/s_0002.png"], by_file
+    assert "pixel data" in by_file["sonar/s_0005.png"], by_file
+    _assert_nothing_left(session, settings)
+
+
+def _idat_chunks(png: bytes) -> list[bytes]:
+    import struct
+
+    pos, out = 8, []
+    while pos < len(png):
+        (length,) = struct.unpack(">I", png[pos : pos + 4])
+        if png[pos + 4 : pos + 8] == b"IDAT":
+            out.append(png[pos + 8 : pos + 8 + length])
+        pos += 12 + length
+    return out
