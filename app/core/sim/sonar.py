@@ -35,6 +35,10 @@ ABSORPTION_DB_PER_M = 0.1
 OBJECT_GAIN = 2.2
 DISPLAY_GAIN = 280.0
 REFERENCE_RANGE_M = 3.0
+# Truth boxes: an object shows where its own echo is 6 dB over the background at that range, and
+# its box reaches out to where its echo falls to the background's level (0 dB).
+STRONG_RATIO = 4.0
+EDGE_RATIO = 1.0
 
 
 @dataclass(frozen=True)
@@ -274,10 +278,11 @@ def truth_views(
     """Truth boxes from each object's own echo: where it stands out of its surroundings.
 
     Each object's echo is rendered on its own (its hits, spread by the pulse and by the main lobe
-    of the beam, without sidelobes, seabed or speckle). Its box covers the cells that beat the
-    noise and the clutter at those ranges (seabed, other echoes) by 6 dB, within 20 dB of the
-    object's strongest cell, as a person looking at the frame would see it. No threshold of the
-    KnOTS engine enters it.
+    of the beam, without sidelobes, seabed or speckle) and compared with the noise and the clutter
+    at those ranges (seabed, other echoes). The object shows where its echo beats them by 6 dB;
+    its box is the connected blob around those cells out to where the echo falls to their level
+    (0 dB), the outline a person draws around the echo in the displayed frame. No threshold of the
+    KnOTS engine enters it (docs/simulator.md, "Labels and truth").
     """
     n_rows, n_beams = geometry.shape
     sigma_rows = config.pulse_m / 2.355 / geometry.range_step_m
@@ -308,13 +313,17 @@ def truth_views(
         )
         # Typical level around the object at its ranges: the row medians of everything plus noise.
         surround = (np.median(spread[r0:r1], axis=1) + floor[r0:r1])[:, None]
-        peak = float(echo.max())
-        visible = (echo >= 4.0 * surround) & (echo >= peak * 10 ** (-20 / 10))
-        if visible.sum() < 3:
+        # The object shows where its echo beats the background by 6 dB (single cells stand out of
+        # the speckle); its visible extent is the whole blob around those cells, out to where its
+        # echo falls to the background's own level (0 dB: the region is still twice as bright on
+        # average, which the eye sees over an extended patch of speckle).
+        strong = echo >= STRONG_RATIO * surround
+        if strong.sum() < 3:
             continue
+        visible = _grown(strong, echo >= EDGE_RATIO * surround)
         vis_rows = np.flatnonzero(visible.any(axis=1))
         vis_cols = np.flatnonzero(visible.any(axis=0))
-        if vis_cols[-1] - vis_cols[0] < 1 or vis_rows[-1] - vis_rows[0] < 1 or visible.sum() < 6:
+        if vis_cols[-1] - vis_cols[0] < 1 or vis_rows[-1] - vis_rows[0] < 1 or strong.sum() < 6:
             continue
         contrast = float((echo / surround).max())
         y0, y1 = r0 + int(vis_rows[0]), r0 + int(vis_rows[-1]) + 1
@@ -331,3 +340,12 @@ def truth_views(
             )
         )
     return views
+
+
+def _grown(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell."""
+    count, labels = cv2.connectedComponents((region | seeds).astype(np.uint8), connectivity=8)
+    keep = np.zeros(count, dtype=bool)
+    keep[np.unique(labels[seeds])] = True
+    keep[0] = False
+    return np.asarray(keep[labels])

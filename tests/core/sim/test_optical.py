@@ -53,10 +53,12 @@ def test_optical_box_azimuth_maps_onto_the_objects_sonar_columns(bearing_deg: fl
     x0, _, x1, _ = sonar.views[0].box
     overlap = min(col1, x1) - max(col0, x0)
     union = max(col1, x1) - min(col0, x0)
-    assert overlap / union > 0.75
-    # The lever arm only shifts the edges by the parallax of a 10 cm baseline at 3 m (< 2 deg).
-    assert abs(az0 - float(geometry.bearing_deg_at(x0))) < 2.5
-    assert abs(az1 - float(geometry.bearing_deg_at(x1))) < 2.5
+    # The sonar box also holds the beam's main-lobe spread of the echo (about a beam width).
+    assert overlap / (col1 - col0) > 0.9 and overlap / union > 0.7
+    # The lever arm only shifts the edges by the parallax of a 10 cm baseline at 3 m (< 2 deg); the
+    # echo's main-lobe spread adds up to a beam width.
+    assert abs(az0 - float(geometry.bearing_deg_at(x0))) < 2.0 + config.beamwidth_deg
+    assert abs(az1 - float(geometry.bearing_deg_at(x1))) < 2.0 + config.beamwidth_deg
 
 
 def test_lens_distortion_bends_the_frame_like_the_camera_model() -> None:

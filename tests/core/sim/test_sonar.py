@@ -30,9 +30,10 @@ def test_object_at_known_range_and_bearing_lands_on_its_row_and_column(
     assert len(frame.views) == 1
     x0, y0, x1, y1 = frame.views[0].box
     col = float(geometry.x_at_bearing(bearing_deg))
-    # No point of the pot is farther than 0.25 m from its centre (plus half a pulse of smear).
-    row_front = float(geometry.y_at_range(range_m - 0.25 - config.pulse_m))
-    row_back = float(geometry.y_at_range(range_m + 0.25 + config.pulse_m))
+    # No point of the pot is farther than 0.25 m from its centre; the box reaches out to where the
+    # echo falls to the background, so a strong echo's pulse smear (a pulse length or two) is in it.
+    row_front = float(geometry.y_at_range(range_m - 0.25 - 2 * config.pulse_m))
+    row_back = float(geometry.y_at_range(range_m + 0.25 + 2 * config.pulse_m))
     assert x0 <= col <= x1
     assert row_front - 1 <= y0 and y1 <= row_back + 1 and y0 < float(geometry.y_at_range(range_m)) + 1
     # The brightest part of the frame is the pot.
@@ -57,7 +58,8 @@ def test_sidelobes_ring_on_both_sides_at_the_objects_range() -> None:
     assert left < peak / 20 and right < peak / 20  # sidelobes are weaker than the main lobe
     # The ringing shows in the 8-bit frame too: brighter than noise at the same columns elsewhere.
     image = frame.image.astype(float)
-    ring = np.r_[image[rows, max(x0 - 30, 0) : x0 - 8].ravel(), image[rows, x1 + 8 : x1 + 30].ravel()]
+    # (The box already holds the main lobe's spread out to the background level.)
+    ring = np.r_[image[rows, max(x0 - 24, 0) : x0 - 2].ravel(), image[rows, x1 + 2 : x1 + 24].ravel()]
     assert ring.mean() > 1.15 * image[y1 + 60 : y1 + 120, max(x0 - 30, 0) : x1 + 30].mean()
     quiet = render(replace(config, sidelobe_db=-45.0), snapshot, pose, keep_signal=True).signal
     assert quiet[rows, x1 + 10 : x1 + 60].mean() < right / 30

@@ -120,7 +120,9 @@ def test_full_size_frames_look_like_gemini_data(sim_bundle_full: Path) -> None:
             ["person", "pot", "pan"],
         ):
             patch = image[int(box.y0) : int(box.y1), int(box.x0) : int(box.x1)]
-            bright.append(np.percentile(patch, 95) > 3 * np.median(image))
+            # A box reaches out to where its echo fades into the background: judge it by its
+            # brightest cells.
+            bright.append(np.percentile(patch, 99) > 3 * np.median(image))
     assert bright and np.mean(bright) > 0.8
 
 
