@@ -5,10 +5,11 @@ from __future__ import annotations
 import base64
 import binascii
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import and_, delete, exists, func, or_, select, update
-from sqlmodel import Session
+from sqlalchemy.orm import InstrumentedAttribute
+from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.errors import InputError
@@ -77,26 +78,29 @@ class PairFilters:
         if self.status is not None:
             where.append(Pair.status == self.status)
         if self.cls is not None:
-            where.append(Pair.sonar_classes.contains(f",{self.cls},", autoescape=True))
+            where.append(col(Pair.sonar_classes).contains(f",{self.cls},", autoescape=True))
         if self.has_auto is not None:
             where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
         if self.has_manual is not None:
             where.append(Pair.n_manual > 0 if self.has_manual else Pair.n_manual == 0)
         if self.iou_below is not None:
-            where.append(Pair.min_iou < self.iou_below)
+            where.append(col(Pair.min_iou) < self.iou_below)
         if self.disagree is not None:
             # Disagreement: manual boxes exist and not every box on both sides matches at IOU >= 0.5.
-            differs = and_(Pair.n_manual > 0, or_(Pair.n_agree < Pair.n_auto, Pair.n_agree < Pair.n_manual))
+            differs = and_(
+                col(Pair.n_manual) > 0,
+                or_(col(Pair.n_agree) < Pair.n_auto, col(Pair.n_agree) < Pair.n_manual),
+            )
             where.append(differs if self.disagree else ~differs)
         if session is not None and (self.t_from is not None or self.t_to is not None):
             # Pairs are indexed in time order, so a time range is an index range (via the timestamp index).
             if self.t_from is not None:
                 first = session.execute(select(func.min(Pair.index)).where(
-                    Pair.survey_id == survey_id, Pair.timestamp_s >= self.t_from)).scalar()
+                    col(Pair.survey_id) == survey_id, col(Pair.timestamp_s) >= self.t_from)).scalar()
                 where.append(Pair.index >= (first if first is not None else 2**62))
             if self.t_to is not None:
                 last = session.execute(select(func.max(Pair.index)).where(
-                    Pair.survey_id == survey_id, Pair.timestamp_s <= self.t_to)).scalar()
+                    col(Pair.survey_id) == survey_id, col(Pair.timestamp_s) <= self.t_to)).scalar()
                 where.append(Pair.index <= (last if last is not None else -1))
             return where
         if self.t_from is not None:
@@ -123,7 +127,9 @@ def get_pair(*, session: Session, pair_id: int) -> Pair:
 def survey_classes(*, session: Session, survey_id: int) -> list[str]:
     return list(
         session.execute(
-            select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
+            select(col(LabelClass.name))
+            .where(col(LabelClass.survey_id) == survey_id)
+            .order_by(col(LabelClass.position))
         ).scalars()
     )
 
@@ -136,23 +142,25 @@ def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
 
     status_counts = dict(
         session.execute(
-            select(Pair.status, func.count()).where(Pair.survey_id == sid).group_by(Pair.status)
+            select(col(Pair.status), func.count()).where(col(Pair.survey_id) == sid).group_by(Pair.status)
         ).all()
     )
     box_counts = {
         (m, s): n
         for m, s, n in session.execute(
-            select(Box.modality, Box.source, func.count())
-            .where(Box.survey_id == sid)
+            select(col(Box.modality), col(Box.source), func.count())
+            .where(col(Box.survey_id) == sid)
             .group_by(Box.modality, Box.source)
         ).all()
     }
     return SurveyCounts(
         pairs=sum(status_counts.values()),
         optical_frames=count(
-            select(func.count()).select_from(OpticalFrame).where(OpticalFrame.survey_id == sid)
+            select(func.count()).select_from(OpticalFrame).where(col(OpticalFrame.survey_id) == sid)
         ),
-        sonar_frames=count(select(func.count()).select_from(SonarFrame).where(SonarFrame.survey_id == sid)),
+        sonar_frames=count(
+            select(func.count()).select_from(SonarFrame).where(col(SonarFrame.survey_id) == sid)
+        ),
         unpaired_sonar=survey.n_unpaired_sonar,
         reviewed=status_counts.get(ReviewStatus.reviewed, 0),
         skipped=status_counts.get(ReviewStatus.skipped, 0),
@@ -163,12 +171,13 @@ def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
 
 
 def survey_public(*, session: Session, survey: Survey) -> SurveyPublic:
+    assert survey.id is not None, "a stored survey has an id"
     return SurveyPublic(
         id=survey.id,
         name=survey.name,
         created_at=survey.created_at,
-        max_gap_s=survey.max_gap_s,  # type: ignore[arg-type]
-        classes=survey_classes(session=session, survey_id=survey.id),  # type: ignore[arg-type]
+        max_gap_s=survey.max_gap_s,
+        classes=survey_classes(session=session, survey_id=survey.id),
         counts=survey_counts(session=session, survey=survey),
         mean_gap_s=survey.mean_gap_s,
         sonar=survey.sonar,
@@ -185,18 +194,21 @@ def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> No
     for frame_table in (SonarFrame, OpticalFrame):
         files |= set(
             session.execute(
-                select(frame_table.sha256, frame_table.ext).where(frame_table.survey_id == survey_id)
+                select(col(frame_table.sha256), col(frame_table.ext))
+                .where(col(frame_table.survey_id) == survey_id)
             ).all()
         )
     model_paths = list(
-        session.execute(select(DetectionModel.path).where(DetectionModel.survey_id == survey_id)).scalars()
+        session.execute(
+            select(col(DetectionModel.path)).where(col(DetectionModel.survey_id) == survey_id)
+        ).scalars()
     )
-    session.execute(delete(Survey).where(Survey.id == survey.id))
+    session.execute(delete(Survey).where(col(Survey.id) == survey.id))
     session.commit()
     store = ImageStore(settings.store_dir)
     for sha, ext in files:
         still_used = any(
-            session.execute(select(exists().where(t.sha256 == sha))).scalar()
+            session.execute(select(exists().where(col(t.sha256) == sha))).scalar()
             for t in (SonarFrame, OpticalFrame)
         )
         if not still_used:
@@ -223,7 +235,11 @@ def decode_cursor(cursor: str) -> tuple[int, int, int]:
 
 def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters) -> list[int]:
     """Every pair id matching the filters, in time order (for jobs over a filtered set)."""
-    stmt = select(Pair.id).where(*filters.conditions(survey_id, session)).order_by(Pair.index, Pair.id)
+    stmt = (
+        select(col(Pair.id))
+        .where(*filters.conditions(survey_id, session))
+        .order_by(col(Pair.index), col(Pair.id))
+    )
     return list(session.execute(stmt).scalars())
 
 
@@ -235,7 +251,7 @@ def list_pairs(
     The rows are PairSummary-shaped dicts, JSON-ready: the list is the busiest read of the API, so it
     builds no ORM or pydantic objects.
     """
-    if session.execute(select(Survey.id).where(Survey.id == survey_id)).first() is None:
+    if session.execute(select(col(Survey.id)).where(col(Survey.id) == survey_id)).first() is None:
         raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
     if not 1 <= limit <= MAX_LIMIT:
         raise InputError(f"limit must be between 1 and {MAX_LIMIT}", field="limit")
@@ -244,15 +260,21 @@ def list_pairs(
     if cursor:
         # Later pages reuse the first page's count: counting costs a pass over the survey.
         after_index, after_id, total = decode_cursor(cursor)
-        page_where.append(or_(Pair.index > after_index, and_(Pair.index == after_index, Pair.id > after_id)))
+        page_where.append(
+            or_(col(Pair.index) > after_index, and_(col(Pair.index) == after_index, col(Pair.id) > after_id))
+        )
     else:
-        total = int(session.execute(select(func.count(Pair.id)).where(*where)).scalar() or 0)
+        total = int(session.execute(select(func.count(col(Pair.id))).where(*where)).scalar() or 0)
     # Ids first (from the covering index), then the rows of this page only.
-    page_stmt = select(Pair.id).where(*page_where).order_by(Pair.index, Pair.id).limit(limit + 1)
+    page_stmt = (
+        select(col(Pair.id)).where(*page_where).order_by(col(Pair.index), col(Pair.id)).limit(limit + 1)
+    )
     page_ids = list(session.execute(page_stmt).scalars())
     more = len(page_ids) > limit
     page_ids = page_ids[:limit]
-    rows_stmt = select(*SUMMARY_COLUMNS).where(Pair.id.in_(page_ids)).order_by(Pair.index, Pair.id)
+    rows_stmt = (
+        select(*SUMMARY_COLUMNS).where(col(Pair.id).in_(page_ids)).order_by(col(Pair.index), col(Pair.id))
+    )
     rows = session.execute(rows_stmt).all() if page_ids else []
     summaries = summarise(session=session, survey_id=survey_id, rows=list(rows))
     last = summaries[-1] if summaries else None
@@ -260,8 +282,12 @@ def list_pairs(
     return summaries, next_cursor, total
 
 
-SUMMARY_COLUMNS = (Pair.id, Pair.index, Pair.sonar_frame_id, Pair.optical_frame_id, Pair.timestamp_s,
-                   Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.sonar_classes)
+# The class attributes are InstrumentedAttributes at run time; the models annotate the row values.
+SUMMARY_COLUMNS = cast(
+    "tuple[InstrumentedAttribute[Any], ...]",
+    (Pair.id, Pair.index, Pair.sonar_frame_id, Pair.optical_frame_id, Pair.timestamp_s,
+     Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.sonar_classes),
+)
 
 
 def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict[str, Any]]:
@@ -271,7 +297,8 @@ def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict
     lo, hi = min(r[1] for r in rows) - 1, max(r[1] for r in rows) + 1
     by_index = dict(
         session.execute(
-            select(Pair.index, Pair.id).where(Pair.survey_id == survey_id, Pair.index.between(lo, hi))
+            select(col(Pair.index), col(Pair.id))
+            .where(col(Pair.survey_id) == survey_id, col(Pair.index).between(lo, hi))
         ).all()
     )
     return [
@@ -323,7 +350,9 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
     assert survey is not None and pair.id is not None
     row = tuple(getattr(pair, column.key) for column in SUMMARY_COLUMNS)
     summary = summarise(session=session, survey_id=survey.id, rows=[row])[0]  # type: ignore[arg-type]
-    boxes = session.execute(select(Box).where(Box.pair_id == pair_id).order_by(Box.id)).scalars().all()
+    boxes = (
+        session.execute(select(Box).where(col(Box.pair_id) == pair_id).order_by(col(Box.id))).scalars().all()
+    )
     names = user_names(session, boxes)
     auto = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.auto]
     manual = [b for b in boxes if b.modality == Modality.sonar and b.source == BoxSource.manual]
@@ -338,7 +367,9 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
     ]
     outcomes = (
         session.execute(
-            select(TransferOutcome).where(TransferOutcome.pair_id == pair_id).order_by(TransferOutcome.id)
+            select(TransferOutcome)
+            .where(col(TransferOutcome.pair_id) == pair_id)
+            .order_by(col(TransferOutcome.id))
         )
         .scalars()
         .all()
@@ -399,7 +430,7 @@ def set_review(*, session: Session, pair_id: int, data: ReviewUpdate, user_id: i
     before = {"status": pair.status.value, "no_object": pair.no_object, "version": pair.version}
     result = session.execute(
         update(Pair)
-        .where(Pair.id == pair_id, Pair.version == data.version)
+        .where(col(Pair.id) == pair_id, col(Pair.version) == data.version)
         .values(
             status=data.status,
             no_object=data.no_object,
