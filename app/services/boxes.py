@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import bindparam, delete, inspect, select, update
-from sqlalchemy.orm import load_only
-from sqlmodel import Session
+from sqlalchemy.orm import InstrumentedAttribute, load_only
+from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
@@ -63,6 +63,7 @@ def box_public(box: Box, user_names: dict[int, str] | None = None) -> BoxPublic:
     user = (user_names or {}).get(box.user_id) if box.user_id is not None else None
     has_range = box.range_m_lo is not None and box.range_m_hi is not None
     has_bearing = box.bearing_deg_lo is not None and box.bearing_deg_hi is not None
+    assert box.id is not None, "a flushed box has an id"
     return BoxPublic(
         id=box.id,
         pair_id=box.pair_id,
@@ -90,7 +91,10 @@ def user_names(session: Session, boxes: Sequence[Box]) -> dict[int, str]:
     ids = {b.user_id for b in boxes if b.user_id is not None}
     if not ids:
         return {}
-    return {uid: name for uid, name in session.execute(select(User.id, User.name).where(User.id.in_(ids)))}
+    return {
+        uid: name
+        for uid, name in session.execute(select(col(User.id), col(User.name)).where(col(User.id).in_(ids)))
+    }
 
 
 def snapshot(box: Box) -> dict[str, Any]:
@@ -114,7 +118,11 @@ def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
             "sonar_classes": ",".join(["", *labels, ""])}
 
 
-_STATS_COLUMNS = (Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score)
+# The class attributes are InstrumentedAttributes at run time; the models annotate the row values.
+_STATS_COLUMNS = cast(
+    "tuple[InstrumentedAttribute[Any], ...]",
+    (Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score),
+)
 
 
 def refresh_pair_stats(*, session: Session, pair_id: int) -> None:
@@ -151,11 +159,11 @@ def refresh_pairs_stats(*, session: Session, pair_ids: Sequence[int]) -> None:
     rows = session.execute(
         select(*_STATS_COLUMNS)
         .where(
-            Box.pair_id.in_(pair_ids),
-            Box.modality == Modality.sonar,
-            Box.source.in_([BoxSource.auto, BoxSource.manual]),
+            col(Box.pair_id).in_(pair_ids),
+            col(Box.modality) == Modality.sonar,
+            col(Box.source).in_([BoxSource.auto, BoxSource.manual]),
         )
-        .order_by(Box.id)
+        .order_by(col(Box.id))
     ).all()
     sides: dict[int, tuple[list[Any], list[Any]]] = {pid: ([], []) for pid in pair_ids}
     for row in rows:
@@ -169,7 +177,9 @@ def refresh_pairs_stats(*, session: Session, pair_ids: Sequence[int]) -> None:
 def _survey_classes(session: Session, survey_id: int) -> list[str]:
     return list(
         session.execute(
-            select(LabelClass.name).where(LabelClass.survey_id == survey_id).order_by(LabelClass.position)
+            select(col(LabelClass.name))
+            .where(col(LabelClass.survey_id) == survey_id)
+            .order_by(col(LabelClass.position))
         ).scalars()
     )
 
@@ -180,7 +190,12 @@ def _survey_sizes(session: Session, survey_id: int) -> Survey:
         Survey,
         survey_id,
         options=[
-            load_only(Survey.sonar_width, Survey.sonar_height, Survey.optical_width, Survey.optical_height)
+            load_only(
+                *cast(
+                    "tuple[InstrumentedAttribute[Any], ...]",
+                    (Survey.sonar_width, Survey.sonar_height, Survey.optical_width, Survey.optical_height),
+                )
+            )
         ],
     )
     if survey is None:
@@ -252,6 +267,7 @@ def get_box(*, session: Session, box_id: int) -> Box:
 def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | None) -> Box:
     """Add a box drawn by a reviewer (source manual, or imported for optical corrections)."""
     survey = _survey_sizes(session, pair.survey_id)
+    assert survey.id is not None and pair.id is not None, "stored rows have ids"
     if data.source not in (BoxSource.manual, BoxSource.imported):
         raise InputError(
             "only 'manual' (or 'imported' optical) boxes can be created here; automatic "
@@ -263,8 +279,8 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
         modality=data.modality,
         survey=survey,
         classes=_survey_classes(session, survey.id),
-    )  # type: ignore[arg-type]
-    extents = (
+    )
+    extents: dict[str, Any] = (
         sonar_extents((values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey))
         if data.modality == Modality.sonar
         else {}
@@ -274,7 +290,7 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
         pair_id=pair.id,
         survey_id=survey.id,
         modality=data.modality,
-        source=data.source,  # type: ignore[arg-type]
+        source=data.source,
         score=data.score,
         user_id=user_id,
         **values,
@@ -287,12 +303,12 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
         box=box,
         pair_id=pair.id,
         action="create",
-        user_id=user_id,  # type: ignore[arg-type]
+        user_id=user_id,
         before=None,
         after=snapshot(box),
     )
     if box.modality == Modality.sonar:
-        refresh_pair_stats(session=session, pair_id=pair.id)  # type: ignore[arg-type]
+        refresh_pair_stats(session=session, pair_id=pair.id)
     return commit_keeping(session, box)
 
 
@@ -315,12 +331,13 @@ def update_box(
             data.model_dump(mode="json", exclude_unset=True),
         )
     survey = _survey_sizes(session, box.survey_id)
+    assert survey.id is not None, "a stored survey has an id"
     changes = data.model_dump(exclude_unset=True, exclude={"version"})
     changes = {k: v for k, v in changes.items() if v is not None}
     merged = {"cls": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
     values = _checked_coords(
         merged, modality=box.modality, survey=survey, classes=_survey_classes(session, survey.id)
-    )  # type: ignore[arg-type]
+    )
     if box.modality == Modality.sonar:
         values |= sonar_extents(
             (values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey)
@@ -330,7 +347,7 @@ def update_box(
     # Compare-and-set in SQL: two racing writers cannot both win.
     result = session.execute(
         update(Box)
-        .where(Box.id == box_id, Box.version == data.version)
+        .where(col(Box.id) == box_id, col(Box.version) == data.version)
         .values(**values, version=Box.version + 1, updated_at=utcnow(), user_id=user_id),
         execution_options={"synchronize_session": False},  # the box is refreshed right after
     )
@@ -370,7 +387,7 @@ def delete_box(*, session: Session, box_id: int, version: int, user_id: int | No
         )
     before = snapshot(box)
     pair_id, modality = box.pair_id, box.modality
-    result = session.execute(delete(Box).where(Box.id == box_id, Box.version == version))
+    result = session.execute(delete(Box).where(col(Box.id) == box_id, col(Box.version) == version))
     if result.rowcount != 1:  # type: ignore[attr-defined]
         session.rollback()
         current = get_box(session=session, box_id=box_id)
