@@ -6,10 +6,11 @@ from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import delete, insert, select
-from sqlmodel import Session
+from sqlalchemy.orm import InstrumentedAttribute
+from sqlmodel import Session, col
 
 from app.core.boxes import Box as CoreBox
 from app.core.errors import InputError
@@ -65,11 +66,11 @@ def _stems(files: Sequence[str]) -> list[str]:
 def frame_stems(*, session: Session, survey_id: int) -> tuple[dict[int, str], dict[int, str]]:
     """Sonar stem per pair id and optical stem per optical frame id, unique within the survey."""
     names = session.execute(
-        select(Pair.id, SonarFrame.file, OpticalFrame.id, OpticalFrame.file)
-        .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
-        .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
-        .where(Pair.survey_id == survey_id)
-        .order_by(Pair.index)
+        select(col(Pair.id), col(SonarFrame.file), col(OpticalFrame.id), col(OpticalFrame.file))
+        .join(SonarFrame, col(SonarFrame.id) == Pair.sonar_frame_id)
+        .join(OpticalFrame, col(OpticalFrame.id) == Pair.optical_frame_id)
+        .where(col(Pair.survey_id) == survey_id)
+        .order_by(col(Pair.index))
     ).all()
     stems = dict(zip([r[0] for r in names], _stems([r[1] for r in names]), strict=True))
     optical_files = dict(sorted({(r[2], r[3]) for r in names}))
@@ -93,7 +94,8 @@ def pair_rows(
     sonar_stems, optical_stems = (
         stems if stems is not None else frame_stems(session=session, survey_id=survey_id)
     )
-    columns = (
+    # The class attributes are InstrumentedAttributes at run time; the models annotate the row values.
+    columns = cast("tuple[InstrumentedAttribute[Any], ...]", (
         Pair.id,
         Pair.index,
         Pair.status,
@@ -105,20 +107,20 @@ def pair_rows(
         OpticalFrame.ext,
         OpticalFrame.id,
         OpticalFrame.timestamp_s,
-    )
+    ))
     base = (
         select(*columns)
-        .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
-        .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
-        .where(Pair.survey_id == survey_id)
+        .join(SonarFrame, col(SonarFrame.id) == Pair.sonar_frame_id)
+        .join(OpticalFrame, col(OpticalFrame.id) == Pair.optical_frame_id)
+        .where(col(Pair.survey_id) == survey_id)
     )
     if pair_ids is None:
-        rows = list(session.execute(base.order_by(Pair.index)).all())
+        rows = list(session.execute(base.order_by(col(Pair.index))).all())
     else:
         ids = list(pair_ids)
         rows = []
         for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
-            rows.extend(session.execute(base.where(Pair.id.in_(ids[start : start + 900]))).all())
+            rows.extend(session.execute(base.where(col(Pair.id).in_(ids[start : start + 900]))).all())
         rows.sort(key=lambda r: r[1])
     out = []
     for pid, index, status, n_manual, s_sha, s_ext, t_s, o_sha, o_ext, o_id, o_t in rows:
@@ -147,13 +149,16 @@ def sonar_boxes(
     ids = list(pair_ids)
     for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
         rows = session.execute(
-            select(Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score)
-            .where(
-                Box.pair_id.in_(ids[start : start + 900]),
-                Box.modality == Modality.sonar,
-                Box.source.in_(list(sources)),
+            select(
+                col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
+                col(Box.label), col(Box.score),
             )
-            .order_by(Box.id)
+            .where(
+                col(Box.pair_id).in_(ids[start : start + 900]),
+                col(Box.modality) == Modality.sonar,
+                col(Box.source).in_(list(sources)),
+            )
+            .order_by(col(Box.id))
         ).all()
         for pid, source, x0, y0, x1, y1, label, score in rows:
             out[pid][BoxSource(source)].append(CoreBox(x0, y0, x1, y1, label, score))
@@ -209,13 +214,16 @@ def optical_export_items(*, session: Session, survey: Survey, rows: Sequence[Pai
     boxes: dict[int, dict[BoxSource, list[CoreBox]]] = defaultdict(lambda: defaultdict(list))
     for start in range(0, len(ids), 900):
         for pid, source, x0, y0, x1, y1, label in session.execute(
-            select(Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label)
-            .where(
-                Box.pair_id.in_(ids[start : start + 900]),
-                Box.modality == Modality.optical,
-                Box.source.in_([BoxSource.imported, BoxSource.manual]),
+            select(
+                col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
+                col(Box.label),
             )
-            .order_by(Box.id)
+            .where(
+                col(Box.pair_id).in_(ids[start : start + 900]),
+                col(Box.modality) == Modality.optical,
+                col(Box.source).in_([BoxSource.imported, BoxSource.manual]),
+            )
+            .order_by(col(Box.id))
         ).all():
             boxes[pid][BoxSource(source)].append(CoreBox(x0, y0, x1, y1, label))
     items = []
@@ -245,7 +253,9 @@ def import_frames(
     frame = SonarFrame if modality == Modality.sonar else OpticalFrame
     key = Pair.sonar_frame_id if modality == Modality.sonar else Pair.optical_frame_id
     rows = session.execute(
-        select(frame.id, frame.file).where(frame.survey_id == survey.id).order_by(frame.position)
+        select(col(frame.id), col(frame.file))
+        .where(col(frame.survey_id) == survey.id)
+        .order_by(col(frame.position))
     ).all()
     stems = dict(zip([r[0] for r in rows], _stems([r[1] for r in rows]), strict=True))
     size = (
@@ -254,7 +264,9 @@ def import_frames(
         else (survey.optical_width, survey.optical_height)
     )
     pairs: dict[str, list[int]] = defaultdict(list)
-    for pid, fid in session.execute(select(Pair.id, key).where(Pair.survey_id == survey.id)).all():
+    for pid, fid in session.execute(
+        select(col(Pair.id), col(key)).where(col(Pair.survey_id) == survey.id)
+    ).all():
         pairs[stems[fid]].append(pid)
     return {s: size for s in stems.values()}, pairs
 
@@ -287,7 +299,9 @@ def store_imported(
         for pid in pairs_by_stem.get(stem, []):
             existing = (
                 session.execute(
-                    select(Box).where(Box.pair_id == pid, Box.modality == modality, Box.source == source)
+                    select(Box).where(
+                        col(Box.pair_id) == pid, col(Box.modality) == modality, col(Box.source) == source
+                    )
                 )
                 .scalars()
                 .all()
@@ -317,7 +331,7 @@ def store_imported(
                         )
                     )
             if existing:
-                session.execute(delete(Box).where(Box.id.in_([b.id for b in existing])))
+                session.execute(delete(Box).where(col(Box.id).in_([b.id for b in existing])))
             touched.append(pid)
             for b in boxes:
                 if b.label not in classes:
@@ -346,11 +360,14 @@ def store_imported(
         session.execute(insert(Box), rows)
     if source == BoxSource.manual and rows:
         created = session.execute(
-            select(Box.id, Box.pair_id, Box.label, Box.x0, Box.y0, Box.x1, Box.y1).where(
-                Box.pair_id.in_(touched),
-                Box.source == source,
-                Box.modality == modality,
-                Box.created_at == now,
+            select(
+                col(Box.id), col(Box.pair_id), col(Box.label), col(Box.x0), col(Box.y0), col(Box.x1),
+                col(Box.y1),
+            ).where(
+                col(Box.pair_id).in_(touched),
+                col(Box.source) == source,
+                col(Box.modality) == modality,
+                col(Box.created_at) == now,
             )
         ).all()
         for bid, pid, label, x0, y0, x1, y1 in created:
