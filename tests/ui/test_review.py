@@ -418,3 +418,12 @@ def test_going_back_shows_the_edits_made_before_leaving(page: Any, server: Serve
     shown = page.evaluate(f"{R}.boxes().filter(b => b.source === 'manual' && b.modality === 'sonar')")
     assert [xyxy(b) for b in shown] == [xyxy(b) for b in db_boxes(server, pid)]
     assert xyxy(only_manual(server, pid))[1] == drawn["y0"] + 5
+
+
+def test_toolbar_is_one_row_on_a_laptop_screen(page: Any, server: Server) -> None:
+    # 1366 x 768 (the page fixture's viewport): a second toolbar row would take height from the images.
+    open_review(page, pair_ids(server)[-1])  # only looked at
+    bar = page.locator(".review-toolbar").bounding_box()
+    button = page.locator("#prev-btn").bounding_box()
+    assert bar["height"] < 1.6 * button["height"], (bar, button)
+    assert page.locator("#help-btn").bounding_box()["x"] + 20 < bar["x"] + bar["width"] + 1
