@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from sqlalchemy import delete, exists, insert, select
 from sqlalchemy.exc import IntegrityError
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
@@ -59,7 +59,7 @@ def params_digest(preset_name: str, params: TransferParams) -> str:
 def param_set_id(*, session: Session, preset_name: str, params: TransferParams) -> int:
     """Id of the stored parameter set (created on first use); commits if it creates one."""
     digest = params_digest(preset_name, params)
-    found = session.execute(select(ParamSet.id).where(ParamSet.digest == digest)).scalar()
+    found = session.execute(select(col(ParamSet.id)).where(col(ParamSet.digest) == digest)).scalar()
     if found is not None:
         return int(found)
     try:
@@ -69,7 +69,9 @@ def param_set_id(*, session: Session, preset_name: str, params: TransferParams) 
         return int(row.id)  # type: ignore[arg-type]
     except IntegrityError:
         session.rollback()
-        return int(session.execute(select(ParamSet.id).where(ParamSet.digest == digest)).scalar_one())
+        return int(
+            session.execute(select(col(ParamSet.id)).where(col(ParamSet.digest) == digest)).scalar_one()
+        )
 
 
 def optical_sources(*, session: Session, survey_id: int, choice: OpticalChoice = "auto") -> list[BoxSource]:
@@ -81,9 +83,9 @@ def optical_sources(*, session: Session, survey_id: int, choice: OpticalChoice =
         has_detections = session.execute(
             select(
                 exists().where(
-                    Box.survey_id == survey_id,
-                    Box.modality == Modality.optical,
-                    Box.source == BoxSource.optical_detection,
+                    col(Box.survey_id) == survey_id,
+                    col(Box.modality) == Modality.optical,
+                    col(Box.source) == BoxSource.optical_detection,
                 )
             )
         ).scalar()
@@ -103,8 +105,12 @@ def optical_boxes_by_pair(
     rows = (
         session.execute(
             select(Box)
-            .where(Box.pair_id.in_(pair_ids), Box.modality == Modality.optical, Box.source.in_(sources))
-            .order_by(Box.pair_id, Box.id)
+            .where(
+                col(Box.pair_id).in_(pair_ids),
+                col(Box.modality) == Modality.optical,
+                col(Box.source).in_(sources),
+            )
+            .order_by(col(Box.pair_id), col(Box.id))
         )
         .scalars()
         .all()
@@ -208,10 +214,10 @@ def write_transfers(
     pair_ids = [r.pair_id for r in results]
     old_ids = list(
         session.execute(
-            select(Box.id).where(Box.pair_id.in_(pair_ids), Box.source == BoxSource.auto)
+            select(col(Box.id)).where(col(Box.pair_id).in_(pair_ids), col(Box.source) == BoxSource.auto)
         ).scalars()
     )
-    session.execute(delete(TransferOutcome).where(TransferOutcome.pair_id.in_(pair_ids)))
+    session.execute(delete(TransferOutcome).where(col(TransferOutcome.pair_id).in_(pair_ids)))
     now = utcnow()
     rows = [
         {
@@ -232,12 +238,12 @@ def write_transfers(
     box_ids: list[int] = []
     if rows:
         box_ids = list(
-            session.execute(insert(Box).returning(Box.id, sort_by_parameter_order=True), rows).scalars()
+            session.execute(insert(Box).returning(col(Box.id), sort_by_parameter_order=True), rows).scalars()
         )
     # Old boxes go after the new ones are in: new ids then lie above every old one, as with
     # write_transfer pair by pair, instead of reusing the ids just freed (a page may still hold them).
     if old_ids:
-        session.execute(delete(Box).where(Box.id.in_(old_ids)))
+        session.execute(delete(Box).where(col(Box.id).in_(old_ids)))
     outcome_rows = []
     first = 0  # index in box_ids of the current pair's first new box
     for result in results:
@@ -258,16 +264,16 @@ def write_transfers(
 def pair_params(*, session: Session, pair_id: int) -> tuple[str, TransferParams]:
     """The preset and parameters that made the pair's current automatic boxes (else the default preset)."""
     set_id = session.execute(
-        select(TransferOutcome.param_set_id)
-        .where(TransferOutcome.pair_id == pair_id)
-        .order_by(TransferOutcome.id.desc())
+        select(col(TransferOutcome.param_set_id))
+        .where(col(TransferOutcome.pair_id) == pair_id)
+        .order_by(col(TransferOutcome.id).desc())
         .limit(1)
     ).scalar()
     if set_id is None:
         set_id = session.execute(
-            select(Box.param_set_id)
-            .where(Box.pair_id == pair_id, Box.source == BoxSource.auto)
-            .order_by(Box.id.desc())
+            select(col(Box.param_set_id))
+            .where(col(Box.pair_id) == pair_id, col(Box.source) == BoxSource.auto)
+            .order_by(col(Box.id).desc())
             .limit(1)
         ).scalar()
     row = session.get(ParamSet, set_id) if set_id is not None else None
@@ -299,14 +305,14 @@ def retransfer_pair(
         raise NotFoundError(f"pair {pair_id} not found")
     survey = session.get(Survey, pair.survey_id)
     sonar = session.get(SonarFrame, pair.sonar_frame_id)
-    assert survey is not None and sonar is not None
+    assert survey is not None and sonar is not None and survey.id is not None
     if preset_name is None and not overrides:
         preset_name, params = pair_params(session=session, pair_id=pair_id)
     else:
         preset_name = preset_name or "default"
         params = resolve_params(preset_name, overrides)
     set_id = param_set_id(session=session, preset_name=preset_name, params=params)
-    sources = optical_sources(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+    sources = optical_sources(session=session, survey_id=survey.id)
     optical = optical_boxes_by_pair(session=session, pair_ids=[pair_id], sources=sources)[pair_id]
     geometry = SonarSpec.from_json(survey.sonar).geometry(survey.sonar_height)
     result = compute_transfer(
@@ -321,7 +327,7 @@ def retransfer_pair(
         session=session,
         survey_id=survey.id,
         result=result,
-        job_id=None,  # type: ignore[arg-type]
+        job_id=None,
         param_set=set_id,
     )
     session.commit()

@@ -24,7 +24,7 @@ def pair_history(*, session: Session, pair_id: int, limit: int = 200) -> list[di
         .outerjoin(User, col(User.id) == col(BoxRevision.user_id))
         .where(col(BoxRevision.pair_id) == pair_id)
         .order_by(col(BoxRevision.id).desc())
-        .limit(limit)  # type: ignore[union-attr]
+        .limit(limit)
     ).all()
     out = []
     for revision, user_name in rows:

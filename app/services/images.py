@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -14,7 +15,7 @@ from typing import Literal
 import cv2
 import numpy as np
 from sqlalchemy import select
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.errors import InputError
@@ -65,7 +66,7 @@ def _encode_png(image: np.ndarray) -> bytes:
     return data.tobytes()
 
 
-def _cached(settings: Settings, key: str, ext: str, render: callable) -> tuple[Path, str]:  # type: ignore[valid-type]
+def _cached(settings: Settings, key: str, ext: str, render: Callable[[], bytes]) -> tuple[Path, str]:
     etag = hashlib.sha256(f"{RENDER_VERSION}:{key}".encode()).hexdigest()[:32]
     path = settings.cache_dir / etag[:2] / f"{etag}{ext}"
     if not path.exists():
@@ -179,13 +180,13 @@ def thumbnail(*, session: Session, settings: Settings, pair_id: int) -> ImageFil
     pair = get_pair(session=session, pair_id=pair_id)
     survey, sonar, _ = _frames(session, pair)
     boxes = session.execute(
-        select(Box.source, Box.x0, Box.y0, Box.x1, Box.y1)
+        select(col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1))
         .where(
-            Box.pair_id == pair_id,
-            Box.modality == Modality.sonar,
-            Box.source.in_([BoxSource.auto, BoxSource.manual]),
+            col(Box.pair_id) == pair_id,
+            col(Box.modality) == Modality.sonar,
+            col(Box.source).in_([BoxSource.auto, BoxSource.manual]),
         )
-        .order_by(Box.id)
+        .order_by(col(Box.id))
     ).all()
     geometry = survey_geometry(survey)
     stored = ImageStore(settings.store_dir).path(sonar.sha256, sonar.ext)
@@ -193,7 +194,7 @@ def thumbnail(*, session: Session, settings: Settings, pair_id: int) -> ImageFil
     def render() -> bytes:
         fan = polar_to_fan(read_grey(stored), geometry)
         scale = THUMB_WIDTH_PX / fan.shape[1]
-        small = cv2.resize(
+        small: np.ndarray = cv2.resize(
             fan, (THUMB_WIDTH_PX, max(1, round(fan.shape[0] * scale))), interpolation=cv2.INTER_AREA
         )
         # Sonar frames are mostly dark speckle: stretch so the returns show at thumbnail size.

@@ -18,7 +18,7 @@ from typing import Any
 import cv2
 import numpy as np
 from sqlalchemy import insert
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.boxes import Box as CoreBox
@@ -342,13 +342,13 @@ def _write_survey(
 
     sonar_ids = list(
         session.execute(
-            insert(SonarFrame).returning(SonarFrame.id, sort_by_parameter_order=True),
+            insert(SonarFrame).returning(col(SonarFrame.id), sort_by_parameter_order=True),
             frame_rows(bundle.sonar_frames, sonar_images),
         ).scalars()
     )
     optical_ids = list(
         session.execute(
-            insert(OpticalFrame).returning(OpticalFrame.id, sort_by_parameter_order=True),
+            insert(OpticalFrame).returning(col(OpticalFrame.id), sort_by_parameter_order=True),
             frame_rows(bundle.optical_frames, optical_images),
         ).scalars()
     )
@@ -377,7 +377,7 @@ def _write_survey(
     pair_ids = (
         list(
             session.execute(
-                insert(Pair).returning(Pair.id, sort_by_parameter_order=True), pair_rows
+                insert(Pair).returning(col(Pair.id), sort_by_parameter_order=True), pair_rows
             ).scalars()
         )
         if pair_rows
