@@ -7,7 +7,7 @@ from typing import Any, Protocol
 
 from sqlalchemy import insert, select, update
 from sqlalchemy.exc import IntegrityError
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.models import Job, JobChunk, JobStatus, utcnow
@@ -54,7 +54,9 @@ class ChunkSkipped(Exception):
 
 
 def chunk_may_run(session: Session, job_id: int) -> bool:
-    row = session.execute(select(Job.status, Job.cancel_requested).where(Job.id == job_id)).first()
+    row = session.execute(
+        select(col(Job.status), col(Job.cancel_requested)).where(col(Job.id) == job_id)
+    ).first()
     return row is not None and row[0] == JobStatus.running and not row[1]
 
 
@@ -74,17 +76,18 @@ def claim_chunk(session: Session, spec: ChunkSpec) -> None:
 def record_progress(session: Session, job_id: int, n_items: int) -> None:
     """Add the chunk's items to the job's progress, with rate and ETA (same transaction as the results)."""
     session.execute(
-        update(Job).where(Job.id == job_id).values(done=Job.done + n_items, cursor=Job.cursor + 1)
+        update(Job).where(col(Job.id) == job_id).values(done=Job.done + n_items, cursor=Job.cursor + 1)
     )
     done, total, run_start_done, run_started_at = session.execute(
-        select(Job.done, Job.total, Job.run_start_done, Job.run_started_at).where(Job.id == job_id)
+        select(col(Job.done), col(Job.total), col(Job.run_start_done), col(Job.run_started_at))
+        .where(col(Job.id) == job_id)
     ).one()
     if run_started_at is None:
         return
     elapsed_s = max((utcnow() - run_started_at).total_seconds(), 1e-6)
     rate = (done - run_start_done) / elapsed_s
     eta = (total - done) / rate if rate > 0 else None
-    session.execute(update(Job).where(Job.id == job_id).values(rate_per_s=rate, eta_s=eta))
+    session.execute(update(Job).where(col(Job.id) == job_id).values(rate_per_s=rate, eta_s=eta))
 
 
 def check_survey_and_params(

@@ -18,7 +18,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Protocol
 
 from sqlalchemy import select, update
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.errors import KnotsError
@@ -67,7 +67,7 @@ def _ignore_interrupts() -> None:
 def mark_interrupted(session: Session) -> int:
     """On start: jobs left `running` by a dead server become `interrupted` (and are resumed)."""
     result = session.execute(
-        update(Job).where(Job.status == JobStatus.running).values(status=JobStatus.interrupted)
+        update(Job).where(col(Job.status) == JobStatus.running).values(status=JobStatus.interrupted)
     )
     session.commit()
     return int(result.rowcount)  # type: ignore[attr-defined]
@@ -140,9 +140,9 @@ class LocalExecutor:
     def _next_job_id(self) -> int | None:
         with Session(self._engine()) as session:
             return session.execute(
-                select(Job.id)
-                .where(Job.status.in_([JobStatus.queued, JobStatus.interrupted]))
-                .order_by(Job.id)
+                select(col(Job.id))
+                .where(col(Job.status).in_([JobStatus.queued, JobStatus.interrupted]))
+                .order_by(col(Job.id))
                 .limit(1)
             ).scalar()
 
@@ -168,7 +168,7 @@ class LocalExecutor:
                 values["error"] = error
             if result is not None:
                 values["result"] = result
-            session.execute(update(Job).where(Job.id == job_id).values(**values))
+            session.execute(update(Job).where(col(Job.id) == job_id).values(**values))
             session.commit()
 
     def _run(self, job_id: int) -> None:
@@ -195,7 +195,7 @@ class LocalExecutor:
             session.commit()
             plan = list(job.plan or [])
             done_chunks = set(
-                session.execute(select(JobChunk.chunk).where(JobChunk.job_id == job_id)).scalars()
+                session.execute(select(col(JobChunk.chunk)).where(col(JobChunk.job_id) == job_id)).scalars()
             )
             kind = job.kind.value
         size = max(1, int(job.params.get("chunk_pairs") or self.settings.chunk_pairs))
@@ -226,7 +226,9 @@ class LocalExecutor:
 
     def _cancel_requested(self, job_id: int) -> bool:
         with Session(self._engine()) as session:
-            return bool(session.execute(select(Job.cancel_requested).where(Job.id == job_id)).scalar())
+            return bool(
+                session.execute(select(col(Job.cancel_requested)).where(col(Job.id) == job_id)).scalar()
+            )
 
     def _run_chunks(self, kind: str, job_id: int, pending: list[ChunkSpec]) -> str:
         pool = self._get_pool()
