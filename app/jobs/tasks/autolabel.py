@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from sqlalchemy import func, select
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.core.geometry import SonarSpec
@@ -40,6 +40,7 @@ class AutolabelTask:
             allowed=PARAM_KEYS,
             job_name="an auto-label job",
         )
+        assert survey_id is not None  # check_survey_and_params refuses a missing survey
         preset_name = params.get("preset", "default")
         transfer_params = resolve_params(preset_name, params.get("params"))
         PairFilters.from_dict(params.get("filters"))
@@ -105,9 +106,9 @@ class AutolabelTask:
                 raise ChunkSkipped("job no longer running")
             frames = dict(
                 session.execute(
-                    select(Pair.id, SonarFrame.sha256 + "|" + SonarFrame.ext)
-                    .join(SonarFrame, SonarFrame.id == Pair.sonar_frame_id)
-                    .where(Pair.id.in_(spec.item_ids))
+                    select(col(Pair.id), col(SonarFrame.sha256) + "|" + col(SonarFrame.ext))
+                    .join(SonarFrame, col(SonarFrame.id) == Pair.sonar_frame_id)
+                    .where(col(Pair.id).in_(spec.item_ids))
                 ).all()
             )
             optical = optical_boxes_by_pair(
@@ -147,12 +148,14 @@ class AutolabelTask:
 
     def finish(self, *, session: Session, job: Job) -> dict[str, Any]:
         n_boxes = session.execute(
-            select(func.count()).select_from(Box).where(Box.job_id == job.id, Box.source == BoxSource.auto)
+            select(func.count())
+            .select_from(Box)
+            .where(col(Box.job_id) == job.id, col(Box.source) == BoxSource.auto)
         ).scalar()
         n_misses = session.execute(
             select(func.count())
             .select_from(TransferOutcome)
-            .where(TransferOutcome.job_id == job.id, TransferOutcome.reason.is_not(None))
+            .where(col(TransferOutcome.job_id) == job.id, col(TransferOutcome.reason).is_not(None))
         ).scalar()
         return {
             "pairs": job.total,

@@ -9,7 +9,7 @@ from typing import Any
 import cv2
 import numpy as np
 from sqlalchemy import delete, func, insert, select
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.core.optics import CameraModel
@@ -103,10 +103,10 @@ class DetectTask:
             if not chunk_may_run(session, spec.job_id):
                 raise ChunkSkipped("job no longer running")
             frames = session.execute(
-                select(Pair.id, OpticalFrame.sha256, OpticalFrame.ext)
-                .join(OpticalFrame, OpticalFrame.id == Pair.optical_frame_id)
-                .where(Pair.id.in_(spec.item_ids))
-                .order_by(Pair.index)
+                select(col(Pair.id), col(OpticalFrame.sha256), col(OpticalFrame.ext))
+                .join(OpticalFrame, col(OpticalFrame.id) == Pair.optical_frame_id)
+                .where(col(Pair.id).in_(spec.item_ids))
+                .order_by(col(Pair.index))
             ).all()
         images = []
         for _, sha, ext in frames:
@@ -144,7 +144,8 @@ class DetectTask:
             claim_chunk(session, spec)
             session.execute(
                 delete(Box).where(
-                    Box.pair_id.in_([f[0] for f in frames]), Box.source == BoxSource.optical_detection
+                    col(Box.pair_id).in_([f[0] for f in frames]),
+                    col(Box.source) == BoxSource.optical_detection,
                 )
             )
             if rows:
@@ -156,7 +157,7 @@ class DetectTask:
         n_boxes = session.execute(
             select(func.count())
             .select_from(Box)
-            .where(Box.job_id == job.id, Box.source == BoxSource.optical_detection)
+            .where(col(Box.job_id) == job.id, col(Box.source) == BoxSource.optical_detection)
         ).scalar()
         return {
             "pairs": job.total,

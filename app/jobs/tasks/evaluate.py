@@ -18,7 +18,7 @@ from typing import Any
 
 import cv2
 from sqlalchemy import delete, func, insert, select
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core.boxes import Box as CoreBox
 from app.core.errors import InputError
@@ -115,12 +115,13 @@ class EvaluateTask:
         survey = session.get(Survey, job.survey_id)
         if model is None or survey is None:
             raise NotFoundError("the job's model or survey was deleted")
+        assert survey.id is not None
         return {
             "survey_id": survey.id,
             "model_path": model.path,
             "mapping": model.mapping,
             "classes": survey_classes(session=session, survey_id=survey.id),
-        }  # type: ignore[arg-type]
+        }
 
     def run_chunk(self, spec: ChunkSpec) -> None:
         ctx = spec.context
@@ -187,7 +188,9 @@ class EvaluateTask:
         with Session(engine_for(spec.db_url, immediate=True)) as session:
             claim_chunk(session, spec)
             session.execute(
-                delete(Box).where(Box.pair_id.in_(spec.item_ids), Box.source == BoxSource.prediction)
+                delete(Box).where(
+                    col(Box.pair_id).in_(spec.item_ids), col(Box.source) == BoxSource.prediction
+                )
             )
             if stored:
                 session.execute(insert(Box), stored)
@@ -234,7 +237,7 @@ class EvaluateTask:
                 session.execute(
                     select(func.count())
                     .select_from(Box)
-                    .where(Box.job_id == job.id, Box.source == BoxSource.prediction)
+                    .where(col(Box.job_id) == job.id, col(Box.source) == BoxSource.prediction)
                 ).scalar()
                 or 0
             ),

@@ -151,8 +151,9 @@ class ExportTask:
         survey = session.get(Survey, job.survey_id)
         if survey is None:
             raise NotFoundError("the survey was deleted")
+        assert survey.id is not None
         p = job.params
-        sonar_stems, optical_stems = frame_stems(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+        sonar_stems, optical_stems = frame_stems(session=session, survey_id=survey.id)
         planned = set(job.plan or [])
         context: dict[str, Any] = {
             "survey_id": survey.id,
@@ -168,7 +169,7 @@ class ExportTask:
                 session=session,
                 store=store,
                 survey_id=survey.id,
-                pair_ids=job.plan,  # type: ignore[arg-type]
+                pair_ids=job.plan,
                 stems=(sonar_stems, optical_stems),
             )
             assignment, n_groups = plan_yolo_split(
@@ -196,7 +197,7 @@ class ExportTask:
                 raise ChunkSkipped("job no longer running")
             job = session.get(Job, spec.job_id)
             survey = session.get(Survey, ctx["survey_id"])
-            assert job is not None and survey is not None
+            assert job is not None and survey is not None and survey.id is not None
             p = job.params
             stems = (
                 {int(k): v for k, v in ctx["stems"].items()},
@@ -206,7 +207,7 @@ class ExportTask:
                 session=session,
                 store=store,
                 survey_id=survey.id,
-                pair_ids=spec.item_ids,  # type: ignore[arg-type]
+                pair_ids=spec.item_ids,
                 stems=stems,
             )
             items = export_items(

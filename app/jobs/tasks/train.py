@@ -17,7 +17,7 @@ from typing import Any
 
 import cv2
 from sqlalchemy import select, update
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.core.boxes import Box as CoreBox
 from app.core.errors import InputError
@@ -117,9 +117,10 @@ class TrainTask:
         survey = session.get(Survey, job.survey_id)
         if survey is None:
             raise NotFoundError("the survey was deleted")
+        assert survey.id is not None
         ids = filtered_pair_ids(
             session=session, survey_id=survey.id, filters=PairFilters.from_dict(job.params.get("filters"))
-        )  # type: ignore[arg-type]
+        )
         return {"survey_id": survey.id, "pair_ids": ids, "survey_name": survey.name}
 
     def run_chunk(self, spec: ChunkSpec) -> None:
@@ -167,10 +168,10 @@ class TrainTask:
                 done = base + info["epoch"]
                 rate = info["epoch"] / max(time.monotonic() - started, 1e-6)
                 total = n_views * p["epochs"]
-                current = s.execute(select(Job.result).where(Job.id == spec.job_id)).scalar() or {}
+                current = s.execute(select(col(Job.result)).where(col(Job.id) == spec.job_id)).scalar() or {}
                 s.execute(
                     update(Job)
-                    .where(Job.id == spec.job_id)
+                    .where(col(Job.id) == spec.job_id)
                     .values(
                         done=done,
                         total=total,
@@ -180,7 +181,9 @@ class TrainTask:
                     )
                 )
                 s.commit()
-                cancel = s.execute(select(Job.cancel_requested).where(Job.id == spec.job_id)).scalar()
+                cancel = s.execute(
+                    select(col(Job.cancel_requested)).where(col(Job.id) == spec.job_id)
+                ).scalar()
             return not cancel
 
         result = train(
@@ -252,7 +255,7 @@ class TrainTask:
             views[view] = outcome
             session.execute(
                 update(Job)
-                .where(Job.id == spec.job_id)
+                .where(col(Job.id) == spec.job_id)
                 .values(
                     result={"views": views}, cursor=Job.cursor + 1, done=(spec.item_ids[0] + 1) * p["epochs"]
                 )
