@@ -118,3 +118,35 @@ def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
     loud = render(config, snapshot, pose)
     quiet = render(replace(config, snr_db=10.0), snapshot, pose)
     assert loud.views[0].contrast_db > quiet.views[0].contrast_db + 15
+
+
+def test_truth_box_holds_the_whole_visible_echo_but_not_a_piece_that_never_stands_out() -> None:
+    from app.core.sim.scene import pot
+    from app.core.sim.sonar import truth_views
+
+    config = replace(SMALL, water_depth_m=30.0)
+    geometry = sonar_geometry(config)
+    n_rows, n_beams = geometry.shape
+    floor = np.full(n_rows, 1e-3, np.float32)
+    spread = np.zeros((n_rows, n_beams), np.float32)
+    # One object's hits: a bright core (rows 200-203), a dim tail behind it (rows 204-215) that
+    # stays above the background but far below 6 dB over it, and a dim detached piece (rows 260-263).
+    rows = np.r_[np.repeat(np.arange(200, 204), 3), np.arange(204, 216), np.arange(260, 264)]
+    cols = np.r_[np.tile([120, 121, 122], 4), np.full(12, 121), np.full(4, 121)]
+    energy = np.r_[np.full(12, 0.5), np.full(12, 0.008), np.full(4, 0.008)].astype(np.float64)
+    ids = np.ones(rows.size, dtype=np.int64)
+    views = truth_views(
+        snapshot_of([pot(1, np.zeros(3))]),
+        geometry,
+        config,
+        rows * n_beams + cols,
+        energy,
+        ids,
+        np.ones(rows.size, dtype=bool),
+        spread,
+        spread,
+        floor,
+    )
+    assert len(views) == 1
+    _, y0, _, y1 = views[0].box
+    assert y0 <= 200 and 215 <= y1 < 240  # the dim tail belongs to the echo; the detached piece does not
