@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 from fastapi import Request
 
@@ -70,7 +71,7 @@ def _extract_multipart(raw: Path, content_type: str, target: Path, field: str) -
     boundary = options.get(b"boundary")
     if not boundary:
         raise InputError("multipart body without a boundary", field=field)
-    state = {"header_name": b"", "headers": {}, "found": False, "current": False}
+    state: dict[str, Any] = {"header_name": b"", "headers": {}, "found": False, "current": False}
     out = target.open("wb")
 
     def on_part_begin() -> None:
@@ -82,10 +83,10 @@ def _extract_multipart(raw: Path, content_type: str, target: Path, field: str) -
 
     def on_header_value(data: bytes, start: int, end: int) -> None:
         headers = state["headers"]
-        headers[state["header_name"]] = headers.get(state["header_name"], b"") + data[start:end]  # type: ignore[union-attr]
+        headers[state["header_name"]] = headers.get(state["header_name"], b"") + data[start:end]
 
     def on_headers_finished() -> None:
-        disposition = state["headers"].get(b"content-disposition", b"")  # type: ignore[union-attr]
+        disposition = state["headers"].get(b"content-disposition", b"")
         _, params = parse_options_header(disposition)
         if params.get(b"name") == field.encode() and not state["found"]:
             state["current"] = True
