@@ -38,7 +38,7 @@ bench: install
 
 lint: install
 	$(BIN)/python -m ruff check app tests benchmarks
-	$(BIN)/python -m mypy app/core
+	$(BIN)/python -m mypy app
 
 clean:
 	rm -rf $(VENV) knots-data .pytest_cache
