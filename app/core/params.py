@@ -23,8 +23,9 @@ DiffusionMethod = Literal["reference", "fast"]
 ClusterChoice = Literal["nearest", "range_prior"]
 Binarisation = Literal["paper", "robust"]
 BoxRows = Literal["component", "cluster"]
-RangeMethod = Literal["clusters", "profile"]
+RangeMethod = Literal["clusters", "profile", "blob"]
 PresetName = Literal["paper", "default"]
+SideTest = Literal["either", "both"]
 
 # Largest extent of each class in metres (pot 0.4 x 0.4 x 0.3 m, pan 0.5 x 0.3 x 0.1 m, a diver ~1.7 m).
 CLASS_SIZES_M: dict[str, float] = {"pot": 0.4, "pan": 0.5, "person": 1.7}
@@ -70,6 +71,9 @@ class TransferParams:
     # Which surviving cluster becomes the object.
     cluster_choice: ClusterChoice = "nearest"
     class_sizes_m: dict[str, float] = field(default_factory=lambda: dict(CLASS_SIZES_M))
+    # Per class, the largest extent the object shows the camera, for the range prior only (a pot's
+    # box spans its 0.5 m diagonal); classes not named use class_sizes_m.
+    prior_sizes_m: dict[str, float] = field(default_factory=dict)
     # With the range prior, clusters nearer than this fraction of the expected range are distrusted.
     prior_tolerance: float = 0.5
     # Spread of the log-normal range prior and how much a cluster's evidence counts against it.
@@ -107,6 +111,25 @@ class TransferParams:
     refine_smooth_deg: float = 0.5
     refine_fraction: float = 0.3
     refine_row_fraction: float = 0.3
+    # range_method="blob": a contrast map (robust row sigmas of the brightened frame, averaged over
+    # blob_smooth_m x blob_smooth_deg) is thresholded with hysteresis: an echo must reach
+    # blob_seed_sigma somewhere inside the band and extends over the connected cells above
+    # blob_edge_sigma (per class overrides in the *_by_class dicts).
+    blob_smooth_m: float = 0.05
+    blob_smooth_deg: float = 0.5
+    blob_seed_sigma: float = 2.0
+    blob_seed_sigma_by_class: dict[str, float] = field(default_factory=dict)
+    blob_edge_sigma: float = 0.8
+    blob_edge_sigma_by_class: dict[str, float] = field(default_factory=dict)
+    blob_margin_deg: float = 1.5
+    blob_min_m: float = 0.03
+    # Reject an echo when its contrast beside the band is high on "either" side or on "both".
+    blob_side_test: SideTest = "both"
+    # A cluster's evidence is its mean contrast times its length, the length capped at the class size.
+    blob_evidence_cap: bool = False
+    # With the range prior: the nearest cluster scoring at least this share of the best one is
+    # chosen (0: the best one), as what the camera shows is the nearest object on its line of sight.
+    prior_nearest_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -160,7 +183,7 @@ class TransferParams:
             bad("min_run_rows" if self.min_run_rows < 0 else "outside_px", "must not be negative")
         if not 0 <= self.peak_fraction < 1:
             bad("peak_fraction", "must be in [0, 1)")
-        for name in ("refine_fraction", "refine_row_fraction"):
+        for name in ("refine_fraction", "refine_row_fraction", "prior_nearest_fraction"):
             if not 0 <= getattr(self, name) < 1:
                 bad(name, "must be in [0, 1)")
         if self.refine_smooth_deg <= 0:
@@ -171,8 +194,9 @@ class TransferParams:
             bad("outside_row_fraction", "must be in [0, 1]")
         if not 0 < self.prior_tolerance <= 1:
             bad("prior_tolerance", "must be in (0, 1]")
-        if any((not isinstance(v, int | float)) or v <= 0 for v in self.class_sizes_m.values()):
-            bad("class_sizes_m", "sizes must be positive metres")
+        for name in ("class_sizes_m", "prior_sizes_m"):
+            if any((not isinstance(v, int | float)) or v <= 0 for v in getattr(self, name).values()):
+                bad(name, "sizes must be positive metres")
         if any((not isinstance(v, int | float)) or v < 0 for v in self.profile_sigma_by_class.values()):
             bad("profile_sigma_by_class", "thresholds must be non-negative numbers")
         for name, allowed in (
@@ -182,7 +206,8 @@ class TransferParams:
             ("cluster_choice", ("nearest", "range_prior")),
             ("binarisation", ("paper", "robust")),
             ("box_rows", ("component", "cluster")),
-            ("range_method", ("clusters", "profile")),
+            ("range_method", ("clusters", "profile", "blob")),
+            ("blob_side_test", ("either", "both")),
         ):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {', '.join(allowed)}")
@@ -307,7 +332,7 @@ _PAPER = TransferParams()
 # `default`: measured on simulated surveys against truth (docs/engine.md lists the numbers).
 _DEFAULT = dataclasses.replace(
     _PAPER,
-    diffusion_iterations=2,
+    diffusion_iterations=0,
     diffusion_step=0.25,
     closing_range_m=0.24,
     closing_bearing_deg=2.5,
@@ -317,10 +342,14 @@ _DEFAULT = dataclasses.replace(
     mapping="geometric",
     cluster_choice="range_prior",
     binarisation="robust",
-    range_method="profile",
+    range_method="blob",
+    blob_edge_sigma=1.2,
+    prior_nearest_fraction=0.3,
     merge_gap_m=0.05,
-    merge_gap_per_size=0.1,
+    merge_gap_per_size=0.3,
     max_extent_factor=1.0,
+    # The values below serve range_method="profile" (the previous default, kept for comparison:
+    # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_nearest_fraction=0).
     refine_margin_deg=1.5,
     refine_fraction=0.1,
     refine_row_fraction=0.1,

@@ -35,6 +35,7 @@ class Stages:
     note: str | None = None  # why nothing can be occupied (empty or constant frame), if so
     row_median: np.ndarray | None = None  # robust per-row statistics of the brightened frame
     row_spread: np.ndarray | None = None
+    contrast: np.ndarray | None = None  # smoothed contrast map (range_method="blob"), made on first need
 
     def get(self, name: str) -> np.ndarray:
         if name not in STAGES:
@@ -215,6 +216,8 @@ def preprocess(
     raw = check_sonar_image(image, geometry)
     brightened = brighten(raw, params)
     clock.lap("brighten")
+    if params.range_method == "blob":
+        return _preprocess_blob(raw, brightened, geometry, params, clock)
     n_iter = params.diffusion_iterations
     n_rows = raw.shape[0]
     bg_rows = background_rows(geometry, params)
@@ -235,7 +238,7 @@ def preprocess(
     row_threshold = bg_mean + params.row_sigma * bg_std
     median: np.ndarray | None = None
     spread: np.ndarray | None = None
-    if params.binarisation == "robust" or params.range_method == "profile":
+    if params.binarisation == "robust" or params.range_method in ("profile", "blob"):
         median, spread = robust_row_stats(brightened)
     if params.binarisation == "robust":
         assert median is not None and spread is not None
@@ -298,6 +301,71 @@ def preprocess(
         note,
         median,
         spread,
+    )
+
+
+def _preprocess_blob(
+    raw: np.ndarray, brightened: np.ndarray, geometry: SonarGeometry, params: TransferParams, clock: _Clock
+) -> Stages:
+    """Stages of ``range_method="blob"`` (the default preset), each the quantity the transfer uses.
+
+    diffused: the brightened frame (Perona-Malik diffused first when ``diffusion_iterations`` > 0)
+    averaged over ``blob_smooth_m`` x ``blob_smooth_deg``, which tames the speckle at the scale of
+    the pulse and the beam. Its contrast is measured per row against the row's median, in robust
+    standard deviations of the brightened row (``Stages.contrast``). binarised: contrast above
+    ``blob_edge_sigma``. closed: the binarised pieces that reach ``blob_seed_sigma`` somewhere
+    (hysteresis), the echoes; the transfer's range clusters and boxes come from this stage.
+    """
+    bg_rows = background_rows(geometry, params)
+    if params.diffusion_iterations > 0:
+        smooth_in = diffuse_fast(brightened, params) if params.diffusion_method == "fast" else (
+            diffuse_reference(brightened, params)
+        )
+    else:
+        smooth_in = brightened.astype(np.float32)
+    # Odd sizes keep the average centred on its cell.
+    rows = 2 * int(round(params.blob_smooth_m / geometry.range_step_m / 2)) + 1
+    cols = 2 * int(round(params.blob_smooth_deg / _beam_step_deg(geometry) / 2)) + 1
+    diffused_f = cv2.blur(smooth_in, (cols, rows))
+    clock.lap("diffuse")
+    background = brightened[:bg_rows]
+    bg_mean = float(background.mean(dtype=np.float64))
+    bg_std = float(background.std(dtype=np.float64))
+    median, spread = robust_row_stats(brightened)
+    scale = (1.0 / np.maximum(spread, max(bg_std, 0.5))).astype(np.float32)
+    contrast = cv2.multiply(cv2.subtract(diffused_f, median[:, None]), scale[:, None])
+    binarised = cv2.threshold(contrast, params.blob_edge_sigma, 255, cv2.THRESH_BINARY)[1].astype(np.uint8)
+    clock.lap("binarise")
+    seeds = contrast > max(params.blob_seed_sigma, params.blob_edge_sigma)
+    if seeds.any():
+        count, labels = cv2.connectedComponents(binarised, connectivity=8, ltype=cv2.CV_32S)
+        keep = np.zeros(count, dtype=np.uint8)
+        keep[np.unique(labels[seeds])] = 255
+        keep[0] = 0
+        closed = np.take(keep, np.asarray(labels, dtype=np.int32))
+    else:
+        closed = np.zeros_like(binarised)
+    note = None
+    if bg_std == 0 and int(brightened.max()) == int(brightened.min()):
+        note = "the frame is constant (or empty): nothing stands out from the background"
+    elif not seeds.any():
+        note = "no echo stands out from its row"
+    diffused = np.clip(np.rint(diffused_f), 0, 255).astype(np.uint8)
+    clock.lap("close")
+    return Stages(
+        raw,
+        brightened,
+        diffused,
+        binarised,
+        closed,
+        bg_mean,
+        bg_std,
+        float(params.blob_seed_sigma),
+        np.asarray(closed.max(axis=1) > 0),
+        note,
+        median,
+        spread,
+        contrast,
     )
 
 

@@ -87,6 +87,8 @@ class _Request:
     band: tuple[float, float]  # column edges, unclipped
     expected_range_m: float | None
     score: float | None
+    shared: bool = False  # another optical box's band overlaps this one
+
 
 
 def optical_band(
@@ -201,7 +203,7 @@ def transfer(
             box.score,
         )
         prior = (
-            expected_range_m(clipped, camera, params.class_sizes_m)
+            expected_range_m(clipped, camera, {**params.class_sizes_m, **params.prior_sizes_m})
             if params.cluster_choice == "range_prior"
             else None
         )
@@ -237,6 +239,9 @@ def _run(
     params: TransferParams,
     stages: Stages | None,
 ) -> TransferResult:
+    for request in requests:
+        a0, a1 = request.band
+        request.shared = any(o is not request and o.band[0] < a1 and a0 < o.band[1] for o in requests)
     if stages is None:
         stages = preprocess(image, geometry, params)
     else:
@@ -247,6 +252,8 @@ def _run(
     bands = [r.band for r in requests]
     for index, request in enumerate(requests):
         found = _find(stages, geometry, request, params, finder)
+        if isinstance(found, list):
+            found = found[0][1]  # the best-scoring echo
         if isinstance(found, str):
             misses.append(Miss(index, request.label, found, request.band))
             continue
@@ -281,8 +288,8 @@ def _find(
     request: _Request,
     params: TransferParams,
     finder: _ComponentFinder,
-) -> tuple[int, int, int, int] | str:
-    """Box (integer pixel edges) for one band, or the reason there is none."""
+) -> tuple[int, int, int, int] | list[tuple[float, tuple[int, int, int, int]]] | str:
+    """Box (integer pixel edges) for one band, candidates best first (``blob``), or why there is none."""
     closed = stages.closed
     n_rows, n_cols = closed.shape
     c0, c1 = request.band
@@ -294,6 +301,8 @@ def _find(
         return stages.note
     if params.range_method == "profile":
         return _find_by_profile(stages, geometry, request, params, col0, col1)
+    if params.range_method == "blob":
+        return _find_by_blob(stages, geometry, request, params, col0, col1)
     band = closed[:, col0:col1]
     nonzero_rows = band.max(axis=1) > 0
     if not nonzero_rows.any():
@@ -421,6 +430,124 @@ def _find_by_profile(
     return _refine(stages, geometry, params, contrast_block, col0, col1, start, end)
 
 
+def _find_by_blob(
+    stages: Stages, geometry: SonarGeometry, request: _Request, params: TransferParams, col0: int, col1: int
+) -> list[tuple[float, tuple[int, int, int, int]]] | str:
+    """Range clusters and box from the closed stage of ``range_method="blob"`` (the echoes).
+
+    A cluster is a run of rows where the band holds echo (gaps up to ``merge_gap_per_size`` of
+    the class size joined); it is rejected when the contrast just outside the band reaches
+    ``profile_outside_ratio`` of the band's, and scored by its contrast times the range prior. The
+    box is the echo connected to the band within the chosen rows and ``blob_margin_deg`` of it.
+    """
+    cmap = stages.contrast
+    if cmap is None:
+        raise InputError("the stages were made without a contrast map; preprocess with range_method='blob'")
+    closed = stages.closed
+    n_cols = closed.shape[1]
+    range_step = geometry.range_step_m
+    beam_step = _beam_step_deg(geometry)
+    segments = _segments(closed[:, col0:col1].max(axis=1) > 0)
+    gap_m = params.merge_gap_m or 0.0
+    if params.merge_gap_per_size is not None and request.label in params.class_sizes_m:
+        gap_m = params.merge_gap_per_size * params.class_sizes_m[request.label]
+    if gap_m > 0:
+        segments = _merge(segments, int(round(gap_m / range_step)))
+    min_rows = max(1, int(round(params.blob_min_m / range_step)))
+    runs = [(a, b) for a, b in segments if b - a >= min_rows]
+    if not runs:
+        return "no echo in the azimuth band stands out from its rows"
+    inside = cmap[:, col0:col1].max(axis=1)
+    outside_cols = max(1, params.outside(beam_step))
+    sides = [
+        cmap[:, a:b].max(axis=1)
+        for a, b in (
+            (max(0, col0 - 2 * outside_cols), max(0, col0 - outside_cols)),
+            (min(n_cols, col1 + outside_cols), min(n_cols, col1 + 2 * outside_cols)),
+        )
+        if b > a
+    ]
+    kept = []
+    evidence = []
+    for start, end in runs:
+        own = float(np.maximum(inside[start:end], 0).mean())
+        values = [float(np.maximum(side[start:end], 0).mean()) for side in sides]
+        spill = (max if params.blob_side_test == "either" else min)(values, default=0.0)
+        if spill < params.profile_outside_ratio * own:
+            kept.append((start, end))
+            length_m = (end - start) * range_step
+            if params.blob_evidence_cap and request.label in params.class_sizes_m:
+                length_m = min(length_m, params.class_sizes_m[request.label])
+            evidence.append(own * length_m)
+    if not kept:
+        return "every echo in the azimuth band continues outside it (sidelobes or seabed)"
+    scores = _scores(kept, geometry, request, params, evidence)
+    ranked = sorted((i for i, v in enumerate(scores) if v is not None), key=lambda i: -(scores[i] or 0.0))
+    if not ranked:
+        return _TOO_NEAR
+    if params.prior_nearest_fraction > 0 and not request.shared:
+        # What the camera shows is in front: the nearest echo that scores nearly as well wins
+        # (unless another optical box shares the bearings: that object may be the nearer echo).
+        best = scores[ranked[0]] or 0.0
+        near = min(
+            (i for i in ranked if (scores[i] or 0.0) >= params.prior_nearest_fraction * best),
+            key=lambda i: kept[i][0],
+        )
+        ranked.remove(near)
+        ranked.insert(0, near)
+    return [
+        (float(scores[i] or 0.0), _blob_box(stages, geometry, request, params, col0, col1, inside, *kept[i]))
+        for i in ranked
+    ]
+
+
+def _blob_box(
+    stages: Stages,
+    geometry: SonarGeometry,
+    request: _Request,
+    params: TransferParams,
+    col0: int,
+    col1: int,
+    inside: np.ndarray,
+    start: int,
+    end: int,
+) -> tuple[int, int, int, int]:
+    """The echo of a chosen range cluster: cut to the class size, then the closed-stage blob."""
+    closed = stages.closed
+    n_cols = closed.shape[1]
+    range_step = geometry.range_step_m
+    beam_step = _beam_step_deg(geometry)
+    size_m = params.class_sizes_m.get(request.label)
+    if params.max_extent_factor is not None and size_m is not None:
+        # Far longer than the object (rope, weight, seabed behind it): keep its strongest stretch.
+        longest = max(1, int(round(params.max_extent_factor * size_m / range_step)))
+        if end - start > longest:
+            stretch = np.maximum(np.asarray(inside[start:end], dtype=np.float64), 0)
+            sums = np.convolve(stretch, np.ones(longest), mode="valid")
+            start += int(np.argmax(sums))
+            end = start + longest
+    margin = max(1, int(round(params.blob_margin_deg / beam_step)))
+    lo, hi = max(0, col0 - margin), min(n_cols, col1 + margin)
+    window = closed[start:end, lo:hi] > 0
+    seeds = np.zeros_like(window)
+    seeds[:, col0 - lo : col1 - lo] = window[:, col0 - lo : col1 - lo]
+    if not seeds.any():
+        return col0, start, col1, end
+    grown = _grown(seeds, window)
+    rows = np.flatnonzero(grown.any(axis=1))
+    cols = np.flatnonzero(grown.any(axis=0))
+    return lo + int(cols[0]), start + int(rows[0]), lo + int(cols[-1]) + 1, start + int(rows[-1]) + 1
+
+
+def _grown(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell."""
+    count, labels = cv2.connectedComponents((region | seeds).astype(np.uint8), connectivity=8)
+    keep = np.zeros(count, dtype=bool)
+    keep[np.unique(labels[seeds])] = True
+    keep[0] = False
+    return np.asarray(keep[labels])
+
+
 def _refine(
     stages: Stages,
     geometry: SonarGeometry,
@@ -471,6 +598,31 @@ def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, in
         else:
             merged.append((start, end))
     return merged
+
+
+def _scores(
+    runs: list[tuple[int, int]],
+    geometry: SonarGeometry,
+    request: _Request,
+    params: TransferParams,
+    evidence: list[float],
+) -> list[float | None]:
+    """Per cluster: evidence times the range prior (None: implausibly near); "nearest" ranks by range."""
+    if params.cluster_choice == "nearest" or request.expected_range_m is None:
+        return [float(len(runs) - i) for i in range(len(runs))]
+    expected = request.expected_range_m
+    out: list[float | None] = []
+    for (a, b), weight in zip(runs, evidence, strict=True):
+        centre = float(geometry.range_m_at((a + b) / 2))
+        if centre < params.prior_tolerance * expected:
+            out.append(None)
+            continue
+        log_ratio = math.log(max(centre, 1e-3) / expected)
+        out.append(
+            max(weight, 1e-9) ** params.prior_evidence_power
+            * math.exp(-0.5 * (log_ratio / params.prior_sigma) ** 2)
+        )
+    return out
 
 
 def _choose(

@@ -79,6 +79,26 @@ def test_boxes_land_on_the_objects() -> None:
         assert det.bearing_deg[0] < det.bearing_deg[1]
 
 
+def test_default_box_is_drawn_around_an_echo_of_its_closed_stage() -> None:
+    """What the review page shows for `default` explains its box: the closed stage's echo."""
+    geometry, camera = bench_geometry(), bench_camera()
+    pair = synthetic_pair(
+        [SyntheticObject("pot", 3.0, 15.0, 0.4, 170.0)], geometry, camera, seed=4, seabed_m=None
+    )
+    params = preset("default")
+    result = transfer(pair.image, geometry, pair.optical_boxes, camera, params)
+    stages = result.stages
+    assert stages.contrast is not None
+    # binarised = contrast above the edge threshold; closed = the pieces of it holding a seed.
+    assert np.array_equal(stages.binarised > 0, stages.contrast > params.blob_edge_sigma)
+    assert not np.any((stages.closed > 0) & (stages.binarised == 0))
+    x0, y0, x1, y1 = (int(v) for v in result.boxes[0].box.xyxy)
+    echo = stages.closed[y0:y1, x0:x1] > 0
+    # The box is tight around closed-stage echo: every edge row and column of it holds some.
+    assert echo[0].any() and echo[-1].any() and echo[:, 0].any() and echo[:, -1].any()
+    assert iou(result.boxes[0].box.xyxy, pair.truth_boxes[0].xyxy) > 0.5
+
+
 def test_default_is_closer_to_the_truth_than_paper_on_synthetic_frames() -> None:
     geometry, camera = bench_geometry(), bench_camera()
     rng = np.random.default_rng(0)
@@ -107,7 +127,7 @@ def test_default_fits_the_box_columns_to_the_echo_when_the_optical_band_is_off()
     # A detector box whose edges sit 25 % of its width to the right (jitter, parallax, time gap).
     b = pair.optical_boxes[0]
     shifted = Box(b.x0 + 0.25 * b.width, b.y0, b.x1 + 0.25 * b.width, b.y1, b.label, b.score)
-    unfitted = dataclasses.replace(preset("default"), refine_margin_deg=None)
+    unfitted = dataclasses.replace(preset("default"), blob_margin_deg=0.0)
     fitted = transfer(pair.image, geometry, [shifted], camera, preset("default")).boxes[0].box
     plain = transfer(pair.image, geometry, [shifted], camera, unfitted).boxes[0].box
     assert iou(fitted.xyxy, truth.xyxy) > iou(plain.xyxy, truth.xyxy) + 0.05
