@@ -25,7 +25,7 @@ Binarisation = Literal["paper", "robust"]
 BoxRows = Literal["component", "cluster"]
 RangeMethod = Literal["clusters", "profile", "blob"]
 PresetName = Literal["paper", "default"]
-SideTest = Literal["either", "both"]
+SideTest = Literal["either", "both", "shared"]
 
 # Largest extent of each class in metres (pot 0.4 x 0.4 x 0.3 m, pan 0.5 x 0.3 x 0.1 m, a diver ~1.7 m).
 CLASS_SIZES_M: dict[str, float] = {"pot": 0.4, "pan": 0.5, "person": 1.7}
@@ -123,7 +123,8 @@ class TransferParams:
     blob_edge_sigma_by_class: dict[str, float] = field(default_factory=dict)
     blob_margin_deg: float = 1.5
     blob_min_m: float = 0.03
-    # Reject an echo when its contrast beside the band is high on "either" side or on "both".
+    # Reject an echo when its contrast beside the band is high on "either" side or on "both"
+    # ("shared": either side when another optical box's band overlaps this one, else both).
     blob_side_test: SideTest = "both"
     # A cluster's evidence is its mean contrast times its length, the length capped at the class size.
     blob_evidence_cap: bool = False
@@ -207,7 +208,7 @@ class TransferParams:
             ("binarisation", ("paper", "robust")),
             ("box_rows", ("component", "cluster")),
             ("range_method", ("clusters", "profile", "blob")),
-            ("blob_side_test", ("either", "both")),
+            ("blob_side_test", ("either", "both", "shared")),
         ):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {', '.join(allowed)}")
@@ -344,7 +345,9 @@ _DEFAULT = dataclasses.replace(
     binarisation="robust",
     range_method="blob",
     blob_edge_sigma=1.2,
-    prior_nearest_fraction=0.3,
+    prior_nearest_fraction=0.2,
+    blob_smooth_deg=0.8,
+    blob_side_test="shared",
     merge_gap_m=0.05,
     merge_gap_per_size=0.3,
     max_extent_factor=1.0,

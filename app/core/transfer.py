@@ -472,7 +472,8 @@ def _find_by_blob(
     for start, end in runs:
         own = float(np.maximum(inside[start:end], 0).mean())
         values = [float(np.maximum(side[start:end], 0).mean()) for side in sides]
-        spill = (max if params.blob_side_test == "either" else min)(values, default=0.0)
+        either = params.blob_side_test == "either" or (params.blob_side_test == "shared" and request.shared)
+        spill = (max if either else min)(values, default=0.0)
         if spill < params.profile_outside_ratio * own:
             kept.append((start, end))
             length_m = (end - start) * range_step
