@@ -346,13 +346,14 @@ _DEFAULT = dataclasses.replace(
     range_method="blob",
     blob_edge_sigma=1.2,
     prior_nearest_fraction=0.2,
+    prior_tolerance=0.15,
     blob_smooth_deg=0.8,
     blob_side_test="shared",
     merge_gap_m=0.05,
     merge_gap_per_size=0.3,
     max_extent_factor=1.0,
     # The values below serve range_method="profile" (the previous default, kept for comparison:
-    # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_nearest_fraction=0).
+    # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_tolerance=0.5).
     refine_margin_deg=1.5,
     refine_fraction=0.1,
     refine_row_fraction=0.1,
