@@ -10,6 +10,7 @@ import hashlib
 import hmac
 import secrets
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -318,21 +319,25 @@ def _aware(moment: datetime) -> datetime:
 
 
 def _from_token(session: Session, token: str) -> Principal | None:
+    # Plain columns, not ORM objects: every API request comes through here.
     row = session.execute(
-        select(ApiToken, User)
+        select(col(ApiToken.id), col(ApiToken.last_used_at), col(User.id), col(User.name), col(User.role),
+               col(User.active))
         .join(User, col(User.id) == col(ApiToken.user_id))
         .where(col(ApiToken.token_hash) == digest(token))
     ).first()
-    if row is None or not row[1].active:
+    if row is None or not row[5]:
         return None
-    api_token, user = row
+    token_id, last_used_at, user_id, name, role, _ = row
     now = utcnow()
-    if (
-        api_token.last_used_at is None
-        or (now - _aware(api_token.last_used_at)).total_seconds() > TOKEN_TOUCH_S
-    ):
-        _touch_token(api_token.id, now)  # type: ignore[arg-type]
-    return Principal(user.id, user.name, user.role, "token")
+    if last_used_at is None or (now - _aware(last_used_at)).total_seconds() > TOKEN_TOUCH_S:
+        # Off the request path: the write may wait for the write lock, the answer must not.
+        _BACKGROUND.submit(_touch_token, token_id, now)
+    return Principal(user_id, name, Role(role), "token")
+
+
+# One thread for best-effort bookkeeping writes (a token's last use).
+_BACKGROUND = ThreadPoolExecutor(max_workers=1, thread_name_prefix="knots-auth")
 
 
 def _touch_token(token_id: int, now: datetime) -> None:
@@ -352,14 +357,15 @@ def _touch_token(token_id: int, now: datetime) -> None:
 
 def _from_cookie(session: Session, token: str) -> Principal | None:
     row = session.execute(
-        select(AuthSession, User)
+        select(col(AuthSession.expires_at), col(AuthSession.csrf_token), col(User.id), col(User.name),
+               col(User.role), col(User.active))
         .join(User, col(User.id) == col(AuthSession.user_id))
         .where(col(AuthSession.token_hash) == digest(token))
     ).first()
-    if row is None or not row[1].active or _aware(row[0].expires_at) < utcnow():
+    if row is None or not row[5] or _aware(row[0]) < utcnow():
         return None
-    auth_session, user = row
-    return Principal(user.id, user.name, user.role, "session", auth_session.csrf_token)
+    _, csrf_token, user_id, name, role, _ = row
+    return Principal(user_id, name, Role(role), "session", csrf_token)
 
 
 def principal_of(request: Request, *, session: Session, settings: Settings) -> Principal | None:

@@ -16,12 +16,18 @@ from fastapi import Depends, Request
 from sqlmodel import Session
 
 from app.auth import PUBLIC, AuthRequiredError, Principal, check_role, needed_role, principal_of
-from app.config import Settings, get_settings
-from app.db import get_engine, get_write_session
+from app.config import Settings
+from app.db import get_engine
 from app.jobs.runner import Executor
 from app.models import Role
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+async def app_settings(request: Request) -> Settings:
+    """The settings the app was created with (`create_app(settings)`)."""
+    return request.app.state.settings  # type: ignore[no-any-return]
+
+
+SettingsDep = Annotated[Settings, Depends(app_settings)]
 
 
 async def get_read_session() -> AsyncIterator[Session]:
@@ -31,7 +37,13 @@ async def get_read_session() -> AsyncIterator[Session]:
 
 
 SessionDep = Annotated[Session, Depends(get_read_session)]
-WriteSessionDep = Annotated[Session, Depends(get_write_session)]
+async def get_request_write_session() -> AsyncIterator[Session]:
+    """A write session per request; its transactions (in the endpoint's thread) take the write lock."""
+    with Session(get_engine(write=True)) as session:
+        yield session
+
+
+WriteSessionDep = Annotated[Session, Depends(get_request_write_session)]
 
 
 async def current_user_id(request: Request) -> int | None:
