@@ -111,16 +111,14 @@ class TransferParams:
     refine_smooth_deg: float = 0.5
     refine_fraction: float = 0.3
     refine_row_fraction: float = 0.3
-    # range_method="blob": a contrast map (robust row sigmas of the brightened frame, averaged over
-    # blob_smooth_m x blob_smooth_deg) is thresholded with hysteresis: an echo must reach
-    # blob_seed_sigma somewhere inside the band and extends over the connected cells above
-    # blob_edge_sigma (per class overrides in the *_by_class dicts).
+    # range_method="blob": the brightened frame averaged over blob_smooth_m x blob_smooth_deg, in
+    # robust row sigmas over the row median, then in units of that map's own noise (its robust
+    # spread over the frame), is thresholded with hysteresis: an echo reaches blob_seed_sigma
+    # somewhere and extends over the connected cells above blob_edge_sigma.
     blob_smooth_m: float = 0.05
     blob_smooth_deg: float = 0.5
-    blob_seed_sigma: float = 2.0
-    blob_seed_sigma_by_class: dict[str, float] = field(default_factory=dict)
-    blob_edge_sigma: float = 0.8
-    blob_edge_sigma_by_class: dict[str, float] = field(default_factory=dict)
+    blob_seed_sigma: float = 6.9
+    blob_edge_sigma: float = 4.1
     blob_margin_deg: float = 1.5
     blob_min_m: float = 0.03
     # Reject an echo when its contrast beside the band is high on "either" side or on "both"
@@ -344,7 +342,6 @@ _DEFAULT = dataclasses.replace(
     cluster_choice="range_prior",
     binarisation="robust",
     range_method="blob",
-    blob_edge_sigma=1.2,
     prior_nearest_fraction=0.2,
     prior_tolerance=0.15,
     blob_smooth_deg=0.8,

@@ -312,9 +312,10 @@ def _preprocess_blob(
     diffused: the brightened frame (Perona-Malik diffused first when ``diffusion_iterations`` > 0)
     averaged over ``blob_smooth_m`` x ``blob_smooth_deg``, which tames the speckle at the scale of
     the pulse and the beam. Its contrast is measured per row against the row's median, in robust
-    standard deviations of the brightened row (``Stages.contrast``). binarised: contrast above
-    ``blob_edge_sigma``. closed: the binarised pieces that reach ``blob_seed_sigma`` somewhere
-    (hysteresis), the echoes; the transfer's range clusters and boxes come from this stage.
+    standard deviations of the brightened row, then in robust standard deviations of the smoothed
+    map itself over the frame (``Stages.contrast``). binarised: contrast above ``blob_edge_sigma``.
+    closed: the binarised pieces that reach ``blob_seed_sigma`` somewhere (hysteresis), the
+    echoes; the transfer's range clusters and boxes come from this stage.
     """
     bg_rows = background_rows(geometry, params)
     if params.diffusion_iterations > 0:
@@ -334,6 +335,13 @@ def _preprocess_blob(
     median, spread = robust_row_stats(brightened)
     scale = (1.0 / np.maximum(spread, max(bg_std, 0.5))).astype(np.float32)
     contrast = cv2.multiply(cv2.subtract(diffused_f, median[:, None]), scale[:, None])
+    # In units of the smoothed map's own noise (its robust spread over the frame, where echoes are
+    # sparse): how much the averaging tames the speckle depends on the grid and on the frame.
+    sample = np.asarray(contrast, dtype=np.float32)[:, :: max(1, contrast.shape[1] // 64)]
+    q1, q3 = np.percentile(sample, [25, 75])
+    noise = float(q3 - q1) / 1.349
+    if noise > 1e-6:
+        contrast = cv2.multiply(contrast, 1.0 / noise)
     binarised = cv2.threshold(contrast, params.blob_edge_sigma, 255, cv2.THRESH_BINARY)[1].astype(np.uint8)
     clock.lap("binarise")
     seeds = contrast > max(params.blob_seed_sigma, params.blob_edge_sigma)
