@@ -323,26 +323,29 @@ def _preprocess_blob(
             diffuse_reference(brightened, params)
         )
     else:
-        smooth_in = brightened.astype(np.float32)
+        smooth_in = brightened
     # Odd sizes keep the average centred on its cell.
     rows = 2 * int(round(params.blob_smooth_m / geometry.range_step_m / 2)) + 1
     cols = 2 * int(round(params.blob_smooth_deg / _beam_step_deg(geometry) / 2)) + 1
-    diffused_f = cv2.blur(smooth_in, (cols, rows))
+    diffused_f = cv2.boxFilter(smooth_in, cv2.CV_32F, (cols, rows), borderType=cv2.BORDER_REFLECT_101)
     clock.lap("diffuse")
     background = brightened[:bg_rows]
     bg_mean = float(background.mean(dtype=np.float64))
     bg_std = float(background.std(dtype=np.float64))
     median, spread = robust_row_stats(brightened)
     scale = (1.0 / np.maximum(spread, max(bg_std, 0.5))).astype(np.float32)
-    contrast = cv2.multiply(cv2.subtract(diffused_f, median[:, None]), scale[:, None])
     # In units of the smoothed map's own noise (its robust spread over the frame, where echoes are
     # sparse): how much the averaging tames the speckle depends on the grid and on the frame.
-    sample = np.asarray(contrast, dtype=np.float32)[:, :: max(1, contrast.shape[1] // 64)]
-    q1, q3 = np.percentile(sample, [25, 75])
-    noise = float(q3 - q1) / 1.349
+    step = max(1, diffused_f.shape[1] // 64)
+    sample = ((diffused_f[::4, ::step] - median[::4, None]) * scale[::4, None]).ravel()
+    k1, k3 = sample.size // 4, (3 * sample.size) // 4
+    part = np.partition(sample, [k1, k3])
+    noise = float(part[k3] - part[k1]) / 1.349
     if noise > 1e-6:
-        contrast = cv2.multiply(contrast, 1.0 / noise)
-    binarised = cv2.threshold(contrast, params.blob_edge_sigma, 255, cv2.THRESH_BINARY)[1].astype(np.uint8)
+        scale = (scale / noise).astype(np.float32)
+    contrast = cv2.multiply(cv2.subtract(diffused_f, median[:, None]), scale[:, None])
+    edge = np.full((1, 1), params.blob_edge_sigma, np.float32)
+    binarised = np.asarray(cv2.compare(contrast, edge, cv2.CMP_GT), dtype=np.uint8)
     clock.lap("binarise")
     seeds = contrast > max(params.blob_seed_sigma, params.blob_edge_sigma)
     if seeds.any():
