@@ -124,8 +124,6 @@ class TransferParams:
     # Reject an echo when its contrast beside the band is high on "either" side or on "both"
     # ("shared": either side when another optical box's band overlaps this one, else both).
     blob_side_test: SideTest = "both"
-    # A cluster's evidence is its mean contrast times its length, the length capped at the class size.
-    blob_evidence_cap: bool = False
     # With the range prior: the nearest cluster scoring at least this share of the best one is
     # chosen (0: the best one), as what the camera shows is the nearest object on its line of sight.
     prior_nearest_fraction: float = 0.0

@@ -476,10 +476,7 @@ def _find_by_blob(
         spill = (max if either else min)(values, default=0.0)
         if spill < params.profile_outside_ratio * own:
             kept.append((start, end))
-            length_m = (end - start) * range_step
-            if params.blob_evidence_cap and request.label in params.class_sizes_m:
-                length_m = min(length_m, params.class_sizes_m[request.label])
-            evidence.append(own * length_m)
+            evidence.append(own * (end - start) * range_step)
     if not kept:
         return "every echo in the azimuth band continues outside it (sidelobes or seabed)"
     scores = _scores(kept, geometry, request, params, evidence)
