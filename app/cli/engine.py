@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Annotated, Any
@@ -258,6 +259,7 @@ def evaluate_bundle(
     geometry = bundle.geometry()
     frames = []
     frames_all = []
+    frames_detected: list[tuple[list[Any], list[Any]]] = []
     not_in_optical = dict.fromkeys(bundle.classes, 0)
     misses: dict[str, int] = {}
     with _progress() as bar:
@@ -290,15 +292,30 @@ def evaluate_bundle(
                 or any(r.label == a.label and iou(a.xyxy, r.xyxy) > 0 for r in shown)
             ]
             frames.append((kept, shown))
+            # The transfer's own share: objects the optical detections (the transfer's input) cover.
+            # An object the detector missed cannot get a box whatever the transfer does; the paper's
+            # Table I counts automatic boxes, each made from a detection.
+            detections = (
+                bundle.optical_boxes(bundle.optical_frames[result.optical_index]) or []
+                if result.optical_index >= 0
+                else []
+            )
+            found = in_camera_view(shown, detections, bundle.camera, geometry)
+            frames_detected.append((kept, [r for r, f in zip(shown, found, strict=True) if f]))
     table: dict[str, dict[str, Any]] = dict(iou_table(frames, bundle.classes))
     if split_view:
         everything = iou_table(frames_all, bundle.classes)
+        detected = iou_table(frames_detected, bundle.classes)
         for name, row in table.items():
             full = everything[name]
             row["not_in_optical"] = (
                 sum(not_in_optical.values()) if name == "all" else not_in_optical.get(name, 0)
             )
             row["all_truth"] = {k: full[k] for k in ("n", "n_overlap", "mean_iou", "mean_iou_se")}
+            row["given_detection"] = {
+                k: detected[name][k] for k in ("n", "n_overlap", "n_iou_gt_05", "mean_iou", "mean_iou_se")
+            }
+            row["not_detected"] = row["n"] - detected[name]["n"]
     return {"table": table, "frames": len(frames), "transfer_misses": misses, "split_view": split_view}
 
 
@@ -340,7 +357,11 @@ def evaluate_command(
         "mean IOU (overlapping)",
         "misses",
         "false pos.",
-        *(("not in optical", "all truth: n, mean IOU") if report["split_view"] else ()),
+        *(
+            ("not in optical", "all truth: n, mean IOU", "detected: n, mean IOU")
+            if report["split_view"]
+            else ()
+        ),
     ):
         view.add_column(column, justify="left" if column == "class" else "right")
     for name, row in table.items():
@@ -357,12 +378,14 @@ def evaluate_command(
                 (
                     str(row["not_in_optical"]),
                     f"{row['all_truth']['n']}, {row['all_truth']['mean_iou']:.3f}",
+                    f"{row['given_detection']['n']}, {row['given_detection']['mean_iou']:.3f}",
                 )
                 if report["split_view"]
                 else ()
             ),
         )
-    Console().print(view)
+    # Piped or captured: no terminal width to fit, so do not squeeze the table into 80 columns.
+    Console(width=None if sys.stdout.isatty() else 200).print(view)
     if report["transfer_misses"]:
         for reason, count in sorted(report["transfer_misses"].items(), key=lambda kv: -kv[1]):
             typer.echo(f"  {count} optical boxes without a sonar box: {reason}")

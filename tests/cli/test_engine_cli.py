@@ -176,6 +176,12 @@ def test_evaluate_prints_table_one_and_default_beats_paper(sim_bundle: Path) -> 
     assert keys <= set(tables["default"]["all"])
     assert tables["default"]["all"]["n"] > 0
     assert tables["default"]["all"]["mean_iou"] > tables["paper"]["all"]["mean_iou"]
+    # The transfer's own share: objects the detector found, the ones it missed counted apart.
+    row = tables["default"]["all"]
+    given = row["given_detection"]
+    assert given["n"] + row["not_detected"] == row["n"] and given["n"] > 0
+    assert given["n_overlap"] <= given["n"] and 0.0 <= given["mean_iou"] <= 1.0
+    assert sum(tables["default"][c]["not_detected"] for c in ("person", "pot", "pan")) == row["not_detected"]
     code, out, _ = _run("evaluate", str(sim_bundle), "--against", "manual", "--workers", "1")
     assert code == 0 and "mean IOU" in out
 
