@@ -442,7 +442,7 @@ def calibrate_command(
 def bench_command(
     preset_name: PresetOption = "default",
     param: ParamOption = None,
-    pairs: Annotated[int, typer.Option("--pairs", help="Pairs timed per process.")] = 60,
+    pairs: Annotated[int, typer.Option("--pairs", help="Pairs timed per process.")] = 200,
     workers: Annotated[
         int, typer.Option("--workers", help="Processes for the all-core run (0 = one per core).")
     ] = 0,

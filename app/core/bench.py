@@ -170,7 +170,7 @@ def _bench_worker(n: int) -> tuple[int, float, float]:
 
 
 def run_bench(
-    params: TransferParams | None = None, *, pairs: int = 60, workers: int | None = None
+    params: TransferParams | None = None, *, pairs: int = 200, workers: int | None = None
 ) -> dict[str, Any]:
     """Median ms per pair on one core, pairs/s on one and on all cores, and per-stage medians."""
     params = params or preset("default")
