@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
+import signal
+import sys
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -113,6 +117,23 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
     return app
 
 
+SUPERVISOR_ENV = "KNOTS_SUPERVISOR_PID"
+
+
+def _exit_with_supervisor() -> None:
+    """In a web process of `knots serve --web-workers N`: end when the supervisor dies, even by
+    SIGKILL (Linux `PR_SET_PDEATHSIG`). An orphaned web process would keep the port and answer
+    requests with no job dispatcher behind it, and a restarted server could not bind the port."""
+    supervisor = os.environ.get(SUPERVISOR_ENV)
+    if not supervisor or not sys.platform.startswith("linux"):
+        return
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+    if os.getppid() != int(supervisor):  # the supervisor died before the line above
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def app_factory() -> FastAPI:
-    """For `uvicorn --factory app.main:app_factory`."""
+    """For `uvicorn --factory app.main:app_factory` (each web process of `knots serve`)."""
+    _exit_with_supervisor()
     return create_app()

@@ -58,6 +58,8 @@ def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None 
     # The web processes are spawned with this environment: none of them runs a dispatcher; a job
     # they queue is picked up by the dispatcher here within its poll (1 s).
     os.environ["KNOTS_RUN_JOBS"] = "false"
+    # ... and end with this process, even when it is killed outright (app.main._exit_with_supervisor).
+    os.environ["KNOTS_SUPERVISOR_PID"] = str(os.getpid())
     try:
         uvicorn.run("app.main:app_factory", factory=True, workers=workers, **options)
     finally:

@@ -147,3 +147,53 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
         for pid in seen:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+def test_web_processes_end_when_the_serve_process_is_killed(tmp_path: Path) -> None:
+    data_dir = tmp_path / "data"
+    Settings(data_dir=data_dir).ensure_dirs()
+    port, log = _free_port(), tmp_path / "server.log"
+    base = f"http://127.0.0.1:{port}"
+    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
+    env.pop("KNOTS_RUN_JOBS", None)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", "--web-workers", "2"],
+        env=env,
+        stdout=log.open("ab"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        cwd=ROOT,
+    )
+    seen: set[int] = set()
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            assert server.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, "the server did not start: " + log.read_text()
+            try:
+                if httpx.get(f"{base}/api/surveys", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        seen = set(_descendants(server.pid))
+        assert len(seen) >= 2, seen
+        # An out-of-memory kill of the supervisor alone, not of its process group.
+        os.kill(server.pid, signal.SIGKILL)
+        server.wait()
+        deadline = time.monotonic() + 20
+        while any(_alive(pid) for pid in seen) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [pid for pid in seen if _alive(pid)], "web processes outlived their supervisor"
+        with socket.socket() as sock:  # the port is free again for a restart
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind(("127.0.0.1", port))
+    finally:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGKILL)
+            server.wait()
+        for pid in seen:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
