@@ -20,6 +20,7 @@ from app.core.exchange import import_coco, import_labelstudio, import_yolo
 from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.jobs.tasks.export import export_zip
 from app.models import BoxSource, Job, JobKind, JobStatus, Modality
+from app.services.boxes import survey_geometry
 from app.services.errors import NotFoundError
 from app.services.exchange import import_frames, store_imported
 from app.services.pairs import get_survey, survey_classes
@@ -51,7 +52,10 @@ def _read_upload(
     ls_source: str,
     view: str,
     work: Path,
+    geometry: Any = None,
 ) -> Any:
+    if view == "fan" and fmt != "yolo":
+        raise InputError("view=fan applies to YOLO labels drawn on fan images; leave it out", field="view")
     if fmt == "labelstudio":
         return import_labelstudio(path, frames, classes, source=ls_source)
     if fmt == "coco":
@@ -65,9 +69,8 @@ def _read_upload(
     folder.mkdir()
     safe_extract_zip(path, folder, max_total_bytes=4 * IMPORT_MAX_BYTES)
     if view == "fan":
-        raise InputError(
-            "importing fan-view YOLO labels is done with `knots import --view fan`", field="view"
-        )
+        # Labels drawn on the fan images of a fan-view export: mapped back to the polar frames.
+        return import_yolo(folder, frames, classes, view="fan", geometries=dict.fromkeys(frames, geometry))
     return import_yolo(folder, frames, classes)
 
 
@@ -91,10 +94,12 @@ async def import_boxes(
     source: Literal["imported", "manual"] = "imported",
     ls_source: Literal["annotations", "predictions"] = "annotations",
     replace: bool = False,
+    view: Literal["polar", "fan"] = "polar",
 ) -> dict[str, Any]:
     """Import boxes from a Label Studio export (.json/.zip), a zipped YOLO label folder or a COCO file.
 
     Frames are matched by file name; the answer lists what matched and what did not, and why.
+    `view=fan`: YOLO labels drawn on the fan images of a fan-view export (sonar only), stored in polar.
     `imported` boxes replace earlier imported ones of the same pairs; `manual` boxes are only
     added to pairs without manual boxes unless `replace` is true.
     """
@@ -106,8 +111,11 @@ async def import_boxes(
         await receive_file(request, upload, IMPORT_MAX_BYTES)
         classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
         frames, pairs_by_stem = import_frames(session=session, survey=survey, modality=modality)
+        if view == "fan" and modality != Modality.sonar:
+            raise InputError("view=fan is for sonar labels; optical frames have no fan view", field="view")
+        geometry = survey_geometry(survey) if view == "fan" else None
         report = await run_in_threadpool(
-            _read_upload, upload, format, frames, classes, ls_source, "polar", work
+            _read_upload, upload, format, frames, classes, ls_source, view, work, geometry
         )
         stored = store_imported(
             session=session,

@@ -44,6 +44,43 @@ def test_yolo_export_job_and_download(client: TestClient, survey: dict) -> None:
     assert abs(float(line[2]) * 200 - sum(OBJECT_ROWS) / 2) < 0.5
 
 
+def test_fan_view_yolo_export_imports_back_onto_the_polar_frames(
+    client: TestClient, survey: dict, session: Session
+) -> None:  # type: ignore[type-arg]
+    # Labels drawn (here: exported) on fan images come back as polar boxes over the same object.
+    job = _run(client, survey["id"], format="yolo", boxes="manual", view="fan")
+    archive = _zip(client, job)
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as labels:
+        for name in archive.namelist():
+            if name.startswith("labels/") or name == "data.yaml":
+                labels.writestr(name, archive.read(name))
+    response = client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "yolo", "view": "fan"},
+        content=buffer.getvalue(),
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    assert response.status_code == 200, response.text
+    assert len(response.json()["matched"]) == 3
+    boxes = session.exec(
+        select(Box).where(Box.source == BoxSource.imported, Box.modality == Modality.sonar)
+    ).all()
+    assert len(boxes) == 3
+    # The fan rectangle's polar cover holds the object, a few columns and rows wider at most.
+    (c0, c1), (r0, r1) = OBJECT_COLS, OBJECT_ROWS
+    for b in boxes:
+        assert b.x0 <= c0 + 0.5 and b.x1 >= c1 - 0.5 and b.y0 <= r0 + 0.5 and b.y1 >= r1 - 0.5, b
+        assert b.x1 - b.x0 <= (c1 - c0) + 6 and b.y1 - b.y0 <= (r1 - r0) + 6, b
+    refused = client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "yolo", "view": "fan", "modality": "optical"},
+        content=buffer.getvalue(),
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    assert refused.status_code == 422 and "fan" in refused.text
+
+
 def test_export_of_a_missing_job_or_bad_params(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
     assert client.get("/api/jobs/999/download").status_code == 404
     bad = client.post(
