@@ -391,18 +391,17 @@ def _import_into_survey(
     replace: bool,
     ls_source: str,
     as_json: bool,
+    view: str = "polar",
 ) -> None:
     """Import into a survey of the server's database (KNOTS_DATA_DIR), as the import endpoint does."""
     from sqlmodel import Session
 
     from app.config import get_settings
-    from app.core.bundle import safe_extract_zip
-    from app.core.exchange import import_coco, import_labelstudio, import_yolo
     from app.db import engine_for
     from app.migrate import upgrade_head
     from app.models import BoxSource as DbSource
     from app.models import Modality
-    from app.services.exchange import import_frames, store_imported
+    from app.services.exchange import import_frames, read_import, store_imported
     from app.services.pairs import get_survey, survey_classes
 
     if modality not in ("sonar", "optical"):
@@ -417,17 +416,17 @@ def _import_into_survey(
         classes = survey_classes(session=session, survey_id=survey_id)
         frames, pairs_by_stem = import_frames(session=session, survey=survey, modality=Modality(modality))
         with tempfile.TemporaryDirectory(dir=settings.staging_dir) as work:
-            if fmt is Format.yolo:
-                folder = source
-                if source.is_file():
-                    folder = Path(work) / "labels"
-                    folder.mkdir()
-                    safe_extract_zip(source, folder, max_total_bytes=4 * 2**30)
-                report = import_yolo(folder, frames, classes)
-            elif fmt is Format.labelstudio:
-                report = import_labelstudio(source, frames, classes, source=ls_source)
-            else:
-                report = import_coco(source, frames, classes)
+            report = read_import(
+                source,
+                fmt.value,
+                survey=survey,
+                modality=Modality(modality),
+                frames=frames,
+                classes=classes,
+                work=Path(work),
+                ls_source=ls_source,
+                view=view,
+            )
         stored = store_imported(
             session=session,
             survey=survey,
@@ -490,11 +489,9 @@ def import_command(
     if survey_id is not None:
         if bundle is not None or out is not None:
             raise InputError("give either --survey, or --bundle with --out", field="survey")
-        if view is View.fan:
-            raise InputError(
-                "fan-view labels are imported against a bundle (--bundle --out --view fan)", field="view"
-            )
-        _import_into_survey(source, fmt, survey_id, modality, box_source, replace, ls_source, as_json)
+        _import_into_survey(
+            source, fmt, survey_id, modality, box_source, replace, ls_source, as_json, view.value
+        )
         return
     if bundle is None or out is None:
         raise InputError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,6 +31,8 @@ from app.models import (
 from app.services.boxes import refresh_pair_stats, sonar_extents, survey_geometry
 from app.services.pairs import survey_classes
 from app.store import ImageStore
+
+IMPORT_MAX_BYTES = 1024**3  # an uploaded file; a zipped YOLO folder may expand to 4x this
 
 BOX_CHOICES = ("auto", "manual", "reviewed_else_auto")
 FORMATS = ("yolo", "labelstudio", "coco")
@@ -386,3 +389,51 @@ def store_imported(
             refresh_pair_stats(session=session, pair_id=pid)
     session.commit()
     return {"boxes": len(rows), "pairs": len(set(touched)), "skipped_pairs": [list(s) for s in skipped]}
+
+
+def read_import(
+    path: Path,
+    fmt: str,
+    *,
+    survey: Survey,
+    modality: Modality,
+    frames: dict[str, tuple[int, int]],
+    classes: list[str],
+    work: Path,
+    ls_source: str = "annotations",
+    view: str = "polar",
+) -> ImportReport:
+    """Read boxes to import (the endpoint and `knots import --survey` alike): a Label Studio export,
+    a YOLO label folder or its .zip (unpacked under `work`), or a COCO JSON file.
+
+    `view="fan"`: YOLO labels drawn on the fan images of a fan-view export, mapped to polar boxes.
+    """
+    from app.core.bundle import safe_extract_zip
+    from app.core.exchange import import_coco, import_labelstudio, import_yolo
+
+    if view not in ("polar", "fan"):
+        raise InputError("view must be polar or fan", field="view")
+    if view == "fan" and (fmt != "yolo" or modality != Modality.sonar):
+        raise InputError(
+            "view=fan is for YOLO labels drawn on fan sonar images; leave it out", field="view"
+        )
+    if fmt == "labelstudio":
+        return import_labelstudio(path, frames, classes, source=ls_source)
+    if fmt == "coco":
+        if zipfile.is_zipfile(path):
+            raise InputError("send the COCO .json file itself, not a .zip", field="format")
+        return import_coco(path, frames, classes)
+    if fmt != "yolo":
+        raise InputError("format must be labelstudio, yolo or coco", field="format")
+    folder = path
+    if not path.is_dir():
+        # YOLO label files come as a .zip of a folder (an export, Label Studio's YOLO export, labels/)
+        if not zipfile.is_zipfile(path):
+            raise InputError("send YOLO labels as a .zip of their folder", field="format")
+        folder = work / "labels"
+        folder.mkdir()
+        safe_extract_zip(path, folder, max_total_bytes=4 * IMPORT_MAX_BYTES)
+    if view == "fan":
+        geometries = dict.fromkeys(frames, survey_geometry(survey))
+        return import_yolo(folder, frames, classes, view="fan", geometries=geometries)
+    return import_yolo(folder, frames, classes)
