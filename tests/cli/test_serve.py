@@ -20,14 +20,7 @@ from app.db import engine_for
 from app.migrate import upgrade_head
 from app.services.ingest import ingest_bundle
 from tests.bundles import make_bundle
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+from tests.robustness import live
 
 
 def _processes() -> dict[int, tuple[int, str]]:
@@ -65,6 +58,24 @@ def _alive(pid: int) -> bool:
     return entry is not None and entry[1] != "Z"
 
 
+def _still_alive(pids: set[int], timeout_s: float) -> list[int]:
+    """The processes of `pids` still running after waiting up to `timeout_s` for them to end."""
+    deadline = time.monotonic() + timeout_s
+    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return [pid for pid in pids if _alive(pid)]
+
+
+def _kill_all(server: subprocess.Popen[bytes], pids: set[int]) -> None:
+    """Clean-up after a failed test: the server's group, then any process of it left elsewhere."""
+    if server.poll() is None:
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait()
+    for pid in pids:
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
 def _wait_job(base: str, job_id: int, timeout_s: float = 60) -> dict:  # type: ignore[type-arg]
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -86,30 +97,12 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
         survey_id = ingest_bundle(
             session=session, settings=settings, path=make_bundle(tmp_path / "bundle", 12, unpaired=0)
         ).id
-    port, log = _free_port(), tmp_path / "server.log"
+    port, log = live.free_port(), tmp_path / "server.log"
     base = f"http://127.0.0.1:{port}"
-    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
-    env.pop("KNOTS_RUN_JOBS", None)
-    server = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", "--web-workers", "2"],
-        env=env,
-        stdout=log.open("ab"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,  # so that a failed test can still stop the whole group
-        cwd=ROOT,
-    )
+    server = live.start(data_dir, port, log, "--no-auth", "--web-workers", "2")
     seen: set[int] = set()
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert server.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, "the server did not start: " + log.read_text()
-            try:
-                if httpx.get(f"{base}/api/surveys", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
+        live.wait_up(base, server, log, timeout_s=60)
         web = _descendants(server.pid)
         seen |= set(web)
         assert len(web) >= 2, web  # the two web processes (and multiprocessing's resource tracker)
@@ -135,18 +128,10 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
 
         server.send_signal(signal.SIGTERM)
         assert server.wait(timeout=30) == 0, log.read_text()[-3000:]
-        deadline = time.monotonic() + 10
-        while any(_alive(pid) for pid in seen) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not [pid for pid in seen if _alive(pid)], "processes left behind after SIGTERM"
+        assert not _still_alive(seen, timeout_s=10), "processes left behind after SIGTERM"
         assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
     finally:
-        if server.poll() is None:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait()
-        for pid in seen:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        _kill_all(server, seen)
 
 
 @pytest.mark.slow
@@ -154,46 +139,20 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
 def test_web_processes_end_when_the_serve_process_is_killed(tmp_path: Path) -> None:
     data_dir = tmp_path / "data"
     Settings(data_dir=data_dir).ensure_dirs()
-    port, log = _free_port(), tmp_path / "server.log"
+    port, log = live.free_port(), tmp_path / "server.log"
     base = f"http://127.0.0.1:{port}"
-    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
-    env.pop("KNOTS_RUN_JOBS", None)
-    server = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", "--web-workers", "2"],
-        env=env,
-        stdout=log.open("ab"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-        cwd=ROOT,
-    )
+    server = live.start(data_dir, port, log, "--no-auth", "--web-workers", "2")
     seen: set[int] = set()
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert server.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, "the server did not start: " + log.read_text()
-            try:
-                if httpx.get(f"{base}/api/surveys", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
+        live.wait_up(base, server, log, timeout_s=60)
         seen = set(_descendants(server.pid))
         assert len(seen) >= 2, seen
         # An out-of-memory kill of the supervisor alone, not of its process group.
         os.kill(server.pid, signal.SIGKILL)
         server.wait()
-        deadline = time.monotonic() + 20
-        while any(_alive(pid) for pid in seen) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not [pid for pid in seen if _alive(pid)], "web processes outlived their supervisor"
+        assert not _still_alive(seen, timeout_s=20), "web processes outlived their supervisor"
         with socket.socket() as sock:  # the port is free again for a restart
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind(("127.0.0.1", port))
     finally:
-        if server.poll() is None:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait()
-        for pid in seen:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        _kill_all(server, seen)

@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,42 +18,10 @@ from app.migrate import upgrade_head
 from app.models import Box, BoxSource, Job, JobChunk, JobStatus, Pair, TransferOutcome
 from app.services.ingest import ingest_bundle
 from tests.bundles import make_bundle
+from tests.robustness import live
 
 N_PAIRS = 240
 CHUNK_PAIRS = 2
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _start_server(data_dir: Path, port: int, log: Path) -> subprocess.Popen[bytes]:
-    # A loopback server without login (--no-auth); tests/auth covers signing in.
-    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1", "KNOTS_AUTH": "0"}
-    # A session of its own, so the kill takes the workers down with the server, as a crash would.
-    return subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
-        env=env,
-        stdout=log.open("ab"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-        cwd=Path(__file__).resolve().parents[2],
-    )
-
-
-def _wait_up(base: str, server: subprocess.Popen[bytes], timeout_s: float = 60) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert server.poll() is None, "the server exited during start-up"
-        try:
-            if httpx.get(f"{base}/api/surveys", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise AssertionError("the server did not start")
 
 
 @pytest.mark.slow
@@ -73,11 +38,11 @@ def test_killed_server_resumes_job_without_duplicates(tmp_path: Path) -> None:
             path=make_bundle(tmp_path / "bundle", N_PAIRS, manual_every=0, unpaired=0),
         )
         survey_id = survey.id
-    port, log = _free_port(), tmp_path / "server.log"
+    port, log = live.free_port(), tmp_path / "server.log"
     base = f"http://127.0.0.1:{port}"
-    server = _start_server(data_dir, port, log)
+    server = live.start(data_dir, port, log, "--no-auth")  # tests/auth covers signing in
     try:
-        _wait_up(base, server)
+        live.wait_up(base, server, log)
         body = {"kind": "autolabel", "survey_id": survey_id, "params": {"chunk_pairs": CHUNK_PAIRS}}
         job_id = httpx.post(f"{base}/api/jobs", json=body).json()["id"]
         deadline = time.monotonic() + 120
@@ -98,9 +63,9 @@ def test_killed_server_resumes_job_without_duplicates(tmp_path: Path) -> None:
         assert job_row.status == JobStatus.running, "the job finished before the kill; make it longer"
         assert 0 < done_at_kill < N_PAIRS
 
-    server = _start_server(data_dir, port, log)
+    server = live.start(data_dir, port, log, "--no-auth")  # tests/auth covers signing in
     try:
-        _wait_up(base, server)
+        live.wait_up(base, server, log)
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline:
             job = httpx.get(f"{base}/api/jobs/{job_id}").json()

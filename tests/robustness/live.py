@@ -1,4 +1,5 @@
-"""A real `knots serve` on a free loopback port, with login on, for the crash tests and the load script."""
+"""A real `knots serve` on a free loopback port (login on by default), for the tests that need a real process
+and the load script."""
 
 from __future__ import annotations
 
@@ -21,12 +22,13 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start(data_dir: Path, port: int, log: Path, **env: str) -> subprocess.Popen[bytes]:
-    """Start the server in a session of its own, so a kill takes its job workers down too, like a crash."""
-    full_env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"} | env
-    full_env.pop("KNOTS_AUTH", None)
+def start(data_dir: Path, port: int, log: Path, *args: str, **env: str) -> subprocess.Popen[bytes]:
+    """Start `knots serve --port PORT ARGS...` in a session of its own, so a kill takes its job workers
+    down too, like a crash. Login and the job dispatcher are on unless `args` or `env` say otherwise."""
+    inherited = {k: v for k, v in os.environ.items() if k not in ("KNOTS_AUTH", "KNOTS_RUN_JOBS")}
+    full_env = inherited | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"} | env
     return subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), *args],
         env=full_env,
         stdout=log.open("ab"),
         stderr=subprocess.STDOUT,
