@@ -25,7 +25,14 @@ from app.core.errors import InputError
 from app.core.geometry import SonarGeometry
 from app.core.optics import CameraModel
 from app.core.params import TransferParams
-from app.core.preprocess import Stages, _beam_step_deg, _segments, check_sonar_image, preprocess
+from app.core.preprocess import (
+    Stages,
+    _beam_step_deg,
+    _segments,
+    check_sonar_image,
+    grown_from_seeds,
+    preprocess,
+)
 
 if TYPE_CHECKING:
     from app.core.bundle import Bundle
@@ -88,7 +95,6 @@ class _Request:
     expected_range_m: float | None
     score: float | None
     shared: bool = False  # another optical box's band overlaps this one
-
 
 
 def optical_band(
@@ -531,19 +537,10 @@ def _blob_box(
     seeds[:, col0 - lo : col1 - lo] = window[:, col0 - lo : col1 - lo]
     if not seeds.any():
         return col0, start, col1, end
-    grown = _grown(seeds, window)
+    grown = grown_from_seeds(seeds, window)
     rows = np.flatnonzero(grown.any(axis=1))
     cols = np.flatnonzero(grown.any(axis=0))
     return lo + int(cols[0]), start + int(rows[0]), lo + int(cols[-1]) + 1, start + int(rows[-1]) + 1
-
-
-def _grown(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell."""
-    count, labels = cv2.connectedComponents((region | seeds).astype(np.uint8), connectivity=8)
-    keep = np.zeros(count, dtype=bool)
-    keep[np.unique(labels[seeds])] = True
-    keep[0] = False
-    return np.asarray(keep[labels])
 
 
 def _refine(

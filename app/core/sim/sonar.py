@@ -19,6 +19,7 @@ import numpy as np
 import scipy.fft
 
 from app.core.geometry import SonarGeometry
+from app.core.preprocess import grown_from_seeds
 from app.core.sim.config import SimConfig
 from app.core.sim.raycast import Primitive, cast
 from app.core.sim.scene import CLUTTER_ID, Snapshot
@@ -320,7 +321,7 @@ def truth_views(
         strong = echo >= STRONG_RATIO * surround
         if strong.sum() < 3:
             continue
-        visible = _grown(strong, echo >= EDGE_RATIO * surround)
+        visible = grown_from_seeds(strong, echo >= EDGE_RATIO * surround)
         vis_rows = np.flatnonzero(visible.any(axis=1))
         vis_cols = np.flatnonzero(visible.any(axis=0))
         if vis_cols[-1] - vis_cols[0] < 1 or vis_rows[-1] - vis_rows[0] < 1 or strong.sum() < 6:
@@ -340,12 +341,3 @@ def truth_views(
             )
         )
     return views
-
-
-def _grown(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell."""
-    count, labels = cv2.connectedComponents((region | seeds).astype(np.uint8), connectivity=8)
-    keep = np.zeros(count, dtype=bool)
-    keep[np.unique(labels[seeds])] = True
-    keep[0] = False
-    return np.asarray(keep[labels])
