@@ -41,12 +41,17 @@ def only_manual(server: Server, pair_id: int) -> dict[str, Any]:
     return boxes[0]
 
 
-def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) -> None:
-    pid = fresh_pair(server, 0)
-    open_review(page, pid)
+def open_polar(page: Any, pair_id: int) -> None:
+    """The review page of a pair in the polar view, nothing selected."""
+    open_review(page, pair_id)
     page.keyboard.press("Escape")
     if page.evaluate("window.knotsReview.state.view") != "polar":
         page.keyboard.press("v")
+
+
+def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) -> None:
+    pid = fresh_pair(server, 0)
+    open_polar(page, pid)
     drag(page, "sonar", (100, 200), (140, 260))
     settle(page)
     drawn = only_manual(server, pid)
@@ -91,10 +96,7 @@ def test_draw_nudge_resize_undo_redo_in_polar_view(page: Any, server: Server) ->
 
 def test_shift_drag_draws_inside_an_existing_box(page: Any, server: Server) -> None:
     pid = fresh_pair(server, 10)
-    open_review(page, pid)
-    page.keyboard.press("Escape")
-    if page.evaluate("window.knotsReview.state.view") != "polar":
-        page.keyboard.press("v")
+    open_polar(page, pid)
     drag(page, "sonar", (100, 200), (160, 300))
     settle(page)
     outer = only_manual(server, pid)
