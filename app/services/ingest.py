@@ -131,13 +131,9 @@ def _png_pixels_problem(data: bytes, idat: list[bytes]) -> str | None:
     total = 0
     try:
         for piece in idat:
-            out = inflater.decompress(piece, 1 << 20)
-            total += len(out)
-            while inflater.unconsumed_tail:
-                out = inflater.decompress(inflater.unconsumed_tail, 1 << 20)
-                total += len(out)
-            if expected is not None and total > expected:
-                break
+            while piece and (expected is None or total <= expected):
+                total += len(inflater.decompress(piece, 1 << 20))  # at most 1 MiB out at a time
+                piece = inflater.unconsumed_tail
         total += len(inflater.flush())
     except zlib.error:
         return "damaged PNG (the pixel data does not inflate); export it again"
