@@ -8,9 +8,8 @@ from fastapi import APIRouter, Response, status
 
 from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.models import BoxPublic, BoxUpdate, Modality
-from app.services.autolabel import retransfer_pair
+from app.services.autolabel import retransfer_if_optical, retransfer_pair
 from app.services.boxes import accept_box, box_public, delete_box, get_box, update_box, user_names
-from app.services.pairs import pair_detail
 from app.store import ImageStore
 
 router = APIRouter(prefix="/api/boxes", tags=["boxes"])
@@ -34,9 +33,9 @@ def edit_box(
     """Change a box at `version`; an optical box re-runs the transfer (`retransfer` in the answer)."""
     box = update_box(session=session, box_id=box_id, data=body, user_id=user_id)
     out = box_public(box, names).model_dump(mode="json")
-    if box.modality == Modality.optical:
-        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
-        out["retransfer"] = pair_detail(session=session, pair_id=box.pair_id)
+    detail = retransfer_if_optical(session=session, store=ImageStore(settings.store_dir), box=box)
+    if detail is not None:
+        out["retransfer"] = detail
     return out
 
 

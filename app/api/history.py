@@ -8,11 +8,9 @@ from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
 from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
-from app.models import Modality
-from app.services.autolabel import retransfer_pair
+from app.services.autolabel import retransfer_if_optical
 from app.services.boxes import box_public
 from app.services.history import pair_history, restore_revision
-from app.services.pairs import pair_detail
 from app.store import ImageStore
 
 router = APIRouter(tags=["history"])
@@ -48,7 +46,7 @@ def restore(
     """
     box = restore_revision(session=session, revision_id=revision_id, version=body.version, user_id=user_id)
     out = box_public(box, names).model_dump(mode="json")
-    if box.modality == Modality.optical:
-        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
-        out["retransfer"] = pair_detail(session=session, pair_id=box.pair_id)
+    detail = retransfer_if_optical(session=session, store=ImageStore(settings.store_dir), box=box)
+    if detail is not None:
+        out["retransfer"] = detail
     return out

@@ -9,8 +9,8 @@ from pydantic import BaseModel, Field
 
 from app.api.responses import FastJSONResponse
 from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
-from app.models import BoxCreate, Modality, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
-from app.services.autolabel import retransfer_pair
+from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
+from app.services.autolabel import retransfer_if_optical, retransfer_pair
 from app.services.boxes import box_public, create_box
 from app.services.pairs import PairFilters, get_pair, list_pairs, pair_detail, set_review
 from app.store import ImageStore
@@ -101,7 +101,7 @@ def add_box(
     pair = get_pair(session=session, pair_id=pair_id)
     box = create_box(session=session, pair=pair, data=body, user_id=user_id)
     out = box_public(box, names).model_dump(mode="json")
-    if box.modality == Modality.optical:
-        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=pair_id)
-        out["retransfer"] = pair_detail(session=session, pair_id=pair_id)
+    detail = retransfer_if_optical(session=session, store=ImageStore(settings.store_dir), box=box)
+    if detail is not None:
+        out["retransfer"] = detail
     return out

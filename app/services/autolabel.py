@@ -282,6 +282,17 @@ def pair_params(*, session: Session, pair_id: int) -> tuple[str, TransferParams]
     return row.preset, TransferParams.from_dict(row.params, base=preset(row.preset))
 
 
+def retransfer_if_optical(*, session: Session, store: ImageStore, box: Box) -> dict[str, Any] | None:
+    """After a reviewer changed `box`: if it is an optical box, re-run its pair's transfer and answer
+    the new PairDetail (what the review page redraws), else None."""
+    if box.modality != Modality.optical:
+        return None
+    from app.services.pairs import pair_detail
+
+    retransfer_pair(session=session, store=store, pair_id=box.pair_id)
+    return pair_detail(session=session, pair_id=box.pair_id)
+
+
 def retransfer_pair(
     *,
     session: Session,
