@@ -156,3 +156,20 @@ def test_web_processes_end_when_the_serve_process_is_killed(tmp_path: Path) -> N
             sock.bind(("127.0.0.1", port))
     finally:
         _kill_all(server, seen)
+
+
+def test_web_workers_below_one_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from typer.testing import CliRunner
+
+    from app.cli import cli
+    from app.config import get_settings
+
+    monkeypatch.setenv("KNOTS_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setenv("KNOTS_AUTH", "1")  # restored afterwards: --no-auth switches it off in os.environ
+    get_settings.cache_clear()
+    try:
+        result = CliRunner().invoke(cli, ["serve", "--no-auth", "--web-workers", "0"])
+    finally:
+        get_settings.cache_clear()
+    assert result.exit_code == 2, result.output
+    assert "--web-workers must be 1 or more, not 0" in result.output and "Traceback" not in result.output

@@ -79,6 +79,13 @@ def test_fan_view_yolo_export_imports_back_onto_the_polar_frames(
         headers={"Content-Type": "application/octet-stream"},
     )
     assert refused.status_code == 422 and "fan" in refused.text
+    not_yolo = client.post(
+        f"/api/surveys/{survey['id']}/import",
+        params={"format": "labelstudio", "view": "fan"},
+        content=b"[]",
+        headers={"Content-Type": "application/octet-stream"},
+    )
+    assert not_yolo.status_code == 422 and "view=fan is for YOLO labels" in not_yolo.text
 
 
 def test_export_of_a_missing_job_or_bad_params(client: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
