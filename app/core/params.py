@@ -85,6 +85,8 @@ class TransferParams:
     merge_gap_m: float | None = None
     # With a profile: the join gap as a fraction of the class size instead (None: use merge_gap_m).
     merge_gap_per_size: float | None = None
+    # Per class, the join gap in metres, replacing both of the above for that class.
+    merge_gap_by_class_m: dict[str, float] = field(default_factory=dict)
     # The box's range extent: the chosen connected component's (paper) or the chosen cluster's.
     box_rows: BoxRows = "component"
     # How the range extent is found: the paper's clusters of the closed image, or the band's contrast
@@ -127,6 +129,9 @@ class TransferParams:
     # With the range prior: the nearest cluster scoring at least this share of the best one is
     # chosen (0: the best one), as what the camera shows is the nearest object on its line of sight.
     prior_nearest_fraction: float = 0.0
+    # range_method="blob": an echo's score is multiplied by (its bearing overlap with the optical
+    # band, as a 1-D IOU) to this power (0: not at all).
+    band_fit_power: float = 0.0
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -191,6 +196,8 @@ class TransferParams:
             bad("outside_row_fraction", "must be in [0, 1]")
         if not 0 < self.prior_tolerance <= 1:
             bad("prior_tolerance", "must be in (0, 1]")
+        if any((not isinstance(v, int | float)) or v < 0 for v in self.merge_gap_by_class_m.values()):
+            bad("merge_gap_by_class_m", "gaps must be non-negative metres")
         for name in ("class_sizes_m", "prior_sizes_m"):
             if any((not isinstance(v, int | float)) or v <= 0 for v in getattr(self, name).values()):
                 bad(name, "sizes must be positive metres")
@@ -224,6 +231,14 @@ class TransferParams:
             else _at_least_one(self.closing_bearing_deg / beam_step_deg)
         )
         return rows, cols
+
+    def merge_gap(self, label: str) -> float:
+        """The largest gap (metres) joined inside one range cluster of an object of this class."""
+        if label in self.merge_gap_by_class_m:
+            return self.merge_gap_by_class_m[label]
+        if self.merge_gap_per_size is not None and label in self.class_sizes_m:
+            return self.merge_gap_per_size * self.class_sizes_m[label]
+        return self.merge_gap_m or 0.0
 
     def min_run(self, range_step_m: float) -> int:
         return self.min_run_rows if self.min_run_m is None else int(round(self.min_run_m / range_step_m))
@@ -341,11 +356,15 @@ _DEFAULT = dataclasses.replace(
     binarisation="robust",
     range_method="blob",
     prior_nearest_fraction=0.2,
+    band_fit_power=1.0,
+    # A pot turned on its line shows the camera the 0.57 m diagonal of its 0.4 m square.
+    prior_sizes_m={"pot": 0.57},
     prior_tolerance=0.15,
     blob_smooth_deg=0.8,
     blob_side_test="shared",
-    merge_gap_m=0.05,
-    merge_gap_per_size=0.3,
+    # A diver's echo breaks up over limbs, tank and fins; a pot's or a pan's is one rigid body, and
+    # what lies just behind it in range (the mooring's line and weight) is another echo.
+    merge_gap_by_class_m={"person": 0.5},
     max_extent_factor=1.0,
     # The values below serve range_method="profile" (the previous default, kept for comparison:
     # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_tolerance=0.5).

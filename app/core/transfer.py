@@ -9,6 +9,7 @@ the connected component that best covers band x cluster becomes the sonar box, w
 
 from __future__ import annotations
 
+import itertools
 import math
 import multiprocessing
 import sys
@@ -88,6 +89,9 @@ class TransferResult:
         }
 
 
+Candidate = tuple[float, tuple[int, int, int, int]]  # (score, box) of one echo, for ranking
+
+
 @dataclass
 class _Request:
     label: str
@@ -138,9 +142,7 @@ def in_camera_view(
         bands.setdefault(box.label, []).append(
             bearing_band(az0 - tolerance_deg, az1 + tolerance_deg, geometry)
         )
-    return [
-        any(c0 < ref.x1 and ref.x0 < c1 for c0, c1 in bands.get(ref.label, [])) for ref in references
-    ]
+    return [any(c0 < ref.x1 and ref.x0 < c1 for c0, c1 in bands.get(ref.label, [])) for ref in references]
 
 
 def expected_range_m(box: Box, camera: CameraModel, class_sizes_m: dict[str, float]) -> float | None:
@@ -256,10 +258,12 @@ def _run(
     boxes: list[SonarDetection] = []
     misses: list[Miss] = []
     bands = [r.band for r in requests]
+    candidates = [_find(stages, geometry, request, params, finder) for request in requests]
+    chosen = _assign(requests, candidates)
     for index, request in enumerate(requests):
-        found = _find(stages, geometry, request, params, finder)
+        found = candidates[index]
         if isinstance(found, list):
-            found = found[0][1]  # the best-scoring echo
+            found = found[chosen[index]][1]
         if isinstance(found, str):
             misses.append(Miss(index, request.label, found, request.band))
             continue
@@ -269,6 +273,69 @@ def _run(
         bearing_deg = (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1)))
         boxes.append(SonarDetection(box, index, request.band, range_m, bearing_deg))
     return TransferResult(boxes, misses, bands, stages)
+
+
+# Two optical boxes whose echoes overlap this much in the sonar frame are taken for one object.
+_SAME_ECHO_IOU = 0.3
+# How much a choice that gives two optical boxes the same echo counts against an assignment.
+_SAME_ECHO_PENALTY = 0.3
+_MAX_JOINT_CANDIDATES = 4
+_MAX_JOINT_REQUESTS = 6
+
+
+def _assign(
+    requests: list[_Request], candidates: list[tuple[int, int, int, int] | list[Candidate] | str]
+) -> list[int]:
+    """Per request, which of its ranked echo candidates to keep (0: its best).
+
+    Optical boxes whose azimuth bands overlap (``shared``) are chosen together: each object the
+    camera shows has its own echo, so the assignment with the best product of scores wins, and
+    one that hands two boxes the same echo counts only as a last resort (a duplicate detection).
+    """
+    chosen = [0] * len(requests)
+    ranked = {i: c[:_MAX_JOINT_CANDIDATES] for i, c in enumerate(candidates) if isinstance(c, list)}
+    seen: set[int] = set()
+    for start in ranked:
+        if start in seen or not requests[start].shared:
+            continue
+        group, stack = [], [start]
+        while stack:  # the requests linked to this one through overlapping bands
+            i = stack.pop()
+            if i in seen:
+                continue
+            seen.add(i)
+            group.append(i)
+            a0, a1 = requests[i].band
+            stack += [
+                j for j in ranked if j not in seen and requests[j].band[0] < a1 and a0 < requests[j].band[1]
+            ]
+        if len(group) < 2 or len(group) > _MAX_JOINT_REQUESTS:
+            continue
+        best_value, best_pick = -math.inf, None
+        for pick in itertools.product(*(range(len(ranked[i])) for i in group)):
+            value = 0.0
+            for k, (i, choice) in enumerate(zip(group, pick, strict=True)):
+                score, box = ranked[i][choice]
+                # Relative to the box's own best echo: scores of different classes do not compare.
+                value += math.log(max(score, 1e-12) / max(ranked[i][0][0], 1e-12))
+                for j, other in zip(group[:k], pick[:k], strict=True):
+                    if _box_iou(box, ranked[j][other][1]) > _SAME_ECHO_IOU:
+                        value += math.log(_SAME_ECHO_PENALTY)
+            if value > best_value:
+                best_value, best_pick = value, pick
+        if best_pick is not None:
+            for i, choice in zip(group, best_pick, strict=True):
+                chosen[i] = choice
+    return chosen
+
+
+def _box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    inter = w * h
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
 class _ComponentFinder:
@@ -294,7 +361,7 @@ def _find(
     request: _Request,
     params: TransferParams,
     finder: _ComponentFinder,
-) -> tuple[int, int, int, int] | list[tuple[float, tuple[int, int, int, int]]] | str:
+) -> tuple[int, int, int, int] | list[Candidate] | str:
     """Box (integer pixel edges) for one band, candidates best first (``blob``), or why there is none."""
     closed = stages.closed
     n_rows, n_cols = closed.shape
@@ -391,10 +458,7 @@ def _find_by_profile(
     right = (min(n_cols, col1 + outside_cols), min(n_cols, col1 + 2 * outside_cols))
     sides = [cv2.blur(contrast(a, b).reshape(-1, 1), (1, window)).ravel() for a, b in (left, right) if b > a]
     segments = _segments(inside > params.profile_sigma_by_class.get(request.label, params.profile_sigma))
-    gap_m = params.merge_gap_m or 0.0
-    if params.merge_gap_per_size is not None and request.label in params.class_sizes_m:
-        # Larger objects break up over larger gaps (a diver's limbs and fins).
-        gap_m = params.merge_gap_per_size * params.class_sizes_m[request.label]
+    gap_m = params.merge_gap(request.label)
     if gap_m > 0:
         segments = _merge(segments, int(round(gap_m / range_step)))
     min_run = params.min_run(range_step)
@@ -438,7 +502,7 @@ def _find_by_profile(
 
 def _find_by_blob(
     stages: Stages, geometry: SonarGeometry, request: _Request, params: TransferParams, col0: int, col1: int
-) -> list[tuple[float, tuple[int, int, int, int]]] | str:
+) -> list[Candidate] | str:
     """Range clusters and box from the closed stage of ``range_method="blob"`` (the echoes).
 
     A cluster is a run of rows where the band holds echo (gaps up to ``merge_gap_per_size`` of
@@ -454,9 +518,7 @@ def _find_by_blob(
     range_step = geometry.range_step_m
     beam_step = _beam_step_deg(geometry)
     segments = _segments(closed[:, col0:col1].max(axis=1) > 0)
-    gap_m = params.merge_gap_m or 0.0
-    if params.merge_gap_per_size is not None and request.label in params.class_sizes_m:
-        gap_m = params.merge_gap_per_size * params.class_sizes_m[request.label]
+    gap_m = params.merge_gap(request.label)
     if gap_m > 0:
         segments = _merge(segments, int(round(gap_m / range_step)))
     min_rows = max(1, int(round(params.blob_min_m / range_step)))
@@ -486,6 +548,15 @@ def _find_by_blob(
     if not kept:
         return "every echo in the azimuth band continues outside it (sidelobes or seabed)"
     scores = _scores(kept, geometry, request, params, evidence)
+    boxes = [_blob_box(stages, geometry, request, params, col0, col1, inside, *run) for run in kept]
+    c0, c1 = request.band
+    fits = [max(0.0, min(b[2], c1) - max(b[0], c0)) / (max(b[2], c1) - min(b[0], c0)) for b in boxes]
+    if params.band_fit_power > 0:
+        # The object's echo spans the bearings its optical box does; a neighbour's echo that only
+        # reaches into the band is someone else's.
+        for i, fit in enumerate(fits):
+            if scores[i] is not None:
+                scores[i] = (scores[i] or 0.0) * fit**params.band_fit_power
     ranked = sorted((i for i, v in enumerate(scores) if v is not None), key=lambda i: -(scores[i] or 0.0))
     if not ranked:
         return _TOO_NEAR
@@ -496,13 +567,11 @@ def _find_by_blob(
         near = min(
             (i for i in ranked if (scores[i] or 0.0) >= params.prior_nearest_fraction * best),
             key=lambda i: kept[i][0],
+            default=ranked[0],
         )
         ranked.remove(near)
         ranked.insert(0, near)
-    return [
-        (float(scores[i] or 0.0), _blob_box(stages, geometry, request, params, col0, col1, inside, *kept[i]))
-        for i in ranked
-    ]
+    return [(float(scores[i] or 0.0), boxes[i]) for i in ranked]
 
 
 def _blob_box(

@@ -134,6 +134,46 @@ def test_default_fits_the_box_columns_to_the_echo_when_the_optical_band_is_off()
     assert abs(fitted.x0 - truth.x0) < abs(plain.x0 - truth.x0)
 
 
+def test_a_pot_box_leaves_out_the_mooring_weight_just_behind_it() -> None:
+    """A rigid object's echo is one blob: the weight 8 cm behind the pot is another echo."""
+    geometry, camera = bench_geometry(), bench_camera()
+    objects = [SyntheticObject("pot", 4.0, 10.0, 0.4, 170.0), SyntheticObject("pot", 4.32, 10.5, 0.25, 170.0)]
+    pair = synthetic_pair(objects, geometry, camera, seed=3, seabed_m=None)
+    pot, weight = pair.truth_boxes
+    box = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, preset("default")).boxes[0].box
+    assert box.y1 <= weight.y0 and iou(box.xyxy, pot.xyxy) > 0.6
+    joined = dataclasses.replace(preset("default"), merge_gap_by_class_m={"pot": 0.12})
+    long = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, joined).boxes[0].box
+    assert long.y1 > weight.y0  # joined over 12 cm, the box takes the weight in
+
+
+def test_two_divers_on_one_line_of_sight_get_one_echo_each() -> None:
+    """The far diver's echo is the brighter one; each optical box still gets its own diver."""
+    geometry, camera = bench_geometry(), bench_camera()
+    objects = [
+        SyntheticObject("person", 4.0, -3.0, 1.2, 70.0),
+        SyntheticObject("person", 5.5, 0.0, 1.2, 220.0),
+    ]
+    pair = synthetic_pair(objects, geometry, camera, seed=3, seabed_m=None)
+    result = transfer(pair.image, geometry, pair.optical_boxes, camera, preset("default"))
+    assert [m.reason for m in result.misses] == []
+    for detection, truth in zip(result.boxes, pair.truth_boxes, strict=True):
+        assert iou(detection.box.xyxy, truth.xyxy) > 0.7
+
+
+def test_an_echo_that_only_reaches_into_the_band_loses_to_the_one_spanning_it() -> None:
+    geometry, camera = bench_geometry(), bench_camera()
+    # A pan, and something small and bright just nearer whose echo pokes into the pan's band.
+    objects = [SyntheticObject("pan", 4.3, 10.0, 0.5, 110.0), SyntheticObject("pot", 4.0, 6.6, 0.15, 250.0)]
+    pair = synthetic_pair(objects, geometry, camera, seed=5, seabed_m=None)
+    pan = pair.truth_boxes[0]
+    fitted = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, preset("default"))
+    assert iou(fitted.boxes[0].box.xyxy, pan.xyxy) > 0.7
+    unfitted = dataclasses.replace(preset("default"), band_fit_power=0.0)
+    nearest = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, unfitted)
+    assert iou(nearest.boxes[0].box.xyxy, pan.xyxy) == 0.0
+
+
 def test_objects_the_camera_does_not_show_are_told_apart() -> None:
     geometry, camera = bench_geometry(), bench_camera()
     pair = synthetic_pair(
