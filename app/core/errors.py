@@ -48,8 +48,9 @@ class ProblemList:
 
     problems: list[Problem] = field(default_factory=list)
 
-    def add(self, message: str, *, file: str | None = None, line: int | None = None,
-            field: str | None = None) -> None:
+    def add(
+        self, message: str, *, file: str | None = None, line: int | None = None, field: str | None = None
+    ) -> None:
         self.problems.append(Problem(message, file=file, line=line, field=field))
 
     def raise_if_any(self) -> None:

@@ -44,8 +44,10 @@ def header_problem(data: bytes, shape: tuple[int, int], max_pixels: int = MAX_IM
         return None
     width, height = size
     if width * height > max_pixels:
-        return (f"the header claims {width}x{height} pixels, more than the limit of {max_pixels}; "
-                "this is not a frame of this survey")
+        return (
+            f"the header claims {width}x{height} pixels, more than the limit of {max_pixels}; "
+            "this is not a frame of this survey"
+        )
     if (height, width) != tuple(shape):
         return f"the header says {width}x{height}, but the survey's frames are {shape[1]}x{shape[0]}"
     return None

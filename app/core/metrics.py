@@ -161,8 +161,7 @@ def _table_row(ious: Sequence[float], false_positives: int) -> dict[str, float |
     }
 
 
-def iou_table(frames: FramePairs,
-              classes: Sequence[str]) -> dict[str, dict[str, float | int]]:
+def iou_table(frames: FramePairs, classes: Sequence[str]) -> dict[str, dict[str, float | int]]:
     """The paper's Table I per class and for "all", from (automatic, reference) boxes per frame.
 
     ``misses`` counts reference boxes with no overlapping automatic box of their class (IOU 0);
@@ -172,8 +171,9 @@ def iou_table(frames: FramePairs,
     values, extras = iou_values(frames)
     table: dict[str, dict[str, float | int]] = {}
     for name in classes:
-        table[name] = _table_row([v.iou for v in values if v.label == name],
-                                 sum(1 for e in extras if e.label == name))
+        table[name] = _table_row(
+            [v.iou for v in values if v.label == name], sum(1 for e in extras if e.label == name)
+        )
     table[ALL] = _table_row([v.iou for v in values], len(extras))
     return table
 
@@ -215,9 +215,12 @@ def _true_positives(preds: Sequence[Box], refs: Sequence[Box], iou_threshold: fl
     return tp
 
 
-def detection_metrics(predictions: Sequence[Sequence[Box]], references: Sequence[Sequence[Box]],
-                      classes: Sequence[str],
-                      iou_threshold: float = 0.5) -> dict[str, dict[str, float | int]]:
+def detection_metrics(
+    predictions: Sequence[Sequence[Box]],
+    references: Sequence[Sequence[Box]],
+    classes: Sequence[str],
+    iou_threshold: float = 0.5,
+) -> dict[str, dict[str, float | int]]:
     """Precision, recall and mAP50 per class and "all" (the layout of the paper's Tables II-V).
 
     ``predictions[i]`` and ``references[i]`` are the boxes of image i; predictions carry
@@ -274,15 +277,31 @@ def detection_metrics(predictions: Sequence[Sequence[Box]], references: Sequence
     out: dict[str, dict[str, float | int]] = {}
     for c, name in enumerate(classes):
         has = bool(present[c])
-        out[name] = {"images": int(images[c]), "instances": int(n_targets[c]),
-                     "precision": float(p[c]) if has else 0.0, "recall": float(r[c]) if has else 0.0,
-                     "map50": float(ap[c]) if has else 0.0}
-    out[ALL] = {"images": len(references) if references else 0, "instances": int(n_targets.sum()),
-                "precision": float(p[present].mean()) if present.any() else 0.0,
-                "recall": float(r[present].mean()) if present.any() else 0.0,
-                "map50": float(ap[present].mean()) if present.any() else 0.0}
+        out[name] = {
+            "images": int(images[c]),
+            "instances": int(n_targets[c]),
+            "precision": float(p[c]) if has else 0.0,
+            "recall": float(r[c]) if has else 0.0,
+            "map50": float(ap[c]) if has else 0.0,
+        }
+    out[ALL] = {
+        "images": len(references) if references else 0,
+        "instances": int(n_targets.sum()),
+        "precision": float(p[present].mean()) if present.any() else 0.0,
+        "recall": float(r[present].mean()) if present.any() else 0.0,
+        "map50": float(ap[present].mean()) if present.any() else 0.0,
+    }
     return out
 
 
-__all__ = ["ALL", "IouValue", "Match", "compute_ap", "detection_metrics", "iou", "iou_table", "iou_values",
-           "match_boxes"]
+__all__ = [
+    "ALL",
+    "IouValue",
+    "Match",
+    "compute_ap",
+    "detection_metrics",
+    "iou",
+    "iou_table",
+    "iou_values",
+    "match_boxes",
+]

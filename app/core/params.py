@@ -132,6 +132,10 @@ class TransferParams:
     # range_method="blob": an echo's score is multiplied by (its bearing overlap with the optical
     # band, as a 1-D IOU) to this power (0: not at all).
     band_fit_power: float = 0.0
+    # range_method="blob", classes whose clusters are not joined: a run holding two echo cores is
+    # cut at the weakest row between them when that row is below this share of the weaker core's
+    # peak (0: never cut).
+    split_valley_ratio: float = 0.0
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -365,6 +369,8 @@ _DEFAULT = dataclasses.replace(
     # A diver's echo breaks up over limbs, tank and fins; a pot's or a pan's is one rigid body, and
     # what lies just behind it in range (the mooring's line and weight) is another echo.
     merge_gap_by_class_m={"person": 0.5},
+    # ... and where a pot's echo touches its weight's, the two are cut apart at the dip between them.
+    split_valley_ratio=0.3,
     max_extent_factor=1.0,
     # The values below serve range_method="profile" (the previous default, kept for comparison:
     # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_tolerance=0.5).

@@ -319,8 +319,10 @@ def _preprocess_blob(
     """
     bg_rows = background_rows(geometry, params)
     if params.diffusion_iterations > 0:
-        smooth_in = diffuse_fast(brightened, params) if params.diffusion_method == "fast" else (
-            diffuse_reference(brightened, params)
+        smooth_in = (
+            diffuse_fast(brightened, params)
+            if params.diffusion_method == "fast"
+            else (diffuse_reference(brightened, params))
         )
     else:
         smooth_in = brightened

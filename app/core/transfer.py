@@ -275,8 +275,9 @@ def _run(
     return TransferResult(boxes, misses, bands, stages)
 
 
-# Two optical boxes whose echoes overlap this much in the sonar frame are taken for one object.
-_SAME_ECHO_IOU = 0.3
+# Two echo boxes are one echo when the smaller lies this much inside the other (a pot's choice
+# that is only a piece of the diver's echo is the diver's).
+_SAME_ECHO_OVERLAP = 0.5
 # How much a choice that gives two optical boxes the same echo counts against an assignment.
 _SAME_ECHO_PENALTY = 0.3
 _MAX_JOINT_CANDIDATES = 4
@@ -319,7 +320,7 @@ def _assign(
                 # Relative to the box's own best echo: scores of different classes do not compare.
                 value += math.log(max(score, 1e-12) / max(ranked[i][0][0], 1e-12))
                 for j, other in zip(group[:k], pick[:k], strict=True):
-                    if _box_iou(box, ranked[j][other][1]) > _SAME_ECHO_IOU:
+                    if _overlap(box, ranked[j][other][1]) > _SAME_ECHO_OVERLAP:
                         value += math.log(_SAME_ECHO_PENALTY)
             if value > best_value:
                 best_value, best_pick = value, pick
@@ -329,13 +330,14 @@ def _assign(
     return chosen
 
 
-def _box_iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    """The share of the smaller box that lies inside the other one."""
     w = min(a[2], b[2]) - max(a[0], b[0])
     h = min(a[3], b[3]) - max(a[1], b[1])
     if w <= 0 or h <= 0:
         return 0.0
     inter = w * h
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+    return inter / min((a[2] - a[0]) * (a[3] - a[1]), (b[2] - b[0]) * (b[3] - b[1]))
 
 
 class _ComponentFinder:
@@ -518,14 +520,16 @@ def _find_by_blob(
     range_step = geometry.range_step_m
     beam_step = _beam_step_deg(geometry)
     segments = _segments(closed[:, col0:col1].max(axis=1) > 0)
+    inside = cmap[:, col0:col1].max(axis=1)
     gap_m = params.merge_gap(request.label)
     if gap_m > 0:
         segments = _merge(segments, int(round(gap_m / range_step)))
+    elif params.split_valley_ratio > 0:
+        segments = _split_at_valleys(segments, inside, params.split_valley_ratio)
     min_rows = max(1, int(round(params.blob_min_m / range_step)))
     runs = [(a, b) for a, b in segments if b - a >= min_rows]
     if not runs:
         return "no echo in the azimuth band stands out from its rows"
-    inside = cmap[:, col0:col1].max(axis=1)
     outside_cols = max(1, params.outside(beam_step))
     sides = [
         cmap[:, a:b].max(axis=1)
@@ -560,9 +564,10 @@ def _find_by_blob(
     ranked = sorted((i for i, v in enumerate(scores) if v is not None), key=lambda i: -(scores[i] or 0.0))
     if not ranked:
         return _TOO_NEAR
-    if params.prior_nearest_fraction > 0 and not request.shared:
-        # What the camera shows is in front: the nearest echo that scores nearly as well wins
-        # (unless another optical box shares the bearings: that object may be the nearer echo).
+    if params.prior_nearest_fraction > 0:
+        # What the camera shows is in front: the nearest echo that scores nearly as well wins.
+        # Where another optical box shares the bearings and that echo is its object's, the joint
+        # choice (_assign) gives it to that box.
         best = scores[ranked[0]] or 0.0
         near = min(
             (i for i in ranked if (scores[i] or 0.0) >= params.prior_nearest_fraction * best),
@@ -571,6 +576,7 @@ def _find_by_blob(
         )
         ranked.remove(near)
         ranked.insert(0, near)
+        scores[near] = best  # it wins: as good as the best, for the joint choice too
     return [(float(scores[i] or 0.0), boxes[i]) for i in ranked]
 
 
@@ -651,6 +657,30 @@ def _refine(
     if x1 - x0 < 1 or y1 - y0 < 1:
         return col0, start, col1, end
     return x0, y0, x1, y1
+
+
+def _split_at_valleys(
+    segments: list[tuple[int, int]], profile: np.ndarray, ratio: float
+) -> list[tuple[int, int]]:
+    """Cut runs at their deepest valley, again and again, while it falls below ``ratio`` of the
+    lower of the peaks on its two sides: two reflectors, one behind the other."""
+    out: list[tuple[int, int]] = []
+    todo = list(segments)
+    while todo:
+        start, end = todo.pop()
+        seg = np.asarray(profile[start:end], dtype=np.float64)
+        if seg.size < 3:
+            out.append((start, end))
+            continue
+        left = np.maximum.accumulate(seg)[:-2]
+        right = np.maximum.accumulate(seg[::-1])[::-1][2:]
+        depth = seg[1:-1] / np.maximum(np.minimum(left, right), 1e-9)
+        v = int(np.argmin(depth))
+        if depth[v] < ratio:
+            todo += [(start, start + v + 1), (start + v + 1, end)]
+        else:
+            out.append((start, end))
+    return sorted(out)
 
 
 def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, int]]:

@@ -33,11 +33,15 @@ def test_classes_never_match_each_other() -> None:
 def test_table_one_on_hand_computed_frames() -> None:
     frames = [
         # frame 0: a perfect person, a pot at IOU 0.5 exactly (not > 0.5), an extra pan
-        ([Box(0, 0, 10, 10, "person"), Box(20, 0, 30, 10, "pot"), Box(50, 50, 60, 60, "pan")],
-         [Box(0, 0, 10, 10, "person"), Box(20, 0, 40, 10, "pot")]),
+        (
+            [Box(0, 0, 10, 10, "person"), Box(20, 0, 30, 10, "pot"), Box(50, 50, 60, 60, "pan")],
+            [Box(0, 0, 10, 10, "person"), Box(20, 0, 40, 10, "pot")],
+        ),
         # frame 1: the person is missed (the auto box does not overlap), a pan at IOU 0.25
-        ([Box(100, 100, 110, 110, "person"), Box(0, 0, 10, 10, "pan")],
-         [Box(0, 50, 10, 60, "person"), Box(0, 0, 10, 2.5, "pan")]),
+        (
+            [Box(100, 100, 110, 110, "person"), Box(0, 0, 10, 10, "pan")],
+            [Box(0, 50, 10, 60, "person"), Box(0, 0, 10, 2.5, "pan")],
+        ),
     ]
     table = iou_table(frames, CLASSES)
     person, pot, pan, all_ = table["person"], table["pot"], table["pan"], table["all"]
@@ -96,14 +100,22 @@ def _random_case(rng: np.random.Generator, n_images: int) -> tuple[list[list[Box
             if rng.random() < 0.85:  # detected, with localisation error and sometimes the wrong class
                 j = rng.normal(0, 0.15, 4) * np.array([w, h, w, h])
                 wrong = rng.random() < 0.1
-                frame_preds.append(Box(x + j[0], y + j[1], x + w + j[2], y + h + j[3],
-                                       CLASSES[(CLASSES.index(label) + 1) % 3] if wrong else label,
-                                       float(rng.uniform(0.05, 1.0))))
+                frame_preds.append(
+                    Box(
+                        x + j[0],
+                        y + j[1],
+                        x + w + j[2],
+                        y + h + j[3],
+                        CLASSES[(CLASSES.index(label) + 1) % 3] if wrong else label,
+                        float(rng.uniform(0.05, 1.0)),
+                    )
+                )
         for _ in range(rng.integers(0, 3)):  # false positives, usually at lower confidence
             x, y = rng.uniform(0, 400, 2)
             w, h = rng.uniform(10, 80, 2)
-            frame_preds.append(Box(x, y, x + w, y + h, CLASSES[int(rng.integers(0, 3))],
-                                   float(rng.uniform(0.0, 0.7))))
+            frame_preds.append(
+                Box(x, y, x + w, y + h, CLASSES[int(rng.integers(0, 3))], float(rng.uniform(0.0, 0.7)))
+            )
         refs.append(frame_refs)
         preds.append(frame_preds)
     return preds, refs
@@ -114,18 +126,35 @@ def _coco_map50(preds: list[list[Box]], refs: list[list[Box]]) -> float:
     from pycocotools.cocoeval import COCOeval
 
     cat = {name: i + 1 for i, name in enumerate(CLASSES)}
-    gt = {"images": [{"id": i + 1, "width": 500, "height": 500, "file_name": f"{i}.png"}
-                     for i in range(len(refs))],
-          "categories": [{"id": v, "name": k} for k, v in cat.items()], "annotations": []}
+    gt = {
+        "images": [
+            {"id": i + 1, "width": 500, "height": 500, "file_name": f"{i}.png"} for i in range(len(refs))
+        ],
+        "categories": [{"id": v, "name": k} for k, v in cat.items()],
+        "annotations": [],
+    }
     dets = []
     for i, (frame_preds, frame_refs) in enumerate(zip(preds, refs, strict=True)):
         for b in frame_refs:
-            gt["annotations"].append({"id": len(gt["annotations"]) + 1, "image_id": i + 1,
-                                      "category_id": cat[b.label], "bbox": [b.x0, b.y0, b.width, b.height],
-                                      "area": b.area, "iscrowd": 0})
+            gt["annotations"].append(
+                {
+                    "id": len(gt["annotations"]) + 1,
+                    "image_id": i + 1,
+                    "category_id": cat[b.label],
+                    "bbox": [b.x0, b.y0, b.width, b.height],
+                    "area": b.area,
+                    "iscrowd": 0,
+                }
+            )
         for b in frame_preds:
-            dets.append({"image_id": i + 1, "category_id": cat[b.label],
-                         "bbox": [b.x0, b.y0, b.width, b.height], "score": b.score})
+            dets.append(
+                {
+                    "image_id": i + 1,
+                    "category_id": cat[b.label],
+                    "bbox": [b.x0, b.y0, b.width, b.height],
+                    "score": b.score,
+                }
+            )
     with contextlib.redirect_stdout(io.StringIO()):
         coco = COCO()
         coco.dataset = gt

@@ -147,6 +147,19 @@ def test_a_pot_box_leaves_out_the_mooring_weight_just_behind_it() -> None:
     assert long.y1 > weight.y0  # joined over 12 cm, the box takes the weight in
 
 
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_pot_echo_touching_its_weight_is_cut_at_the_dip_between_them(seed: int) -> None:
+    geometry, camera = bench_geometry(), bench_camera()
+    objects = [SyntheticObject("pot", 4.0, 10.0, 0.4, 170.0), SyntheticObject("pot", 4.28, 10.5, 0.25, 170.0)]
+    pair = synthetic_pair(objects, geometry, camera, seed=seed, seabed_m=None)
+    pot, weight = pair.truth_boxes
+    box = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, preset("default")).boxes[0].box
+    assert box.y1 <= weight.y0 and iou(box.xyxy, pot.xyxy) > 0.6
+    uncut = dataclasses.replace(preset("default"), split_valley_ratio=0.0)
+    whole = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, uncut).boxes[0].box
+    assert whole.y1 > weight.y0
+
+
 def test_two_divers_on_one_line_of_sight_get_one_echo_each() -> None:
     """The far diver's echo is the brighter one; each optical box still gets its own diver."""
     geometry, camera = bench_geometry(), bench_camera()

@@ -6,6 +6,17 @@ from app.core.exchange.labelstudio import export_labelstudio, import_labelstudio
 from app.core.exchange.split import split_by_time, time_groups
 from app.core.exchange.yolo import export_yolo, import_yolo
 
-__all__ = ["ExportItem", "ExportReport", "ImportReport", "export_coco", "export_labelstudio",
-           "export_yolo", "import_coco", "import_labelstudio", "import_yolo", "labeling_config",
-           "split_by_time", "time_groups"]
+__all__ = [
+    "ExportItem",
+    "ExportReport",
+    "ImportReport",
+    "export_coco",
+    "export_labelstudio",
+    "export_yolo",
+    "import_coco",
+    "import_labelstudio",
+    "import_yolo",
+    "labeling_config",
+    "split_by_time",
+    "time_groups",
+]

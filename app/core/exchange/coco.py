@@ -31,8 +31,9 @@ def category_ids(classes: Sequence[str]) -> dict[str, int]:
     return {name: i + 1 for i, name in enumerate(classes)}
 
 
-def coco_document(items: Sequence[ExportItem], classes: Sequence[str],
-                  dropped: list[tuple[str, str]] | None = None) -> dict[str, Any]:
+def coco_document(
+    items: Sequence[ExportItem], classes: Sequence[str], dropped: list[tuple[str, str]] | None = None
+) -> dict[str, Any]:
     """The COCO ground-truth dict for ``items`` (their ``boxes``)."""
     names = check_classes(classes)
     cats = category_ids(names)
@@ -40,8 +41,15 @@ def coco_document(items: Sequence[ExportItem], classes: Sequence[str],
     images: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     for image_id, item in enumerate(items, start=1):
-        images.append({"id": image_id, "file_name": f"{item.stem}{item.image_path.suffix.lower()}",
-                       "width": item.width, "height": item.height, "timestamp_s": item.timestamp_s})
+        images.append(
+            {
+                "id": image_id,
+                "file_name": f"{item.stem}{item.image_path.suffix.lower()}",
+                "width": item.width,
+                "height": item.height,
+                "timestamp_s": item.timestamp_s,
+            }
+        )
         for b in item.boxes:
             if b.label not in cats:
                 dropped.append((item.stem, f"class {b.label!r} is not one of {names}"))
@@ -50,27 +58,44 @@ def coco_document(items: Sequence[ExportItem], classes: Sequence[str],
             if c is None:
                 dropped.append((item.stem, f"box {b.xyxy} lies outside the image"))
                 continue
-            ann = {"id": len(annotations) + 1, "image_id": image_id, "category_id": cats[b.label],
-                   "bbox": [c.x0, c.y0, c.width, c.height], "area": c.area, "iscrowd": 0, "segmentation": []}
+            ann = {
+                "id": len(annotations) + 1,
+                "image_id": image_id,
+                "category_id": cats[b.label],
+                "bbox": [c.x0, c.y0, c.width, c.height],
+                "area": c.area,
+                "iscrowd": 0,
+                "segmentation": [],
+            }
             if b.score is not None:
                 ann["score"] = float(b.score)
             annotations.append(ann)
-    return {"info": {"description": "KnOTS Studio export", "version": "1.0"}, "licenses": [],
-            "images": images, "annotations": annotations,
-            "categories": [{"id": i, "name": n, "supercategory": "object"} for n, i in cats.items()]}
+    return {
+        "info": {"description": "KnOTS Studio export", "version": "1.0"},
+        "licenses": [],
+        "images": images,
+        "annotations": annotations,
+        "categories": [{"id": i, "name": n, "supercategory": "object"} for n, i in cats.items()],
+    }
 
 
-def coco_results(items: Sequence[ExportItem], predictions: Mapping[str, Sequence[Box]],
-                 classes: Sequence[str]) -> list[dict[str, Any]]:
+def coco_results(
+    items: Sequence[ExportItem], predictions: Mapping[str, Sequence[Box]], classes: Sequence[str]
+) -> list[dict[str, Any]]:
     """A COCO results list (detections with scores) using the image ids of :func:`coco_document`."""
     cats = category_ids(check_classes(classes))
     out = []
     for image_id, item in enumerate(items, start=1):
         for b in predictions.get(item.stem, []):
             if b.label in cats:
-                out.append({"image_id": image_id, "category_id": cats[b.label],
-                            "bbox": [b.x0, b.y0, b.width, b.height],
-                            "score": 1.0 if b.score is None else float(b.score)})
+                out.append(
+                    {
+                        "image_id": image_id,
+                        "category_id": cats[b.label],
+                        "bbox": [b.x0, b.y0, b.width, b.height],
+                        "score": 1.0 if b.score is None else float(b.score),
+                    }
+                )
     return out
 
 
@@ -86,9 +111,14 @@ def _write_json_atomic(path: Path, data: Any) -> None:
         raise
 
 
-def export_coco(items: Sequence[ExportItem], path: Path, classes: Sequence[str], *,
-                predictions: Mapping[str, Sequence[Box]] | None = None,
-                results_path: Path | None = None) -> ExportReport:
+def export_coco(
+    items: Sequence[ExportItem],
+    path: Path,
+    classes: Sequence[str],
+    *,
+    predictions: Mapping[str, Sequence[Box]] | None = None,
+    results_path: Path | None = None,
+) -> ExportReport:
     """Write the COCO ground truth to ``path`` and, given ``predictions``, a results file beside it."""
     items = list(items)
     check_unique_stems(items)
@@ -96,11 +126,14 @@ def export_coco(items: Sequence[ExportItem], path: Path, classes: Sequence[str],
     doc = coco_document(items, classes, dropped)
     path = Path(path)
     _write_json_atomic(path, doc)
-    report = ExportReport(out=path, n_items=len(items), n_boxes=len(doc["annotations"]),
-                          dropped_boxes=dropped)
+    report = ExportReport(
+        out=path, n_items=len(items), n_boxes=len(doc["annotations"]), dropped_boxes=dropped
+    )
     report.files = [path]
-    report.boxes_per_class = {c["name"]: sum(1 for a in doc["annotations"] if a["category_id"] == c["id"])
-                              for c in doc["categories"]}
+    report.boxes_per_class = {
+        c["name"]: sum(1 for a in doc["annotations"] if a["category_id"] == c["id"])
+        for c in doc["categories"]
+    }
     if predictions is not None:
         rpath = Path(results_path) if results_path else path.with_name(path.stem + "_results.json")
         _write_json_atomic(rpath, coco_results(items, predictions, classes))
@@ -123,8 +156,9 @@ def import_coco(path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequ
     except UnicodeDecodeError:
         raise InputError("not UTF-8 text", file=path.name) from None
     except json.JSONDecodeError as exc:
-        raise InputError(f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name,
-                         line=exc.lineno) from None
+        raise InputError(
+            f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
+        ) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("images"), list):
         raise InputError("not a COCO detection file: no 'images' list", file=path.name, field="images")
     if not isinstance(doc.get("annotations", []), list) or not isinstance(doc.get("categories", []), list):
@@ -146,8 +180,9 @@ def import_coco(path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequ
             report.unmatched.append((img["file_name"], "no frame with this name in the survey"))
             continue
         if stem in report.boxes_by_stem:
-            report.unmatched.append((img["file_name"],
-                                     f"a second image entry for frame {stem!r}; the first one is kept"))
+            report.unmatched.append(
+                (img["file_name"], f"a second image entry for frame {stem!r}; the first one is kept")
+            )
             continue
         width, height = frames[stem]
         try:
@@ -165,8 +200,13 @@ def import_coco(path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequ
         stem = image_stem[ann["image_id"]]
         name = cat_names.get(ann.get("category_id"))
         if name not in names:
-            report.skipped_boxes.append((stem, f"annotation {ann.get('id', k)} has category "
-                                               f"{ann.get('category_id')!r} ({name}), not one of {names}"))
+            report.skipped_boxes.append(
+                (
+                    stem,
+                    f"annotation {ann.get('id', k)} has category "
+                    f"{ann.get('category_id')!r} ({name}), not one of {names}",
+                )
+            )
             continue
         try:
             x, y, w, h = (float(v) for v in ann["bbox"])
@@ -176,8 +216,18 @@ def import_coco(path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequ
         sx, sy = scale[ann["image_id"]]
         width, height = frames[stem]
         score = ann.get("score")
-        box = clip_to_image(Box(x * sx, y * sy, (x + w) * sx, (y + h) * sy, name,
-                                float(score) if isinstance(score, int | float) else None), width, height)
+        box = clip_to_image(
+            Box(
+                x * sx,
+                y * sy,
+                (x + w) * sx,
+                (y + h) * sy,
+                name,
+                float(score) if isinstance(score, int | float) else None,
+            ),
+            width,
+            height,
+        )
         if box is None:
             report.skipped_boxes.append((stem, f"annotation {ann.get('id', k)} lies outside the image"))
             continue

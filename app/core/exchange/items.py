@@ -59,11 +59,21 @@ class ExportReport:
         return self.n_items / self.elapsed_s if self.elapsed_s > 0 else math.inf
 
     def as_dict(self) -> dict[str, object]:
-        return {"out": str(self.out), "n_items": self.n_items, "n_boxes": self.n_boxes, "splits": self.splits,
-                "boxes_per_class": self.boxes_per_class, "n_groups": self.n_groups, "linked": self.linked,
-                "copied": self.copied, "rendered": self.rendered,
-                "dropped_boxes": [list(d) for d in self.dropped_boxes], "version": self.version,
-                "elapsed_s": round(self.elapsed_s, 4), "files": [str(f) for f in self.files]}
+        return {
+            "out": str(self.out),
+            "n_items": self.n_items,
+            "n_boxes": self.n_boxes,
+            "splits": self.splits,
+            "boxes_per_class": self.boxes_per_class,
+            "n_groups": self.n_groups,
+            "linked": self.linked,
+            "copied": self.copied,
+            "rendered": self.rendered,
+            "dropped_boxes": [list(d) for d in self.dropped_boxes],
+            "version": self.version,
+            "elapsed_s": round(self.elapsed_s, 4),
+            "files": [str(f) for f in self.files],
+        }
 
 
 @dataclass
@@ -80,9 +90,12 @@ class ImportReport:
         return sum(len(v) for v in self.boxes_by_stem.values())
 
     def as_dict(self) -> dict[str, object]:
-        return {"n_boxes": self.n_boxes, "matched": self.matched,
-                "unmatched": [{"name": n, "reason": r} for n, r in self.unmatched],
-                "skipped_boxes": [{"name": n, "reason": r} for n, r in self.skipped_boxes]}
+        return {
+            "n_boxes": self.n_boxes,
+            "matched": self.matched,
+            "unmatched": [{"name": n, "reason": r} for n, r in self.unmatched],
+            "skipped_boxes": [{"name": n, "reason": r} for n, r in self.skipped_boxes],
+        }
 
 
 def check_classes(classes: Sequence[str]) -> list[str]:
@@ -102,8 +115,9 @@ def check_unique_stems(items: Sequence[ExportItem]) -> None:
     seen: set[str] = set()
     for item in items:
         if item.stem in seen:
-            raise InputError(f"two frames share the name {item.stem!r}; export frames with unique names",
-                             field="stem")
+            raise InputError(
+                f"two frames share the name {item.stem!r}; export frames with unique names", field="stem"
+            )
         seen.add(item.stem)
 
 

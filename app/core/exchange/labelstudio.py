@@ -44,13 +44,16 @@ def labeling_config(classes: Sequence[str]) -> str:
     """The sonar-only labeling config: one image, axis-aligned rectangles, ids pinned by category."""
     labels = "\n".join(
         f'    <Label value={quoteattr(name)} background="{COLOURS[i % len(COLOURS)]}" category="{i}"/>'
-        for i, name in enumerate(classes))
-    return ("<View>\n"
-            f'  <Image name="{TO_NAME}" value="$image" zoom="true"/>\n'
-            f'  <RectangleLabels name="{FROM_NAME}" toName="{TO_NAME}" canRotate="false">\n'
-            f"{labels}\n"
-            "  </RectangleLabels>\n"
-            "</View>\n")
+        for i, name in enumerate(classes)
+    )
+    return (
+        "<View>\n"
+        f'  <Image name="{TO_NAME}" value="$image" zoom="true"/>\n'
+        f'  <RectangleLabels name="{FROM_NAME}" toName="{TO_NAME}" canRotate="false">\n'
+        f"{labels}\n"
+        "  </RectangleLabels>\n"
+        "</View>\n"
+    )
 
 
 def paired_labeling_config(classes: Sequence[str]) -> str:
@@ -61,39 +64,53 @@ def paired_labeling_config(classes: Sequence[str]) -> str:
     """
     labels = "\n".join(
         f'      <Label value={quoteattr(name)} background="{COLOURS[i % len(COLOURS)]}" category="{i}"/>'
-        for i, name in enumerate(classes))
-    return ("<View>\n"
-            '  <View style="display: flex; gap: 8px; align-items: flex-start">\n'
-            '    <View style="flex: 1">\n'
-            '      <Header value="Optical"/>\n'
-            '      <Image name="optical" value="$optical" zoom="true"/>\n'
-            "    </View>\n"
-            '    <View style="flex: 1">\n'
-            '      <Header value="Sonar"/>\n'
-            f'      <Image name="{TO_NAME}" value="$image" zoom="true"/>\n'
-            "    </View>\n"
-            "  </View>\n"
-            f'  <RectangleLabels name="{FROM_NAME}" toName="{TO_NAME}" canRotate="false">\n'
-            f"{labels}\n"
-            "  </RectangleLabels>\n"
-            "</View>\n")
+        for i, name in enumerate(classes)
+    )
+    return (
+        "<View>\n"
+        '  <View style="display: flex; gap: 8px; align-items: flex-start">\n'
+        '    <View style="flex: 1">\n'
+        '      <Header value="Optical"/>\n'
+        '      <Image name="optical" value="$optical" zoom="true"/>\n'
+        "    </View>\n"
+        '    <View style="flex: 1">\n'
+        '      <Header value="Sonar"/>\n'
+        f'      <Image name="{TO_NAME}" value="$image" zoom="true"/>\n'
+        "    </View>\n"
+        "  </View>\n"
+        f'  <RectangleLabels name="{FROM_NAME}" toName="{TO_NAME}" canRotate="false">\n'
+        f"{labels}\n"
+        "  </RectangleLabels>\n"
+        "</View>\n"
+    )
 
 
 def _region(box: Box, width: int, height: int, region_id: str) -> dict[str, Any]:
     out: dict[str, Any] = {
-        "id": region_id, "type": "rectanglelabels", "from_name": FROM_NAME, "to_name": TO_NAME,
-        "original_width": width, "original_height": height, "image_rotation": 0,
-        "value": {"x": box.x0 / width * 100.0, "y": box.y0 / height * 100.0,
-                  "width": (box.x1 - box.x0) / width * 100.0, "height": (box.y1 - box.y0) / height * 100.0,
-                  "rotation": 0, "rectanglelabels": [box.label]},
+        "id": region_id,
+        "type": "rectanglelabels",
+        "from_name": FROM_NAME,
+        "to_name": TO_NAME,
+        "original_width": width,
+        "original_height": height,
+        "image_rotation": 0,
+        "value": {
+            "x": box.x0 / width * 100.0,
+            "y": box.y0 / height * 100.0,
+            "width": (box.x1 - box.x0) / width * 100.0,
+            "height": (box.y1 - box.y0) / height * 100.0,
+            "rotation": 0,
+            "rectanglelabels": [box.label],
+        },
     }
     if box.score is not None:
         out["score"] = float(box.score)
     return out
 
 
-def _regions(boxes: Sequence[Box], item: ExportItem, prefix: str, names: Sequence[str],
-             dropped: list[tuple[str, str]]) -> list[dict[str, Any]]:
+def _regions(
+    boxes: Sequence[Box], item: ExportItem, prefix: str, names: Sequence[str], dropped: list[tuple[str, str]]
+) -> list[dict[str, Any]]:
     out = []
     for k, b in enumerate(boxes):
         if b.label not in names:
@@ -107,11 +124,15 @@ def _regions(boxes: Sequence[Box], item: ExportItem, prefix: str, names: Sequenc
     return out
 
 
-def labelstudio_tasks(items: Sequence[ExportItem], classes: Sequence[str], *,
-                      image_url: Callable[[ExportItem], str],
-                      optical_url: Callable[[ExportItem], str] | None = None,
-                      model_version: str = "knots-default",
-                      dropped: list[tuple[str, str]] | None = None) -> list[dict[str, Any]]:
+def labelstudio_tasks(
+    items: Sequence[ExportItem],
+    classes: Sequence[str],
+    *,
+    image_url: Callable[[ExportItem], str],
+    optical_url: Callable[[ExportItem], str] | None = None,
+    model_version: str = "knots-default",
+    dropped: list[tuple[str, str]] | None = None,
+) -> list[dict[str, Any]]:
     """Task dicts, one per frame: automatic boxes as predictions, manual boxes as an annotation."""
     names = check_classes(classes)
     dropped = dropped if dropped is not None else []
@@ -130,18 +151,29 @@ def labelstudio_tasks(items: Sequence[ExportItem], classes: Sequence[str], *,
                 prediction["score"] = sum(scores) / len(scores)
             task["predictions"] = [prediction]
         if item.is_manual:
-            task["annotations"] = [{"result": _regions(item.boxes, item, f"{n}m", names, dropped),
-                                    "ground_truth": False, "was_cancelled": False}]
+            task["annotations"] = [
+                {
+                    "result": _regions(item.boxes, item, f"{n}m", names, dropped),
+                    "ground_truth": False,
+                    "was_cancelled": False,
+                }
+            ]
         tasks.append(task)
     return tasks
 
 
-def export_labelstudio(items: Sequence[ExportItem], out: Path, classes: Sequence[str], *,
-                       image_url: Callable[[ExportItem], str] | None = None,
-                       optical_url: Callable[[ExportItem], str] | None = None,
-                       bundle_images: bool = False, image_root_url: str = DEFAULT_IMAGE_ROOT,
-                       model_version: str = "knots-default",
-                       progress: Progress | None = None) -> ExportReport:
+def export_labelstudio(
+    items: Sequence[ExportItem],
+    out: Path,
+    classes: Sequence[str],
+    *,
+    image_url: Callable[[ExportItem], str] | None = None,
+    optical_url: Callable[[ExportItem], str] | None = None,
+    bundle_images: bool = False,
+    image_root_url: str = DEFAULT_IMAGE_ROOT,
+    model_version: str = "knots-default",
+    progress: Progress | None = None,
+) -> ExportReport:
     """Write ``tasks.json``, ``config.xml`` and ``config_paired.xml`` to a folder or a ``.zip``.
 
     Image URLs come from ``image_url(item)``; by default ``<image_root_url>/<file name>``, which
@@ -167,10 +199,14 @@ def export_labelstudio(items: Sequence[ExportItem], out: Path, classes: Sequence
     url = image_url or (lambda item: f"{image_root_url.rstrip('/')}/{_image_name(item)}")
     opt_url = optical_url or (lambda item: f"{image_root_url.rstrip('/')}/{_optical_name(item)}")
     dropped: list[tuple[str, str]] = []
-    tasks = labelstudio_tasks(items, names, image_url=url, optical_url=opt_url, model_version=model_version,
-                              dropped=dropped)
-    documents = {"tasks.json": json.dumps(tasks, indent=1), "config.xml": labeling_config(names),
-                 "config_paired.xml": paired_labeling_config(names)}
+    tasks = labelstudio_tasks(
+        items, names, image_url=url, optical_url=opt_url, model_version=model_version, dropped=dropped
+    )
+    documents = {
+        "tasks.json": json.dumps(tasks, indent=1),
+        "config.xml": labeling_config(names),
+        "config_paired.xml": paired_labeling_config(names),
+    }
     images: list[tuple[Path, str]] = []
     if bundle_images:
         for item in items:
@@ -215,8 +251,12 @@ def export_labelstudio(items: Sequence[ExportItem], out: Path, classes: Sequence
         else:
             tmp.unlink(missing_ok=True)
         raise
-    n_boxes = sum(len(r.get("result", [])) for t in tasks for key in ("predictions", "annotations")
-                  for r in t.get(key, []))
+    n_boxes = sum(
+        len(r.get("result", []))
+        for t in tasks
+        for key in ("predictions", "annotations")
+        for r in t.get(key, [])
+    )
     report = ExportReport(out=out, n_items=len(items), n_boxes=n_boxes, dropped_boxes=dropped)
     report.files = [out / n for n in documents] if not as_zip else [out]
     report.elapsed_s = time.perf_counter() - t_start
@@ -254,8 +294,11 @@ def _task_stem(task: Mapping[str, Any], frames: Mapping[str, Any]) -> tuple[str 
 def _pick_result(task: Mapping[str, Any], source: str) -> list[dict[str, Any]] | None:
     """The result list to read: the latest kept annotation, or the first prediction."""
     if source == "annotations":
-        kept = [a for a in task.get("annotations") or []
-                if isinstance(a, dict) and not a.get("was_cancelled") and not a.get("skipped")]
+        kept = [
+            a
+            for a in task.get("annotations") or []
+            if isinstance(a, dict) and not a.get("was_cancelled") and not a.get("skipped")
+        ]
         if not kept:
             return None
         latest = max(kept, key=lambda a: str(a.get("updated_at") or a.get("created_at") or ""))
@@ -270,7 +313,8 @@ def _load_tasks(path: Path) -> list[Any]:
         if path.suffix.lower() == ".zip":
             with zipfile.ZipFile(path) as zf:
                 name = next((n for n in zf.namelist() if n.rsplit("/", 1)[-1] == "tasks.json"), None) or next(
-                    (n for n in zf.namelist() if n.endswith(".json")), None)
+                    (n for n in zf.namelist() if n.endswith(".json")), None
+                )
                 if name is None:
                     raise InputError("the .zip holds no JSON task list", file=path.name)
                 text = zf.read(name).decode("utf-8")
@@ -283,8 +327,9 @@ def _load_tasks(path: Path) -> list[Any]:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name,
-                         line=exc.lineno) from None
+        raise InputError(
+            f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
+        ) from None
     if isinstance(data, dict):
         data = [data]
     if not isinstance(data, list):
@@ -292,8 +337,14 @@ def _load_tasks(path: Path) -> list[Any]:
     return data
 
 
-def import_labelstudio(json_path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequence[str], *,
-                       source: str = "annotations", progress: Progress | None = None) -> ImportReport:
+def import_labelstudio(
+    json_path: Path,
+    frames: Mapping[str, tuple[int, int]],
+    classes: Sequence[str],
+    *,
+    source: str = "annotations",
+    progress: Progress | None = None,
+) -> ImportReport:
     """Read rectangle regions from a Label Studio JSON export (or our tasks.json / .zip).
 
     ``source`` is "annotations" (the latest annotation not cancelled or skipped, as Label
@@ -333,17 +384,24 @@ def import_labelstudio(json_path: Path, frames: Mapping[str, tuple[int, int]], c
                 report.skipped_boxes.append((shown, f"region {rid!r} lacks numeric x, y, width, height"))
                 continue
             if float(value.get("rotation") or 0) != 0:
-                report.skipped_boxes.append((shown,
-                                             f"region {rid!r} is rotated; only axis-aligned boxes are kept"))
+                report.skipped_boxes.append(
+                    (shown, f"region {rid!r} is rotated; only axis-aligned boxes are kept")
+                )
                 continue
             if not labels or labels[0] not in names:
-                report.skipped_boxes.append((shown,
-                                             f"region {rid!r} has class {labels!r}, not one of {names}"))
+                report.skipped_boxes.append(
+                    (shown, f"region {rid!r} has class {labels!r}, not one of {names}")
+                )
                 continue
             score = region.get("score")
-            box = Box(x / 100.0 * width, y / 100.0 * height,
-                      (x + w) / 100.0 * width, (y + h) / 100.0 * height, labels[0],
-                      float(score) if isinstance(score, int | float) else None)
+            box = Box(
+                x / 100.0 * width,
+                y / 100.0 * height,
+                (x + w) / 100.0 * width,
+                (y + h) / 100.0 * height,
+                labels[0],
+                float(score) if isinstance(score, int | float) else None,
+            )
             clipped = clip_to_image(box, width, height)
             if clipped is None:
                 report.skipped_boxes.append((shown, f"region {rid!r} lies outside the image"))
@@ -359,5 +417,10 @@ def import_labelstudio(json_path: Path, frames: Mapping[str, tuple[int, int]], c
     return report
 
 
-__all__ = ["export_labelstudio", "import_labelstudio", "labeling_config", "labelstudio_tasks",
-           "paired_labeling_config"]
+__all__ = [
+    "export_labelstudio",
+    "import_labelstudio",
+    "labeling_config",
+    "labelstudio_tasks",
+    "paired_labeling_config",
+]

@@ -38,8 +38,9 @@ class SplitResult:
         return out
 
 
-def time_groups(timestamps_s: Sequence[float], group_gap_s: float = 2.0, max_group_s: float = 30.0,
-                min_groups: int = 10) -> tuple[list[list[int]], int]:
+def time_groups(
+    timestamps_s: Sequence[float], group_gap_s: float = 2.0, max_group_s: float = 30.0, min_groups: int = 10
+) -> tuple[list[list[int]], int]:
     """Indices grouped by time (see module doc); returns (groups, number of forced cuts)."""
     if group_gap_s < 0 or not math.isfinite(group_gap_s):
         raise InputError(f"group_gap_s must be a finite number >= 0, got {group_gap_s}", field="group_gap_s")
@@ -77,14 +78,21 @@ def time_groups(timestamps_s: Sequence[float], group_gap_s: float = 2.0, max_gro
         g = groups[k]
         middle = (ts[g[0]] + ts[g[-1]]) / 2
         cut = next(j for j in range(1, len(g)) if ts[g[j]] >= middle)
-        groups[k:k + 1] = [g[:cut], g[cut:]]
+        groups[k : k + 1] = [g[:cut], g[cut:]]
         forced += 1
     return groups, forced
 
 
-def split_by_time(timestamps_s: Sequence[float], fractions: Sequence[float] = (0.75, 0.25),
-                  names: Sequence[str] = ("train", "val"), *, seed: int = 0, group_gap_s: float = 2.0,
-                  max_group_s: float = 30.0, min_groups: int = 10) -> SplitResult:
+def split_by_time(
+    timestamps_s: Sequence[float],
+    fractions: Sequence[float] = (0.75, 0.25),
+    names: Sequence[str] = ("train", "val"),
+    *,
+    seed: int = 0,
+    group_gap_s: float = 2.0,
+    max_group_s: float = 30.0,
+    min_groups: int = 10,
+) -> SplitResult:
     """Assign each frame to one of ``names`` in about the given fractions, whole groups at a time.
 
     With at least two groups every split with a positive fraction gets at least one group
@@ -94,8 +102,9 @@ def split_by_time(timestamps_s: Sequence[float], fractions: Sequence[float] = (0
         raise InputError(f"{len(fractions)} fractions for {len(names)} split names", field="split")
     frac = np.asarray(fractions, dtype=np.float64)
     if frac.size == 0 or not np.all(np.isfinite(frac)) or np.any(frac < 0) or frac.sum() <= 0:
-        raise InputError(f"split fractions must be >= 0 and sum to more than 0, got {list(fractions)}",
-                         field="split")
+        raise InputError(
+            f"split fractions must be >= 0 and sum to more than 0, got {list(fractions)}", field="split"
+        )
     frac = frac / frac.sum()
     groups, forced = time_groups(timestamps_s, group_gap_s, max_group_s, min_groups)
     n = sum(len(g) for g in groups)

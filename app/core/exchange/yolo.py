@@ -50,8 +50,10 @@ def yolo_label_text(boxes: Sequence[Box], width: float, height: float, class_ind
     for b in boxes:
         cx = (b.x0 + b.x1) / 2 / width
         cy = (b.y0 + b.y1) / 2 / height
-        lines.append(f"{class_index[b.label]} {cx:.6f} {cy:.6f} {(b.x1 - b.x0) / width:.6f} "
-                     f"{(b.y1 - b.y0) / height:.6f}\n")
+        lines.append(
+            f"{class_index[b.label]} {cx:.6f} {cy:.6f} {(b.x1 - b.x0) / width:.6f} "
+            f"{(b.y1 - b.y0) / height:.6f}\n"
+        )
     return "".join(lines)
 
 
@@ -89,8 +91,12 @@ def _validate_items(items: Sequence[ExportItem], view: View) -> None:
     problems: list[Problem] = []
     for item in items:
         if item.image_path.suffix.lower() not in IMAGE_SUFFIXES:
-            problems.append(Problem(f"image type {item.image_path.suffix!r} is not one Ultralytics reads",
-                                    file=str(item.image_path)))
+            problems.append(
+                Problem(
+                    f"image type {item.image_path.suffix!r} is not one Ultralytics reads",
+                    file=str(item.image_path),
+                )
+            )
         if not item.image_path.is_file():
             problems.append(Problem("image file not found", file=str(item.image_path)))
         if view == "fan":
@@ -98,17 +104,27 @@ def _validate_items(items: Sequence[ExportItem], view: View) -> None:
             if g is None:
                 problems.append(Problem("a fan export needs the frame's sonar geometry", file=item.stem))
             elif g.shape != (item.height, item.width):
-                problems.append(Problem(f"frame is {item.width}x{item.height} but its geometry is "
-                                        f"{g.n_beams}x{g.n_ranges}", file=item.stem))
+                problems.append(
+                    Problem(
+                        f"frame is {item.width}x{item.height} but its geometry is {g.n_beams}x{g.n_ranges}",
+                        file=item.stem,
+                    )
+                )
         if len(problems) >= 20:
             break
     if problems:
         raise InputError(problems)
 
 
-def plan_yolo_split(timestamps_s: Sequence[float], is_manual: Sequence[bool], *,
-                    split: Sequence[float] = (0.75, 0.25), seed: int = 0, group_gap_s: float = 2.0,
-                    test_manual: bool = False) -> tuple[list[str], int]:
+def plan_yolo_split(
+    timestamps_s: Sequence[float],
+    is_manual: Sequence[bool],
+    *,
+    split: Sequence[float] = (0.75, 0.25),
+    seed: int = 0,
+    group_gap_s: float = 2.0,
+    test_manual: bool = False,
+) -> tuple[list[str], int]:
     """The split of each frame ("train", "val" or "test") and the number of time groups."""
     split_names = ["train", "val", "test"][: len(split)]
     n = len(timestamps_s)
@@ -118,29 +134,40 @@ def plan_yolo_split(timestamps_s: Sequence[float], is_manual: Sequence[bool], *,
         if len(split) > 2:
             raise InputError("give two fractions (train, val) together with test_manual", field="split")
         if not any(is_manual):
-            raise InputError("test_manual is set but no selected frame has manual labels",
-                             field="test_manual")
+            raise InputError(
+                "test_manual is set but no selected frame has manual labels", field="test_manual"
+            )
         rest = [i for i in range(n) if not is_manual[i]]
         for i in range(n):
             if is_manual[i]:
                 assignment[i] = "test"
-    result = split_by_time([timestamps_s[i] for i in rest], split, split_names, seed=seed,
-                           group_gap_s=group_gap_s)
+    result = split_by_time(
+        [timestamps_s[i] for i in rest], split, split_names, seed=seed, group_gap_s=group_gap_s
+    )
     for k, i in enumerate(rest):
         assignment[i] = result.assignment[k]
     used = set(assignment)
     if "train" not in used or "val" not in used:
-        raise InputError(f"the split leaves {'train' if 'train' not in used else 'val'} empty "
-                         f"({len(rest)} frames in {result.n_groups} time groups); select more frames",
-                         field="split")
+        raise InputError(
+            f"the split leaves {'train' if 'train' not in used else 'val'} empty "
+            f"({len(rest)} frames in {result.n_groups} time groups); select more frames",
+            field="split",
+        )
     return assignment, result.n_groups
 
 
 class YoloWriter:
     """Writes frames of a YOLO data set into ``root`` one at a time (also from separate processes)."""
 
-    def __init__(self, root: Path, classes: Sequence[str], *, view: View = "polar", link: bool = True,
-                 px_per_m: float | None = None) -> None:
+    def __init__(
+        self,
+        root: Path,
+        classes: Sequence[str],
+        *,
+        view: View = "polar",
+        link: bool = True,
+        px_per_m: float | None = None,
+    ) -> None:
         self.root = Path(root)
         self.names = check_classes(classes)
         self.class_index = {name: i for i, name in enumerate(self.names)}
@@ -149,8 +176,9 @@ class YoloWriter:
         self.view = view
         self.link = link
         self.px_per_m = px_per_m
-        self.report = ExportReport(out=self.root, n_items=0, n_boxes=0,
-                                   boxes_per_class=dict.fromkeys(self.names, 0))
+        self.report = ExportReport(
+            out=self.root, n_items=0, n_boxes=0, boxes_per_class=dict.fromkeys(self.names, 0)
+        )
         self._fan_sizes: dict[SonarGeometry, tuple[int, int]] = {}
 
     def make_dirs(self, splits: Sequence[str]) -> None:
@@ -210,11 +238,21 @@ class YoloWriter:
         return path
 
 
-def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[str], *,
-                split: Sequence[float] = (0.75, 0.25), seed: int = 0, group_gap_s: float = 2.0,
-                test_manual: bool = False, view: View = "polar", link: bool = True,
-                yaml_root: str | None = None, px_per_m: float | None = None,
-                progress: Progress | None = None) -> ExportReport:
+def export_yolo(
+    items: Sequence[ExportItem],
+    out_dir: Path,
+    classes: Sequence[str],
+    *,
+    split: Sequence[float] = (0.75, 0.25),
+    seed: int = 0,
+    group_gap_s: float = 2.0,
+    test_manual: bool = False,
+    view: View = "polar",
+    link: bool = True,
+    yaml_root: str | None = None,
+    px_per_m: float | None = None,
+    progress: Progress | None = None,
+) -> ExportReport:
     """Write an Ultralytics detection data set to ``out_dir`` (which must not exist yet).
 
     ``split`` gives the train and val fractions (a third value adds a random test split);
@@ -235,9 +273,14 @@ def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[st
         raise InputError("nothing to export: no frames selected")
     check_unique_stems(items)
     _validate_items(items, view)
-    assignment, n_groups = plan_yolo_split([it.timestamp_s for it in items], [it.is_manual for it in items],
-                                           split=split, seed=seed, group_gap_s=group_gap_s,
-                                           test_manual=test_manual)
+    assignment, n_groups = plan_yolo_split(
+        [it.timestamp_s for it in items],
+        [it.is_manual for it in items],
+        split=split,
+        seed=seed,
+        group_gap_s=group_gap_s,
+        test_manual=test_manual,
+    )
     used = sorted(set(assignment), key=["train", "val", "test"].index)
     tmp = out_dir.with_name(out_dir.name + ".partial")
     if tmp.exists():
@@ -271,6 +314,7 @@ def export_yolo(items: Sequence[ExportItem], out_dir: Path, classes: Sequence[st
 
 # --- import -------------------------------------------------------------------------------
 
+
 def read_names(folder: Path) -> list[str] | None:
     """Class names stored with a label folder: data.yaml ``names`` or a classes.txt, if any."""
     for candidate in (folder / "data.yaml", folder / "dataset.yaml", folder.parent / "data.yaml"):
@@ -299,7 +343,7 @@ def _yaml_names(text: str) -> list[str] | None:
             pairs = [p.split(":", 1) for p in inline.strip("{}").split(",") if ":" in p]
             return [_unquote(v) for _, v in sorted(pairs, key=lambda p: int(p[0]))]
         out: dict[int, str] = {}
-        for sub in lines[k + 1:]:
+        for sub in lines[k + 1 :]:
             if not sub.startswith((" ", "\t")) or not sub.strip():
                 if sub.strip():
                     break
@@ -324,9 +368,16 @@ def _unquote(value: str) -> str:
     return v
 
 
-def import_yolo(folder: Path, frames: Mapping[str, tuple[int, int]], classes: Sequence[str], *,
-                view: View = "polar", geometries: Mapping[str, SonarGeometry] | None = None,
-                px_per_m: float | None = None, progress: Progress | None = None) -> ImportReport:
+def import_yolo(
+    folder: Path,
+    frames: Mapping[str, tuple[int, int]],
+    classes: Sequence[str],
+    *,
+    view: View = "polar",
+    geometries: Mapping[str, SonarGeometry] | None = None,
+    px_per_m: float | None = None,
+    progress: Progress | None = None,
+) -> ImportReport:
     """Read YOLO label files under ``folder`` (an export, a Label Studio YOLO export or a plain folder).
 
     Files are matched to frames by stem. Class ids are mapped through the folder's own names
@@ -342,8 +393,9 @@ def import_yolo(folder: Path, frames: Mapping[str, tuple[int, int]], classes: Se
     if file_names is not None:
         missing = [n for n in file_names if n not in names]
         if missing:
-            report.skipped_boxes.append(("classes", f"classes {missing} are not in the survey ({names}); "
-                                                    "their boxes are skipped"))
+            report.skipped_boxes.append(
+                ("classes", f"classes {missing} are not in the survey ({names}); their boxes are skipped")
+            )
     label_names = file_names if file_names is not None else names
     files = sorted(p for p in folder.rglob("*.txt") if p.name != "classes.txt")
     for n, path in enumerate(files):
@@ -393,5 +445,14 @@ def parse_yolo_fan(path: Path, box: Box, width: int, height: int, fan_width: int
     return Box(box.x0 * sx, box.y0 * sy, box.x1 * sx, box.y1 * sy, box.label, box.score)
 
 
-__all__ = ["IMAGE_SUFFIXES", "YoloWriter", "data_yaml_text", "export_yolo", "import_yolo", "plan_yolo_split",
-           "read_names", "stem_of", "yolo_label_text"]
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "YoloWriter",
+    "data_yaml_text",
+    "export_yolo",
+    "import_yolo",
+    "plan_yolo_split",
+    "read_names",
+    "stem_of",
+    "yolo_label_text",
+]

@@ -111,15 +111,23 @@ def test_fan_export_renders_images_and_maps_boxes(tmp_path: Path, items_factory)
     expected = []
     for b in item.boxes:
         u0, v0, u1, v1 = polar_box_to_fan(b.xyxy, item.geometry)
-        expected.append(Box(max(u0, 0), max(v0, 0), min(u1, layout.width_px), min(v1, layout.height_px),
-                            b.label))
+        expected.append(
+            Box(max(u0, 0), max(v0, 0), min(u1, layout.width_px), min(v1, layout.height_px), b.label)
+        )
     assert_same_boxes(expected, got, tol_px=0.01)
     # and back to polar: the fan rectangle covers the original polar box
-    back = import_yolo(out, frames_of(items), CLASSES, view="fan",
-                       geometries={it.stem: it.geometry for it in items}).boxes_by_stem[item.stem]
+    back = import_yolo(
+        out, frames_of(items), CLASSES, view="fan", geometries={it.stem: it.geometry for it in items}
+    ).boxes_by_stem[item.stem]
     for b in item.boxes:
-        assert any(c.label == b.label and c.x0 <= b.x0 + 1 and c.y0 <= b.y0 + 1 and c.x1 >= b.x1 - 1
-                   and c.y1 >= b.y1 - 1 for c in back)
+        assert any(
+            c.label == b.label
+            and c.x0 <= b.x0 + 1
+            and c.y0 <= b.y0 + 1
+            and c.x1 >= b.x1 - 1
+            and c.y1 >= b.y1 - 1
+            for c in back
+        )
 
 
 def test_bad_input_leaves_nothing_behind(tmp_path: Path, items_factory) -> None:
@@ -159,8 +167,11 @@ def test_import_maps_ids_through_the_folders_own_names(tmp_path: Path) -> None:
     (folder / "labels" / "sonar_0002.txt").write_text("7 0.5 0.5 0.1 0.1\n")
     frames = {"sonar_0001": (100, 200), "sonar_0002": (100, 200)}
     report = import_yolo(folder, frames, CLASSES)
-    assert_same_boxes([Box(37.5, 50, 62.5, 150, "pot"), Box(5, 10, 15, 30, "pan")],
-                      report.boxes_by_stem["sonar_0001"], tol_px=1e-6)
+    assert_same_boxes(
+        [Box(37.5, 50, 62.5, 150, "pot"), Box(5, 10, 15, 30, "pan")],
+        report.boxes_by_stem["sonar_0001"],
+        tol_px=1e-6,
+    )
     reasons = dict(report.unmatched)
     assert "no frame" in reasons["labels/stranger.txt"]
     bad = reasons["labels/sonar_0002.txt"]
