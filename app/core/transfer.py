@@ -9,6 +9,7 @@ the connected component that best covers band x cluster becomes the sonar box, w
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import multiprocessing
@@ -368,6 +369,15 @@ def _find(
     closed = stages.closed
     n_rows, n_cols = closed.shape
     c0, c1 = request.band
+    if params.range_method == "blob" and (c1 <= 0 or c0 >= n_cols):
+        # Just past the sector's edge: lever-arm parallax and the time between the two frames can
+        # still put the object's echo on the edge beams.
+        reach = params.blob_margin_deg / _beam_step_deg(geometry)
+        if -reach < c1 <= 0:
+            request = dataclasses.replace(request, band=(0.0, min(reach, c1 - c0)))
+        elif n_cols <= c0 < n_cols + reach:
+            request = dataclasses.replace(request, band=(n_cols - min(reach, c1 - c0), float(n_cols)))
+        c0, c1 = request.band
     col0 = int(math.floor(max(c0, 0.0)))
     col1 = int(math.ceil(min(c1, float(n_cols))))
     if c1 <= 0 or c0 >= n_cols or col1 <= col0:

@@ -255,6 +255,17 @@ def test_band_outside_the_sonar_sector_is_a_miss() -> None:
     assert result.misses[0].reason == "outside the sonar field of view"
 
 
+def test_a_band_just_past_the_sector_edge_searches_the_edge_beams() -> None:
+    """Parallax and the frames' time gap can leave an object's echo on the last beams."""
+    geometry = bench_geometry()
+    image = (np.random.default_rng(0).rayleigh(1.0, geometry.shape) * 8).astype(np.uint8)
+    image[400:430, 505:512] = 180  # an echo on the starboard edge (+45 degrees)
+    near = transfer_azimuths(image, geometry, [("pot", 46.0, 49.0)], preset("default"))
+    assert [tuple(d.box.xyxy) for d in near.boxes] == [(503.0, 400.0, 512.0, 430.0)]
+    far = transfer_azimuths(image, geometry, [("pot", 47.5, 52.0)], preset("default"))
+    assert not far.boxes and far.misses[0].reason == "outside the sonar field of view"
+
+
 @pytest.mark.parametrize(
     ("box", "needle"),
     [
