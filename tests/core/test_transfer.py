@@ -134,40 +134,49 @@ def test_default_fits_the_box_columns_to_the_echo_when_the_optical_band_is_off()
     assert abs(fitted.x0 - truth.x0) < abs(plain.x0 - truth.x0)
 
 
+def _first_object_boxes(
+    objects: list[SyntheticObject], seed: int, **overrides: object
+) -> tuple[list[Box], list[Box]]:
+    """Truth boxes of a clean synthetic frame, and `default`'s boxes (with overrides) for the
+    optical box of its first object only: the others are there to be seen by the sonar alone."""
+    geometry, camera = bench_geometry(), bench_camera()
+    pair = synthetic_pair(objects, geometry, camera, seed=seed, seabed_m=None)
+    params = dataclasses.replace(preset("default"), **overrides)
+    result = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, params)
+    return pair.truth_boxes, [d.box for d in result.boxes]
+
+
+POT_AND_WEIGHT = [
+    SyntheticObject("pot", 4.0, 10.0, 0.4, 170.0),
+    SyntheticObject("pot", 4.32, 10.5, 0.25, 170.0),
+]
+
+
 def test_a_pot_box_leaves_out_the_mooring_weight_just_behind_it() -> None:
     """A rigid object's echo is one blob: the weight 8 cm behind the pot is another echo."""
-    geometry, camera = bench_geometry(), bench_camera()
-    objects = [SyntheticObject("pot", 4.0, 10.0, 0.4, 170.0), SyntheticObject("pot", 4.32, 10.5, 0.25, 170.0)]
-    pair = synthetic_pair(objects, geometry, camera, seed=3, seabed_m=None)
-    pot, weight = pair.truth_boxes
-    box = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, preset("default")).boxes[0].box
+    (pot, weight), (box,) = _first_object_boxes(POT_AND_WEIGHT, seed=3)
     assert box.y1 <= weight.y0 and iou(box.xyxy, pot.xyxy) > 0.6
-    joined = dataclasses.replace(preset("default"), merge_gap_by_class_m={"pot": 0.12})
-    long = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, joined).boxes[0].box
-    assert long.y1 > weight.y0  # joined over 12 cm, the box takes the weight in
+    _, (joined,) = _first_object_boxes(POT_AND_WEIGHT, seed=3, merge_gap_by_class_m={"pot": 0.12})
+    assert joined.y1 > weight.y0  # joined over 12 cm, the box takes the weight in
 
 
 @pytest.mark.parametrize("seed", [3, 4])
 def test_a_pot_echo_touching_its_weight_is_cut_at_the_dip_between_them(seed: int) -> None:
-    geometry, camera = bench_geometry(), bench_camera()
-    objects = [SyntheticObject("pot", 4.0, 10.0, 0.4, 170.0), SyntheticObject("pot", 4.28, 10.5, 0.25, 170.0)]
-    pair = synthetic_pair(objects, geometry, camera, seed=seed, seabed_m=None)
-    pot, weight = pair.truth_boxes
-    box = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, preset("default")).boxes[0].box
+    touching = [POT_AND_WEIGHT[0], dataclasses.replace(POT_AND_WEIGHT[1], range_m=4.28)]
+    (pot, weight), (box,) = _first_object_boxes(touching, seed=seed)
     assert box.y1 <= weight.y0 and iou(box.xyxy, pot.xyxy) > 0.6
-    uncut = dataclasses.replace(preset("default"), split_valley_ratio=0.0)
-    whole = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, uncut).boxes[0].box
+    _, (whole,) = _first_object_boxes(touching, seed=seed, split_valley_ratio=0.0)
     assert whole.y1 > weight.y0
 
 
 def test_two_divers_on_one_line_of_sight_get_one_echo_each() -> None:
     """The far diver's echo is the brighter one; each optical box still gets its own diver."""
     geometry, camera = bench_geometry(), bench_camera()
-    objects = [
+    divers = [
         SyntheticObject("person", 4.0, -3.0, 1.2, 70.0),
         SyntheticObject("person", 5.5, 0.0, 1.2, 220.0),
     ]
-    pair = synthetic_pair(objects, geometry, camera, seed=3, seabed_m=None)
+    pair = synthetic_pair(divers, geometry, camera, seed=3, seabed_m=None)
     result = transfer(pair.image, geometry, pair.optical_boxes, camera, preset("default"))
     assert [m.reason for m in result.misses] == []
     for detection, truth in zip(result.boxes, pair.truth_boxes, strict=True):
@@ -175,16 +184,12 @@ def test_two_divers_on_one_line_of_sight_get_one_echo_each() -> None:
 
 
 def test_an_echo_that_only_reaches_into_the_band_loses_to_the_one_spanning_it() -> None:
-    geometry, camera = bench_geometry(), bench_camera()
     # A pan, and something small and bright just nearer whose echo pokes into the pan's band.
     objects = [SyntheticObject("pan", 4.3, 10.0, 0.5, 110.0), SyntheticObject("pot", 4.0, 6.6, 0.15, 250.0)]
-    pair = synthetic_pair(objects, geometry, camera, seed=5, seabed_m=None)
-    pan = pair.truth_boxes[0]
-    fitted = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, preset("default"))
-    assert iou(fitted.boxes[0].box.xyxy, pan.xyxy) > 0.7
-    unfitted = dataclasses.replace(preset("default"), band_fit_power=0.0)
-    nearest = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, unfitted)
-    assert iou(nearest.boxes[0].box.xyxy, pan.xyxy) == 0.0
+    (pan, _), (fitted,) = _first_object_boxes(objects, seed=5)
+    assert iou(fitted.xyxy, pan.xyxy) > 0.7
+    _, (nearest,) = _first_object_boxes(objects, seed=5, band_fit_power=0.0)
+    assert iou(nearest.xyxy, pan.xyxy) == 0.0
 
 
 def test_objects_the_camera_does_not_show_are_told_apart() -> None:
