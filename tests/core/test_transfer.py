@@ -260,6 +260,34 @@ def test_band_outside_the_sonar_sector_is_a_miss() -> None:
     assert result.misses[0].reason == "outside the sonar field of view"
 
 
+@pytest.mark.parametrize("preset_name", ["paper", "default"])
+def test_odd_frames_and_boxes_never_crash_and_boxes_stay_in_the_frame(preset_name: str) -> None:
+    """Noise, stripes, saturation, blocks; boxes cut by the frame, huge or tiny, unknown classes."""
+    camera, rng = bench_camera(), np.random.default_rng(1)
+    grids = [SMALL, SonarGeometry(0.5, 12.0, 300, bearing_table_deg(130, 96, "uniform"))]
+    for trial in range(24):
+        geometry = grids[trial % 2]
+        rows, cols = geometry.shape
+        image = [
+            rng.integers(0, 256, (rows, cols), dtype=np.uint8),
+            np.full((rows, cols), 255, np.uint8),
+            np.where(np.arange(rows)[:, None] % 3 == 0, 255, 0).repeat(cols, axis=1).astype(np.uint8),
+            np.where(rng.random((rows, cols)) < 0.5, 255, 0).astype(np.uint8),
+        ][trial % 4]
+        image[rng.integers(0, rows) :, rng.integers(0, cols) :] //= 2
+        boxes = []
+        for _ in range(4):
+            x0, y0 = float(rng.uniform(-40, camera.width - 2)), float(rng.uniform(-40, camera.height - 2))
+            x1 = min(x0 + float(rng.uniform(1, camera.width)), camera.width + 30.0)
+            y1 = min(y0 + float(rng.uniform(1, camera.height)), camera.height + 30.0)
+            if x1 > 0 and y1 > 0:
+                boxes.append(Box(x0, y0, x1, y1, str(rng.choice(["person", "pot", "pan", "tyre"]))))
+        result = transfer(image, geometry, boxes, camera, preset(preset_name))
+        assert len(result.boxes) + len(result.misses) == len(boxes)
+        for d in result.boxes:
+            assert 0 <= d.box.x0 < d.box.x1 <= cols and 0 <= d.box.y0 < d.box.y1 <= rows
+
+
 def test_a_band_just_past_the_sector_edge_searches_the_edge_beams() -> None:
     """Parallax and the frames' time gap can leave an object's echo on the last beams."""
     geometry = bench_geometry()
