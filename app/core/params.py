@@ -126,6 +126,8 @@ class TransferParams:
     # Reject an echo when its contrast beside the band is high on "either" side or on "both"
     # ("shared": either side when another optical box's band overlaps this one, else both).
     blob_side_test: SideTest = "both"
+    # An echo failing that test is kept with its score times this factor, not rejected (0: rejected).
+    blob_spill_factor: float = 0.0
     # With the range prior: the nearest cluster scoring at least this share of the best one is
     # chosen (0: the best one), as what the camera shows is the nearest object on its line of sight.
     prior_nearest_fraction: float = 0.0
@@ -189,7 +191,7 @@ class TransferParams:
             bad("min_run_rows" if self.min_run_rows < 0 else "outside_px", "must not be negative")
         if not 0 <= self.peak_fraction < 1:
             bad("peak_fraction", "must be in [0, 1)")
-        for name in ("refine_fraction", "refine_row_fraction", "prior_nearest_fraction"):
+        for name in ("refine_fraction", "refine_row_fraction", "prior_nearest_fraction", "blob_spill_factor"):
             if not 0 <= getattr(self, name) < 1:
                 bad(name, "must be in [0, 1)")
         if self.refine_smooth_deg <= 0:
@@ -371,6 +373,9 @@ _DEFAULT = dataclasses.replace(
     merge_gap_by_class_m={"person": 0.5},
     # ... and where a pot's echo touches its weight's, the two are cut apart at the dip between them.
     split_valley_ratio=0.3,
+    # An echo that continues beside the band may be an object with a neighbour next to it: it is
+    # kept, at 0.05 of its score, for when the band holds nothing better.
+    blob_spill_factor=0.05,
     max_extent_factor=1.0,
     # The values below serve range_method="profile" (the previous default, kept for comparison:
     # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_tolerance=0.5).

@@ -551,17 +551,24 @@ def _find_by_blob(
     ]
     kept = []
     evidence = []
+    spilling = []
     for start, end in runs:
         own = float(np.maximum(inside[start:end], 0).mean())
         values = [float(np.maximum(side[start:end], 0).mean()) for side in sides]
         either = params.blob_side_test == "either" or (params.blob_side_test == "shared" and request.shared)
         spill = (max if either else min)(values, default=0.0)
-        if spill < params.profile_outside_ratio * own:
+        if spill < params.profile_outside_ratio * own or params.blob_spill_factor > 0:
+            # An echo going on beside the band may still be an object with a neighbour next to
+            # it: kept with its score cut by blob_spill_factor, for when nothing better is there.
             kept.append((start, end))
             evidence.append(own * (end - start) * range_step)
+            spilling.append(spill >= params.profile_outside_ratio * own)
     if not kept:
         return "every echo in the azimuth band continues outside it (sidelobes or seabed)"
     scores = _scores(kept, geometry, request, params, evidence)
+    for i, spills in enumerate(spilling):
+        if spills and scores[i] is not None:
+            scores[i] = (scores[i] or 0.0) * params.blob_spill_factor
     boxes = [_blob_box(stages, geometry, request, params, col0, col1, inside, *run) for run in kept]
     c0, c1 = request.band
     fits = [max(0.0, min(b[2], c1) - max(b[0], c0)) / (max(b[2], c1) - min(b[0], c0)) for b in boxes]

@@ -226,6 +226,20 @@ def test_a_cluster_spilling_far_outside_the_band_is_rejected() -> None:
     assert "outside the azimuth band" in result.misses[0].reason
 
 
+def test_default_keeps_an_echo_going_on_beside_the_band_only_as_a_last_resort() -> None:
+    """An object flanked by neighbours looks like a sidelobe arc: boxed only if nothing better is there."""
+    image = (np.random.default_rng(0).rayleigh(1.0, (200, 64)) * 8).astype(np.uint8)
+    image[100:110, 25:40] = 200  # echo continuing 1.5-3 deg beside the band on both sides
+    alone = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], preset("default"))
+    assert [d.box.y0 for d in alone.boxes] == [100.0]
+    strict = dataclasses.replace(preset("default"), blob_spill_factor=0.0)
+    rejected = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], strict)
+    assert not rejected.boxes and "continues outside it" in rejected.misses[0].reason
+    image[140:150, 29:35] = 200  # a compact echo within the band, further out
+    both = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], preset("default"))
+    assert [d.box.y0 for d in both.boxes] == [142.0]
+
+
 def test_short_clusters_are_not_objects() -> None:
     image = _frame_with_object((100, 106), (30, 34))  # 6 rows: the paper needs more than 6
     result = transfer_azimuths(
