@@ -370,7 +370,7 @@ _DEFAULT = dataclasses.replace(
     blob_side_test="shared",
     # A diver's echo breaks up over limbs, tank and fins; a pot's or a pan's is one rigid body, and
     # what lies just behind it in range (the mooring's line and weight) is another echo.
-    merge_gap_by_class_m={"person": 0.5},
+    merge_gap_by_class_m={"person": 0.3},
     # ... and where a pot's echo touches its weight's, the two are cut apart at the dip between them.
     split_valley_ratio=0.3,
     # An echo that continues beside the band may be an object with a neighbour next to it: it is

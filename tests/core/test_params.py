@@ -92,7 +92,7 @@ def test_unknown_preset_is_an_input_error() -> None:
 
 def test_the_range_join_gap_is_per_class_where_given() -> None:
     params = preset("default")
-    assert params.merge_gap("person") == pytest.approx(0.5)
+    assert params.merge_gap("person") == pytest.approx(0.3)
     assert params.merge_gap("pot") == 0.0  # rigid: its echo is one blob
     sized = TransferParams(merge_gap_m=0.05, merge_gap_per_size=0.3)
     assert sized.merge_gap("pan") == pytest.approx(0.15) and sized.merge_gap("tyre") == pytest.approx(0.05)
