@@ -131,6 +131,8 @@ class TransferParams:
     # With the range prior: the nearest cluster scoring at least this share of the best one is
     # chosen (0: the best one), as what the camera shows is the nearest object on its line of sight.
     prior_nearest_fraction: float = 0.0
+    # ... counting only echoes at most this many metres before the best one (None: any).
+    prior_nearest_within_m: float | None = None
     # range_method="blob": an echo's score is multiplied by (its bearing overlap with the optical
     # band, as a 1-D IOU) to this power (0: not at all).
     band_fit_power: float = 0.0
@@ -183,6 +185,7 @@ class TransferParams:
             "max_extent_factor",
             "merge_gap_per_size",
             "refine_margin_deg",
+            "prior_nearest_within_m",
         ):
             value = getattr(self, name)
             if value is not None and value < 0:
@@ -362,6 +365,7 @@ _DEFAULT = dataclasses.replace(
     binarisation="robust",
     range_method="blob",
     prior_nearest_fraction=0.2,
+    prior_nearest_within_m=0.5,
     band_fit_power=1.0,
     # A pot turned on its line shows the camera the 0.57 m diagonal of its 0.4 m square.
     prior_sizes_m={"pot": 0.57},

@@ -582,12 +582,20 @@ def _find_by_blob(
     if not ranked:
         return _TOO_NEAR
     if params.prior_nearest_fraction > 0:
-        # What the camera shows is in front: the nearest echo that scores nearly as well wins.
+        # What the camera shows is in front: the nearest echo that scores nearly as well wins, if
+        # it lies at most prior_nearest_within_m before the best (a mooring's line and weight lie
+        # just behind its object; a float, a rock or a diver well in front is something else).
         # Where another optical box shares the bearings and that echo is its object's, the joint
         # choice (_assign) gives it to that box.
         best = scores[ranked[0]] or 0.0
+        reach_m = math.inf if params.prior_nearest_within_m is None else params.prior_nearest_within_m
         near = min(
-            (i for i in ranked if (scores[i] or 0.0) >= params.prior_nearest_fraction * best),
+            (
+                i
+                for i in ranked
+                if (scores[i] or 0.0) >= params.prior_nearest_fraction * best
+                and (kept[ranked[0]][0] - kept[i][1]) * geometry.range_step_m <= reach_m
+            ),
             key=lambda i: kept[i][0],
             default=ranked[0],
         )

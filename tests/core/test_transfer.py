@@ -169,6 +169,16 @@ def test_a_pot_echo_touching_its_weight_is_cut_at_the_dip_between_them(seed: int
     assert whole.y1 > weight.y0
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_nearest_echo_wins_only_when_it_lies_just_before_the_best(seed: int) -> None:
+    """A pan at 5 m, something else at 4 m on the same bearing: a metre in front is not the pan."""
+    objects = [SyntheticObject("pan", 5.0, 10.0, 0.5, 110.0), SyntheticObject("pot", 4.0, 10.0, 0.3, 100.0)]
+    (pan, _), (box,) = _first_object_boxes(objects, seed=seed)
+    assert iou(box.xyxy, pan.xyxy) > 0.6
+    _, (nearest,) = _first_object_boxes(objects, seed=seed, prior_nearest_within_m=None)
+    assert iou(nearest.xyxy, pan.xyxy) == 0.0
+
+
 def test_two_divers_on_one_line_of_sight_get_one_echo_each() -> None:
     """The far diver's echo is the brighter one; each optical box still gets its own diver."""
     geometry, camera = bench_geometry(), bench_camera()
