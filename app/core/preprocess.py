@@ -350,14 +350,7 @@ def _preprocess_blob(
     binarised = np.asarray(cv2.compare(contrast, edge, cv2.CMP_GT), dtype=np.uint8)
     clock.lap("binarise")
     seeds = contrast > max(params.blob_seed_sigma, params.blob_edge_sigma)
-    if seeds.any():
-        count, labels = cv2.connectedComponents(binarised, connectivity=8, ltype=cv2.CV_32S)
-        keep = np.zeros(count, dtype=np.uint8)
-        keep[np.unique(labels[seeds])] = 255
-        keep[0] = 0
-        closed = np.take(keep, np.asarray(labels, dtype=np.int32))
-    else:
-        closed = np.zeros_like(binarised)
+    closed = _seeded_pieces(seeds, binarised, 255) if seeds.any() else np.zeros_like(binarised)
     note = None
     if bg_std == 0 and int(brightened.max()) == int(brightened.min()):
         note = "the frame is constant (or empty): nothing stands out from the background"
@@ -400,11 +393,16 @@ class _Clock:
 def grown_from_seeds(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
     """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell: the
     hysteresis that grows strong cells into whole echoes (boolean masks in and out)."""
-    count, labels = cv2.connectedComponents((region | seeds).astype(np.uint8), connectivity=8)
-    keep = np.zeros(count, dtype=bool)
-    keep[np.unique(labels[seeds])] = True
-    keep[0] = False
-    return np.asarray(keep[labels])
+    return _seeded_pieces(seeds, (region | seeds).view(np.uint8), 1).view(bool)
+
+
+def _seeded_pieces(seeds: np.ndarray, region: np.ndarray, on: int) -> np.ndarray:
+    """``on`` where a cell's 8-connected piece of the nonzero uint8 ``region`` holds a seed, else 0."""
+    count, labels = cv2.connectedComponents(region, connectivity=8, ltype=cv2.CV_32S)
+    keep = np.zeros(count, dtype=np.uint8)
+    keep[np.unique(labels[seeds])] = on
+    keep[0] = 0
+    return np.take(keep, np.asarray(labels, dtype=np.int32))
 
 
 def _beam_step_deg(geometry: SonarGeometry) -> float:

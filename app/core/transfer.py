@@ -249,8 +249,7 @@ def _run(
     stages: Stages | None,
 ) -> TransferResult:
     for request in requests:
-        a0, a1 = request.band
-        request.shared = any(o is not request and o.band[0] < a1 and a0 < o.band[1] for o in requests)
+        request.shared = any(o is not request and _bands_overlap(o, request) for o in requests)
     if stages is None:
         stages = preprocess(image, geometry, params)
     else:
@@ -307,10 +306,7 @@ def _assign(
                 continue
             seen.add(i)
             group.append(i)
-            a0, a1 = requests[i].band
-            stack += [
-                j for j in ranked if j not in seen and requests[j].band[0] < a1 and a0 < requests[j].band[1]
-            ]
+            stack += [j for j in ranked if j not in seen and _bands_overlap(requests[i], requests[j])]
         if len(group) < 2 or len(group) > _MAX_JOINT_REQUESTS:
             continue
         best_value, best_pick = -math.inf, None
@@ -329,6 +325,10 @@ def _assign(
             for i, choice in zip(group, best_pick, strict=True):
                 chosen[i] = choice
     return chosen
+
+
+def _bands_overlap(a: _Request, b: _Request) -> bool:
+    return a.band[0] < b.band[1] and b.band[0] < a.band[1]
 
 
 def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
@@ -396,8 +396,9 @@ def _find(
     beam_step = _beam_step_deg(geometry)
     min_run = params.min_run(range_step)
     segments = _segments(nonzero_rows)
-    if params.merge_gap_m:
-        segments = _merge(segments, int(round(params.merge_gap_m / range_step)))
+    gap_m = params.merge_gap(request.label)
+    if gap_m > 0:
+        segments = _merge(segments, int(round(gap_m / range_step)))
     runs = [(a, b) for a, b in segments if b - a > min_run]
     if not runs:
         return f"no range cluster longer than {min_run} rows in the azimuth band"
@@ -515,12 +516,13 @@ def _find_by_profile(
 def _find_by_blob(
     stages: Stages, geometry: SonarGeometry, request: _Request, params: TransferParams, col0: int, col1: int
 ) -> list[Candidate] | str:
-    """Range clusters and box from the closed stage of ``range_method="blob"`` (the echoes).
+    """Echo candidates, best first, from the closed stage of ``range_method="blob"``.
 
-    A cluster is a run of rows where the band holds echo (gaps up to ``merge_gap_per_size`` of
-    the class size joined); it is rejected when the contrast just outside the band reaches
-    ``profile_outside_ratio`` of the band's, and scored by its contrast times the range prior. The
-    box is the echo connected to the band within the chosen rows and ``blob_margin_deg`` of it.
+    A cluster is a run of rows where the band holds echo: joined over the class's gap
+    (``merge_gap``), or, for classes not joined, cut at deep dips (``split_valley_ratio``). It
+    scores its contrast times length times the range prior, times its fit to the band, times
+    ``blob_spill_factor`` when the contrast just outside the band reaches ``profile_outside_ratio``
+    of its own. Its box is the echo connected to the band within its rows and ``blob_margin_deg``.
     """
     cmap = stages.contrast
     if cmap is None:
@@ -549,13 +551,13 @@ def _find_by_blob(
         )
         if b > a
     ]
+    either = params.blob_side_test == "either" or (params.blob_side_test == "shared" and request.shared)
     kept = []
     evidence = []
     spilling = []
     for start, end in runs:
         own = float(np.maximum(inside[start:end], 0).mean())
         values = [float(np.maximum(side[start:end], 0).mean()) for side in sides]
-        either = params.blob_side_test == "either" or (params.blob_side_test == "shared" and request.shared)
         spill = (max if either else min)(values, default=0.0)
         if spill < params.profile_outside_ratio * own or params.blob_spill_factor > 0:
             # An echo going on beside the band may still be an object with a neighbour next to
@@ -726,7 +728,9 @@ def _scores(
     params: TransferParams,
     evidence: list[float],
 ) -> list[float | None]:
-    """Per cluster: evidence times the range prior (None: implausibly near); "nearest" ranks by range."""
+    """Per cluster: evidence times the range prior, log-normal about the expected range
+    (``prior_sigma`` in natural-log units); None for clusters nearer than ``prior_tolerance`` x the
+    expected range. Without a prior ("nearest", or no class size), the nearest scores highest."""
     if params.cluster_choice == "nearest" or request.expected_range_m is None:
         return [float(len(runs) - i) for i in range(len(runs))]
     expected = request.expected_range_m
@@ -749,29 +753,15 @@ def _choose(
     geometry: SonarGeometry,
     request: _Request,
     params: TransferParams,
-    evidence: list[float] | None = None,
+    evidence: list[float],
 ) -> tuple[int, int] | None:
-    """The nearest cluster (paper), or the best by evidence times the optical size prior.
-
-    The prior is log-normal about the expected range (``prior_sigma`` in natural-log units);
-    clusters nearer than ``prior_tolerance`` x the expected range are not considered.
-    """
-    if params.cluster_choice == "nearest" or request.expected_range_m is None:
-        return runs[0]
-    expected = request.expected_range_m
-    centres_m = [float(geometry.range_m_at((a + b) / 2)) for a, b in runs]
-    plausible = [i for i, r in enumerate(centres_m) if r >= params.prior_tolerance * expected]
+    """The nearest cluster (paper), or the best by evidence times the optical size prior
+    (``_scores``); None when every cluster is implausibly near."""
+    scores = _scores(runs, geometry, request, params, evidence)
+    plausible = [i for i, v in enumerate(scores) if v is not None]
     if not plausible:
         return None
-    weights = evidence if evidence is not None else [float(b - a) for a, b in runs]
-
-    def score(i: int) -> float:
-        log_ratio = math.log(max(centres_m[i], 1e-3) / expected)
-        return max(weights[i], 1e-9) ** params.prior_evidence_power * math.exp(
-            -0.5 * (log_ratio / params.prior_sigma) ** 2
-        )
-
-    return runs[max(plausible, key=score)]
+    return runs[max(plausible, key=lambda i: scores[i] or 0.0)]
 
 
 @dataclass
