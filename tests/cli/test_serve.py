@@ -86,6 +86,15 @@ def _wait_job(base: str, job_id: int, timeout_s: float = 60) -> dict:  # type: i
     raise AssertionError(f"job {job_id} did not finish: {job}")
 
 
+def _serve_two_web_processes(
+    data_dir: Path, tmp_path: Path
+) -> tuple[subprocess.Popen[bytes], int, str, Path]:
+    """`knots serve` with two web processes on a free port: (process, port, base URL, log file)."""
+    port, log = live.free_port(), tmp_path / "server.log"
+    server = live.start(data_dir, port, log, "--no-auth", "--web-workers", "2")
+    return server, port, f"http://127.0.0.1:{port}", log
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process tree from /proc")
 def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tmp_path: Path) -> None:
@@ -97,9 +106,7 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
         survey_id = ingest_bundle(
             session=session, settings=settings, path=make_bundle(tmp_path / "bundle", 12, unpaired=0)
         ).id
-    port, log = live.free_port(), tmp_path / "server.log"
-    base = f"http://127.0.0.1:{port}"
-    server = live.start(data_dir, port, log, "--no-auth", "--web-workers", "2")
+    server, port, base, log = _serve_two_web_processes(data_dir, tmp_path)
     seen: set[int] = set()
     try:
         live.wait_up(base, server, log, timeout_s=60)
@@ -139,9 +146,7 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
 def test_web_processes_end_when_the_serve_process_is_killed(tmp_path: Path) -> None:
     data_dir = tmp_path / "data"
     Settings(data_dir=data_dir).ensure_dirs()
-    port, log = live.free_port(), tmp_path / "server.log"
-    base = f"http://127.0.0.1:{port}"
-    server = live.start(data_dir, port, log, "--no-auth", "--web-workers", "2")
+    server, port, base, log = _serve_two_web_processes(data_dir, tmp_path)
     seen: set[int] = set()
     try:
         live.wait_up(base, server, log, timeout_s=60)
