@@ -70,6 +70,9 @@ def test_overrides_parse_values_by_type() -> None:
         ("row_sigma", "abc", "finite number"),
         ("diffusion_step", "0.5", "unstable"),
         ("closing_px", "0", "at least 1"),
+        ("merge_gap_by_class_m", '{"pot": -0.1}', "non-negative metres"),
+        ("blob_spill_factor", "1.5", "must be in [0, 1)"),
+        ("prior_nearest_within_m", "-0.5", "must not be negative"),
     ],
 )
 def test_bad_override_names_the_parameter(name: str, value: str, needle: str) -> None:
