@@ -37,6 +37,8 @@ async def get_read_session() -> AsyncIterator[Session]:
 
 
 SessionDep = Annotated[Session, Depends(get_read_session)]
+
+
 async def get_request_write_session() -> AsyncIterator[Session]:
     """A write session per request; its transactions (in the endpoint's thread) take the write lock."""
     with Session(get_engine(write=True)) as session:
