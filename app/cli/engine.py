@@ -229,6 +229,62 @@ def autolabel_command(
     )
 
 
+def given_bands(
+    truth: list[Any], geometry: Any, jitter_deg: float, rng: Any
+) -> list[tuple[str, float, float]]:
+    """Per truth box, its bearing extent as the optical band (class, deg0, deg1), in camera azimuth.
+
+    With ``jitter_deg`` each edge moves by N(0, jitter_deg) degrees, as a detector and a calibration
+    would move it; edges that cross are swapped, and the band is kept inside the sonar's sector.
+    """
+    lo_edge = float(geometry.bearing_deg_at(0.0))
+    hi_edge = float(geometry.bearing_deg_at(float(geometry.n_beams)))
+    bands = []
+    for box in truth:
+        deg0, deg1 = float(geometry.bearing_deg_at(box.x0)), float(geometry.bearing_deg_at(box.x1))
+        if jitter_deg > 0:
+            deg0, deg1 = sorted((deg0 + rng.normal(0.0, jitter_deg), deg1 + rng.normal(0.0, jitter_deg)))
+        deg0 = min(max(deg0, lo_edge), hi_edge - 1e-3)
+        deg1 = min(max(deg1, deg0 + 1e-3), hi_edge)
+        # transfer_azimuths takes camera azimuths: sonar bearing + yaw_offset_deg.
+        bands.append((box.label, deg0 + geometry.yaw_offset_deg, deg1 + geometry.yaw_offset_deg))
+    return bands
+
+
+def transfer_given_bands(
+    image: Any, geometry: Any, bands: list[tuple[str, float, float]], params: Any
+) -> Any:
+    """The engine call of ``--bands truth``: the one place evaluation runs it on given bands."""
+    from app.core.transfer import transfer_azimuths
+
+    return transfer_azimuths(image, geometry, bands, params)
+
+
+def _given_band_frames(
+    bundle: Any, params: Any, indices: list[int], jitter_deg: float, seed: int, bar: Any, task: Any
+) -> tuple[list[tuple[list[Any], list[Any]]], dict[str, int]]:
+    import numpy as np
+
+    geometry = bundle.geometry()
+    frames: list[tuple[list[Any], list[Any]]] = []
+    misses: dict[str, int] = {}
+    for index in indices:
+        rec = bundle.sonar_frames[index]
+        truth = bundle.truth_sonar_boxes(rec) or []
+        # One generator per frame: the same seed gives the same bands whatever frames are chosen.
+        rng = np.random.default_rng([seed, index])
+        bands = given_bands(truth, geometry, jitter_deg, rng)
+        autos: list[Any] = []
+        if bands:
+            result = transfer_given_bands(bundle.read_sonar(rec), geometry, bands, params)
+            autos = [d.box for d in result.boxes]
+            for miss in result.misses:
+                misses[miss.reason] = misses.get(miss.reason, 0) + 1
+        frames.append((autos, truth))
+        bar.advance(task)
+    return frames, misses
+
+
 def evaluate_bundle(
     bundle_path: Path,
     against: str,
@@ -237,8 +293,18 @@ def evaluate_bundle(
     max_gap_s: float = 0.05,
     workers: int = 1,
     progress: bool = True,
+    bands: str = "optical",
+    band_jitter_deg: float = 0.0,
+    seed: int = 0,
 ) -> dict[str, Any]:
-    """Transfer over a bundle and compare with truth or manual boxes: the paper's Table I."""
+    """Transfer over a bundle and compare with truth or manual boxes: the paper's Table I.
+
+    ``bands="optical"`` transfers the bundle's optical boxes; ``bands="truth"`` gives the engine
+    each truth box's bearing extent as its band (moved by N(0, band_jitter_deg) per edge, seeded),
+    which evaluates the range stage alone and needs no optical side.
+    """
+    import math
+
     from app.core.boxes import iou
     from app.core.bundle import load_bundle
     from app.core.metrics import iou_table
@@ -246,12 +312,43 @@ def evaluate_bundle(
 
     if against not in ("truth", "manual"):
         raise InputError(f"--against must be 'truth' or 'manual', got {against!r}", field="against")
+    if bands not in ("optical", "truth"):
+        raise InputError(f"--bands must be 'optical' or 'truth', got {bands!r}", field="bands")
+    if bands == "truth" and against != "truth":
+        raise InputError(
+            "--bands truth takes its bands from the truth boxes: use it with --against truth", field="bands"
+        )
+    if not (math.isfinite(band_jitter_deg) and band_jitter_deg >= 0):
+        raise InputError(
+            f"--band-jitter-deg must be >= 0 degrees, got {band_jitter_deg}", field="band_jitter_deg"
+        )
+    if band_jitter_deg > 0 and bands != "truth":
+        raise InputError(
+            "--band-jitter-deg moves given bands: use it with --bands truth", field="band_jitter_deg"
+        )
     bundle = load_bundle(bundle_path, check_images=False)
     reference = bundle.truth_sonar_boxes if against == "truth" else bundle.manual_sonar_boxes
     indices = [i for i, rec in enumerate(bundle.sonar_frames) if reference(rec) is not None]
     if not indices:
         folder = "truth/sonar" if against == "truth" else "labels/sonar"
         raise InputError(f"the bundle has no reference boxes under {folder}/", file=folder)
+    if bands == "truth":
+        with _progress() as bar:
+            task = bar.add_task("evaluating with truth bands", total=len(indices), visible=progress)
+            given, given_misses = _given_band_frames(
+                bundle, params, indices, band_jitter_deg, seed, bar, task
+            )
+        return {
+            "table": dict(iou_table(given, bundle.classes)),
+            "frames": len(given),
+            "transfer_misses": given_misses,
+            "split_view": False,
+        }
+    if bundle.sonar_only:
+        raise InputError(
+            "the bundle is sonar-only (no optical frames to transfer); evaluate it with --bands truth",
+            field="bands",
+        )
     # Against simulator truth, objects the paired optical frame does not show (outside the camera's
     # view, past its visibility, or no optical frame within max_gap_s) are counted apart: the
     # paper's manual labels were drawn looking at the optical frames (docs/engine.md).
@@ -330,12 +427,32 @@ def evaluate_command(
     param: ParamOption = None,
     max_gap_s: Annotated[float, typer.Option("--max-gap-s", help="Pairing limit in seconds.")] = 0.05,
     workers: Annotated[int, typer.Option("--workers", help="Processes (0 = one per core).")] = 0,
+    bands: Annotated[
+        str,
+        typer.Option(
+            "--bands",
+            help="optical: transfer the optical boxes; truth: each truth box's bearing extent is the band.",
+        ),
+    ] = "optical",
+    band_jitter_deg: Annotated[
+        float,
+        typer.Option("--band-jitter-deg", help="With --bands truth: move each band edge by N(0, D) degrees."),
+    ] = 0.0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of --band-jitter-deg.")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
 ) -> None:
     """Run the transfer on a bundle and print the paper's Table I against truth or manual boxes."""
     params = _params(preset_name, param)
     report = evaluate_bundle(
-        bundle_path, against, params, max_gap_s=max_gap_s, workers=_workers(workers), progress=not as_json
+        bundle_path,
+        against,
+        params,
+        max_gap_s=max_gap_s,
+        workers=_workers(workers),
+        progress=not as_json,
+        bands=bands,
+        band_jitter_deg=band_jitter_deg,
+        seed=seed,
     )
     table = report["table"]
     if as_json:
@@ -345,9 +462,11 @@ def evaluate_command(
     from rich.table import Table
 
     scope = ", objects the paired optical frame shows" if report["split_view"] else ""
-    view = Table(
-        title=f"IOU against {against} ({preset_name} preset, {report['frames']} frames{scope})"
-    )
+    if bands == "truth":
+        scope = ", bands from the truth boxes" + (
+            f" moved by N(0, {band_jitter_deg:g} deg), seed {seed}" if band_jitter_deg > 0 else ""
+        )
+    view = Table(title=f"IOU against {against} ({preset_name} preset, {report['frames']} frames{scope})")
     for column in (
         "class",
         "n",

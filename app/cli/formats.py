@@ -9,6 +9,7 @@ from typing import Any
 import typer
 
 from app.cli.base import cli, friendly_errors
+from app.core.errors import InputError
 
 
 @cli.command("convert")
@@ -130,3 +131,127 @@ def convert(
             typer.echo(f"{kind}: {part['n_frames']} frames -> {out / kind}")
         if not (out / "camera.json").exists() or not (out / "survey.json").exists():
             typer.echo("note: the bundle also needs survey.json and camera.json (see docs/bundle-format.md)")
+
+
+def _pair(text: str | None, option: str, sep: str) -> list[float] | None:
+    if text is None:
+        return None
+    parts = text.split(sep)
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 2:
+        raise InputError(
+            f"{option} {text!r}: expected two numbers separated by '{sep}'", field=option.lstrip("-")
+        )
+    return values
+
+
+@cli.command("convert-fan")
+@friendly_errors
+def convert_fan(
+    images: Path = typer.Argument(..., help="Folder of fan (cartesian) sonar images"),
+    out: Path = typer.Option(..., "--out", help="New bundle folder to write (sonar-only)"),
+    boxes: Path | None = typer.Option(
+        None,
+        help="Boxes in fan pixels: a folder of VOC .xml or YOLO .txt files (one per image), or a COCO .json",
+    ),
+    box_format: str | None = typer.Option(
+        None, "--box-format", help="voc, coco or yolo (default: from --boxes)"
+    ),
+    masks: Path | None = typer.Option(
+        None, help="Folder of per-pixel class masks (same names as the images)"
+    ),
+    classes: str | None = typer.Option(
+        None, help="Class names, comma-separated, in mask-value order (value 1 first; 0 is background)"
+    ),
+    ignore_class: list[str] | None = typer.Option(
+        None, "--ignore-class", help="A class to leave out, e.g. a tank wall (repeatable)"
+    ),
+    geometry: Path | None = typer.Option(
+        None, "--geometry", help="JSON file with the fan geometry (options below override it)"
+    ),
+    apex: str | None = typer.Option(None, help="Sonar position in the image, X,Y in fan pixels"),
+    bearings: str | None = typer.Option(None, help="Bearings of the outer beam centres, MIN:MAX in degrees"),
+    beams: int | None = typer.Option(None, help="Number of beams (polar columns)"),
+    spacing: str | None = typer.Option(None, help="Beam spacing: uniform (default) or sine"),
+    near_px: float | None = typer.Option(
+        None, "--near-px", help="Range of the first polar row, fan px from the apex"
+    ),
+    far_px: float | None = typer.Option(
+        None, "--far-px", help="Range of the last polar row, fan px from the apex"
+    ),
+    m_per_px: float | None = typer.Option(None, "--m-per-px", help="Metres per fan pixel"),
+    range_rows: int | None = typer.Option(
+        None, "--range-rows", help="Rows of the polar frame (default: one per fan pixel of range)"
+    ),
+    frames: str | None = typer.Option(
+        None, help="Frame numbers to convert (the last number in each file name), e.g. 0-1199 or 0-99,200-299"
+    ),
+    fps: float = typer.Option(1.0, help="Frame rate for the timestamps (frame number / fps)"),
+    name: str | None = typer.Option(None, help="Survey name (default: the folder above the images)"),
+    force: bool = typer.Option(False, help="Replace OUT if an earlier fan-image conversion wrote it"),
+    json_out: bool = typer.Option(False, "--json", help="Print the conversion summary as JSON"),
+) -> None:
+    """Convert a folder of fan images (+ boxes, masks) into a sonar-only bundle of polar frames."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from app.core.formats.fanimages import FanDataset, class_list, convert_fan_images, fan_geometry
+
+    bearing_range = _pair(bearings, "--bearings", ":")
+    fan = fan_geometry(
+        {
+            "apex_px": _pair(apex, "--apex", ","),
+            "bearing_min_deg": bearing_range[0] if bearing_range else None,
+            "bearing_max_deg": bearing_range[1] if bearing_range else None,
+            "n_beams": beams,
+            "spacing": spacing,
+            "near_px": near_px,
+            "far_px": far_px,
+            "m_per_px": m_per_px,
+            "n_ranges": range_rows,
+        },
+        geometry_file=geometry,
+    )
+    names = class_list(classes)
+    if not names:
+        raise InputError("give --classes NAME,NAME,... (in mask-value order, value 1 first)", field="classes")
+    dataset = FanDataset(
+        images,
+        fan,
+        names,
+        boxes=boxes,
+        box_format=box_format,
+        masks_dir=masks,
+        ignore=list(ignore_class or []),
+        frames=frames,
+        fps=fps,
+        name=name,
+    )
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console, transient=True
+    ) as bar:
+        task = bar.add_task("fan images", total=None, visible=not json_out)
+
+        def progress(stage: str, done: int, total: int | None) -> None:
+            bar.update(task, description=stage, completed=done, total=total)
+
+        sensor = convert_fan_images(dataset, out, force=force, progress=progress)
+    for warning in sensor["warnings"]:
+        console.print(f"[yellow]warning:[/yellow] {warning}")
+    if json_out:
+        typer.echo(json.dumps(sensor, indent=2))
+        return
+    truth = sensor["truth_boxes"]
+    typer.echo(
+        f"sonar: {sensor['n_frames']} frames (numbers {sensor['first_frame']}-{sensor['last_frame']}), "
+        f"{sensor['n_beams']} beams x {sensor['n_ranges']} ranges, {sensor['range_min_m']:.2f}-"
+        f"{sensor['range_max_m']:.2f} m -> {out / 'sonar'}"
+    )
+    typer.echo(
+        f"truth: {truth['from_mask'] + truth['from_mask_pixels']} boxes from masks, {truth['from_box']} "
+        f"covering fan boxes, {truth['ignored']} left out -> {out / 'truth' / 'sonar'}"
+    )

@@ -47,7 +47,7 @@ class Bundle:
     root: Path
     name: str
     classes: list[str]
-    camera: CameraModel
+    camera_model: CameraModel | None  # None for a sonar-only bundle (no camera.json, no optical/)
     sonar: SonarSpec
     optical_frames: list[FrameRecord]
     sonar_frames: list[FrameRecord]
@@ -58,6 +58,20 @@ class Bundle:
     warnings: list[str] = field(default_factory=list)
     _tmp: Any = field(default=None, repr=False)  # keeps an extracted .zip alive
     sensor: dict[str, Any] = field(default_factory=dict)  # sensor.json: metadata of native recordings
+
+    @property
+    def sonar_only(self) -> bool:
+        """No camera.json and no optical/ (e.g. converted fan images): sonar frames and truth only."""
+        return self.camera_model is None
+
+    @property
+    def camera(self) -> CameraModel:
+        if self.camera_model is None:
+            raise InputError(
+                "the bundle is sonar-only (no camera.json, no optical/); this step needs the camera",
+                file="camera.json",
+            )
+        return self.camera_model
 
     def geometry(self) -> SonarGeometry:
         return self.sonar.geometry(self.sonar_shape[0])
@@ -277,10 +291,13 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
 
     camera: CameraModel | None = None
     sonar: SonarSpec | None = None
+    # A sonar-only bundle (converted fan images, for example) has neither camera.json nor optical/.
+    sonar_only = not (root / "camera.json").exists() and not (root / "optical").exists()
     try:
-        if not (root / "camera.json").is_file():
+        if not sonar_only and not (root / "camera.json").is_file():
             raise InputError("missing", file="camera.json")
-        camera = CameraModel.from_json(read_json(root / "camera.json"), file="camera.json")
+        if not sonar_only:
+            camera = CameraModel.from_json(read_json(root / "camera.json"), file="camera.json")
     except InputError as exc:
         problems.problems.extend(exc.problems)
     try:
@@ -290,8 +307,12 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
     except InputError as exc:
         problems.problems.extend(exc.problems)
 
-    optical_frames = _read_frames_csv(
-        root / "optical" / "frames.csv", "optical/frames.csv", root / "optical", problems, True
+    optical_frames = (
+        []
+        if sonar_only
+        else _read_frames_csv(
+            root / "optical" / "frames.csv", "optical/frames.csv", root / "optical", problems, True
+        )
     )
     sonar_csv = root / "sonar" / "frames.csv"
     if not sonar_csv.is_file() and (root / "sonar").is_dir():
@@ -390,7 +411,7 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
             problems.problems.extend(exc.problems)
 
     problems.raise_if_any()
-    assert camera is not None and sonar is not None
+    assert (camera is not None or sonar_only) and sonar is not None
     return Bundle(
         root,
         name,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -207,3 +208,99 @@ def test_bench_reports_the_whole_per_pair_path() -> None:
     assert report["frame"] == {"beams": 512, "ranges": 1500, "optical_boxes": 2}
     assert report["ms_per_pair"] > 0 and report["pairs_per_s"] > 0 and report["pairs_per_s_all_cores"] > 0
     assert {"brighten", "diffuse", "binarise", "close", "transfer"} <= set(report["stages_ms"])
+
+
+@pytest.fixture(scope="module")
+def fan_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A sonar-only bundle converted from synthetic fan images: two bright objects per frame."""
+    from app.core.formats.fanimages import FanDataset, convert_fan_images, fan_geometry
+    from tests.core.formats.fan_data import CLASSES, GEOMETRY, write_dataset
+
+    root = tmp_path_factory.mktemp("fan")
+    data = write_dataset(root / "set", n_frames=6)
+    dataset = FanDataset(
+        data["Images"],
+        fan_geometry(GEOMETRY),
+        CLASSES,
+        boxes=data["BoxAnnotations"],
+        masks_dir=data["Masks"],
+        ignore=["wall"],
+    )
+    convert_fan_images(dataset, root / "bundle")
+    return root / "bundle"
+
+
+def _evaluate_json(bundle: Path, *args: str) -> dict[str, Any]:
+    code, out, err = _run("evaluate", str(bundle), "--against", "truth", "--json", "--workers", "1", *args)
+    assert code == 0, err
+    return json.loads(out)
+
+
+TABLE_KEYS = {
+    "n",
+    "n_overlap",
+    "n_iou_gt_05",
+    "mean_iou",
+    "mean_iou_se",
+    "mean_iou_overlap",
+    "mean_iou_overlap_se",
+    "misses",
+    "false_positives",
+}
+
+
+def test_evaluate_with_truth_bands_scores_a_sonar_only_bundle(fan_bundle: Path) -> None:
+    table = _evaluate_json(fan_bundle, "--bands", "truth")
+    assert set(table) == {"bottle", "can", "tire", "all"}
+    assert all(set(row) == TABLE_KEYS for row in table.values())  # the same Table I as with optical bands
+    assert table["all"]["n"] == 12 and table["can"]["n"] == 6 and table["bottle"]["n"] == 0
+    # Bright objects on a dark floor, given their exact bearings: each is found at its range.
+    assert table["all"]["n_overlap"] == 12 and table["all"]["mean_iou"] > 0.6
+    code, out, _ = _run("evaluate", str(fan_bundle), "--against", "truth", "--bands", "truth")
+    assert code == 0 and "bands from the truth boxes" in out and "mean IOU" in out
+
+
+def test_band_jitter_is_seeded_and_moves_the_bands(fan_bundle: Path) -> None:
+    exact = _evaluate_json(fan_bundle, "--bands", "truth")
+    a = _evaluate_json(fan_bundle, "--bands", "truth", "--band-jitter-deg", "4", "--seed", "1")
+    b = _evaluate_json(fan_bundle, "--bands", "truth", "--band-jitter-deg", "4", "--seed", "1")
+    assert a == b
+    assert a["all"]["mean_iou"] < exact["all"]["mean_iou"] - 0.05
+
+
+def test_given_band_edges_move_by_the_jitter_asked_for() -> None:
+    from app.cli.engine import given_bands
+    from app.core.boxes import Box
+    from app.core.geometry import SonarGeometry
+
+    geometry = SonarGeometry(1.0, 10.0, 100, np.linspace(-30, 30, 121), yaw_offset_deg=2.0)
+    boxes = [Box(50.5, 10, 70.5, 20, "pot")] * 4000  # bearing -5 .. +5 degrees
+    exact = given_bands(boxes[:1], geometry, 0.0, np.random.default_rng(0))
+    assert exact == [("pot", pytest.approx(-3.0), pytest.approx(7.0))]  # camera azimuth = bearing + yaw
+    moved = np.array([b[1:] for b in given_bands(boxes, geometry, 1.0, np.random.default_rng(0))])
+    assert np.std(moved[:, 0]) == pytest.approx(1.0, abs=0.05)
+    assert np.mean(moved[:, 1]) == pytest.approx(7.0, abs=0.05)
+    assert np.all(moved[:, 1] > moved[:, 0])
+
+
+def test_evaluate_with_truth_bands_on_a_bundle_with_optical_frames(sim_bundle: Path) -> None:
+    table = _evaluate_json(sim_bundle, "--bands", "truth")
+    bundle = load_bundle(sim_bundle)
+    n_truth = sum(len(bundle.truth_sonar_boxes(r) or []) for r in bundle.sonar_frames)
+    assert table["all"]["n"] == n_truth  # every truth box, whether the camera shows it or not
+    assert "given_detection" not in table["all"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--bands", "truth", "--against", "manual"), "use it with --against truth"),
+        (("--band-jitter-deg", "1"), "use it with --bands truth"),
+        (("--bands", "truth", "--band-jitter-deg", "-1"), "[band_jitter_deg]"),
+        (("--bands", "lidar"), "[bands]: --bands must be 'optical' or 'truth'"),
+        ((), "sonar-only (no optical frames to transfer); evaluate it with --bands truth"),
+    ],
+)
+def test_evaluate_band_options_are_checked(fan_bundle: Path, args: tuple[str, ...], needle: str) -> None:
+    code, _, err = _run("evaluate", str(fan_bundle), *args)
+    assert code == 2 and needle in err, err
