@@ -148,6 +148,17 @@ def _pair(text: str | None, option: str, sep: str) -> list[float] | None:
     return values
 
 
+def _m_per_px(text: str | None) -> float | list[float] | None:
+    if text is None:
+        return None
+    if "," in text:
+        return _pair(text, "--m-per-px", ",")
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"--m-per-px {text!r}: expected a number or X,Y", field="m_per_px") from None
+
+
 @cli.command("convert-fan")
 @friendly_errors
 def convert_fan(
@@ -182,7 +193,9 @@ def convert_fan(
     far_px: float | None = typer.Option(
         None, "--far-px", help="Range of the last polar row, fan px from the apex"
     ),
-    m_per_px: float | None = typer.Option(None, "--m-per-px", help="Metres per fan pixel"),
+    m_per_px: str | None = typer.Option(
+        None, "--m-per-px", help="Metres per fan pixel, or X,Y when the export stretched the fan"
+    ),
     range_rows: int | None = typer.Option(
         None, "--range-rows", help="Rows of the polar frame (default: one per fan pixel of range)"
     ),
@@ -191,6 +204,9 @@ def convert_fan(
     ),
     fps: float = typer.Option(1.0, help="Frame rate for the timestamps (frame number / fps)"),
     name: str | None = typer.Option(None, help="Survey name (default: the folder above the images)"),
+    skip_other_fans: bool = typer.Option(
+        False, help="Leave out frames drawn with another fan (another set-up) than the geometry's"
+    ),
     force: bool = typer.Option(False, help="Replace OUT if an earlier fan-image conversion wrote it"),
     json_out: bool = typer.Option(False, "--json", help="Print the conversion summary as JSON"),
 ) -> None:
@@ -210,7 +226,7 @@ def convert_fan(
             "spacing": spacing,
             "near_px": near_px,
             "far_px": far_px,
-            "m_per_px": m_per_px,
+            "m_per_px": _m_per_px(m_per_px),
             "n_ranges": range_rows,
         },
         geometry_file=geometry,
@@ -229,6 +245,7 @@ def convert_fan(
         frames=frames,
         fps=fps,
         name=name,
+        skip_other_fans=skip_other_fans,
     )
     console = Console(stderr=True)
     with Progress(
@@ -255,3 +272,5 @@ def convert_fan(
         f"truth: {truth['from_mask'] + truth['from_mask_pixels']} boxes from masks, {truth['from_box']} "
         f"covering fan boxes, {truth['ignored']} left out -> {out / 'truth' / 'sonar'}"
     )
+    if sensor["other_fans_skipped"] and sensor["other_fan_frames"]:
+        typer.echo(f"skipped {len(sensor['other_fan_frames'])} frames drawn with another fan")

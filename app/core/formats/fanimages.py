@@ -48,6 +48,10 @@ from app.core.geometry import (
 FAN_FORMAT = "fan-images"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 BOX_FORMATS = ("voc", "coco", "yolo")
+# A frame whose drawn (non-zero) area overlaps the geometry's sector less than this (IOU) was
+# drawn with another fan: another sonar set-up, or the geometry is off. Frames of one set-up
+# score 0.996-0.998 on the ARIS water-tank set, frames of its other set-up 0.86.
+FAN_MATCH_IOU = 0.95
 Progress = Callable[[str, int, int | None], None]
 
 
@@ -61,29 +65,44 @@ class FanGeometry:
     ``apex_px``: the sonar's position (x right, y down) in fan pixel-edge coordinates, which may lie
     outside the image (below it, for most exports). ``bearings_deg``: the beam centres, ascending
     (negative = port = left in the image). ``near_px``/``far_px``: the ranges of the first and last
-    polar row, in fan pixels from the apex. ``m_per_px``: metres per fan pixel. ``n_ranges``: rows of
-    the polar frame.
+    polar row, in fan pixels from the apex along the boresight (image rows). ``m_per_px``: metres per
+    fan pixel across and along the image, (x, y); they differ when an export stretched the fan to
+    fit its image. ``n_ranges``: rows of the polar frame.
+
+    Stretched fans are handled through an unstretched view of the image, whose pixels are
+    ``m_per_px[1]`` square: column u of the image is column ``ax + (u - ax) * mx / my`` there.
     """
 
     apex_px: tuple[float, float]
     bearings_deg: np.ndarray
     near_px: float
     far_px: float
-    m_per_px: float
+    m_per_px: tuple[float, float]
     n_ranges: int
 
     def sonar_geometry(self) -> SonarGeometry:
         return SonarGeometry(
-            self.near_px * self.m_per_px,
-            self.far_px * self.m_per_px,
+            self.near_px * self.m_per_px[1],
+            self.far_px * self.m_per_px[1],
             self.n_ranges,
             np.asarray(self.bearings_deg, dtype=np.float64),
         )
 
     def layout(self, width_px: int, height_px: int) -> FanLayout:
-        """The fan image's placement: metres (x starboard, y forward) <-> its pixel-edge coordinates."""
+        """The unstretched view's placement: metres (x starboard, y forward) <-> its pixel edges."""
         x, y = self.apex_px
-        return FanLayout(1.0 / self.m_per_px, width_px, height_px, -x * self.m_per_px, y * self.m_per_px)
+        step = self.m_per_px[1]
+        return FanLayout(1.0 / step, width_px, height_px, -x * step, y * step)
+
+    def unstretched_u(self, u: np.ndarray | float) -> np.ndarray:
+        """Image column (pixel edges) -> column of the unstretched view."""
+        ax = self.apex_px[0]
+        return ax + (np.asarray(u, dtype=np.float64) - ax) * (self.m_per_px[0] / self.m_per_px[1])
+
+    def image_u(self, u: np.ndarray | float) -> np.ndarray:
+        """Column of the unstretched view -> image column (pixel edges)."""
+        ax = self.apex_px[0]
+        return ax + (np.asarray(u, dtype=np.float64) - ax) * (self.m_per_px[1] / self.m_per_px[0])
 
     def as_json(self) -> dict[str, Any]:
         return {
@@ -91,7 +110,7 @@ class FanGeometry:
             "bearings_deg": [round(float(b), 9) for b in self.bearings_deg],
             "near_px": float(self.near_px),
             "far_px": float(self.far_px),
-            "m_per_px": float(self.m_per_px),
+            "m_per_px": [float(self.m_per_px[0]), float(self.m_per_px[1])],
             "n_ranges": int(self.n_ranges),
         }
 
@@ -197,7 +216,19 @@ def fan_geometry(options: dict[str, Any], *, geometry_file: Path | None = None) 
     if near is not None and far is not None and not 0 <= near < far:
         problem("far_px", f"need 0 <= near_px < far_px, got {near} and {far}")
         far = None
-    m_per_px = number("m_per_px", positive=True)
+    m_per_px: tuple[float, float] | None = None
+    if "m_per_px" not in values:
+        missing("m_per_px")
+    else:
+        raw = values["m_per_px"]
+        pair = list(raw) if isinstance(raw, list | tuple) else [raw, raw]
+        if len(pair) != 2 or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+            for v in pair
+        ):
+            problem("m_per_px", f"must be a positive number, or [x, y] for stretched fans, got {raw!r}")
+        else:
+            m_per_px = (float(pair[0]), float(pair[1]))
 
     bearings: np.ndarray | None = None
     if "bearings_deg" in values:
@@ -261,6 +292,7 @@ class FanSampler:
     layout: FanLayout
     map_x: np.ndarray
     map_y: np.ndarray
+    _cache: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def build(cls, fan: FanGeometry, width_px: int, height_px: int) -> FanSampler:
@@ -269,7 +301,8 @@ class FanSampler:
         rows, cols = np.mgrid[0 : geometry.n_ranges, 0 : geometry.n_beams].astype(np.float64)
         range_m = np.asarray(geometry.range_m_at(rows + 0.5))
         bearing = np.radians(np.asarray(geometry.bearing_deg_at(cols + 0.5)))
-        u, v = layout.to_px(range_m * np.sin(bearing), range_m * np.cos(bearing))
+        u_flat, v = layout.to_px(range_m * np.sin(bearing), range_m * np.cos(bearing))
+        u = fan.image_u(u_flat)
         # remap indexes pixel centres: the centre of pixel u sits at edge coordinate u + 0.5.
         return cls(
             fan,
@@ -291,6 +324,27 @@ class FanSampler:
         )
         return float(inside.mean())
 
+    def fan_mask(self) -> np.ndarray:
+        """The image pixels whose centre lies inside the polar grid's sector (beam and row edges)."""
+        v, u = np.mgrid[0 : self.height_px, 0 : self.width_px].astype(np.float64) + 0.5
+        x_m, y_m = self.layout.to_m(self.fan.unstretched_u(u), v)
+        cols = np.asarray(self.geometry.x_at_bearing(np.degrees(np.arctan2(x_m, y_m))))
+        rows = np.asarray(self.geometry.y_at_range(np.hypot(x_m, y_m)))
+        return (cols >= 0) & (cols <= self.geometry.n_beams) & (rows >= 0) & (rows <= self.geometry.n_ranges)
+
+    def fan_agreement(self, image: np.ndarray) -> float:
+        """How well the image's drawn (non-zero) area matches the geometry's sector: their IOU."""
+        drawn = image > 0
+        fan = self._mask()
+        union = np.count_nonzero(drawn | fan)
+        return float(np.count_nonzero(drawn & fan) / union) if union else 0.0
+
+    def _mask(self) -> np.ndarray:
+        cached = self._cache.get("mask")
+        if cached is None:
+            cached = self._cache["mask"] = self.fan_mask()
+        return cached
+
     def polar(self, image: np.ndarray, *, nearest: bool = False) -> np.ndarray:
         """The polar frame of a fan image (linear), or of a label mask (``nearest=True``)."""
         interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
@@ -305,6 +359,7 @@ class FanSampler:
         du = (self.layout.x_left_m - standard.x_left_m) * self.layout.px_per_m
         dv = (standard.y_top_m - self.layout.y_top_m) * self.layout.px_per_m
         u0, v0, u1, v1 = box
+        u0, u1 = float(self.fan.unstretched_u(u0)), float(self.fan.unstretched_u(u1))
         return fan_box_to_polar((u0 + du, v0 + dv, u1 + du, v1 + dv), self.geometry, self.layout.px_per_m)
 
 
@@ -579,6 +634,7 @@ class FanDataset:
     frames: str | None = None
     fps: float = 1.0  # timestamps are frame number / fps
     name: str | None = None
+    skip_other_fans: bool = False  # leave out frames whose fan does not match the geometry
 
 
 def detect_box_format(boxes: Path) -> str:
@@ -742,6 +798,8 @@ def convert_fan_images(
     rows: list[tuple[str, float]] = []
     counts = dict.fromkeys(("mask", "mask_pixels", "box", "outside", "ignored"), 0)
     frames_without_mask = 0
+    other_fans: list[int] = []
+    converted: list[int] = []
     warnings: list[str] = []
     params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
     try:
@@ -766,11 +824,16 @@ def convert_fan_images(
                     "all fan images must have one size",
                     file=image_name,
                 )
+            if sampler.fan_agreement(image) < FAN_MATCH_IOU:
+                other_fans.append(number)
+                if dataset.skip_other_fans:
+                    continue
             polar = sampler.polar(image)
             stem = path.stem
             if not cv2.imwrite(str(staging / "sonar" / f"{stem}.png"), polar, params):
                 raise InputError("could not write the polar frame", file=f"sonar/{stem}.png")
             rows.append((f"{stem}.png", number / dataset.fps))
+            converted.append(number)
 
             items: list[FanBox] = []
             if dataset.boxes is not None:
@@ -864,6 +927,13 @@ def convert_fan_images(
             if progress is not None:
                 progress("fan images", done, len(frames))
         assert sampler is not None
+        if not rows:
+            raise InputError(
+                f"no selected image is drawn with this geometry's fan (IOU >= {FAN_MATCH_IOU}); "
+                "check the geometry",
+                file=str(dataset.images_dir),
+                field="geometry",
+            )
         with (staging / "sonar" / "frames.csv").open("w", encoding="utf-8") as fh:
             fh.write("file,timestamp\n")
             for name, stamp in rows:
@@ -886,6 +956,11 @@ def convert_fan_images(
             warnings.append(
                 f"{counts['outside']} box(es) lie outside the fan's range window and were left out"
             )
+        if other_fans and not dataset.skip_other_fans:
+            warnings.append(
+                f"{len(other_fans)} frame(s) are drawn with another fan than the geometry's (IOU < "
+                f"{FAN_MATCH_IOU}; first: {other_fans[0]}): another set-up? --skip-other-fans leaves them out"
+            )
         if frames_without_mask:
             warnings.append(f"{frames_without_mask} frame(s) have no mask; their truth covers the fan boxes")
         sensor = {
@@ -893,8 +968,10 @@ def convert_fan_images(
             "source": str(dataset.images_dir),
             "n_frames": len(rows),
             "frames": dataset.frames,
-            "first_frame": frames[0][0],
-            "last_frame": frames[-1][0],
+            "first_frame": converted[0],
+            "last_frame": converted[-1],
+            "other_fan_frames": other_fans,
+            "other_fans_skipped": dataset.skip_other_fans,
             "image_size_px": [sampler.width_px, sampler.height_px],
             "fan_geometry": dataset.fan.as_json(),
             "n_beams": geometry.n_beams,

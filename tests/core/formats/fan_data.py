@@ -64,20 +64,20 @@ OBJECTS = [
 ]
 
 
-def pixel_polar() -> tuple[np.ndarray, np.ndarray]:
-    """Range (m) and bearing (deg) of every fan pixel centre."""
+def pixel_polar(m_per_px: tuple[float, float] = (M_PER_PX, M_PER_PX)) -> tuple[np.ndarray, np.ndarray]:
+    """Range (m) and bearing (deg) of every fan pixel centre (x and y pixel sizes may differ)."""
     v, u = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float64)
-    x_m = (u + 0.5 - APEX[0]) * M_PER_PX
-    y_m = (APEX[1] - (v + 0.5)) * M_PER_PX
+    x_m = (u + 0.5 - APEX[0]) * m_per_px[0]
+    y_m = (APEX[1] - (v + 0.5)) * m_per_px[1]
     return np.hypot(x_m, y_m), np.degrees(np.arctan2(x_m, y_m))
 
 
 def draw(
-    objects: list[Sector], seed: int
+    objects: list[Sector], seed: int, m_per_px: tuple[float, float] = (M_PER_PX, M_PER_PX)
 ) -> tuple[np.ndarray, np.ndarray, list[tuple[Sector, tuple[int, ...]]]]:
     """Fan image, class mask and each object's fan box (x0, y0, x1, y1 pixel edges)."""
     rng = np.random.default_rng(seed)
-    range_m, bearing = pixel_polar()
+    range_m, bearing = pixel_polar(m_per_px)
     inside_fan = (range_m >= NEAR_PX * M_PER_PX) & (range_m <= FAR_PX * M_PER_PX) & (np.abs(bearing) <= 20.3)
     image = np.where(inside_fan, rng.normal(25, 6, range_m.shape), 0).clip(0, 255)
     mask = np.zeros(range_m.shape, np.uint8)
@@ -114,9 +114,8 @@ def voc_xml(name: str, boxes: list[tuple[Sector, tuple[int, ...]]], *, xywh: boo
         if xywh:
             inner = f"<x>{x0}</x>\n\t\t\t<y>{y0}</y>\n\t\t\t<w>{x1 - x0}</w>\n\t\t\t<h>{y1 - y0}</h>"
         else:
-            inner = (
-                f"<xmin>{x0}</xmin>\n\t\t\t<ymin>{y0}</ymin>\n\t\t\t<xmax>{x1}</xmax>\n\t\t\t<ymax>{y1}</ymax>"
-            )
+            sep = "\n\t\t\t"
+            inner = f"<xmin>{x0}</xmin>{sep}<ymin>{y0}</ymin>{sep}<xmax>{x1}</xmax>{sep}<ymax>{y1}</ymax>"
         parts.append(
             f"\t<object>\n\t\t<name>{obj.label}</name>\n\t\t<bndbox>\n\t\t\t{inner}\n\t\t</bndbox>\n\t</object>"
         )
@@ -125,7 +124,12 @@ def voc_xml(name: str, boxes: list[tuple[Sector, tuple[int, ...]]], *, xywh: boo
 
 
 def write_dataset(
-    root: Path, n_frames: int = 3, *, objects: list[Sector] | None = None, start: int = 0
+    root: Path,
+    n_frames: int = 3,
+    *,
+    objects: list[Sector] | None = None,
+    start: int = 0,
+    m_per_px: tuple[float, float] = (M_PER_PX, M_PER_PX),
 ) -> dict[str, Path]:
     """Images/, Masks/, BoxAnnotations/ (VOC, x y w h), coco.json and Yolo/ for frames start.. ."""
     objects = OBJECTS if objects is None else objects
@@ -139,7 +143,7 @@ def write_dataset(
     }
     for number in range(start, start + n_frames):
         stem = f"fan-{number}"
-        image, mask, boxes = draw(objects, seed=number)
+        image, mask, boxes = draw(objects, seed=number, m_per_px=m_per_px)
         cv2.imwrite(str(folders["Images"] / f"{stem}.png"), image)
         cv2.imwrite(str(folders["Masks"] / f"{stem}.png"), mask)
         (folders["BoxAnnotations"] / f"{stem}.xml").write_text(voc_xml(f"{stem}.png", boxes))

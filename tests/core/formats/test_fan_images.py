@@ -269,3 +269,53 @@ def test_a_sonar_only_bundle_says_so_when_the_camera_is_asked_for(tmp_path: Path
     bundle = load_bundle(out)
     with pytest.raises(InputError, match="sonar-only"):
         _ = bundle.camera
+
+
+def test_a_stretched_fan_gives_the_same_polar_truth_as_a_square_one(tmp_path: Path) -> None:
+    """Exports that resize the fan to fit their image stretch it: x and y pixels differ in size."""
+    square = write_dataset(tmp_path / "square", n_frames=1)
+    stretched = write_dataset(tmp_path / "stretched", n_frames=1, m_per_px=(0.025, 0.02))
+    boxes = ("--boxes", "--masks")
+    truth = {}
+    for name, data, scale in (("square", square, "0.02"), ("stretched", stretched, "0.025,0.02")):
+        args = [
+            GEOMETRY_ARGS[i] if GEOMETRY_ARGS[i - 1] != "--m-per-px" else scale
+            for i in range(len(GEOMETRY_ARGS))
+        ]
+        result = runner.invoke(
+            cli,
+            [
+                "convert-fan",
+                str(data["Images"]),
+                "--out",
+                str(tmp_path / f"{name}-bundle"),
+                "--classes",
+                ",".join(CLASSES),
+                "--ignore-class",
+                "wall",
+                *args,
+                boxes[0],
+                str(data["BoxAnnotations"]),
+                boxes[1],
+                str(data["Masks"]),
+            ],
+        )
+        assert result.exit_code == 0, result.stderr
+        truth[name] = _truth(tmp_path / f"{name}-bundle")["fan-0"]
+    for (label, a), (_, b), obj in zip(truth["square"], truth["stretched"], OBJECTS, strict=False):
+        assert np.allclose(a, expected_polar_box(obj), atol=1.01), label
+        assert np.allclose(b, expected_polar_box(obj), atol=1.01), label
+
+
+def test_frames_drawn_with_another_fan_are_flagged_or_skipped(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "set", n_frames=3)
+    write_dataset(tmp_path / "set", n_frames=2, start=3, m_per_px=(0.025, 0.02))  # another set-up
+    boxes = ("--boxes", str(data["BoxAnnotations"]))
+    out = tmp_path / "all"
+    assert _convert(data, out, *boxes)[0] == 0
+    sensor = json.loads((out / "sensor.json").read_text())["sonar"]
+    assert sensor["n_frames"] == 5 and sensor["other_fan_frames"] == [3, 4]
+    assert any("another fan" in w for w in sensor["warnings"])
+    code, stdout, _ = _convert(data, tmp_path / "one", *boxes, "--skip-other-fans")
+    assert code == 0 and "skipped 2 frames" in stdout
+    assert [r.stem for r in load_bundle(tmp_path / "one").sonar_frames] == ["fan-0", "fan-1", "fan-2"]
