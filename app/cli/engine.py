@@ -261,7 +261,7 @@ def transfer_given_bands(
 
 
 def _given_band_frames(
-    bundle: Any, params: Any, indices: list[int], jitter_deg: float, seed: int, bar: Any, task: Any
+    bundle: Any, params: Any, indices: list[int], jitter_deg: float, seed: int, advance: Any
 ) -> tuple[list[tuple[list[Any], list[Any]]], dict[str, int]]:
     import numpy as np
 
@@ -281,7 +281,7 @@ def _given_band_frames(
             for miss in result.misses:
                 misses[miss.reason] = misses.get(miss.reason, 0) + 1
         frames.append((autos, truth))
-        bar.advance(task)
+        advance()
     return frames, misses
 
 
@@ -333,10 +333,15 @@ def evaluate_bundle(
         folder = "truth/sonar" if against == "truth" else "labels/sonar"
         raise InputError(f"the bundle has no reference boxes under {folder}/", file=folder)
     if bands == "truth":
-        with _progress() as bar:
-            task = bar.add_task("evaluating with truth bands", total=len(indices), visible=progress)
+        if progress:
+            with _progress() as bar:
+                task = bar.add_task("evaluating with truth bands", total=len(indices))
+                given, given_misses = _given_band_frames(
+                    bundle, params, indices, band_jitter_deg, seed, lambda: bar.advance(task)
+                )
+        else:
             given, given_misses = _given_band_frames(
-                bundle, params, indices, band_jitter_deg, seed, bar, task
+                bundle, params, indices, band_jitter_deg, seed, lambda: None
             )
         return {
             "table": dict(iou_table(given, bundle.classes)),
@@ -507,7 +512,8 @@ def evaluate_command(
     Console(width=None if sys.stdout.isatty() else 200).print(view)
     if report["transfer_misses"]:
         for reason, count in sorted(report["transfer_misses"].items(), key=lambda kv: -kv[1]):
-            typer.echo(f"  {count} optical boxes without a sonar box: {reason}")
+            source = "truth bands" if bands == "truth" else "optical boxes"
+            typer.echo(f"  {count} {source} without a sonar box: {reason}")
 
 
 @cli.command("calibrate")

@@ -1,0 +1,228 @@
+"""The engine on real ARIS frames: the Marine Debris FLS water-tank set, range stage with given bands.
+
+    .venv/bin/python benchmarks/accuracy_real.py PATH [--frames 0-1199] [--preset default --preset paper]
+        [--jitter-deg 1] [--seed 0] [--cache DIR] [--json]
+
+PATH is the set's ``watertank-segmentation`` folder (``Images/``, ``Masks/``, ``BoxAnnotations/``);
+the data is read in place and never copied into the project. The frames are converted with
+``knots convert-fan`` (app.core.formats.fanimages) into one sonar-only bundle per sonar set-up
+(the set mixes two fans, see docs/formats.md), cached outside the repository, and evaluated with
+``knots evaluate --bands truth``: each truth box's bearing extent is the band, exact and with each
+edge moved by N(0, jitter) degrees (seeded). Printed per class and overall, for each preset and
+band: objects, mean IOU and the share of objects overlapped (IOU > 0).
+
+Frames 1200-1867 are kept for an independent check: the script refuses them unless asked with
+--held-out, and its default is 0-1199.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.cli.engine import evaluate_bundle  # noqa: E402
+from app.core.formats.fanimages import (  # noqa: E402
+    FanDataset,
+    convert_fan_images,
+    fan_geometry,
+    is_fan_bundle,
+    parse_frame_selection,
+)
+from app.core.params import preset  # noqa: E402
+
+CLASSES = [
+    "Bottle",
+    "Can",
+    "Chain",
+    "Drink-carton",
+    "Hook",
+    "Propeller",
+    "Shampoo-bottle",
+    "Standing-bottle",
+    "Tire",
+    "Valve",
+    "Wall",
+]
+IGNORE = ["Wall"]  # the tank's wall: not an object
+FIRST_HELD_OUT = 1200
+# The two fans of the set, measured on the mean of frames 0-1199 (docs/formats.md): apex from the
+# straight edges, radii from the arcs, metres per pixel from the 0.5 m range ticks on the edges.
+SETUPS: dict[str, dict[str, Any]] = {
+    "wide window (1.35-5.58 m)": {
+        "apex_px": [159.89, 603.05],
+        "bearing_min_deg": -14.92,
+        "bearing_max_deg": 14.92,
+        "n_beams": 128,
+        "near_px": 139.46,
+        "far_px": 577.79,
+        "m_per_px": 0.009657,
+    },
+    "near window (1.57-3.90 m, stretched)": {
+        "apex_px": [159.99, 749.48],
+        "bearing_min_deg": -14.92,
+        "bearing_max_deg": 14.92,
+        "n_beams": 128,
+        "near_px": 291.3,
+        "far_px": 721.94,
+        "m_per_px": [0.006723, 0.005405],
+    },
+}
+
+
+def _cache_dir(root: Path, frames: str, setup: dict[str, Any], cache: Path) -> Path:
+    key = json.dumps([str(root.resolve()), frames, setup], sort_keys=True)
+    return cache / hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def convert(root: Path, frames: str, cache: Path) -> dict[str, Path]:
+    """One bundle per set-up, converted once and reused."""
+    bundles = {}
+    for name, setup in SETUPS.items():
+        out = _cache_dir(root, frames, setup, cache)
+        if not is_fan_bundle(out):
+            started = time.perf_counter()
+            dataset = FanDataset(
+                root / "Images",
+                fan_geometry(setup),
+                CLASSES,
+                boxes=root / "BoxAnnotations",
+                masks_dir=root / "Masks",
+                ignore=IGNORE,
+                frames=frames,
+                skip_other_fans=True,
+                name=f"ARIS water tank, {name}",
+            )
+            sensor = convert_fan_images(dataset, out, force=out.exists())
+            print(
+                f"converted {sensor['n_frames']} frames ({name}) in "
+                f"{time.perf_counter() - started:.0f} s -> {out}",
+                file=sys.stderr,
+            )
+        bundles[name] = out
+    return bundles
+
+
+def _combine(tables: list[dict[str, dict[str, Any]]]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for name in [*CLASSES[:-1], "all"]:
+        n = sum(t[name]["n"] for t in tables if name in t)
+        overlap = sum(t[name]["n_overlap"] for t in tables if name in t)
+        iou_sum = sum(t[name]["mean_iou"] * t[name]["n"] for t in tables if name in t)
+        out[name] = {
+            "n": n,
+            "n_overlap": overlap,
+            "mean_iou": iou_sum / n if n else 0.0,
+            "share_overlapped": overlap / n if n else 0.0,
+        }
+    return out
+
+
+def _band_name(jitter_deg: float) -> str:
+    return "exact" if jitter_deg == 0 else f"jitter {jitter_deg:g} deg"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("path", type=Path, help="the watertank-segmentation folder")
+    parser.add_argument("--frames", default=f"0-{FIRST_HELD_OUT - 1}", help="frame numbers (default 0-1199)")
+    parser.add_argument(
+        "--preset", action="append", help="preset(s) to evaluate (default: default and paper)"
+    )
+    parser.add_argument(
+        "--jitter-deg", type=float, default=1.0, help="band edge jitter, degrees (0: exact only)"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "knots" / "accuracy_real",
+        help="where the converted bundles are kept (outside the repository)",
+    )
+    parser.add_argument(
+        "--held-out", action="store_true", help="allow frames >= 1200 (the independent check)"
+    )
+    parser.add_argument("--json", action="store_true", help="print the table as JSON")
+    args = parser.parse_args()
+    ranges = parse_frame_selection(args.frames)
+    if any(hi >= FIRST_HELD_OUT for _, hi in ranges) and not args.held_out:
+        parser.error(
+            f"frames {FIRST_HELD_OUT}-1867 are kept for an independent check; pass --held-out for it"
+        )
+    root = args.path
+    for folder in ("Images", "Masks", "BoxAnnotations"):
+        if not (root / folder).is_dir():
+            parser.error(f"{root / folder} not found: PATH is the watertank-segmentation folder")
+    presets = args.preset or ["default", "paper"]
+    jitters = [0.0] + ([args.jitter_deg] if args.jitter_deg > 0 else [])
+    bundles = convert(root, args.frames, args.cache)
+    results: dict[str, Any] = {"frames": args.frames, "seed": args.seed, "setups": {}, "runs": []}
+    for name, bundle in bundles.items():
+        sensor = json.loads((bundle / "sensor.json").read_text())["sonar"]
+        results["setups"][name] = {"frames": sensor["n_frames"], "geometry": sensor["fan_geometry"]}
+    for preset_name in presets:
+        params = preset(preset_name)
+        for jitter in jitters:
+            started = time.perf_counter()
+            per_setup = {
+                name: evaluate_bundle(
+                    bundle,
+                    "truth",
+                    params,
+                    progress=False,
+                    bands="truth",
+                    band_jitter_deg=jitter,
+                    seed=args.seed,
+                )["table"]
+                for name, bundle in bundles.items()
+            }
+            results["runs"].append(
+                {
+                    "preset": preset_name,
+                    "jitter_deg": jitter,
+                    "table": _combine(list(per_setup.values())),
+                    "by_setup": {name: _combine([table])["all"] for name, table in per_setup.items()},
+                    "seconds": round(time.perf_counter() - started, 1),
+                }
+            )
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return
+    n_frames = sum(s["frames"] for s in results["setups"].values())
+    print(
+        f"Marine Debris FLS water tank, frames {args.frames} ({n_frames} frames), "
+        f"--bands truth, seed {args.seed}"
+    )
+    for name, setup in results["setups"].items():
+        print(f"  {name}: {setup['frames']} frames")
+    header = ["class", "n"] + [f"{run['preset']} {_band_name(run['jitter_deg'])}" for run in results["runs"]]
+    print()
+    print(f"{header[0]:16} {header[1]:>5} " + " ".join(f"{h:>19}" for h in header[2:]))
+    print(f"{'':16} {'':>5} " + " ".join(f"{'IOU  overlapped':>19}" for _ in results["runs"]))
+    for name in [*CLASSES[:-1], "all"]:
+        n = results["runs"][0]["table"][name]["n"]
+        cells = [
+            f"{run['table'][name]['mean_iou']:.3f} {100 * run['table'][name]['share_overlapped']:8.1f}%"
+            for run in results["runs"]
+        ]
+        print(f"{name:16} {n:5d} " + " ".join(f"{c:>19}" for c in cells))
+    print()
+    for run in results["runs"]:
+        parts = ", ".join(
+            f"{name.split(' (')[0]} {row['mean_iou']:.3f} ({row['n']})"
+            for name, row in run["by_setup"].items()
+        )
+        print(f"  {run['preset']}, {_band_name(run['jitter_deg'])}: {parts}; {run['seconds']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
