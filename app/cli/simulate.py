@@ -30,14 +30,30 @@ def simulate(
     k1: float = typer.Option(-0.30, help="Radial distortion k1 of the lens."),
     k2: float = typer.Option(0.08, help="Radial distortion k2 of the lens."),
     optical_format: str = typer.Option("jpg", help="jpg or png."),
-    n_beams: int = typer.Option(512, help="Sonar beams."),
-    n_ranges: int = typer.Option(1500, help="Sonar range bins."),
-    sonar_fov_deg: float = typer.Option(90.0, help="Sonar horizontal field of view (up to 130)."),
+    n_beams: int = typer.Option(512, "--beams", "--n-beams", help="Sonar beams."),
+    n_ranges: int = typer.Option(1500, "--ranges", "--n-ranges", help="Sonar range bins."),
+    sonar_fov_deg: float = typer.Option(
+        90.0, "--fov-deg", "--sonar-fov-deg", help="Sonar horizontal field of view (deg, 20..130)."
+    ),
     spacing: str = typer.Option("sine", help="Beam spacing: sine (Gemini default) or uniform."),
     range_max_m: float = typer.Option(20.0, help="Sonar range setting (m)."),
+    beamwidth_deg: float = typer.Option(1.0, help="Horizontal (half-power) width of one beam (deg)."),
+    pulse_m: float = typer.Option(0.025, help="Range resolution: the pulse length after compression (m)."),
     vertical_aperture_deg: float = typer.Option(20.0, help="Sonar vertical beamwidth (deg)."),
     sidelobe_db: float = typer.Option(
         -20.0, help="Level of the first across-beam sidelobe (dB; -13.3 = unwindowed)."
+    ),
+    blanking_m: float = typer.Option(
+        0.4, help="Near-field blanking: echoes nearer than this are dropped, the band holds noise only (m)."
+    ),
+    edge_loss_db: float = typer.Option(
+        2.0, help="Receiver gain loss at the edges of the sector (dB, quadratic in bearing)."
+    ),
+    beam_ripple_db: float = typer.Option(
+        0.8, help="Standard deviation of the fixed gain ripple between beams (dB)."
+    ),
+    speckle_looks: int = typer.Option(
+        1, help="Independent speckle looks averaged per frame (1 = fully developed speckle)."
     ),
     snr_db: float = typer.Option(
         None, help="Echo of a pot at 3 m over the noise floor there (dB); default 30."
@@ -66,6 +82,11 @@ def simulate(
     optical_confusion: float = typer.Option(0.01, help="Probability that the detector swaps pot and pan."),
     manual_fraction: float = typer.Option(0.15, help="Fraction of sonar frames with manual (human) labels."),
     calibration_images: int = typer.Option(14, help="Checkerboard views under calibration/."),
+    calibration_error: float = typer.Option(
+        1.0,
+        help="Error of camera.json against the true lens (kept in truth/camera.json), in typical "
+        "calibration errors: fx 1 %, principal point 3 px at 640 px, k1 0.01 (0 = exact).",
+    ),
     workers: int = typer.Option(0, help="Processes (0 = one per core)."),
 ) -> None:
     """Simulate a paired optical + forward-looking-sonar survey with ground truth."""
@@ -98,8 +119,14 @@ def simulate(
         sonar_fov_deg=sonar_fov_deg,
         spacing=spacing,
         range_max_m=range_max_m,
+        beamwidth_deg=beamwidth_deg,
+        pulse_m=pulse_m,
         vertical_aperture_deg=vertical_aperture_deg,
         sidelobe_db=sidelobe_db,
+        blanking_m=blanking_m,
+        edge_loss_db=edge_loss_db,
+        beam_ripple_db=beam_ripple_db,
+        speckle_looks=speckle_looks,
         tilt_deg=tilt_deg,
         yaw_offset_deg=yaw_offset_deg,
         lever_arm_m=arm,
@@ -109,6 +136,7 @@ def simulate(
         optical_confusion=optical_confusion,
         manual_fraction=manual_fraction,
         calibration_images=calibration_images,
+        calibration_error=calibration_error,
         workers=workers,
     )
     knobs: dict[str, Any] = dict(

@@ -58,6 +58,8 @@ class Bundle:
     warnings: list[str] = field(default_factory=list)
     _tmp: Any = field(default=None, repr=False)  # keeps an extracted .zip alive
     sensor: dict[str, Any] = field(default_factory=dict)  # sensor.json: metadata of native recordings
+    # survey.json "class_sizes_m": the size of a class's objects (m), for the classes it names.
+    class_sizes_m: dict[str, float] = field(default_factory=dict)
 
     def geometry(self) -> SonarGeometry:
         return self.sonar.geometry(self.sonar_shape[0])
@@ -249,6 +251,7 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
     problems = ProblemList()
     survey: dict[str, Any] = {}
     name, classes = root.name, []
+    class_sizes_m: dict[str, float] = {}
     if not (root / "survey.json").is_file():
         problems.add('missing (needs {"name": .., "classes": [..]})', file="survey.json")
     else:
@@ -274,6 +277,7 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
                 problems.add("'classes' lists a name twice", file="survey.json", field="classes")
             else:
                 classes = list(raw_classes)
+            class_sizes_m = _class_sizes(survey.get("class_sizes_m"), classes, problems)
 
     camera: CameraModel | None = None
     sonar: SonarSpec | None = None
@@ -406,7 +410,38 @@ def load_bundle(path: Path, *, check_images: bool = True, max_zip_bytes: int = 6
         warnings,
         tmp,
         sensor,
+        class_sizes_m,
     )
+
+
+def _class_sizes(raw: Any, classes: list[str], problems: ProblemList) -> dict[str, float]:
+    """survey.json's optional ``class_sizes_m``: {class name: size in metres > 0} for classes it lists."""
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        problems.add(
+            'must be an object like {"person": 1.7}, class name to size in metres',
+            file="survey.json",
+            field="class_sizes_m",
+        )
+        return {}
+    sizes: dict[str, float] = {}
+    for name, value in raw.items():
+        if classes and name not in classes:
+            problems.add(
+                f"names {name!r}, which is not one of the survey's classes {classes}",
+                file="survey.json",
+                field="class_sizes_m",
+            )
+        elif isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < math.inf:
+            problems.add(
+                f"size of {name!r} must be a positive number of metres, got {value!r}",
+                file="survey.json",
+                field="class_sizes_m",
+            )
+        else:
+            sizes[name] = float(value)
+    return sizes
 
 
 def _check_image(

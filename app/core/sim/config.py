@@ -9,6 +9,10 @@ from typing import Any, Literal
 from app.core.errors import InputError, ProblemList
 
 CLASSES: tuple[str, ...] = ("person", "pot", "pan")
+# The longest side of each class's box in its own frame (m), written to survey.json: the pot is a
+# 0.4 x 0.4 x 0.3 m cylinder, the pan 0.5 x 0.3 x 0.1 m with its handle, a diver 2.0 m from head
+# to fin tips (tests/core/sim/test_survey.py measures them on the scene).
+CLASS_SIZES_M: dict[str, float] = {"person": 2.0, "pot": 0.4, "pan": 0.5}
 
 Scenario = Literal["default", "same-bearing", "beyond-optical", "fov-edge", "clutter", "low-snr", "hard"]
 
@@ -41,8 +45,14 @@ class SimConfig:
     elevation_samples: int = 128
     pulse_m: float = 0.025
     sidelobe_db: float = -20.0
-    near_field_m: float = 0.4
+    # Echoes nearer than this are blanked (the transmitter's ring-down); the band holds noise only.
+    blanking_m: float = 0.4
     snr_db: float = 30.0
+    # Receiver gain across beams: roll-off at the sector's edges and a fixed ripple between beams.
+    edge_loss_db: float = 2.0
+    beam_ripple_db: float = 0.8
+    # Independent speckle looks averaged per frame (1 = fully developed speckle).
+    speckle_looks: int = 1
     # Mounting: both sensors tilted down, camera below the sonar (body axes right, forward, up).
     tilt_deg: float = 45.0
     lever_arm_m: tuple[float, float, float] = (0.0, 0.02, -0.10)
@@ -68,6 +78,9 @@ class SimConfig:
     manual_fraction: float = 0.15
     manual_jitter_px: float = 1.5
     calibration_images: int = 14
+    # Error of the written camera.json against the true lens, in multiples of a typical
+    # calibration's (fx, fy 1 %, principal point 3 px at 640 px, k1 0.01, k2 0.005); 0 = exact.
+    calibration_error: float = 1.0
     workers: int = 0
 
     def validate(self) -> None:
@@ -103,10 +116,22 @@ class SimConfig:
         need(1 <= self.optical_rate_hz <= 120, "optical_rate_hz", "optical rate must be 1..120 Hz")
         need(8 <= self.elevation_samples <= 512, "elevation_samples", "elevation samples must be 8..512")
         need(
-            self.near_field_m * 4 < self.range_max_m,
-            "near_field_m",
-            "near field must be well inside the range",
+            self.blanking_m >= 0 and self.blanking_m * 4 < self.range_max_m,
+            "blanking_m",
+            "blanking-m must be 0 or more and under a quarter of range-max-m",
         )
+        need(0.05 <= self.beamwidth_deg <= 10, "beamwidth_deg", "beamwidth-deg must be 0.05..10 degrees")
+        need(0.001 <= self.pulse_m <= 1, "pulse_m", "pulse-m (range resolution) must be 0.001..1 m")
+        need(
+            1 <= self.vertical_aperture_deg <= 60,
+            "vertical_aperture_deg",
+            "vertical aperture must be 1..60 degrees",
+        )
+        need(-60 <= self.sidelobe_db <= -3, "sidelobe_db", "sidelobe-db must be -60..-3 dB")
+        need(0 <= self.edge_loss_db <= 20, "edge_loss_db", "edge-loss-db must be 0..20 dB")
+        need(0 <= self.beam_ripple_db <= 6, "beam_ripple_db", "beam-ripple-db must be 0..6 dB")
+        need(1 <= self.speckle_looks <= 16, "speckle_looks", "speckle-looks must be 1..16")
+        need(0 <= self.calibration_error <= 5, "calibration_error", "calibration-error must be 0..5")
         need(0 <= self.tilt_deg <= 80, "tilt_deg", "tilt must be 0..80 degrees")
         need(1 <= self.water_depth_m <= 50, "water_depth_m", "water depth must be 1..50 m")
         need(0 <= self.divers <= 8, "divers", "divers must be 0..8")

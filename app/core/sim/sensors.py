@@ -47,6 +47,29 @@ def camera_model(config: SimConfig) -> CameraModel:
     )
 
 
+def calibrated_camera(camera: CameraModel, scale: float, rng: np.random.Generator) -> CameraModel:
+    """What a calibration in the field gives for the true lens ``camera``: each parameter off by a
+    typical error (``scale`` = 1): fx 1 % (fy follows it within 0.2 %), the principal point 3 px at
+    640 px wide, k1 0.01, k2 0.005, tangential terms 5e-4 and k3 0.002."""
+    fx = camera.fx * (1 + 0.01 * scale * rng.standard_normal())
+    fy = fx * camera.fy / camera.fx * (1 + 0.002 * scale * rng.standard_normal())
+    px = 3.0 * camera.width / 640
+    cx = camera.cx + px * scale * rng.standard_normal()
+    cy = camera.cy + px * scale * rng.standard_normal()
+    k1, k2, p1, p2, k3 = (tuple(camera.dist) + (0.0,) * 5)[:5]
+    errors = scale * rng.standard_normal(5) * np.array([0.01, 0.005, 5e-4, 5e-4, 0.002])
+    d = [round(float(v), 6) for v in (k1, k2, p1, p2, k3) + errors]
+    return CameraModel(
+        camera.width,
+        camera.height,
+        round(fx, 4),
+        round(fy, 4),
+        round(cx, 4),
+        round(cy, 4),
+        (d[0], d[1], d[2], d[3], d[4]),
+    )
+
+
 def sonar_spec(config: SimConfig) -> SonarSpec:
     bearings = bearing_table_deg(config.sonar_fov_deg, config.n_beams, config.spacing)
     return SonarSpec(

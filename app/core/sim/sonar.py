@@ -2,9 +2,16 @@
 
 Rays fan out over every beam and a set of elevations; the first hit of each ray returns an echo
 whose strength depends on material, incidence and the vertical beam pattern. Echoes of all
-elevations add up in their (range, beam) cell, the pulse spreads them along range, the beam
-pattern's sidelobes spread them across beams at the same range, then speckle and a
-range-dependent noise floor make the 8-bit polar frame. The near field holds noise only.
+elevations add up in their (range, beam) cell. Each cell then scatters with a random complex
+amplitude (the coherent sum of the many scatterers in it), and the sonar's amplitude
+point-spread function (the pulse along range, the beam pattern with its sidelobes across
+beams) forms the image from these: speckle correlated over one resolution cell, and ringing at
+the range of strong echoes. Receiver noise passes through the same resolution cell, a gain per
+beam (roll-off towards the edges of the sector, ripple between beams) scales echo and noise
+alike, and echoes nearer than the blanking range are dropped.
+
+The truth boxes come from geometry alone (:func:`truth_views`): the range and bearing extent of
+the surface of an object that the sonar insonifies, widened by the sonar's resolution.
 """
 
 from __future__ import annotations
@@ -18,8 +25,7 @@ import cv2
 import numpy as np
 import scipy.fft
 
-from app.core.geometry import SonarGeometry
-from app.core.preprocess import grown_from_seeds
+from app.core.geometry import SonarGeometry, bearing_table_deg
 from app.core.sim.config import SimConfig
 from app.core.sim.raycast import Primitive, cast
 from app.core.sim.scene import CLUTTER_ID, Snapshot
@@ -36,19 +42,26 @@ ABSORPTION_DB_PER_M = 0.1
 OBJECT_GAIN = 2.2
 DISPLAY_GAIN = 280.0
 REFERENCE_RANGE_M = 3.0
-# Truth boxes: an object shows where its own echo is 6 dB over the background at that range, and
-# its box reaches out to where its echo falls to the background's level (0 dB).
-STRONG_RATIO = 4.0
-EDGE_RATIO = 1.0
+# The part of the vertical beam that counts as insonifying an object: within 10 dB of its peak
+# (two-way), i.e. +-0.91 x the half-power aperture.
+TRUTH_ELEVATION_DB = -10.0
+# Faces count as insonified up to this incidence: beyond it a facet returns next to nothing
+# (Lambert: under a fifth of its broadside echo) and only grazing rays sample it.
+INCIDENCE_MAX_DEG = 80.0
+# An object is labelled when its own mean echo, over at least one resolution cell, is 6 dB over
+# the mean background (noise and other echoes) at its ranges: it then stands out of the speckle.
+VISIBLE_RATIO = 4.0
+# The per-beam gain ripple is a property of the sonar unit: one fixed draw per survey seed.
+BEAM_GAIN_STREAM = 9
 
 
 @dataclass(frozen=True)
 class SonarView:
-    """A labelled object's own returns: its truth box and how strongly it shows."""
+    """A labelled object in one frame: its truth box (from geometry) and how strongly it shows."""
 
     object_id: int
     box: tuple[float, float, float, float]
-    cells: int
+    rays: int
     contrast_db: float
     range_m: tuple[float, float]
     bearing_deg: tuple[float, float]
@@ -58,7 +71,19 @@ class SonarView:
 class SonarFrame:
     image: np.ndarray
     views: list[SonarView]
-    signal: np.ndarray | None = None
+    signal: np.ndarray | None = None  # mean echo intensity (no noise, no speckle) when asked for
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """First hit of every ray in sonar terms: what it hit, where (range, bearing, elevation) and
+    whether the surface there faces the sonar inside the insonified part of the vertical beam."""
+
+    object_id: np.ndarray
+    range_m: np.ndarray
+    bearing_deg: np.ndarray
+    elevation_deg: np.ndarray
+    insonified: np.ndarray
 
 
 def noise_floor(ranges_m: np.ndarray, snr_db: float, range_max_m: float) -> np.ndarray:
@@ -90,9 +115,14 @@ def elevation_grid(config: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return edges, weights, inside
 
 
+def elevation_at_db(aperture_deg: float, level_db: float) -> float:
+    """Elevation at which the two-way vertical main lobe has fallen by ``-level_db`` dB."""
+    return aperture_deg * math.sqrt(-level_db / 10 * math.log(10) / (4 * math.log(2)))
+
+
 def main_extent_deg(aperture_deg: float) -> float:
     """Elevation at which the vertical pattern reaches its floor."""
-    return aperture_deg * math.sqrt(-VERTICAL_FLOOR_DB / 10 * math.log(10) / (4 * math.log(2)))
+    return elevation_at_db(aperture_deg, VERTICAL_FLOOR_DB)
 
 
 def vertical_pattern(elevation_deg: np.ndarray, aperture_deg: float) -> np.ndarray:
@@ -113,21 +143,76 @@ def main_lobe_cols(config: SimConfig) -> float:
     return max(width_cols, 1.0)
 
 
+def range_resolution_m(config: SimConfig, geometry: SonarGeometry) -> float:
+    """The smallest range difference the frame resolves: the pulse length, or one range bin."""
+    return max(config.pulse_m, geometry.range_step_m)
+
+
 @lru_cache(maxsize=8)
-def azimuth_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
-    """Spectrum of the across-beam point-spread function: main lobe plus sidelobes (the ringing)."""
-    beams = config.n_beams
-    width_cols = main_lobe_cols(config)
-    offsets = np.arange(-(beams - 1), beams)
-    x = 0.886 * offsets / width_cols
-    kernel = np.sinc(x) ** 2
+def range_kernel(pulse_m: float, range_step_m: float) -> np.ndarray:
+    """Amplitude response of the pulse along range (rows): Gaussian, its intensity's FWHM the pulse
+    length, normalised to unit energy (sum of squares 1) so that noise keeps its variance."""
+    sigma_amp = pulse_m / 2.355 / range_step_m * math.sqrt(2.0)
+    if sigma_amp < 0.3:
+        return np.ones(1, np.float32)
+    half = int(math.ceil(3 * sigma_amp))
+    x = np.arange(-half, half + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (x / sigma_amp) ** 2)
+    return (kernel / np.sqrt((kernel**2).sum())).astype(np.float32)
+
+
+def beam_amplitude(config: SimConfig, offsets: np.ndarray) -> np.ndarray:
+    """Amplitude beam pattern across beams at column offsets: sinc main lobe (half-power width
+    ``beamwidth_deg``) and sidelobes scaled so that the first one sits at ``sidelobe_db``."""
+    x = 0.886 * np.asarray(offsets, dtype=np.float64) / main_lobe_cols(config)
+    pattern = np.sinc(x)
     # A uniform aperture's first sidelobe is -13.3 dB; sidelobe_db rescales all of them.
-    kernel[np.abs(x) > 1.0] *= 10 ** ((config.sidelobe_db + 13.26) / 10)
+    pattern[np.abs(x) > 1.0] *= 10 ** ((config.sidelobe_db + 13.26) / 20)
+    return pattern
+
+
+@lru_cache(maxsize=8)
+def beam_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
+    """Spectrum of the full amplitude beam pattern (main lobe and sidelobes over the whole row),
+    unit energy, centred on column 0 of a circular row of ``n_fft``."""
+    beams = config.n_beams
+    kernel = beam_amplitude(config, np.arange(-(beams - 1), beams))
+    kernel /= np.sqrt((kernel**2).sum())
+    padded = np.zeros(n_fft)
+    padded[:beams] = kernel[beams - 1 :]
+    padded[n_fft - beams + 1 :] = kernel[: beams - 1]
+    return scipy.fft.fft(padded).astype(np.complex64)
+
+
+@lru_cache(maxsize=8)
+def intensity_kernel_fft(config: SimConfig, n_fft: int) -> np.ndarray:
+    """Spectrum of the intensity beam pattern (the square of the amplitude one), summing to 1."""
+    beams = config.n_beams
+    kernel = beam_amplitude(config, np.arange(-(beams - 1), beams)) ** 2
     kernel /= kernel.sum()
     padded = np.zeros(n_fft)
     padded[:beams] = kernel[beams - 1 :]
     padded[n_fft - beams + 1 :] = kernel[: beams - 1]
     return scipy.fft.rfft(padded).astype(np.complex64)
+
+
+@lru_cache(maxsize=8)
+def beam_gain(config: SimConfig) -> np.ndarray:
+    """Receiver gain per beam (intensity factor), the same in every ping of a survey: the array
+    elements' roll-off towards the edges of the sector (``edge_loss_db`` at the edge, quadratic in
+    bearing) and a smooth ripple between beams (channel gains, beamformer weights) of standard
+    deviation ``beam_ripple_db``, drawn once from the survey seed."""
+    bearings = bearing_table_deg(config.sonar_fov_deg, config.n_beams, config.spacing)
+    edge_db = -config.edge_loss_db * (bearings / (config.sonar_fov_deg / 2)) ** 2
+    rng = np.random.default_rng([config.seed, BEAM_GAIN_STREAM])
+    pad = 32
+    white = rng.standard_normal(config.n_beams + 2 * pad)
+    sigma = max(main_lobe_cols(config), 1.0)
+    half = int(math.ceil(3 * sigma))
+    smooth_kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+    ripple = np.convolve(white, smooth_kernel, mode="same")[pad:-pad]
+    ripple_db = (ripple - ripple.mean()) / max(float(ripple.std()), 1e-9) * config.beam_ripple_db
+    return (10 ** ((edge_db + ripple_db) / 10)).astype(np.float32)
 
 
 def beam_window(
@@ -180,7 +265,7 @@ def render_sonar(
     snr_db = config.snr_db if snr_db is None else snr_db
     n_rows, n_beams = geometry.shape
     bearings = geometry.bearings_deg
-    edges, width_weights, inside_main = elevation_grid(config)
+    edges, width_weights, _ = elevation_grid(config)
     n_elev = edges.size - 1
 
     # Stratified jitter: each ray falls somewhere inside its elevation cell and its beam.
@@ -197,7 +282,7 @@ def render_sonar(
     hits = cast(pose.origin, dirs, prims, windows, seabed_z=-config.water_depth_m)
 
     range_m = hits.t
-    valid = np.isfinite(range_m) & (range_m >= config.near_field_m) & (range_m <= geometry.range_max_m)
+    valid = np.isfinite(range_m) & (range_m >= config.blanking_m) & (range_m <= geometry.range_max_m)
     cos_inc = np.clip(-np.einsum("...i,...i->...", dirs, hits.normal), 0.0, 1.0)
     strength = np.zeros_like(range_m)
     bed = valid & (hits.object_id == -1)
@@ -230,114 +315,177 @@ def render_sonar(
     f = frac[deposit]
     cells = n_rows * n_beams
     signal = (
-        np.bincount(flat0, weights=e * (1 - f), minlength=cells)
-        + np.bincount(flat1, weights=e * f, minlength=cells)
-    ).reshape(n_rows, n_beams)
-    object_ids = hits.object_id[deposit]
-    main_lobe = np.broadcast_to(inside_main[:, None], range_m.shape)[deposit]
-
-    # Range spread by the pulse (Gaussian with FWHM = pulse length).
-    sigma_rows = config.pulse_m / 2.355 / geometry.range_step_m
-    pulsed: np.ndarray = signal.astype(np.float32)
-    if sigma_rows > 0.3:
-        ksize = 2 * int(math.ceil(3 * sigma_rows)) + 1
-        pulsed = cv2.GaussianBlur(
-            pulsed, (1, ksize), sigmaX=0, sigmaY=sigma_rows, borderType=cv2.BORDER_CONSTANT
+        (
+            np.bincount(flat0, weights=e * (1 - f), minlength=cells)
+            + np.bincount(flat1, weights=e * f, minlength=cells)
         )
-    # Across-beam point-spread function with sidelobes, applied to the rows that hold echoes.
-    busy = np.flatnonzero(pulsed.max(axis=1) > 1e-7)
+        .reshape(n_rows, n_beams)
+        .astype(np.float32)
+    )
+
+    floor = noise_floor(geometry.ranges_m(), snr_db, geometry.range_max_m).astype(np.float32)
+    intensity = form_intensity(signal, floor, geometry, config, rng)
+    image = np.clip(cv2.sqrt(intensity) * DISPLAY_GAIN + 0.5, 0, 255).astype(np.uint8)
+
+    insonified = valid & (cos_inc > math.cos(math.radians(INCIDENCE_MAX_DEG)))
+    insonified &= np.abs(elevation) <= elevation_at_db(config.vertical_aperture_deg, TRUTH_ELEVATION_DB)
+    rays = RayHits(hits.object_id, range_m, bearing, elevation, insonified)
+    object_deposits = (flat0, e, hits.object_id[deposit])
+    views = truth_views(snapshot, geometry, config, rays, object_deposits, signal, floor)
+    mean = mean_echo(signal, geometry, config) * beam_gain(config)[None, :] if keep_signal else None
+    return SonarFrame(image, views, mean)
+
+
+def _filter_rows(field: np.ndarray, kernel: np.ndarray, border: int) -> np.ndarray:
+    """Convolve every column of a real array with ``kernel`` along the rows (range)."""
+    if kernel.size == 1:
+        return field * kernel[0]
+    return cv2.sepFilter2D(field, -1, np.ones(1, np.float32), kernel, borderType=border)
+
+
+def form_intensity(
+    signal: np.ndarray,
+    floor: np.ndarray,
+    geometry: SonarGeometry,
+    config: SimConfig,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Image intensity from the echo energy per cell: coherent, speckled, with receiver noise.
+
+    Every cell scatters with amplitude sqrt(E + N) times a unit complex Gaussian, E its echo
+    energy and N the noise floor of its range (receiver noise is white before beamforming and
+    pulse compression, so it passes through the same response). The pulse (along range) and the
+    full beam pattern (across beams, sidelobes included) convolve these amplitudes, both with unit
+    energy, so the mean intensity is the echo spread by the point-spread function plus the floor,
+    the intensity is exponentially distributed about it (Rayleigh amplitude) and neighbouring
+    pixels are correlated over one resolution cell. ``speckle_looks`` independent fields are
+    averaged (1 = fully developed speckle). The per-beam receiver gain scales the result.
+    """
+    n_rows, n_beams = signal.shape
+    pulse = range_kernel(config.pulse_m, geometry.range_step_m)
+    n_fft = int(2 ** math.ceil(math.log2(2 * n_beams)))
+    kernel = beam_kernel_fft(config, n_fft)[None, :]
+    amplitude = np.sqrt(signal + floor[:, None]).astype(np.float32)
+    total = np.zeros((n_rows, n_beams), np.float32)
+    field = np.empty((n_rows, n_beams), np.complex64)
+    for _ in range(config.speckle_looks):
+        white = rng.standard_normal((2, n_rows, n_beams), dtype=np.float32)
+        field.real = _filter_rows(amplitude * white[0], pulse, cv2.BORDER_REFLECT)
+        field.imag = _filter_rows(amplitude * white[1], pulse, cv2.BORDER_REFLECT)
+        spectrum = scipy.fft.fft(field, n=n_fft, axis=1)
+        spectrum *= kernel
+        image = scipy.fft.ifft(spectrum, axis=1, overwrite_x=True)[:, :n_beams]
+        total += image.real**2 + image.imag**2
+    # Each white component has variance 1; a unit complex Gaussian has E|z|^2 = 1, hence the 1/2.
+    return total * (beam_gain(config)[None, :] / (2 * config.speckle_looks))
+
+
+def mean_echo(signal: np.ndarray, geometry: SonarGeometry, config: SimConfig) -> np.ndarray:
+    """Mean intensity of the echoes alone (no noise, no speckle): the energy per cell spread by the
+    pulse and the beam pattern's intensity."""
+    n_beams = signal.shape[1]
+    pulse = range_kernel(config.pulse_m, geometry.range_step_m) ** 2
+    pulsed = _filter_rows(signal, pulse, cv2.BORDER_CONSTANT)
+    busy = np.flatnonzero(pulsed.max(axis=1) > 0)
     spread = np.zeros_like(pulsed)
     if busy.size:
         n_fft = int(2 ** math.ceil(math.log2(2 * n_beams)))
-        spectrum = scipy.fft.rfft(pulsed[busy], n=n_fft, axis=1) * azimuth_kernel_fft(config, n_fft)[None, :]
+        spectrum = scipy.fft.rfft(pulsed[busy], n=n_fft, axis=1)
+        spectrum *= intensity_kernel_fft(config, n_fft)[None, :]
         spread[busy] = np.maximum(scipy.fft.irfft(spectrum, n=n_fft, axis=1)[:, :n_beams], 0.0)
+    return spread
 
-    ranges = geometry.ranges_m().astype(np.float32)
-    floor = noise_floor(ranges, snr_db, geometry.range_max_m).astype(np.float32)
-    # Fully developed speckle: the coherent sum of echo and noise has exponentially distributed intensity.
-    speckle = rng.standard_exponential((n_rows, n_beams), dtype=np.float32)
-    intensity = (spread + floor[:, None]) * speckle
-    amplitude = cv2.sqrt(intensity)
-    image = np.clip(amplitude * DISPLAY_GAIN + 0.5, 0, 255).astype(np.uint8)
 
-    views = truth_views(snapshot, geometry, config, flat0, e, object_ids, main_lobe, pulsed, spread, floor)
-    return SonarFrame(image, views, spread if keep_signal else None)
+def _widened_bearings(config: SimConfig, lo_deg: float, hi_deg: float) -> tuple[float, float]:
+    """A bearing interval widened by half a beam width on each side (in sin(bearing) for
+    sine-spaced beams, whose width grows off axis; in degrees for uniform ones)."""
+    if config.spacing == "sine":
+        half = math.sin(math.radians(config.beamwidth_deg)) / 2
+        lo = math.degrees(math.asin(max(math.sin(math.radians(lo_deg)) - half, -1.0)))
+        hi = math.degrees(math.asin(min(math.sin(math.radians(hi_deg)) + half, 1.0)))
+        return lo, hi
+    return lo_deg - config.beamwidth_deg / 2, hi_deg + config.beamwidth_deg / 2
 
 
 def truth_views(
     snapshot: Snapshot,
     geometry: SonarGeometry,
     config: SimConfig,
-    flat: np.ndarray,
-    energy: np.ndarray,
-    object_ids: np.ndarray,
-    main_lobe: np.ndarray,
-    pulsed: np.ndarray,
-    spread: np.ndarray,
+    rays: RayHits,
+    deposits: tuple[np.ndarray, np.ndarray, np.ndarray],
+    signal: np.ndarray,
     floor: np.ndarray,
 ) -> list[SonarView]:
-    """Truth boxes from each object's own echo: where it stands out of its surroundings.
+    """Truth boxes from geometry: per object, the range and bearing extent of its insonified surface.
 
-    Each object's echo is rendered on its own (its hits, spread by the pulse and by the main lobe
-    of the beam, without sidelobes, seabed or speckle) and compared with the noise and the clutter
-    at those ranges (seabed, other echoes). The object shows where its echo beats them by 6 dB;
-    its box is the connected blob around those cells out to where the echo falls to their level
-    (0 dB), the outline a person draws around the echo in the displayed frame. No threshold of the
-    KnOTS engine enters it (docs/simulator.md, "Labels and truth").
+    The insonified surface is the set of first hits of the object (so nothing hidden behind another
+    object counts) on faces turned towards the sonar (incidence under 80 deg), within the part of the vertical beam that is
+    within 10 dB of its peak, between the blanking range and the maximum range. Its extent is
+    widened by the sonar's own resolution: half a beam width on each side in bearing, half the
+    range resolution (pulse length, or one bin) on each side in range.
+
+    Whether an object is labelled at all is a question of its echo against the background: its
+    mean echo alone (its deposits spread by the pulse and the main lobe, without speckle) must be
+    6 dB over the mean of everything else at those ranges (row median of the echoes plus the noise
+    floor) over at least one resolution cell. No image processing enters either (docs/simulator.md).
     """
     n_rows, n_beams = geometry.shape
-    sigma_rows = config.pulse_m / 2.355 / geometry.range_step_m
-    sigma_cols = main_lobe_cols(config) / 2.355
+    flat, energy, object_ids = deposits
+    resolution_m = range_resolution_m(config, geometry)
+    lobe_cols = main_lobe_cols(config)
+    sigma_rows = resolution_m / 2.355 / geometry.range_step_m
+    sigma_cols = lobe_cols / 2.355
+    cell_area = max(1, int(round(lobe_cols * resolution_m / geometry.range_step_m)))
     margin_rows = int(math.ceil(3 * sigma_rows)) + 1
     margin_cols = int(math.ceil(3 * sigma_cols)) + 1
+    pulse_power = range_kernel(config.pulse_m, geometry.range_step_m) ** 2
+    pulsed = _filter_rows(signal, pulse_power, cv2.BORDER_CONSTANT)
     views: list[SonarView] = []
     for obj in snapshot.objects:
         if obj.object_id >= CLUTTER_ID:
             continue
-        mine = (object_ids == obj.object_id) & main_lobe
-        if not mine.any():
+        lit = rays.insonified & (rays.object_id == obj.object_id)
+        mine = object_ids == obj.object_id
+        if not lit.any() or not mine.any():
             continue
+        # Visibility: the object's own mean echo against the mean background at its ranges.
         cells = flat[mine]
         rows, cols = cells // n_beams, cells % n_beams
         r0, r1 = max(int(rows.min()) - margin_rows, 0), min(int(rows.max()) + 1 + margin_rows, n_rows)
         c0, c1 = max(int(cols.min()) - margin_cols, 0), min(int(cols.max()) + 1 + margin_cols, n_beams)
         local = np.zeros((r1 - r0, c1 - c0), np.float32)
         np.add.at(local, (rows - r0, cols - c0), energy[mine])
-        ky = 2 * int(math.ceil(3 * sigma_rows)) + 1 if sigma_rows > 0.3 else 1
-        kx = 2 * int(math.ceil(3 * sigma_cols)) + 1
         echo = cv2.GaussianBlur(
             local,
-            (kx, ky),
+            (2 * margin_cols - 1, 2 * margin_rows - 1),
             sigmaX=max(sigma_cols, 0.3),
             sigmaY=max(sigma_rows, 0.3),
             borderType=cv2.BORDER_CONSTANT,
         )
-        # Typical level around the object at its ranges: the row medians of everything plus noise.
-        surround = (np.median(spread[r0:r1], axis=1) + floor[r0:r1])[:, None]
-        # The object shows where its echo beats the background by 6 dB (single cells stand out of
-        # the speckle); its visible extent is the whole blob around those cells, out to where its
-        # echo falls to the background's own level (0 dB: the region is still twice as bright on
-        # average, which the eye sees over an extended patch of speckle).
-        strong = echo >= STRONG_RATIO * surround
-        if strong.sum() < 3:
+        surround = (np.median(pulsed[r0:r1], axis=1) + floor[r0:r1])[:, None]
+        ratio = echo / surround
+        if int((ratio >= VISIBLE_RATIO).sum()) < cell_area:
             continue
-        visible = grown_from_seeds(strong, echo >= EDGE_RATIO * surround)
-        vis_rows = np.flatnonzero(visible.any(axis=1))
-        vis_cols = np.flatnonzero(visible.any(axis=0))
-        if vis_cols[-1] - vis_cols[0] < 1 or vis_rows[-1] - vis_rows[0] < 1 or strong.sum() < 6:
+        # Extent: the insonified surface, widened by the resolution.
+        ranges = rays.range_m[lit]
+        bearings = rays.bearing_deg[lit]
+        b_lo, b_hi = _widened_bearings(config, float(bearings.min()), float(bearings.max()))
+        near_m = max(float(ranges.min()) - resolution_m / 2, geometry.range_min_m)
+        far_m = min(float(ranges.max()) + resolution_m / 2, geometry.range_max_m)
+        x0 = float(np.clip(geometry.x_at_bearing(b_lo), 0, n_beams))
+        x1 = float(np.clip(geometry.x_at_bearing(b_hi), 0, n_beams))
+        y0 = float(np.clip(geometry.y_at_range(near_m), 0, n_rows))
+        y1 = float(np.clip(geometry.y_at_range(far_m), 0, n_rows))
+        if x1 - x0 < 0.5 or y1 - y0 < 0.5:
             continue
-        contrast = float((echo / surround).max())
-        y0, y1 = r0 + int(vis_rows[0]), r0 + int(vis_rows[-1]) + 1
-        x0, x1 = c0 + int(vis_cols[0]), c0 + int(vis_cols[-1]) + 1
-        box = (float(x0), float(y0), float(x1), float(y1))
         views.append(
             SonarView(
                 obj.object_id,
-                box,
-                int(visible.sum()),
-                10 * math.log10(contrast),
-                (float(geometry.range_m_at(y0)), float(geometry.range_m_at(y1))),
-                (float(geometry.bearing_deg_at(x0)), float(geometry.bearing_deg_at(x1))),
+                (round(x0, 2), round(y0, 2), round(x1, 2), round(y1, 2)),
+                int(lit.sum()),
+                10 * math.log10(float(ratio.max())),
+                (near_m, far_m),
+                (b_lo, b_hi),
             )
         )
     return views

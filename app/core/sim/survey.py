@@ -21,18 +21,28 @@ import numpy as np
 from app.core.boxes import Box, to_yolo_line
 from app.core.errors import InputError
 from app.core.sim import calibration
-from app.core.sim.config import CLASSES, SimConfig
+from app.core.sim.config import CLASS_SIZES_M, CLASSES, SimConfig
 from app.core.sim.labels import detect, manual, optical_truth
 from app.core.sim.optical import encode_image, render_optical
 from app.core.sim.scene import CLUTTER_ID, Scene
-from app.core.sim.sensors import camera_model, camera_pose, sonar_geometry, sonar_pose, sonar_spec
+from app.core.sim.sensors import (
+    calibrated_camera,
+    camera_model,
+    camera_pose,
+    sonar_geometry,
+    sonar_pose,
+    sonar_spec,
+)
 from app.core.sim.sonar import render_sonar
 
 EPOCH_S = 1_720_000_000.0
 Progress = Callable[[int, int], None]
 PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
 
-SEED_SCENE, SEED_TIMES, SEED_SONAR, SEED_OPTICAL, SEED_DETECT, SEED_MANUAL, SEED_CALIB = range(1, 8)
+# One random stream per purpose, seeded by (seed, stream, index).
+(SEED_SCENE, SEED_TIMES, SEED_SONAR, SEED_OPTICAL, SEED_DETECT, SEED_MANUAL, SEED_CALIB, SEED_CAMERA) = range(
+    1, 9
+)
 
 
 @dataclass(frozen=True)
@@ -286,11 +296,19 @@ def _simulate_into(out: Path, config: SimConfig, progress: Progress | None) -> N
     times = timeline(config)
     camera = camera_model(config)
     spec = sonar_spec(config)
-    (out / "survey.json").write_text(
-        json.dumps({"name": config.name, "classes": list(CLASSES), "simulator": config.to_json()}, indent=2)
-        + "\n"
+    survey = {
+        "name": config.name,
+        "classes": list(CLASSES),
+        "class_sizes_m": {name: CLASS_SIZES_M[name] for name in CLASSES},
+        "simulator": config.to_json(),
+    }
+    (out / "survey.json").write_text(json.dumps(survey, indent=2) + "\n")
+    # camera.json is what a calibration in the field would give; the true lens is kept as truth.
+    written = calibrated_camera(
+        camera, config.calibration_error, np.random.default_rng([config.seed, SEED_CAMERA])
     )
-    (out / "camera.json").write_text(json.dumps(camera.to_json(), indent=2) + "\n")
+    (out / "camera.json").write_text(json.dumps(written.to_json(), indent=2) + "\n")
+    (out / "truth" / "camera.json").write_text(json.dumps(camera.to_json(), indent=2) + "\n")
     (out / "sonar.json").write_text(json.dumps(spec.to_json()) + "\n")
 
     total = times.sonar_s.size + times.optical_s.size + config.calibration_images

@@ -86,7 +86,7 @@ def test_near_field_holds_only_noise_and_noise_grows_with_range() -> None:
     geometry = sonar_geometry(config)
     snapshot, pose, _ = pot_scene(config, 0.3, 0.0)  # inside the blanked near field
     frame = render(config, snapshot, pose)
-    near_rows = int(geometry.y_at_range(config.near_field_m))
+    near_rows = int(geometry.y_at_range(config.blanking_m))
     empty = render(config, snapshot_of([]), pose, seed=1)
     assert frame.views == []
     assert abs(frame.image[:near_rows].mean() - empty.image[:near_rows].mean()) < 1.5
@@ -120,33 +120,190 @@ def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
     assert loud.views[0].contrast_db > quiet.views[0].contrast_db + 15
 
 
-def test_truth_box_holds_the_whole_visible_echo_but_not_a_piece_that_never_stands_out() -> None:
+def insonified_extent(config, center, pose, samples: int = 400) -> tuple[float, float, float, float]:
+    """Range and bearing extent of a pot's surface facing the sonar (incidence under 80 deg) inside
+    the truth's elevation aperture, by sampling the cylinder densely (not with the renderer's rays)."""
+    from app.core.sim.sonar import INCIDENCE_MAX_DEG, TRUTH_ELEVATION_DB, elevation_at_db
+
+    radius, half_h = 0.2, 0.15
+    angle = np.linspace(0, 2 * np.pi, samples, endpoint=False)
+    heights = np.linspace(-half_h, half_h, 40)
+    side = np.stack(
+        [
+            np.repeat(radius * np.cos(angle), heights.size),
+            np.repeat(radius * np.sin(angle), heights.size),
+            np.tile(heights, samples),
+        ],
+        axis=-1,
+    )
+    side_n = side * np.array([1.0, 1.0, 0.0]) / radius
+    disc = np.sqrt(np.linspace(0, 1, 30))[:, None] * radius
+    cap = np.stack([(disc * np.cos(angle)).ravel(), (disc * np.sin(angle)).ravel()], axis=-1)
+    points, normals = [side], [side_n]
+    for sign in (-1.0, 1.0):
+        points.append(np.c_[cap, np.full(len(cap), sign * half_h)])
+        normals.append(np.tile([0.0, 0.0, sign], (len(cap), 1)))
+    world = np.concatenate(points) + center
+    normal = np.concatenate(normals)
+    towards = pose.origin - world
+    cos_inc = np.einsum("ij,ij->i", normal, towards) / np.linalg.norm(towards, axis=1)
+    facing = cos_inc > np.cos(np.radians(INCIDENCE_MAX_DEG))
+    local = pose.to_sensor(world[facing])
+    ranges = np.linalg.norm(local, axis=1)
+    bearings = np.degrees(np.arctan2(local[:, 0], local[:, 1]))
+    elevations = np.degrees(np.arcsin(local[:, 2] / ranges))
+    inside = np.abs(elevations) <= elevation_at_db(config.vertical_aperture_deg, TRUTH_ELEVATION_DB)
+    return (
+        float(ranges[inside].min()),
+        float(ranges[inside].max()),
+        float(bearings[inside].min()),
+        float(bearings[inside].max()),
+    )
+
+
+@pytest.mark.parametrize(("range_m", "bearing_deg", "elevation_deg"), [(3.0, 0.0, 0.0), (5.0, 25.0, 6.0)])
+def test_truth_box_is_the_insonified_surface_widened_by_the_resolution(
+    range_m: float, bearing_deg: float, elevation_deg: float
+) -> None:
+    from app.core.sim.sonar import range_resolution_m
+
+    config = replace(SMALL, water_depth_m=30.0, spacing="uniform")
+    geometry = sonar_geometry(config)
+    snapshot, pose, _ = pot_scene(config, range_m, bearing_deg, elevation_deg)
+    view = render(config, snapshot, pose).views[0]
+    near, far, left, right = insonified_extent(config, snapshot.objects[0].center, pose)
+    half_res = range_resolution_m(config, geometry) / 2
+    # The rays sample the surface once per beam and every 0.53 deg of elevation (2.8 cm at 3 m): the
+    # extent is right to within that spacing (the far rim is a small corner between rays).
+    ray_gap_m = range_m * np.radians(0.53)
+    assert view.range_m[0] == pytest.approx(near - half_res, abs=ray_gap_m)
+    assert view.range_m[1] == pytest.approx(far + half_res, abs=ray_gap_m)
+    spacing_deg = config.sonar_fov_deg / (config.n_beams - 1)
+    assert view.bearing_deg[0] == pytest.approx(left - config.beamwidth_deg / 2, abs=spacing_deg)
+    assert view.bearing_deg[1] == pytest.approx(right + config.beamwidth_deg / 2, abs=spacing_deg)
+    x0, y0, x1, y1 = view.box
+    assert x0 == pytest.approx(float(geometry.x_at_bearing(view.bearing_deg[0])), abs=0.01)
+    assert y1 == pytest.approx(float(geometry.y_at_range(view.range_m[1])), abs=0.01)
+
+
+def test_truth_does_not_depend_on_noise_speckle_or_sidelobes() -> None:
+    config = replace(SMALL, water_depth_m=30.0)
+    snapshot, pose, _ = pot_scene(config, 4.0, -10.0)
+    boxes = [
+        render(c, snapshot, pose).views[0].box
+        for c in (
+            config,
+            replace(config, snr_db=18.0),
+            replace(config, sidelobe_db=-13.3),
+            replace(config, speckle_looks=4, beam_ripple_db=3.0),
+        )
+    ]
+    assert all(box == boxes[0] for box in boxes)
+    # Another ping of the same scene (other ray jitter) gives the same box to within a pixel.
+    other = render(config, snapshot, pose, seed=5).views[0].box
+    assert np.abs(np.subtract(other, boxes[0])).max() <= 1.0
+
+
+def test_an_object_partly_hidden_behind_another_is_boxed_by_its_visible_part() -> None:
     from app.core.sim.scene import pot
-    from app.core.sim.sonar import truth_views
 
     config = replace(SMALL, water_depth_m=30.0)
+    near_pot = pot_scene(config, 3.0, 0.0)[0].objects[0]
+    far_center = pot_scene(config, 5.0, 3.0)[0].objects[0].center
+    far_pot = pot(2, far_center)
+    _, pose, _ = pot_scene(config, 3.0, 0.0)
+    alone = render(config, snapshot_of([far_pot]), pose).views[0]
+    both = {v.object_id: v for v in render(config, snapshot_of([near_pot, far_pot]), pose).views}
+    # The near pot spans about +-3.8 deg: it hides the far pot's port half.
+    assert both[2].bearing_deg[1] == pytest.approx(alone.bearing_deg[1], abs=0.3)
+    assert both[2].bearing_deg[0] > alone.bearing_deg[0] + 1.5
+    assert both[2].bearing_deg[0] == pytest.approx(both[1].bearing_deg[1] - config.beamwidth_deg, abs=0.6)
+
+
+def test_objects_outside_the_vertical_beam_or_inside_the_blanking_have_no_truth() -> None:
+    config = replace(SMALL, water_depth_m=30.0)
+    high = pot_scene(config, 3.0, 0.0, elevation_deg=28.0)
+    assert render(config, high[0], high[1]).views == []
+    close = pot_scene(config, 0.9, 0.0)
+    assert len(render(replace(config, blanking_m=0.3), close[0], close[1]).views) == 1
+    blanked = render(replace(config, blanking_m=1.5), close[0], close[1])
+    assert blanked.views == []
     geometry = sonar_geometry(config)
-    n_rows, n_beams = geometry.shape
-    floor = np.full(n_rows, 1e-3, np.float32)
-    spread = np.zeros((n_rows, n_beams), np.float32)
-    # One object's hits: a bright core (rows 200-203), a dim tail behind it (rows 204-215) that
-    # stays above the background but far below 6 dB over it, and a dim detached piece (rows 260-263).
-    rows = np.r_[np.repeat(np.arange(200, 204), 3), np.arange(204, 216), np.arange(260, 264)]
-    cols = np.r_[np.tile([120, 121, 122], 4), np.full(12, 121), np.full(4, 121)]
-    energy = np.r_[np.full(12, 0.5), np.full(12, 0.008), np.full(4, 0.008)].astype(np.float64)
-    ids = np.ones(rows.size, dtype=np.int64)
-    views = truth_views(
-        snapshot_of([pot(1, np.zeros(3))]),
-        geometry,
-        config,
-        rows * n_beams + cols,
-        energy,
-        ids,
-        np.ones(rows.size, dtype=bool),
-        spread,
-        spread,
-        floor,
+    rows = slice(int(geometry.y_at_range(0.5)), int(geometry.y_at_range(1.3)))
+    empty = render(replace(config, blanking_m=1.5), snapshot_of([]), close[1], seed=1)
+    # Inside the blanking the pot's echo is gone: that band holds the same noise as an empty frame.
+    assert abs(blanked.image[rows].astype(float).mean() - empty.image[rows].astype(float).mean()) < 1.0
+
+
+def intensity_of(image: np.ndarray) -> np.ndarray:
+    from app.core.sim.sonar import DISPLAY_GAIN
+
+    return (image.astype(np.float64) / DISPLAY_GAIN) ** 2
+
+
+def half_width(profile: np.ndarray) -> float:
+    """Lag (interpolated) where a normalised autocorrelation first falls to 0.5."""
+    for k in range(1, profile.size):
+        if profile[k] < 0.5:
+            return k - 1 + (profile[k - 1] - 0.5) / (profile[k - 1] - profile[k])
+    return float(profile.size)
+
+
+def autocorrelation(field: np.ndarray) -> np.ndarray:
+    centred = field - field.mean(axis=1, keepdims=True)
+    power = np.abs(np.fft.fft2(centred, s=(2 * field.shape[0], 2 * field.shape[1]))) ** 2
+    corr = np.real(np.fft.ifft2(power))
+    return corr / corr[0, 0]
+
+
+def test_speckle_is_rayleigh_and_correlated_over_one_resolution_cell() -> None:
+    from app.core.sim.sonar import main_lobe_cols
+
+    # 512 beams over 90 deg: a 1 deg beam spans 6.3 columns; a 5 cm pulse spans 3.7 rows of 1.33 cm.
+    config = replace(
+        SMALL,
+        n_beams=512,
+        n_ranges=1500,
+        range_max_m=20.0,
+        pulse_m=0.05,
+        water_depth_m=40.0,
+        beam_ripple_db=0,
     )
-    assert len(views) == 1
-    _, y0, _, y1 = views[0].box
-    assert y0 <= 200 and 215 <= y1 < 240  # the dim tail belongs to the echo; the detached piece does not
+    _, pose, _ = pot_scene(config, 3.0, 0.0)
+    image = render(config, snapshot_of([]), pose, seed=3).image
+    field = intensity_of(image[100:1400, 128:384])
+    ratio = field / field.mean(axis=1, keepdims=True)
+    amplitude = np.sqrt(ratio)
+    # Fully developed speckle: exponential intensity, Rayleigh amplitude (std/mean 0.523).
+    assert amplitude.std() / amplitude.mean() == pytest.approx(0.523, abs=0.04)
+    assert (ratio**2).mean() == pytest.approx(2.0, abs=0.25)
+    corr = autocorrelation(field)
+    # For a Gaussian-like cell the intensity correlation is sqrt(2) wider than the cell.
+    across = 2 * half_width(corr[0, :40]) / main_lobe_cols(config)
+    along = 2 * half_width(corr[:40, 0]) / (config.pulse_m / (20.0 / 1499))
+    assert 1.0 < across < 1.8 and 1.0 < along < 1.8
+    looks = render(replace(config, speckle_looks=4), snapshot_of([]), pose, seed=3).image
+    smooth = np.sqrt(intensity_of(looks[100:1400, 128:384]))
+    assert smooth.std() / smooth.mean() < 0.35
+
+
+def test_noise_floor_varies_across_beams_with_the_receiver_gain() -> None:
+    from app.core.sim.sonar import beam_gain
+
+    def measured_db(config) -> np.ndarray:
+        _, pose, _ = pot_scene(config, 3.0, 0.0)
+        frames = [intensity_of(render(config, snapshot_of([]), pose, seed=s).image)[40:] for s in range(6)]
+        per_beam = np.mean([f / f.mean(axis=1, keepdims=True) for f in frames], axis=(0, 1))
+        return 10 * np.log10(per_beam / per_beam.mean())
+
+    edges_only = replace(SMALL, water_depth_m=40.0, edge_loss_db=3.0, beam_ripple_db=0.0)
+    profile = measured_db(edges_only)
+    # 3 dB down at the sector's edges, quadratic in bearing: the outer 12 of 256 beams about 2.5 dB.
+    assert np.r_[profile[:12], profile[-12:]].mean() < profile[100:156].mean() - 2.0
+    ripple_only = replace(edges_only, edge_loss_db=0.0, beam_ripple_db=1.0)
+    ripple = measured_db(ripple_only)
+    assert 0.7 < ripple.std() < 1.3
+    assert np.corrcoef(ripple, 10 * np.log10(beam_gain(ripple_only)))[0, 1] > 0.8
+    # The ripple is a property of the unit: the same in every ping of a survey, another in another.
+    assert not np.allclose(beam_gain(ripple_only), beam_gain(replace(ripple_only, seed=1)))
+    assert np.allclose(beam_gain(replace(ripple_only, beam_ripple_db=0.0)), 1.0)

@@ -69,6 +69,35 @@ def test_bundle_has_the_documented_layout(sim_bundle: Path) -> None:
     assert {r["sensor"] for r in rows} == {"sonar", "optical"}
 
 
+def test_survey_json_gives_the_size_of_every_class_as_the_scene_builds_it(sim_bundle: Path) -> None:
+    from app.core.bundle import load_bundle
+    from app.core.sim.scene import Scene
+
+    sizes = json.loads((sim_bundle / "survey.json").read_text())["class_sizes_m"]
+    assert load_bundle(sim_bundle, check_images=False).class_sizes_m == sizes
+    assert set(sizes) == {"person", "pot", "pan"}
+    config = SimConfig(pairs=20, seed=2)
+    scene = Scene(config, 30.0, np.random.default_rng([2, 1]))
+    for obj in scene.at(4.0).objects:
+        # The longest side of the object's box in the frame of its largest part.
+        frame = max(obj.parts, key=lambda p: float(np.prod(p.size))).rotation
+        local = np.concatenate([p.corners() for p in obj.parts]) @ frame
+        if obj.label == "pot":  # corners() bounds a cylinder by its box: the pot's side is 0.4 m
+            local = obj.parts[0].corners() @ frame
+        assert float(np.ptp(local, axis=0).max()) == pytest.approx(sizes[obj.label], rel=0.12), obj.label
+
+
+def test_camera_json_is_a_realistic_calibration_of_the_true_lens(sim_bundle: Path, tmp_path: Path) -> None:
+    written = CameraModel.load(sim_bundle / "camera.json")
+    true = CameraModel.load(sim_bundle / "truth" / "camera.json")
+    assert written != true
+    assert written.fx == pytest.approx(true.fx, rel=0.04) and written.fx != pytest.approx(true.fx, rel=1e-4)
+    assert abs(written.cx - true.cx) < 6 and abs(written.cy - true.cy) < 6
+    assert abs(written.dist[0] - true.dist[0]) < 0.05
+    exact = simulate_survey(tmp_path / "exact", replace(TINY, calibration_error=0.0, workers=1))
+    assert CameraModel.load(exact / "camera.json") == CameraModel.load(exact / "truth" / "camera.json")
+
+
 def test_objects_appear_in_sonar_truth_over_the_survey(sim_bundle: Path) -> None:
     labels = [
         line.split()[0]
@@ -151,8 +180,10 @@ def test_calibration_views_recover_the_camera(sim_bundle: Path) -> None:
         object_points, image_points, (camera.width, camera.height), None, None
     )
     assert rms < 0.5
-    assert matrix[0, 0] == pytest.approx(camera.fx, rel=0.03)
-    assert dist[0, 0] < 0 and dist[0, 0] == pytest.approx(camera.dist[0], abs=0.1)
+    # The boards are seen through the true lens (truth/camera.json); camera.json is one calibration of it.
+    true = CameraModel.load(sim_bundle / "truth" / "camera.json")
+    assert matrix[0, 0] == pytest.approx(true.fx, rel=0.03)
+    assert dist[0, 0] < 0 and dist[0, 0] == pytest.approx(true.dist[0], abs=0.1)
 
 
 def test_same_seed_gives_identical_bytes_whatever_the_process_count(tmp_path: Path) -> None:
@@ -207,6 +238,51 @@ def test_cli_writes_a_bundle_and_explains_bad_options(tmp_path: Path) -> None:
     )
     assert result.exit_code == 0, result.output
     assert json.loads((tmp_path / "b" / "survey.json").read_text())["simulator"]["snr_db"] == 14.0
+    # Another sonar: 256 beams over 120 deg out to 15 m, its own blanking.
+    other = runner.invoke(
+        cli,
+        [
+            "simulate",
+            str(tmp_path / "other"),
+            "--pairs",
+            "2",
+            "--beams",
+            "256",
+            "--fov-deg",
+            "120",
+            "--range-max-m",
+            "15",
+            "--ranges",
+            "300",
+            "--blanking-m",
+            "0.8",
+            "--optical-width",
+            "160",
+            "--optical-height",
+            "120",
+            "--calibration-images",
+            "0",
+            "--workers",
+            "1",
+        ],
+    )
+    assert other.exit_code == 0, other.output
+    spec = SonarSpec.load(tmp_path / "other" / "sonar.json")
+    assert spec.n_beams == 256 and spec.range_max_m == 15.0
+    assert spec.bearings_deg[0] == pytest.approx(-60.0) and spec.bearings_deg[-1] == pytest.approx(60.0)
+    assert json.loads((tmp_path / "other" / "survey.json").read_text())["simulator"]["blanking_m"] == 0.8
+    help_text = runner.invoke(cli, ["simulate", "--help"], env={"COLUMNS": "200"}).output
+    for option in (
+        "--beams",
+        "--fov-deg",
+        "--range-max-m",
+        "--blanking-m",
+        "--speckle-looks",
+        "--snr-db",
+        "--beam-ripple-db",
+        "--calibration-error",
+    ):
+        assert option in help_text
     bad = runner.invoke(cli, ["simulate", str(tmp_path / "c"), "--pairs", "0", "--turbidity", "-1"])
     assert bad.exit_code == 2
     assert "pairs" in bad.output and "turbidity" in bad.output and "Traceback" not in bad.output
