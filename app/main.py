@@ -95,6 +95,10 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
         title="KnOTS Studio",
         version="0.1.0",
         lifespan=lifespan,
+        # Served by app.api.docs behind the login rule, not by FastAPI's public built-ins.
+        openapi_url=None,
+        docs_url=None,
+        redoc_url=None,
         description="Auto-label forward-looking sonar from paired optical frames; review and export.",
     )
 

@@ -6,7 +6,7 @@ import hashlib
 import mimetypes
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlencode
+from urllib.parse import quote, unquote, urlencode, urlsplit
 
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import HTMLResponse, Response
@@ -96,12 +96,41 @@ def filter_query(request: Request) -> str:
     return urlencode(pairs)
 
 
+NEXT_MAX_CHARS = 2000
+
+
+def _unsafe_chars(text: str) -> bool:
+    """Backslashes (browsers read them as '/'), control characters and white space (browsers drop
+    tabs and newlines from URLs, so '/<tab>/evil.example' becomes '//evil.example')."""
+    return any(c == "\\" or c.isspace() or ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0 for c in text)
+
+
+def safe_next(target: str | None) -> str:
+    """Where to go after sign-in: a path on this server, normalised; anything else is "/".
+
+    Only an absolute path passes: no scheme, no host, no '//' (a host to the browser), no backslash,
+    control character or white space, in the text as sent or once percent-decoded (so '%5C' and
+    '%2F%2F' are refused too). The path and query are re-encoded, so what the browser is sent is
+    exactly the path that was checked.
+    """
+    if not target or len(target) > NEXT_MAX_CHARS:
+        return "/"
+    decoded = unquote(target)
+    if _unsafe_chars(target) or _unsafe_chars(decoded):
+        return "/"
+    parts = urlsplit(target)
+    if parts.scheme or parts.netloc or not parts.path.startswith("/"):
+        return "/"
+    if parts.path.startswith("//") or decoded.startswith("//") or unquote(parts.path).startswith("//"):
+        return "/"
+    path = quote(parts.path, safe="/%:@!$&'()*+,;=-._~")
+    query = quote(parts.query, safe="=&%+/:,;@!$'()*-._~")
+    return path + (f"?{query}" if query else "")
+
+
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request) -> HTMLResponse:
-    nxt = request.query_params.get("next", "/")
-    if not nxt.startswith("/") or nxt.startswith("//"):
-        nxt = "/"
-    return render(request, "login.html", {"next": nxt})
+    return render(request, "login.html", {"next": safe_next(request.query_params.get("next"))})
 
 
 @router.get("/", response_class=HTMLResponse)

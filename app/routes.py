@@ -4,7 +4,20 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, FastAPI
 
-from app.api import auth, boxes, dashboard, exchange, history, images, jobs, models, pairs, surveys, users
+from app.api import (
+    auth,
+    boxes,
+    dashboard,
+    docs,
+    exchange,
+    history,
+    images,
+    jobs,
+    models,
+    pairs,
+    surveys,
+    users,
+)
 from app.deps import authorize
 
 API_ROUTERS: list[APIRouter] = [
@@ -19,6 +32,7 @@ API_ROUTERS: list[APIRouter] = [
     history.router,  # /api/pairs/{id}/history, /api/revisions/{id}/restore
     auth.router,  # /api/auth/login, logout, me, password, tokens
     users.router,  # /api/users (admins)
+    docs.router,  # /openapi.json, /docs, /redoc (signed in, like the API)
 ]
 
 

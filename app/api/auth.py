@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, Field
-from sqlalchemy import select
+from sqlalchemy import delete, select, update
 from sqlmodel import Session, col
 
 from app.auth import (
@@ -16,6 +16,7 @@ from app.auth import (
     clear_session_cookies,
     create_api_token,
     create_session,
+    digest,
     end_session,
     hash_password,
     login,
@@ -25,7 +26,7 @@ from app.auth import (
 )
 from app.core.errors import InputError
 from app.deps import PrincipalDep, SettingsDep, WriteSessionDep
-from app.models import ApiToken, ApiTokenPublic, Role, User
+from app.models import ApiToken, ApiTokenPublic, AuthSession, Role, User
 from app.services.errors import NotFoundError
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
@@ -93,13 +94,24 @@ def me(principal: PrincipalDep) -> dict[str, Any]:
 
 
 @router.put("/password", status_code=status.HTTP_204_NO_CONTENT)
-def change_password(body: PasswordChange, session: WriteSessionDep, principal: PrincipalDep) -> Response:
+def change_password(
+    body: PasswordChange, request: Request, session: WriteSessionDep, principal: PrincipalDep
+) -> Response:
+    """Set a new password; every other browser session of the user ends (this one stays signed in)."""
     user = session.get(User, principal.user_id)
-    if user is None or not verify_password(user.password_hash, body.current):
+    current_hash = user.password_hash if user is not None else None
+    session.commit()  # the slow hashes run outside the write lock
+    if user is None or not verify_password(current_hash, body.current):
         raise InputError("the current password is wrong", field="current")
-    user.password_hash = hash_password(body.new)
-    user.version += 1
-    session.add(user)
+    new_hash = hash_password(body.new)
+    keep = request.cookies.get(SESSION_COOKIE) if principal.via == "session" else None
+    session.execute(
+        update(User).where(col(User.id) == user.id).values(password_hash=new_hash, version=User.version + 1)
+    )
+    others = delete(AuthSession).where(col(AuthSession.user_id) == user.id)
+    if keep:
+        others = others.where(col(AuthSession.token_hash) != digest(keep))
+    session.execute(others)
     session.commit()
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
@@ -141,9 +153,9 @@ async def login_form(request: Request, session: WriteSessionDep, settings: Setti
     """The login form without JavaScript: sign in, then go back to `next` (a path on this server)."""
     form = await request.form()
     name, password = str(form.get("name", "")), str(form.get("password", ""))
-    target = str(form.get("next", "/"))
-    if not target.startswith("/") or target.startswith("//"):
-        target = "/"
+    from app.pages import safe_next
+
+    target = safe_next(str(form.get("next", "/")))
     response = RedirectResponse(target, status_code=status.HTTP_303_SEE_OTHER)
     try:
         start_login(
