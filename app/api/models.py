@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from sqlmodel import select
 
 from app.api.uploads import receive_file
-from app.core.errors import InputError
+from app.core.errors import JSON_TOO_DEEP, InputError
 from app.deps import SessionDep, SettingsDep, WriteSessionDep
 from app.models import DetectionModel, ModelPublic, ModelsPublic
 from app.services.pairs import get_survey, survey_classes
@@ -45,6 +45,8 @@ async def upload_model(
         class_map = json.loads(mapping) if mapping else {}
     except json.JSONDecodeError as exc:
         raise InputError(f"'mapping' is not JSON: {exc.msg}", field="mapping") from None
+    except RecursionError:
+        raise InputError(f"'mapping': {JSON_TOO_DEEP}", field="mapping") from None
     if not isinstance(class_map, dict) or not all(isinstance(v, str) for v in class_map.values()):
         raise InputError("'mapping' must be a JSON object of model class -> survey class", field="mapping")
     settings.ensure_dirs()

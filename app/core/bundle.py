@@ -15,6 +15,7 @@ import stat
 import struct
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -164,7 +165,11 @@ def _read_frames_csv(
         problems.add("not UTF-8 text", file=rel)
         return []
     reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
+    try:
+        header = next(reader, None)
+    except csv.Error as exc:
+        problems.add(_csv_message(exc), file=rel, line=reader.line_num)
+        return []
     if header is None or [h.strip().lower() for h in header[:2]] != ["file", "timestamp"]:
         problems.add(
             f"the first line must be the header 'file,timestamp', got {','.join(header or [])!r}",
@@ -174,7 +179,16 @@ def _read_frames_csv(
         return []
     records: list[FrameRecord] = []
     seen: set[str] = set()
-    for line_no, row in enumerate(reader, start=2):
+    rows = iter(reader)
+    while True:
+        try:
+            row = next(rows, None)
+        except csv.Error as exc:
+            problems.add(_csv_message(exc), file=rel, line=reader.line_num)
+            break
+        if row is None:
+            break
+        line_no = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) < 2:
@@ -211,6 +225,15 @@ def _read_frames_csv(
     if not records and not problems:
         problems.add("lists no frames", file=rel)
     return records
+
+
+def _csv_message(exc: csv.Error) -> str:
+    if "field limit" in str(exc):
+        return (
+            f"a field is too long (over {csv.field_size_limit() // 1024} KiB); list one frame per line as "
+            "'file,timestamp' (is a quote left open?)"
+        )
+    return f"not readable as CSV ({exc}); list one frame per line as 'file,timestamp'"
 
 
 def _find_root(path: Path) -> Path:
@@ -462,6 +485,16 @@ def parse_board(data: Any, *, file: str = "board.json") -> dict[str, Any]:
     return {"cols": int(data["cols"]), "rows": int(data["rows"]), "square_m": float(data["square_m"])}
 
 
+def _read_entry(src: Any, entry: str, name: str) -> bytes:
+    """The next block of a zip entry; a damaged entry (bad deflate data or checksum) is the user's file."""
+    try:
+        return src.read(1 << 20)  # type: ignore[no-any-return]
+    except (zlib.error, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(
+            f"entry {entry!r} is corrupt ({exc}); make the zip again from the original files", file=name
+        ) from None
+
+
 def safe_extract_zip(zip_path: Path, dest: Path, *, max_total_bytes: int, max_files: int = 200_000) -> None:
     """Extract a zip, refusing absolute paths, '..', links and zip bombs; leaves nothing behind on failure."""
     zip_path, dest = Path(zip_path), Path(dest)
@@ -512,7 +545,7 @@ def safe_extract_zip(zip_path: Path, dest: Path, *, max_total_bytes: int, max_fi
                 target.parent.mkdir(parents=True, exist_ok=True)
                 # Count real bytes: a forged header may declare a small size and inflate far more.
                 with archive.open(info) as src, target.open("wb") as out:
-                    while chunk := src.read(1 << 20):
+                    while chunk := _read_entry(src, info.filename, name):
                         written += len(chunk)
                         if written > max_total_bytes:
                             raise InputError(

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+# What a JSON file nested past what the parser recurses through (RecursionError) is told.
+JSON_TOO_DEEP = "JSON nested too deeply to read (hundreds of levels of [ or {); write it flat"
+
 
 class KnotsError(Exception):
     """Base class of every error the core raises on purpose."""

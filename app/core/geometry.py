@@ -23,7 +23,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from app.core.errors import InputError, Problem
+from app.core.errors import JSON_TOO_DEEP, InputError, Problem
 
 Spacing = Literal["sine", "uniform"]
 
@@ -278,7 +278,8 @@ def read_json(path: Path) -> Any:
         raise InputError(
             f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
         ) from None
-
+    except RecursionError:
+        raise InputError(JSON_TOO_DEEP, file=path.name) from None
 
 @dataclass(frozen=True)
 class FanLayout:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from app.core.boxes import Box
-from app.core.errors import InputError
+from app.core.errors import JSON_TOO_DEEP, InputError
 from app.core.exchange.items import (
     ExportItem,
     ExportReport,
@@ -159,6 +159,8 @@ def import_coco(path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequ
         raise InputError(
             f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
         ) from None
+    except RecursionError:
+        raise InputError(JSON_TOO_DEEP, file=path.name) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("images"), list):
         raise InputError("not a COCO detection file: no 'images' list", file=path.name, field="images")
     if not isinstance(doc.get("annotations", []), list) or not isinstance(doc.get("categories", []), list):

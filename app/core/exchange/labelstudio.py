@@ -22,7 +22,7 @@ from urllib.parse import parse_qs, unquote, urlparse
 from xml.sax.saxutils import quoteattr
 
 from app.core.boxes import Box
-from app.core.errors import InputError
+from app.core.errors import JSON_TOO_DEEP, InputError
 from app.core.exchange.items import (
     ExportItem,
     ExportReport,
@@ -330,6 +330,8 @@ def _load_tasks(path: Path) -> list[Any]:
         raise InputError(
             f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
         ) from None
+    except RecursionError:
+        raise InputError(JSON_TOO_DEEP, file=path.name) from None
     if isinstance(data, dict):
         data = [data]
     if not isinstance(data, list):

@@ -8,12 +8,12 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlmodel import Session, col
 
-from app.core.errors import InputError
 from app.core.geometry import SonarSpec
 from app.core.optics import CameraModel
 from app.core.params import TransferParams
 from app.db import engine_for
 from app.jobs.base import ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk, record_progress
+from app.jobs.tasks.schemas import AutolabelParams, filters_dict, parse_params
 from app.models import Box, BoxSource, Job, Pair, SonarFrame, Survey, TransferOutcome
 from app.services.autolabel import (
     compute_transfer,
@@ -41,19 +41,15 @@ class AutolabelTask:
             job_name="an auto-label job",
         )
         assert survey_id is not None  # check_survey_and_params refuses a missing survey
-        preset_name = params.get("preset", "default")
-        transfer_params = resolve_params(preset_name, params.get("params"))
-        PairFilters.from_dict(params.get("filters"))
-        optical_sources(session=session, survey_id=survey_id, choice=params.get("optical_source", "auto"))
-        pair_ids = params.get("pair_ids")
-        if pair_ids is not None and (
-            not isinstance(pair_ids, list) or not all(isinstance(i, int) for i in pair_ids)
-        ):
-            raise InputError("'pair_ids' must be a list of pair ids", field="pair_ids")
+        p = parse_params(AutolabelParams, params)
+        transfer_params = resolve_params(p.preset, p.params)
+        filters = filters_dict(p.filters)
+        PairFilters.from_dict(filters)
+        optical_sources(session=session, survey_id=survey_id, choice=p.optical_source)
         # Store the full parameter set, so the job row says exactly what produced its boxes.
-        return dict(params) | {
-            "preset": preset_name,
-            "params": params.get("params") or {},
+        return p.model_dump(exclude_none=True, exclude={"filters"}) | {
+            "filters": filters,
+            "params": p.params or {},
             "resolved": transfer_params.to_dict(),
         }
 

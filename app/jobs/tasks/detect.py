@@ -22,6 +22,7 @@ from app.jobs.base import (
     claim_chunk,
     record_progress,
 )
+from app.jobs.tasks.schemas import DetectParams, filters_dict, parse_params
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, OpticalFrame, Pair, Survey, utcnow
 from app.services.errors import NotFoundError
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
@@ -61,14 +62,12 @@ class DetectTask:
             allowed=PARAM_KEYS,
             job_name="a detection job",
         )
-        model_id = params.get("model_id")
-        if not isinstance(model_id, int) or session.get(DetectionModel, model_id) is None:
+        p = parse_params(DetectParams, params)
+        if session.get(DetectionModel, p.model_id) is None:
             raise InputError("'model_id' must name a registered model (POST /api/models)", field="model_id")
-        conf = params.get("conf", 0.25)
-        if isinstance(conf, bool) or not isinstance(conf, int | float) or not 0 <= conf <= 1:
-            raise InputError("'conf' must be a confidence threshold in [0, 1]", field="conf")
-        PairFilters.from_dict(params.get("filters"))
-        return dict(params) | {"conf": float(conf), "undistort": bool(params.get("undistort", False))}
+        filters = filters_dict(p.filters)
+        PairFilters.from_dict(filters)
+        return p.model_dump(exclude_none=True, exclude={"filters"}) | {"filters": filters}
 
     def plan(self, *, session: Session, job: Job) -> list[int]:
         assert job.survey_id is not None

@@ -33,10 +33,11 @@ from app.jobs.base import (
     claim_chunk,
     record_progress,
 )
+from app.jobs.tasks.schemas import EvaluateParams, filters_dict, parse_params
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, Survey, utcnow
 from app.services.boxes import sonar_extents, survey_geometry
 from app.services.errors import NotFoundError
-from app.services.exchange import BOX_CHOICES, export_items, pair_rows, select_pairs
+from app.services.exchange import export_items, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
 from app.store import ImageStore
 
@@ -66,27 +67,14 @@ class EvaluateTask:
         check_survey_and_params(
             session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="an evaluation"
         )
-        model_id = params.get("model_id")
-        if not isinstance(model_id, int) or session.get(DetectionModel, model_id) is None:
+        p = parse_params(EvaluateParams, params)
+        if session.get(DetectionModel, p.model_id) is None:
             raise InputError(
                 "'model_id' must name a registered model (POST /api/models or a train job)", field="model_id"
             )
-        against = params.get("against", "manual")
-        if against not in BOX_CHOICES:
-            raise InputError(f"'against' must be one of {', '.join(BOX_CHOICES)}", field="against")
-        view = params.get("view", "polar")
-        if view not in ("polar", "fan"):
-            raise InputError("'view' must be 'polar' or 'fan'", field="view")
-        imgsz = params.get("imgsz")
-        if imgsz is not None and (isinstance(imgsz, bool) or not isinstance(imgsz, int) or imgsz < 32):
-            raise InputError("'imgsz' must be an integer >= 32", field="imgsz")
-        PairFilters.from_dict(params.get("filters"))
-        return dict(params) | {
-            "against": against,
-            "view": view,
-            "conf": _threshold(params, "conf", 0.001),
-            "store_conf": _threshold(params, "store_conf", 0.25),
-        }
+        filters = filters_dict(p.filters)
+        PairFilters.from_dict(filters)
+        return p.model_dump(exclude_none=True, exclude={"filters"}) | {"filters": filters}
 
     def plan(self, *, session: Session, job: Job) -> list[int]:
         from app.config import get_settings

@@ -30,9 +30,10 @@ from app.jobs.base import (
     claim_chunk,
     record_progress,
 )
+from app.jobs.tasks.schemas import ExportParams, filters_dict, parse_params
 from app.models import Job, Survey
 from app.services.errors import NotFoundError
-from app.services.exchange import BOX_CHOICES, FORMATS, export_items, frame_stems, pair_rows, select_pairs
+from app.services.exchange import export_items, frame_stems, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
 from app.store import ImageStore
 
@@ -56,15 +57,6 @@ PARAM_KEYS = {
 # settings the executor was started with; chunks take them from their ChunkSpec.
 
 
-DEFAULT_CHUNK_PAIRS = 500
-
-
-def _chunk_pairs(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise InputError("'chunk_pairs' must be an integer >= 1", field="chunk_pairs")
-    return value
-
-
 def export_dir(data_dir: Path) -> Path:
     return Path(data_dir) / "exports"
 
@@ -82,47 +74,14 @@ class ExportTask:
         check_survey_and_params(
             session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="an export"
         )
-        fmt = params.get("format", "yolo")
-        if fmt not in FORMATS:
-            raise InputError(f"'format' must be one of {', '.join(FORMATS)}", field="format")
-        boxes = params.get("boxes", "reviewed_else_auto")
-        if boxes not in BOX_CHOICES:
-            raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")
-        view = params.get("view", "polar")
-        if view not in ("polar", "fan"):
-            raise InputError("'view' must be 'polar' or 'fan'", field="view")
-        split = params.get("split", [0.75, 0.25])
-        if (
-            not isinstance(split, list)
-            or len(split) not in (2, 3)
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) and v >= 0 for v in split)
-            or sum(split) <= 0
-        ):
-            raise InputError(
-                "'split' must be [train, val] or [train, val, test] fractions >= 0", field="split"
-            )
-        seed = params.get("seed", 0)
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise InputError("'seed' must be an integer", field="seed")
-        gap = params.get("group_gap_s", 2.0)
-        if isinstance(gap, bool) or not isinstance(gap, int | float) or not gap >= 0:
-            raise InputError("'group_gap_s' must be a number >= 0", field="group_gap_s")
-        PairFilters.from_dict(params.get("filters"))
-        return {
-            "format": fmt,
-            "boxes": boxes,
-            "view": view,
-            "split": [float(v) for v in split],
-            "seed": seed,
-            "group_gap_s": float(gap),
-            "test_manual": bool(params.get("test_manual", False)),
-            "filters": params.get("filters"),
-            "link": bool(params.get("link", True)),
-            "bundle_images": bool(params.get("bundle_images", False)),
-            "model_version": str(params.get("model_version") or "knots-auto"),
-            # Writing a pair is cheap (a link and a small file), so chunks are large: per-chunk overhead
-            # would otherwise dominate (25 pairs per chunk: 184 pairs/s; 500: over 800 pairs/s).
-            "chunk_pairs": _chunk_pairs(params.get("chunk_pairs", DEFAULT_CHUNK_PAIRS)),
+        p = parse_params(ExportParams, params)
+        filters = filters_dict(p.filters)
+        PairFilters.from_dict(filters)
+        # Writing a pair is cheap (a link and a small file), so chunks are large (ExportParams.chunk_pairs,
+        # 500): per-chunk overhead would otherwise dominate (25 pairs per chunk: 184 pairs/s; 500: over 800).
+        return p.model_dump(exclude={"filters", "model_version"}) | {
+            "filters": filters,
+            "model_version": p.model_version or "knots-auto",
         }
 
     def plan(self, *, session: Session, job: Job) -> list[int]:

@@ -26,9 +26,10 @@ from app.core.geometry import polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
 from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk
+from app.jobs.tasks.schemas import TrainParams, filters_dict, parse_params
 from app.models import DetectionModel, Job, Survey
 from app.services.errors import NotFoundError
-from app.services.exchange import BOX_CHOICES, export_items, optical_export_items, pair_rows, select_pairs
+from app.services.exchange import export_items, optical_export_items, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
 from app.store import ImageStore, sha256_file
 
@@ -52,61 +53,19 @@ PARAM_KEYS = {
 VIEWS = ("polar", "fan")
 
 
-def _int(params: dict[str, Any], key: str, default: int, low: int) -> int:
-    value = params.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise InputError(f"'{key}' must be an integer >= {low}", field=key)
-    return value
-
-
 class TrainTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
         check_survey_and_params(
             session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="a training job"
         )
-        boxes = params.get("boxes", "reviewed_else_auto")
-        if boxes not in BOX_CHOICES:
-            raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")
-        modality = params.get("modality", "sonar")
-        if modality not in ("sonar", "optical"):
-            raise InputError("'modality' must be 'sonar' or 'optical'", field="modality")
-        views = params.get("views", ["polar"])
-        if modality == "optical" and views != ["polar"]:
+        p = parse_params(TrainParams, params)
+        if p.modality == "optical" and p.views != ["polar"]:
             raise InputError("an optical model trains on the raw frames: leave 'views' out", field="views")
-        if (
-            not isinstance(views, list)
-            or not views
-            or any(v not in VIEWS for v in views)
-            or len(set(views)) < len(views)
-        ):
-            raise InputError("'views' must be a list of 'polar' and/or 'fan'", field="views")
-        model = params.get("model", "yolo11n.yaml")
-        if not isinstance(model, str) or not model.endswith((".yaml", ".yml")):
-            raise InputError("'model' must be an architecture such as 'yolo11n.yaml'", field="model")
-        split = params.get("split", [0.75, 0.25])
-        if (
-            not isinstance(split, list)
-            or len(split) != 2
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) and v >= 0 for v in split)
-        ):
-            raise InputError("'split' must be [train, val] fractions", field="split")
-        PairFilters.from_dict(params.get("filters"))
-        return {
-            "boxes": boxes,
-            "modality": modality,
-            "views": views,
-            "model": model,
-            "epochs": _int(params, "epochs", 100, 1),
-            "patience": _int(params, "patience", 100, 1),
-            "imgsz": _int(params, "imgsz", 640, 32),
-            "batch": _int(params, "batch", 16, 1),
-            "device": str(params.get("device", "cpu")),
-            "split": [float(v) for v in split],
-            "seed": _int(params, "seed", 0, 0),
-            "group_gap_s": float(params.get("group_gap_s", 2.0)),
-            "test_manual": bool(params.get("test_manual", False)),
-            "filters": params.get("filters"),
-            "name": str(params.get("name") or ""),
+        filters = filters_dict(p.filters)
+        PairFilters.from_dict(filters)
+        return p.model_dump(exclude={"filters", "name"}) | {
+            "filters": filters,
+            "name": p.name or "",
             "chunk_pairs": 1,  # one view per chunk
         }
 
