@@ -246,7 +246,11 @@ def export_command(
     ] = False,
     copy: Annotated[bool, typer.Option("--copy", help="YOLO: copy images instead of hard-linking.")] = False,
     bundle_images: Annotated[
-        bool, typer.Option("--bundle-images", help="Label Studio: put the images in the output.")
+        bool,
+        typer.Option(
+            "--bundle-images",
+            help="Label Studio: put the images in the output (always so with --survey).",
+        ),
     ] = False,
     model_version: Annotated[str, typer.Option(help="Label Studio: model_version of predictions.")] = "",
     workers: Annotated[int, typer.Option(help="Processes for the transfer.")] = max(1, os.cpu_count() or 1),
@@ -289,7 +293,6 @@ def export_command(
             "group_gap_s": group_gap_s,
             "test_manual": test_manual,
             "link": not copy,
-            "bundle_images": bundle_images,
             "model_version": model_version or "knots-auto",
         }
         result = _export_survey(survey_id, params, out)

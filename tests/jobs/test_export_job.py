@@ -5,7 +5,9 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from pathlib import Path
 
+import pytest
 import yaml
 from fastapi.testclient import TestClient
 from sqlmodel import Session, func, select
@@ -34,7 +36,7 @@ def test_yolo_export_job_and_download(client: TestClient, survey: dict) -> None:
     archive = _zip(client, job)
     names = set(archive.namelist())
     data = yaml.safe_load(archive.read("data.yaml"))
-    assert data["path"] == "." and data["names"] == dict(enumerate(CLASSES))
+    assert "path" not in data and data["names"] == dict(enumerate(CLASSES))
     labels = sorted(n for n in names if n.startswith("labels/"))
     assert len(labels) == 3 and job["result"]["pairs"] == 3  # the manually labelled pairs only
     assert {n.replace("labels/", "images/").replace(".txt", ".png") for n in labels} <= names
@@ -99,12 +101,12 @@ def test_export_of_a_missing_job_or_bad_params(client: TestClient, survey: dict)
 def test_label_studio_export_then_import_as_manual(
     client: TestClient, survey: dict, session: Session
 ) -> None:  # type: ignore[type-arg]
-    job = _run(client, survey["id"], format="labelstudio", boxes="manual", bundle_images=True)
+    job = _run(client, survey["id"], format="labelstudio", boxes="manual")
     archive = _zip(client, job)
     tasks = json.loads(archive.read("tasks.json"))
     assert len(tasks) == 3 and all(t["annotations"][0]["result"] for t in tasks)
     assert {"config.xml", "config_paired.xml"} <= set(archive.namelist())
-    assert all(t["data"]["image"] in archive.namelist() for t in tasks)
+    assert all(f"images/{t['data']['stem']}.png" in archive.namelist() for t in tasks)
     # imported again as "imported" sonar boxes: one per labelled pair, at the same place
     body = archive.read("tasks.json")
     response = client.post(
@@ -183,3 +185,70 @@ def test_fan_yolo_export_with_manual_test_set(client: TestClient, survey: dict) 
         cv2.IMREAD_UNCHANGED,
     )
     assert image.shape != (200, 64)  # rendered fan frames, not the polar ones
+
+
+def test_yolo_export_trains_wherever_it_is_unpacked(
+    client: TestClient, survey: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[type-arg]
+    # What the survey page's Export button sends; the zip is unpacked somewhere and trained from elsewhere.
+    monkeypatch.setenv("YOLO_CONFIG_DIR", str(tmp_path / "yolo-config"))
+    pytest.importorskip("ultralytics")
+    from app.ml.yolo import ensure_offline
+
+    ensure_offline()
+    from ultralytics.data.utils import check_det_dataset
+
+    job = _run(client, survey["id"], format="yolo", boxes="reviewed_else_auto", view="polar")
+    unpacked = tmp_path / "downloads" / "survey-yolo"
+    _zip(client, job).extractall(unpacked)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    data = check_det_dataset(str(unpacked / "data.yaml"), autodownload=False)
+    for split in ("train", "val"):
+        folder = Path(data[split])
+        assert folder == (unpacked / "images" / split).resolve() and any(folder.iterdir()), data
+    assert data["names"] == dict(enumerate(CLASSES))
+
+
+def _as_label_studio_export(tasks: list[dict]) -> list[dict]:  # type: ignore[type-arg]
+    """What Label Studio gives back after importing our tasks: ids and annotation metadata added."""
+    for i, task in enumerate(tasks, start=1):
+        task["id"] = i
+        for annotation in task.get("annotations", []):
+            annotation.update(id=1000 + i, created_at="2026-01-01T00:00:00Z", completed_by=1)
+    return tasks
+
+
+def test_label_studio_export_holds_the_images_its_tasks_point_at(
+    client: TestClient, survey: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[type-arg]
+    converter = pytest.importorskip("label_studio_sdk.converter")
+    from label_studio_sdk._extensions.label_studio_tools.core.utils import io as ls_io
+
+    job = _run(client, survey["id"], format="labelstudio", boxes="manual", view="polar")
+    unpacked = tmp_path / "survey-labelstudio"
+    archive = _zip(client, job)
+    archive.extractall(unpacked)
+    tasks = json.loads((unpacked / "tasks.json").read_text())
+    assert len(tasks) == 3
+    # Label Studio serves /data/local-files/?d=<path> from LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT, the
+    # unpacked folder; the SDK resolves the URLs the same way.
+    monkeypatch.setattr(ls_io, "LOCAL_FILES_DOCUMENT_ROOT", str(unpacked))
+    for task in tasks:
+        for key in ("image", "optical"):
+            path = Path(ls_io.resolve_local_storage_file(task["data"][key]))
+            assert path.is_file() and path.is_relative_to(unpacked), (key, task["data"])
+        assert task["data"]["image"].endswith(f"images/{task['data']['stem']}.png")
+    exported = tmp_path / "label-studio-export.json"
+    exported.write_text(json.dumps(_as_label_studio_export(tasks)))
+    sdk = converter.Converter(
+        config=(unpacked / "config.xml").read_text(), project_dir=None, download_resources=True
+    )
+    sdk.convert(str(exported), str(tmp_path / "sdk"), "YOLO_WITH_IMAGES", is_dir=False)
+    copied = sorted((tmp_path / "sdk" / "images").iterdir())
+    labels = sorted((tmp_path / "sdk" / "labels").iterdir())
+    assert len(copied) == 3 and len(labels) == 3
+    originals = {(unpacked / "images" / f"{t['data']['stem']}.png").read_bytes() for t in tasks}
+    assert {p.read_bytes() for p in copied} == originals
+    assert all(p.read_text().split()[0] == "1" for p in labels)  # the pot, the survey's class 1

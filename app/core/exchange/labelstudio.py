@@ -37,7 +37,25 @@ from app.core.exchange.items import (
 COLOURS = ["#2ca02c", "#1f77b4", "#ff7f0e", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 FROM_NAME = "label"
 TO_NAME = "image"
-DEFAULT_IMAGE_ROOT = "/data/local-files/?d=images"
+IMAGE_FOLDER = "images"
+# How Label Studio serves a local file: ?d= is relative to LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT.
+DEFAULT_IMAGE_ROOT = f"/data/local-files/?d={IMAGE_FOLDER}"
+
+
+def image_name(item: ExportItem) -> str:
+    """The sonar frame's file name inside an export's ``images/`` folder."""
+    return f"{item.stem}{item.image_path.suffix.lower()}"
+
+
+def optical_name(item: ExportItem) -> str:
+    """The paired optical frame's name inside ``images/`` (named after the sonar frame)."""
+    assert item.optical_path is not None
+    return f"optical/{item.stem}{item.optical_path.suffix.lower()}"
+
+
+def local_files_url(image_root_url: str, name: str) -> str:
+    """``<image_root_url>/<name>``: with the default root, a Label Studio local-files URL."""
+    return f"{image_root_url.rstrip('/')}/{name}"
 
 
 def labeling_config(classes: Sequence[str]) -> str:
@@ -189,15 +207,8 @@ def export_labelstudio(
     if out.exists() and (as_zip or any(out.iterdir())):
         raise InputError("output exists; choose a new file or an empty folder", file=str(out))
 
-    def _image_name(item: ExportItem) -> str:
-        return f"{item.stem}{item.image_path.suffix.lower()}"
-
-    def _optical_name(item: ExportItem) -> str:
-        assert item.optical_path is not None
-        return f"optical/{item.stem}{item.optical_path.suffix.lower()}"
-
-    url = image_url or (lambda item: f"{image_root_url.rstrip('/')}/{_image_name(item)}")
-    opt_url = optical_url or (lambda item: f"{image_root_url.rstrip('/')}/{_optical_name(item)}")
+    url = image_url or (lambda item: local_files_url(image_root_url, image_name(item)))
+    opt_url = optical_url or (lambda item: local_files_url(image_root_url, optical_name(item)))
     dropped: list[tuple[str, str]] = []
     tasks = labelstudio_tasks(
         items, names, image_url=url, optical_url=opt_url, model_version=model_version, dropped=dropped
@@ -210,9 +221,9 @@ def export_labelstudio(
     images: list[tuple[Path, str]] = []
     if bundle_images:
         for item in items:
-            images.append((item.image_path, f"images/{_image_name(item)}"))
+            images.append((item.image_path, f"{IMAGE_FOLDER}/{image_name(item)}"))
             if item.optical_path is not None:
-                images.append((item.optical_path, f"images/{_optical_name(item)}"))
+                images.append((item.optical_path, f"{IMAGE_FOLDER}/{optical_name(item)}"))
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=out.name + ".", suffix=".partial", dir=out.parent)
     os.close(fd)

@@ -2,7 +2,7 @@
 
 Layout written::
 
-    data.yaml                 path, train, val[, test], names (the survey's class order)
+    data.yaml                 train, val[, test], names (the survey's class order); no ``path``
     images/{train,val,test}/<stem>.<ext>
     labels/{train,val,test}/<stem>.txt   "class cx cy w h", normalised, 6 decimals
 
@@ -57,9 +57,14 @@ def yolo_label_text(boxes: Sequence[Box], width: float, height: float, class_ind
     return "".join(lines)
 
 
-def data_yaml_text(root: str, splits: Sequence[str], classes: Sequence[str]) -> str:
-    """The data.yaml Ultralytics reads (written by hand: the core does not depend on PyYAML)."""
-    lines = [f"path: {_yaml_str(root)}"]
+def data_yaml_text(splits: Sequence[str], classes: Sequence[str]) -> str:
+    """The data.yaml Ultralytics reads (written by hand: the core does not depend on PyYAML).
+
+    It has no ``path`` key: Ultralytics then takes the YAML file's own folder as the data set root,
+    so the set trains wherever it is moved or unpacked. (A relative ``path``, even ".", is resolved
+    against the working directory instead, and an absolute one breaks when the folder moves.)
+    """
+    lines = []
     for s in ("train", "val", "test"):
         if s in splits:
             lines.append(f"{s}: images/{s}")
@@ -230,11 +235,10 @@ class YoloWriter:
         report.n_items += 1
         return text
 
-    def write_data_yaml(self, splits: Sequence[str], yaml_root: str | None = None) -> Path:
+    def write_data_yaml(self, splits: Sequence[str]) -> Path:
         used = [s for s in ("train", "val", "test") if s in splits]
-        root = yaml_root if yaml_root is not None else str(self.root.resolve())
         path = self.root / "data.yaml"
-        path.write_text(data_yaml_text(root, used, self.names))
+        path.write_text(data_yaml_text(used, self.names))
         return path
 
 
@@ -249,7 +253,6 @@ def export_yolo(
     test_manual: bool = False,
     view: View = "polar",
     link: bool = True,
-    yaml_root: str | None = None,
     px_per_m: float | None = None,
     progress: Progress | None = None,
 ) -> ExportReport:
@@ -257,9 +260,7 @@ def export_yolo(
 
     ``split`` gives the train and val fractions (a third value adds a random test split);
     ``test_manual`` instead puts every manually labelled frame into ``test`` and splits the rest.
-    ``yaml_root`` is the ``path:`` written in data.yaml; by default the absolute output folder,
-    so the set trains where it was written (use "." for a .zip meant to be unpacked elsewhere
-    and trained from inside its folder).
+    data.yaml holds no ``path``, so the set trains from wherever the folder is moved or unpacked.
     """
     t_start = time.perf_counter()
     names = check_classes(classes)
@@ -294,7 +295,7 @@ def export_yolo(
             digest.update(f"{s}/{item.stem}\n{text}".encode())
             if progress is not None and (n % 256 == 0 or n == len(items) - 1):
                 progress(n + 1, len(items))
-        writer.write_data_yaml(used, yaml_root if yaml_root is not None else str(out_dir.resolve()))
+        writer.write_data_yaml(used)
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         if out_dir.exists():
             out_dir.rmdir()  # empty, checked above

@@ -19,7 +19,16 @@ from sqlmodel import Session
 
 from app.core.errors import InputError
 from app.core.exchange.coco import coco_document
-from app.core.exchange.labelstudio import labeling_config, labelstudio_tasks, paired_labeling_config
+from app.core.exchange.labelstudio import (
+    DEFAULT_IMAGE_ROOT,
+    IMAGE_FOLDER,
+    image_name,
+    labeling_config,
+    labelstudio_tasks,
+    local_files_url,
+    optical_name,
+    paired_labeling_config,
+)
 from app.core.exchange.yolo import IMAGE_SUFFIXES, YoloWriter, plan_yolo_split
 from app.db import engine_for
 from app.jobs.base import (
@@ -46,7 +55,6 @@ PARAM_KEYS = {
     "test_manual",
     "filters",
     "link",
-    "bundle_images",
     "model_version",
     "chunk_pairs",
 }
@@ -118,7 +126,6 @@ class ExportTask:
             "test_manual": bool(params.get("test_manual", False)),
             "filters": params.get("filters"),
             "link": bool(params.get("link", True)),
-            "bundle_images": bool(params.get("bundle_images", False)),
             "model_version": str(params.get("model_version") or "knots-auto"),
             # Writing a pair is cheap (a link and a small file), so chunks are large: per-chunk overhead
             # would otherwise dominate (25 pairs per chunk: 184 pairs/s; 500: over 800 pairs/s).
@@ -222,21 +229,21 @@ class ExportTask:
                     )
                 writer.write(item, ctx["assignment"][str(row.pair_id)])
         elif p["format"] == "labelstudio":
+            # The images travel in the zip, under the names the tasks' local-files URLs give them.
             tasks = labelstudio_tasks(
                 items,
                 ctx["classes"],
-                image_url=_image_url,
-                optical_url=_optical_url,
+                image_url=lambda item: local_files_url(DEFAULT_IMAGE_ROOT, image_name(item)),
+                optical_url=lambda item: local_files_url(DEFAULT_IMAGE_ROOT, optical_name(item)),
                 model_version=p["model_version"],
             )
             for row, task in zip(rows, tasks, strict=True):
                 task["data"]["pair_id"] = row.pair_id
+            for item in items:
+                _link(item.image_path, staging / IMAGE_FOLDER / image_name(item))
+                if item.optical_path is not None:
+                    _link(item.optical_path, staging / IMAGE_FOLDER / optical_name(item))
             _write_part(staging / "parts" / f"{spec.chunk:06d}.json", {"tasks": tasks})
-            if p["bundle_images"]:
-                for item in items:
-                    _link(item.image_path, staging / "images" / item.image_path.name)
-                    if item.optical_path is not None:
-                        _link(item.optical_path, staging / "images" / "optical" / item.optical_path.name)
         else:
             doc = coco_document(items, ctx["classes"])
             for image, row in zip(doc["images"], rows, strict=True):
@@ -265,7 +272,7 @@ class ExportTask:
         }
         if p["format"] == "yolo":
             splits = [s for s in ("train", "val", "test") if (staging / "labels" / s).is_dir()]
-            YoloWriter(staging, classes).write_data_yaml(splits, ".")
+            YoloWriter(staging, classes).write_data_yaml(splits)
             result["splits"] = {s: sum(1 for _ in (staging / "labels" / s).iterdir()) for s in splits}
             result["boxes"] = sum(
                 len(f.read_text().splitlines()) for s in splits for f in (staging / "labels" / s).iterdir()
@@ -297,14 +304,6 @@ class ExportTask:
         shutil.rmtree(staging, ignore_errors=True)
         result.update(download=f"/api/jobs/{job.id}/download", size_bytes=target.stat().st_size)
         return result
-
-
-def _image_url(item: Any) -> str:
-    return f"images/{item.image_path.name}"
-
-
-def _optical_url(item: Any) -> str:
-    return f"images/optical/{item.optical_path.name}"
 
 
 def _write_part(path: Path, data: Any) -> None:

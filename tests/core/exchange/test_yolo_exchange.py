@@ -26,7 +26,7 @@ def test_polar_export_is_trainable_layout(tmp_path: Path, items_factory) -> None
     report = export_yolo(items, out, CLASSES, seed=3)
     data = yaml.safe_load((out / "data.yaml").read_text())
     assert data["names"] == {0: "person", 1: "pot", 2: "pan"}  # survey order, not alphabetical
-    assert Path(data["path"]) == out.resolve()
+    assert "path" not in data  # Ultralytics then resolves train/val against the yaml's own folder
     assert data["train"] == "images/train" and data["val"] == "images/val"
     assert "test" not in data
     assert report.splits["train"] + report.splits["val"] == 40 and report.splits["val"] >= 1
