@@ -94,7 +94,6 @@ class ExportParams(Strict):
     test_manual: bool = False
     filters: FilterParams | None = None
     link: bool = True
-    bundle_images: bool = False
     model_version: str | None = Field(default=None, max_length=200)
     chunk_pairs: ChunkPairs = 500
 
