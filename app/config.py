@@ -28,7 +28,12 @@ class Settings(BaseSettings):
     )
     chunk_pairs: int = Field(default=25, description="pairs per job chunk (one commit each)")
     max_gap_s: float = Field(default=0.05, description="largest sonar-optical timestamp gap for a pair")
-    busy_timeout_ms: int = Field(default=30_000, description="SQLite busy timeout")
+    busy_timeout_ms: int = Field(default=30_000, description="how long a writer waits for the write lock")
+    queue_url: str | None = Field(
+        default=None, description="redis://host:6379/0: run jobs on `knots worker` processes (RQ)"
+    )
+    queue_name: str = Field(default="knots", description="the RQ queue (and Redis key prefix) of jobs")
+    queue_depth: int = Field(default=64, ge=1, description="chunks of a job queued on Redis at a time")
     run_jobs: bool = Field(default=True, description="run the job dispatcher (in serve's parent process)")
     auth: bool = Field(default=True, description="require login (off only on loopback, --no-auth)")
     session_ttl_s: int = Field(default=7 * 24 * 3600, description="how long a browser login lasts")

@@ -1,4 +1,19 @@
-"""Database engine and sessions; SQLite is set up once here (WAL, foreign keys, busy timeout)."""
+"""Database engines and sessions for SQLite (the default) and PostgreSQL.
+
+Callers never see the engine: they read through `get_engine()` / `engine_for(url)` sessions and write
+through `write_session()` (or the write engine it uses, `get_engine(write=True)` /
+`engine_for(url, immediate=True)`). A write transaction takes the database's write lock up front, so a
+read-then-write transaction never works on a stale read:
+
+- SQLite: `BEGIN IMMEDIATE`, with writers of one process queued on a thread lock and writers of every
+  process on an flock next to the database file (set up once here with WAL, foreign keys and the busy
+  timeout);
+- PostgreSQL: its own transaction (READ COMMITTED) whose first statement takes a transaction-scoped
+  advisory lock, `pg_advisory_xact_lock`, released by COMMIT or ROLLBACK or when the connection dies;
+  readers never wait for it. Rows that several processes claim (a job to start) are also locked with
+  `SELECT ... FOR UPDATE SKIP LOCKED` where they are claimed (`app.jobs.rq_executor`), which SQLite's
+  compiler leaves out (its write lock already covers the whole database).
+"""
 
 from __future__ import annotations
 
@@ -198,6 +213,33 @@ def _serialise_writers(engine: Engine, url: str, wait_s: float) -> None:
     event.listen(engine, "invalidate", lambda dbapi_connection, _record, _exc: release(dbapi_connection))
 
 
+def is_sqlite(url: str) -> bool:
+    return make_url(url).drivername.startswith("sqlite")
+
+
+# The advisory lock key of KnOTS writers (any 64-bit number; the same in every process).
+PG_WRITE_LOCK_KEY = 0x4B6E4F5453  # "KnOTS"
+
+
+def _postgres_engine(url: str, busy_timeout_ms: int, immediate: bool) -> Engine:
+    engine = create_engine(
+        url,
+        pool_pre_ping=True,
+        pool_size=4,
+        # As on SQLite, never wait for a pooled connection (the event loop opens read sessions).
+        max_overflow=-1,
+        connect_args={"application_name": "knots"},
+    )
+    if immediate:
+        # A writer waits for the lock at most the busy timeout, then fails with a lock timeout.
+        take_lock = (
+            f"SELECT set_config('lock_timeout', '{int(busy_timeout_ms)}ms', true), "
+            f"pg_advisory_xact_lock({PG_WRITE_LOCK_KEY})"
+        )
+        event.listen(engine, "begin", lambda connection: connection.exec_driver_sql(take_lock))
+    return engine
+
+
 @lru_cache(maxsize=16)
 def engine_for(url: str, busy_timeout_ms: int = 30_000, *, immediate: bool = False) -> Engine:
     """One engine per database URL, kind and process (job workers open their own).
@@ -206,8 +248,8 @@ def engine_for(url: str, busy_timeout_ms: int = 30_000, *, immediate: bool = Fal
     then takes the write lock up front and waits its turn (busy_timeout) instead of failing when
     another writer committed in between, which is what SQLite does to a deferred transaction.
     """
-    if not url.startswith("sqlite"):
-        return create_engine(url, pool_pre_ping=True)
+    if not is_sqlite(url):
+        return _postgres_engine(url, busy_timeout_ms, immediate)
     engine = create_engine(
         url,
         connect_args={"check_same_thread": False, "timeout": busy_timeout_ms / 1000},
@@ -245,6 +287,24 @@ def get_session() -> Iterator[Session]:
 def get_write_session() -> Iterator[Session]:
     """FastAPI dependency: a session whose transactions take the write lock up front."""
     with Session(get_engine(write=True)) as session:
+        yield session
+
+
+@contextmanager
+def write_session(url: str | None = None) -> Iterator[Session]:
+    """The one way to write: a session whose every transaction holds the database's write lock from
+    its first statement to COMMIT or ROLLBACK (see the module docstring for each engine).
+
+        with write_session() as session:
+            pair = session.get(Pair, pair_id)   # read ...
+            pair.n_manual += 1                  # ... then write: nobody wrote in between
+            session.commit()
+    """
+    if url is None:
+        engine = get_engine(write=True)
+    else:
+        engine = engine_for(url, get_settings().busy_timeout_ms, immediate=True)
+    with Session(engine) as session:
         yield session
 
 

@@ -80,9 +80,9 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
         upgrade_head(settings.db_url)
         executor = None
         if settings.run_jobs if run_jobs is None else run_jobs:
-            from app.jobs.runner import LocalExecutor
+            from app.jobs.runner import make_executor
 
-            executor = LocalExecutor(settings)
+            executor = make_executor(settings)
             executor.start()
         app.state.executor = executor
         try:

@@ -1,4 +1,4 @@
-"""`knots serve`, `knots demo` and `knots ingest`."""
+"""`knots serve`, `knots demo`, `knots worker` and `knots ingest`."""
 
 from __future__ import annotations
 
@@ -49,11 +49,11 @@ def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None 
         return
     executor = None
     if settings.run_jobs:
-        from app.jobs.runner import LocalExecutor
+        from app.jobs.runner import make_executor
 
         # The one dispatcher, in this process: it marks the jobs a dead server left running as
         # interrupted once, before any web process takes a request, and never a live job.
-        executor = LocalExecutor(settings)
+        executor = make_executor(settings)
         executor.start()
     # The web processes are spawned with this environment: none of them runs a dispatcher; a job
     # they queue is picked up by the dispatcher here within its poll (1 s).
@@ -95,6 +95,39 @@ def serve(
 
 @cli.command()
 @friendly_errors
+def worker(
+    burst: bool = typer.Option(False, "--burst", help="stop once the queue is empty"),
+    name: str | None = typer.Option(None, help="worker name shown by `rq info` (default: host and pid)"),
+) -> None:
+    """Run job chunks from the Redis queue (KNOTS_QUEUE_URL) on this machine until stopped.
+
+    The machine needs the database (KNOTS_DATABASE_URL, PostgreSQL) and the data directory (shared,
+    mounted at the server's path or given by KNOTS_DATA_DIR). Ctrl+C or SIGTERM let the running chunk
+    commit first; a killed worker's chunk is queued again for another worker.
+    """
+    from app.config import get_settings
+    from app.db import is_sqlite
+    from app.jobs.rq_executor import configure_worker, run_worker
+
+    settings = get_settings()
+    if not settings.queue_url:
+        raise InputError(
+            "knots worker takes its chunks from a Redis queue: set KNOTS_QUEUE_URL=redis://HOST:6379/0 "
+            "(the server's) and KNOTS_DATABASE_URL=postgresql+psycopg://... (see docs/deploy.md)",
+            field="KNOTS_QUEUE_URL",
+        )
+    if settings.database_url and is_sqlite(settings.database_url):
+        typer.echo("warning: a SQLite database is safe only for workers on the server's machine", err=True)
+    configure_worker(
+        db_url=settings.database_url,
+        data_dir=settings.data_dir if "KNOTS_DATA_DIR" in os.environ else None,
+    )
+    typer.echo(f"worker on queue {settings.queue_name!r} at {settings.queue_url} (Ctrl+C stops)")
+    run_worker(settings, burst=burst, name=name)
+
+
+@cli.command()
+@friendly_errors
 def ingest(
     path: Path = typer.Argument(..., help="a survey bundle folder or .zip"),
     name: str | None = typer.Option(None, help="survey name (default: survey.json's name)"),
@@ -129,16 +162,17 @@ def ingest(
 
 
 def run_job_with_progress(job_id: int, label: str) -> dict:  # type: ignore[type-arg]
-    """Run a queued job in this process (one worker per core) with a progress bar; returns the job row."""
+    """Run a queued job (in this process's pool, or on the queue's workers with KNOTS_QUEUE_URL) with a
+    progress bar; returns the job row."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     from sqlmodel import Session
 
     from app.db import get_engine
-    from app.jobs.runner import FINISHED, LocalExecutor
+    from app.jobs.runner import FINISHED, make_executor
     from app.models import Job, JobPublic
 
     settings = _settings()
-    executor = LocalExecutor(settings)
+    executor = make_executor(settings)
     executor.start()
     executor.submit(job_id)
     try:

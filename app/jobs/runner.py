@@ -2,8 +2,8 @@
 
 Every chunk is a plain function call on a `ChunkSpec` (ids, paths, parameters) that opens its own
 database session and commits its results together with the job's progress. Nothing here assumes
-that the workers share memory with the web server, so another executor (a distributed queue with
-the same chunk functions) can replace this one.
+that the workers share memory with the web server: `app.jobs.rq_executor.RQExecutor` runs the same
+chunks on Redis-queued `knots worker` processes on other machines (`make_executor` picks it).
 """
 
 from __future__ import annotations
@@ -87,8 +87,13 @@ def request_cancel(session: Session, job: Job) -> Job:
     return job
 
 
-class LocalExecutor:
-    """One dispatcher thread in the server process; chunks run in a pool of worker processes."""
+class Dispatcher:
+    """What every executor shares: a thread that takes queued or interrupted jobs in order, starts each
+    (plan, prepare, the chunks still to run) and ends it; `_run_chunks` is where executors differ.
+
+    The dispatcher is one per database (`knots serve`'s, or the app's with one web process): on start it
+    marks the jobs a dead dispatcher left running as interrupted and resumes them.
+    """
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
@@ -96,7 +101,6 @@ class LocalExecutor:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._pool: ProcessPoolExecutor | None = None
 
     def _engine(self):  # type: ignore[no-untyped-def]
         return engine_for(self.db_url, self.settings.busy_timeout_ms, immediate=True)
@@ -123,19 +127,6 @@ class LocalExecutor:
         if self._thread is not None:
             self._thread.join(timeout=30)
             self._thread = None
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-    def _get_pool(self) -> ProcessPoolExecutor:
-        if self._pool is None:
-            # spawn: workers start clean (no copy of the server's threads, sockets or sessions).
-            self._pool = ProcessPoolExecutor(
-                max_workers=max(1, self.settings.workers),
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_ignore_interrupts,
-            )
-        return self._pool
 
     def _next_job_id(self) -> int | None:
         with Session(self._engine()) as session:
@@ -173,7 +164,9 @@ class LocalExecutor:
 
     def _run(self, job_id: int) -> None:
         with Session(self._engine()) as session:
-            job = session.get(Job, job_id)
+            # The job row is claimed under a row lock: of two dispatchers that see it queued, one
+            # starts it and the other finds it running (no-op on SQLite, whose write lock covers it).
+            job = session.get(Job, job_id, with_for_update=True)
             if job is None or job.status not in (JobStatus.queued, JobStatus.interrupted):
                 return
             if job.cancel_requested:
@@ -231,6 +224,34 @@ class LocalExecutor:
             )
 
     def _run_chunks(self, kind: str, job_id: int, pending: list[ChunkSpec]) -> str:
+        """Run every chunk of `pending`; returns "done", "cancelled" or "stopped" (shutting down)."""
+        raise NotImplementedError
+
+
+class LocalExecutor(Dispatcher):
+    """One dispatcher thread in the server process; chunks run in a pool of worker processes."""
+
+    def __init__(self, settings: Settings) -> None:
+        super().__init__(settings)
+        self._pool: ProcessPoolExecutor | None = None
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def _get_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            # spawn: workers start clean (no copy of the server's threads, sockets or sessions).
+            self._pool = ProcessPoolExecutor(
+                max_workers=max(1, self.settings.workers),
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_ignore_interrupts,
+            )
+        return self._pool
+
+    def _run_chunks(self, kind: str, job_id: int, pending: list[ChunkSpec]) -> str:
         pool = self._get_pool()
         max_in_flight = max(1, self.settings.workers) * 2
         in_flight: set[Future[int]] = set()
@@ -265,6 +286,15 @@ class LocalExecutor:
         if skipped and self._cancel_requested(job_id):
             return "cancelled"  # the cancel arrived while the last chunks ran and they stopped for it
         return "done"
+
+
+def make_executor(settings: Settings) -> Executor:
+    """The executor the settings ask for: RQ workers with `KNOTS_QUEUE_URL`, else the local pool."""
+    if settings.queue_url:
+        from app.jobs.rq_executor import RQExecutor
+
+        return RQExecutor(settings)
+    return LocalExecutor(settings)
 
 
 def _describe(exc: BaseException) -> str:

@@ -28,11 +28,13 @@ def upgrade() -> None:
         batch_op.create_index('ix_pair_survey_timestamp', ['survey_id', 'timestamp_s', 'index'], unique=False)
         batch_op.create_index('ix_pair_filters', ['survey_id', 'index', 'id', 'status', 'n_auto', 'n_manual',
                                                   'n_agree', 'min_iou', 'sonar_classes'], unique=False)
-    # Existing pairs: the classes of their automatic and manual sonar boxes.
+    # Existing pairs: the classes of their automatic and manual sonar boxes (each engine's own
+    # string aggregate: group_concat on SQLite, string_agg on PostgreSQL).
+    aggregate = "string_agg(label, ',')" if op.get_bind().dialect.name == "postgresql" else "group_concat(label, ',')"
     op.execute(
-        "UPDATE pair SET sonar_classes = ',' || COALESCE((SELECT group_concat(label, ',') FROM "
+        f"UPDATE pair SET sonar_classes = ',' || COALESCE((SELECT {aggregate} FROM "
         "(SELECT DISTINCT label FROM box WHERE box.pair_id = pair.id AND box.modality = 'sonar' "
-        "AND box.source IN ('auto', 'manual') ORDER BY label)) || ',', '')"
+        "AND box.source IN ('auto', 'manual') ORDER BY label) AS classes) || ',', '')"
     )
     # ### end Alembic commands ###
 
