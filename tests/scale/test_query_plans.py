@@ -1,0 +1,136 @@
+"""The pair list's queries read pairs through indexes on both engines: keyset pages, every filter, the count
+and the neighbours. Checked with each engine's EXPLAIN on a database of 20 000 pairs in 4 surveys, after
+ANALYZE, where a missing index would show as a sequential scan of `pair`."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+from sqlalchemy import event
+from sqlalchemy.engine import Engine
+from sqlmodel import Session
+
+from app.config import Settings
+from app.db import engine_for, write_session
+from app.migrate import upgrade_head
+from app.services.ingest import ingest_bundle
+from app.services.pairs import PairFilters, list_pairs
+from tests.bundles import make_bundle
+from tests.scale.rows import generate_survey
+from tests.servers import create_database, drop_database
+
+N_SURVEYS, PAIRS_PER_SURVEY = 4, 5_000
+FILTERS: list[dict[str, Any]] = [
+    {},
+    {"status": "unreviewed"},
+    {"status": "unreviewed", "has_manual": True},
+    {"cls": "pot"},
+    {"has_auto": True},
+    {"iou_below": 0.5},
+    {"disagree": True},
+    {"t_from": 1100.0, "t_to": 1200.0},
+]
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgres"])
+def database(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, int]:
+    """(url, id of one generated survey) on each engine; the PostgreSQL case runs with --db postgres."""
+    tmp_path = tmp_path_factory.mktemp(f"plans-{request.param}")
+    if request.param == "postgres":
+        run = request.getfixturevalue("server_run")
+        # A database of this module's own: the run's database is emptied after every test.
+        name = f"{run.name}_plans"
+        url = create_database(name)
+        request.addfinalizer(lambda: drop_database(name))
+    else:
+        url = f"sqlite:///{tmp_path / 'plans.db'}"
+    settings = Settings(data_dir=tmp_path / "data", database_url=url)
+    assert settings.db_url.startswith(request.param)
+    settings.ensure_dirs()
+    upgrade_head(settings.db_url)
+    with write_session(settings.db_url) as session:
+        template = ingest_bundle(session=session, settings=settings, path=make_bundle(tmp_path / "bundle", 3))
+        template_id = template.id
+    engine = engine_for(settings.db_url, immediate=True)
+    with engine.begin() as connection:
+        ids = [
+            generate_survey(
+                connection,
+                template_survey_id=template_id,  # type: ignore[arg-type]
+                n_pairs=PAIRS_PER_SURVEY,
+                reference_every=25,
+                name=f"generated {i}",
+            )
+            for i in range(N_SURVEYS)
+        ]
+    with engine_for(settings.db_url).connect() as connection:
+        if request.param == "postgres":
+            connection.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql("VACUUM ANALYZE")
+        else:
+            connection.exec_driver_sql("ANALYZE")
+    return settings.db_url, ids[1]
+
+
+def _pair_statements(engine: Engine, run: Any) -> list[tuple[str, Any]]:
+    """The statements `run()` sends that read the pair table."""
+    seen: list[tuple[str, Any]] = []
+
+    def capture(_conn: Any, _cursor: Any, statement: str, parameters: Any, _ctx: Any, _many: bool) -> None:
+        if " pair" in statement and statement.lstrip().upper().startswith("SELECT"):
+            seen.append((statement, parameters))
+
+    event.listen(engine, "before_cursor_execute", capture)
+    try:
+        run()
+    finally:
+        event.remove(engine, "before_cursor_execute", capture)
+    return seen
+
+
+def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -> list[str]:
+    with engine.connect() as connection:
+        if engine.dialect.name == "postgresql":
+            plan = connection.exec_driver_sql(f"EXPLAIN (FORMAT JSON) {statement}", parameters).scalar_one()
+            nodes: list[dict[str, Any]] = []
+            stack = [(plan if isinstance(plan, list) else json.loads(plan))[0]["Plan"]]
+            while stack:
+                node = stack.pop()
+                nodes.append(node)
+                stack.extend(node.get("Plans", []))
+            return [
+                n["Node Type"] for n in nodes if n["Node Type"] == "Seq Scan" and n["Relation Name"] == "pair"
+            ]
+        rows = connection.exec_driver_sql(f"EXPLAIN QUERY PLAN {statement}", parameters).all()
+        return [r[3] for r in rows if r[3].startswith("SCAN pair") and "INDEX" not in r[3]]
+
+
+@pytest.mark.parametrize("filters", FILTERS, ids=lambda f: ",".join(f) or "none")
+def test_pair_list_pages_read_pairs_through_indexes(
+    database: tuple[str, int], filters: dict[str, Any]
+) -> None:
+    url, survey_id = database
+    engine = engine_for(url)
+    with Session(engine) as session:
+        pair_filters = PairFilters.from_dict(filters)
+        first: dict[str, Any] = {}
+
+        def first_page() -> None:
+            first["page"] = list_pairs(session=session, survey_id=survey_id, filters=pair_filters, limit=50)
+
+        statements = _pair_statements(engine, first_page)
+        rows, cursor, total = first["page"]
+        assert rows and total > len(rows) and cursor  # a real first page of a longer list
+        statements += _pair_statements(
+            engine,
+            lambda: list_pairs(
+                session=session, survey_id=survey_id, filters=pair_filters, limit=50, cursor=cursor
+            ),
+        )
+    assert len(statements) >= 4  # count, page ids, page rows, neighbours (and the next page's)
+    scans = {
+        statement: _sequential_scans_of_pair(engine, statement, parameters)
+        for statement, parameters in statements
+    }
+    assert {s: found for s, found in scans.items() if found} == {}
