@@ -21,19 +21,51 @@ Mapping = Literal["linear", "geometric"]
 Conduction = Literal["exp", "rational"]
 DiffusionMethod = Literal["reference", "fast"]
 ClusterChoice = Literal["nearest", "range_prior"]
-Binarisation = Literal["paper", "robust"]
-BoxRows = Literal["component", "cluster"]
-RangeMethod = Literal["clusters", "profile", "blob"]
+RangeMethod = Literal["clusters", "band"]
 PresetName = Literal["paper", "default"]
-SideTest = Literal["either", "both", "shared"]
 
-# Largest extent of each class in metres (pot 0.4 x 0.4 x 0.3 m, pan 0.5 x 0.3 x 0.1 m, a diver ~1.7 m).
-CLASS_SIZES_M: dict[str, float] = {"pot": 0.4, "pan": 0.5, "person": 1.7}
+# Every number's range: (lowest, highest, unit and why). The ranges hold what a real sonar can
+# need (grids from 1 mm to 10 cm per row, 0.1-2 deg per beam, windows up to 200 m) and keep the
+# cost of one transfer bounded: no kernel, window or iteration count can grow without limit.
+BOUNDS: dict[str, tuple[float, float, str]] = {
+    "brightness_gain": (0.0, 10.0, "gain (0.5 = +50 %)"),
+    "contrast_gain": (0.0, 10.0, "gain (0.5 = +50 %)"),
+    "diffusion_iterations": (0, 100, "iterations (each costs ~4 ms on a 1500 x 512 frame)"),
+    "diffusion_kappa": (0.1, 255.0, "grey levels"),
+    "diffusion_step": (0.001, 0.25, "time step; above 0.25 the explicit scheme is unstable"),
+    "background_range_m": (0.01, 10.0, "metres"),
+    "row_sigma": (0.0, 100.0, "background standard deviations"),
+    "pixel_sigma": (0.0, 20.0, "row standard deviations"),
+    "closing_px": (1, 101, "pixels"),
+    "closing_range_m": (0.001, 2.0, "metres"),
+    "closing_bearing_deg": (0.01, 10.0, "degrees"),
+    "min_run_rows": (0, 1000, "rows"),
+    "min_run_m": (0.0, 5.0, "metres"),
+    "outside_px": (0, 200, "beams"),
+    "outside_deg": (0.0, 30.0, "degrees"),
+    "outside_row_fraction": (0.0, 1.0, "share of a cluster's rows"),
+    "prior_tolerance": (0.01, 1.0, "share of the expected range"),
+    "prior_sigma": (0.05, 3.0, "natural-log units"),
+    "band_smooth_m": (0.0, 0.5, "metres"),
+    "band_smooth_deg": (0.0, 5.0, "degrees"),
+    "band_percentile": (50.0, 100.0, "percent"),
+    "flank_fraction": (0.1, 3.0, "band widths"),
+    "profile_smooth_m": (0.0, 1.0, "metres"),
+    "seed_sigma": (0.0, 50.0, "profile noise units"),
+    "edge_sigma": (0.0, 50.0, "profile noise units"),
+    "join_gap_m": (0.0, 2.0, "metres"),
+    "min_echo_m": (0.0, 2.0, "metres"),
+}
+CLASS_SIZE_BOUNDS_M = (0.001, 100.0)
 
 
 @dataclass(frozen=True)
 class TransferParams:
-    """All knobs of preprocessing (paper III.B) and transfer (paper III.C)."""
+    """All knobs of preprocessing (paper III.B) and transfer (paper III.C).
+
+    Every number has a range (``BOUNDS``; listed at the end of this docstring) and a value outside
+    it is refused with that range in the message.
+    """
 
     # Brightness and contrast (paper: "each by 50%"); see docs/engine.md for the formula.
     brightness_gain: float = 0.5
@@ -44,21 +76,15 @@ class TransferParams:
     diffusion_step: float = 0.15  # explicit time step (gamma); stable for <= 0.25
     diffusion_conduction: Conduction = "exp"
     diffusion_method: DiffusionMethod = "fast"
-    # Deringing and binarisation.
+    # Deringing and binarisation (paper): background rows, row test, pixel test.
     background_range_m: float = 0.4
     row_sigma: float = 11.0
     pixel_sigma: float = 1.5
-    # "paper": the tests above. "robust": per row, a pixel is occupied above the row's median plus
-    # robust_sigma robust standard deviations (from its quartiles, before diffusion) and above
-    # peak_fraction of the way from the median to the row's peak (deringing relative to the peak).
-    binarisation: Binarisation = "paper"
-    robust_sigma: float = 4.0
-    peak_fraction: float = 0.0
-    # Morphological closing (square kernel in the paper).
+    # Morphological closing (square kernel in the paper; centred, see preprocess.close).
     closing_px: int = 18
     closing_range_m: float | None = None
     closing_bearing_deg: float | None = None
-    # Range clusters: runs of MORE than this many consecutive nonzero rows.
+    # Range clusters (paper): runs of MORE than this many consecutive nonzero rows.
     min_run_rows: int = 6
     min_run_m: float | None = None
     # A cluster is rejected when its occupancy reaches farther than this outside the band.
@@ -68,78 +94,34 @@ class TransferParams:
     outside_row_fraction: float = 0.0
     # Optical -> sonar columns.
     mapping: Mapping = "linear"
-    # Which surviving cluster becomes the object.
-    cluster_choice: ClusterChoice = "nearest"
-    class_sizes_m: dict[str, float] = field(default_factory=lambda: dict(CLASS_SIZES_M))
-    # Per class, the largest extent the object shows the camera, for the range prior only (a pot's
-    # box spans its 0.5 m diagonal); classes not named use class_sizes_m.
-    prior_sizes_m: dict[str, float] = field(default_factory=dict)
-    # With the range prior, clusters nearer than this fraction of the expected range are distrusted.
-    prior_tolerance: float = 0.5
-    # Spread of the log-normal range prior and how much a cluster's evidence counts against it.
-    prior_sigma: float = 0.3
-    prior_evidence_power: float = 1.0
-    # Trim the chosen component to the band widened by this many degrees (None: keep the whole component).
-    trim_bearing_deg: float | None = None
-    # Join range clusters separated by at most this gap (None: the paper's consecutive rows only).
-    merge_gap_m: float | None = None
-    # With a profile: the join gap as a fraction of the class size instead (None: use merge_gap_m).
-    merge_gap_per_size: float | None = None
-    # Per class, the join gap in metres, replacing both of the above for that class.
-    merge_gap_by_class_m: dict[str, float] = field(default_factory=dict)
-    # The box's range extent: the chosen connected component's (paper) or the chosen cluster's.
-    box_rows: BoxRows = "component"
-    # How the range extent is found: the paper's clusters of the closed image, or the band's contrast
-    # profile (mean, in robust row sigmas, of the brightened band over the row's median, smoothed
-    # over profile_smooth_m), which also catches weak returns that binarisation breaks up.
+    # How the range extent is found: "clusters" (paper III.C, the closed image's runs in the band)
+    # or "band" (the default: the band's matched contrast profile against its flanks).
     range_method: RangeMethod = "clusters"
-    profile_sigma: float = 0.6
-    # Per class, a profile threshold that replaces profile_sigma (a diver's echo is spread over
-    # more rows and beams, so its mean contrast per cell is lower than a pot's glint).
-    profile_sigma_by_class: dict[str, float] = field(default_factory=dict)
-    profile_smooth_m: float = 0.1
-    # Reject a profile segment whose contrast just outside the band reaches this share of its own.
-    profile_outside_ratio: float = 0.8
-    # With a profile, a segment longer than this many times its class's size is cut to the
-    # strongest stretch of that length (None: keep it whole).
-    max_extent_factor: float | None = None
-    # With a profile, trim the chosen segment to the rows above this fraction of its peak (0: off).
-    profile_peak_fraction: float = 0.0
-    # With a profile: once the range is chosen, fit the box to the object's own returns, searching
-    # columns up to this many degrees outside the band (None: the box spans the band's columns),
-    # keeping the columns, then rows, whose contrast (smoothed over refine_smooth_deg across the
-    # beams) is above refine_fraction of the peak.
-    refine_margin_deg: float | None = None
-    refine_smooth_deg: float = 0.5
-    refine_fraction: float = 0.3
-    refine_row_fraction: float = 0.3
-    # range_method="blob": the brightened frame averaged over blob_smooth_m x blob_smooth_deg, in
-    # robust row sigmas over the row median, then in units of that map's own noise (its robust
-    # spread over the frame), is thresholded with hysteresis: an echo reaches blob_seed_sigma
-    # somewhere and extends over the connected cells above blob_edge_sigma.
-    blob_smooth_m: float = 0.05
-    blob_smooth_deg: float = 0.5
-    blob_seed_sigma: float = 6.9
-    blob_edge_sigma: float = 4.1
-    blob_margin_deg: float = 1.5
-    blob_min_m: float = 0.03
-    # Reject an echo when its contrast beside the band is high on "either" side or on "both"
-    # ("shared": either side when another optical box's band overlaps this one, else both).
-    blob_side_test: SideTest = "both"
-    # An echo failing that test is kept with its score times this factor, not rejected (0: rejected).
-    blob_spill_factor: float = 0.0
-    # With the range prior: the nearest cluster scoring at least this share of the best one is
-    # chosen (0: the best one), as what the camera shows is the nearest object on its line of sight.
-    prior_nearest_fraction: float = 0.0
-    # ... counting only echoes at most this many metres before the best one (None: any).
-    prior_nearest_within_m: float | None = None
-    # range_method="blob": an echo's score is multiplied by (its bearing overlap with the optical
-    # band, as a 1-D IOU) to this power (0: not at all).
-    band_fit_power: float = 0.0
-    # range_method="blob", classes whose clusters are not joined: a run holding two echo cores is
-    # cut at the weakest row between them when that row is below this share of the weaker core's
-    # peak (0: never cut).
-    split_valley_ratio: float = 0.0
+    # Which candidate becomes the object: the nearest (paper) or the best scoring, weighted by the
+    # range the optical box implies for an object of the class's size when the survey gives one.
+    cluster_choice: ClusterChoice = "nearest"
+    # Per class, the object's largest extent in metres: supplied by the survey (survey.json
+    # "class_sizes_m"), never by a preset. Classes without a size get no range prior.
+    class_sizes_m: dict[str, float] = field(default_factory=dict)
+    # With the range prior: candidates nearer than this fraction of the expected range are dropped;
+    # the prior is log-normal with this spread.
+    prior_tolerance: float = 0.15
+    prior_sigma: float = 0.3
+    # range_method="band": the raw frame averaged over about one resolution cell ...
+    band_smooth_m: float = 0.03
+    band_smooth_deg: float = 0.7
+    # ... per row, this percentile of the band's cells against the same percentile of its flanks
+    # (each flank_fraction of the band's width, beside it) ...
+    band_percentile: float = 95.0
+    flank_fraction: float = 0.5
+    # ... smoothed over profile_smooth_m and put in units of its own robust spread; an echo is a
+    # run above edge_sigma that reaches seed_sigma, runs joined over join_gap_m, at least
+    # min_echo_m long.
+    profile_smooth_m: float = 0.05
+    seed_sigma: float = 2.0
+    edge_sigma: float = 1.0
+    join_gap_m: float = 0.05
+    min_echo_m: float = 0.03
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -147,7 +129,7 @@ class TransferParams:
             raise InputError(problems)
 
     def problems(self) -> list[Problem]:
-        """Every value out of its valid range, named."""
+        """Every value out of its valid range, named, with the range."""
         out: list[Problem] = []
 
         def bad(name: str, message: str) -> None:
@@ -159,72 +141,34 @@ class TransferParams:
                 bad(f.name, f"must be a finite number, got {value}")
         if out:
             return out
-        if not 0 <= self.brightness_gain <= 10:
-            bad("brightness_gain", "must be in [0, 10]")
-        if not 0 <= self.contrast_gain <= 10:
-            bad("contrast_gain", "must be in [0, 10]")
-        if not 0 <= self.diffusion_iterations <= 500:
-            bad("diffusion_iterations", "must be an integer in [0, 500]")
-        if self.diffusion_kappa <= 0:
-            bad("diffusion_kappa", "must be positive (grey levels)")
-        if not 0 < self.diffusion_step <= 0.25:
-            bad("diffusion_step", "must be in (0, 0.25]; larger steps make the explicit scheme unstable")
-        if self.background_range_m <= 0:
-            bad("background_range_m", "must be positive (metres)")
-        if self.row_sigma < 0 or self.pixel_sigma < 0:
-            bad("row_sigma" if self.row_sigma < 0 else "pixel_sigma", "must not be negative")
-        if self.closing_px < 1:
-            bad("closing_px", "must be at least 1")
-        for name in (
-            "closing_range_m",
-            "closing_bearing_deg",
-            "min_run_m",
-            "outside_deg",
-            "trim_bearing_deg",
-            "merge_gap_m",
-            "max_extent_factor",
-            "merge_gap_per_size",
-            "refine_margin_deg",
-            "prior_nearest_within_m",
-        ):
+        for name, (lo, hi, unit) in BOUNDS.items():
             value = getattr(self, name)
-            if value is not None and value < 0:
-                bad(name, "must not be negative")
-        if self.min_run_rows < 0 or self.outside_px < 0:
-            bad("min_run_rows" if self.min_run_rows < 0 else "outside_px", "must not be negative")
-        if not 0 <= self.peak_fraction < 1:
-            bad("peak_fraction", "must be in [0, 1)")
-        for name in ("refine_fraction", "refine_row_fraction", "prior_nearest_fraction", "blob_spill_factor"):
-            if not 0 <= getattr(self, name) < 1:
-                bad(name, "must be in [0, 1)")
-        if self.refine_smooth_deg <= 0:
-            bad("refine_smooth_deg", "must be positive (degrees)")
-        if self.robust_sigma < 0:
-            bad("robust_sigma", "must not be negative")
-        if not 0 <= self.outside_row_fraction <= 1:
-            bad("outside_row_fraction", "must be in [0, 1]")
-        if not 0 < self.prior_tolerance <= 1:
-            bad("prior_tolerance", "must be in (0, 1]")
-        if any((not isinstance(v, int | float)) or v < 0 for v in self.merge_gap_by_class_m.values()):
-            bad("merge_gap_by_class_m", "gaps must be non-negative metres")
-        for name in ("class_sizes_m", "prior_sizes_m"):
-            if any((not isinstance(v, int | float)) or v <= 0 for v in getattr(self, name).values()):
-                bad(name, "sizes must be positive metres")
-        if any((not isinstance(v, int | float)) or v < 0 for v in self.profile_sigma_by_class.values()):
-            bad("profile_sigma_by_class", "thresholds must be non-negative numbers")
+            if value is not None and not lo <= value <= hi:
+                bad(name, f"must be in [{lo:g}, {hi:g}] ({unit}), got {value:g}")
+        if self.edge_sigma > self.seed_sigma:
+            bad("edge_sigma", "must not exceed seed_sigma (an echo's edge is below its core)")
+        lo_m, hi_m = CLASS_SIZE_BOUNDS_M
+        if not isinstance(self.class_sizes_m, dict) or any(
+            not isinstance(k, str) or not isinstance(v, int | float) or not lo_m <= v <= hi_m
+            for k, v in self.class_sizes_m.items()
+        ):
+            bad("class_sizes_m", f"sizes must be metres in [{lo_m:g}, {hi_m:g}] per class name")
         for name, allowed in (
             ("mapping", ("linear", "geometric")),
             ("diffusion_conduction", ("exp", "rational")),
             ("diffusion_method", ("reference", "fast")),
             ("cluster_choice", ("nearest", "range_prior")),
-            ("binarisation", ("paper", "robust")),
-            ("box_rows", ("component", "cluster")),
-            ("range_method", ("clusters", "profile", "blob")),
-            ("blob_side_test", ("either", "both", "shared")),
+            ("range_method", ("clusters", "band")),
         ):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {', '.join(allowed)}")
         return out
+
+    def with_class_sizes(self, sizes_m: dict[str, float]) -> TransferParams:
+        """These parameters with a survey's class sizes filled in (sizes already set here win)."""
+        if not sizes_m:
+            return self
+        return dataclasses.replace(self, class_sizes_m={**sizes_m, **self.class_sizes_m})
 
     # Sizes resolved to pixels for a given grid (range step in metres, beam step in degrees).
     def closing_kernel(self, range_step_m: float, beam_step_deg: float) -> tuple[int, int]:
@@ -240,14 +184,6 @@ class TransferParams:
             else _at_least_one(self.closing_bearing_deg / beam_step_deg)
         )
         return rows, cols
-
-    def merge_gap(self, label: str) -> float:
-        """The largest gap (metres) joined inside one range cluster of an object of this class."""
-        if label in self.merge_gap_by_class_m:
-            return self.merge_gap_by_class_m[label]
-        if self.merge_gap_per_size is not None and label in self.class_sizes_m:
-            return self.merge_gap_per_size * self.class_sizes_m[label]
-        return self.merge_gap_m or 0.0
 
     def min_run(self, range_step_m: float) -> int:
         return self.min_run_rows if self.min_run_m is None else int(round(self.min_run_m / range_step_m))
@@ -350,51 +286,34 @@ def _coerce(value: Any, hint: Any) -> Any:
 
 _PAPER = TransferParams()
 
-# `default`: measured on simulated surveys against truth (docs/engine.md lists the numbers).
+# `default`: measured on real ARIS frames (docs/engine.md says how it was tuned). Only the
+# stages it reads run: brighten (display), the smoothed frame, the band profile.
 _DEFAULT = dataclasses.replace(
     _PAPER,
     diffusion_iterations=0,
-    diffusion_step=0.25,
-    closing_range_m=0.24,
-    closing_bearing_deg=2.5,
-    min_run_m=0.08,
-    outside_deg=1.5,
-    outside_row_fraction=0.3,
     mapping="geometric",
+    range_method="band",
     cluster_choice="range_prior",
-    binarisation="robust",
-    range_method="blob",
-    prior_nearest_fraction=0.2,
-    prior_nearest_within_m=0.5,
-    band_fit_power=1.0,
-    # A pot turned on its line shows the camera the 0.57 m diagonal of its 0.4 m square.
-    prior_sizes_m={"pot": 0.57},
-    prior_tolerance=0.15,
-    blob_smooth_deg=0.8,
-    blob_side_test="shared",
-    # A diver's echo breaks up over limbs, tank and fins; a pot's or a pan's is one rigid body, and
-    # what lies just behind it in range (the mooring's line and weight) is another echo.
-    merge_gap_by_class_m={"person": 0.3},
-    # ... and where a pot's echo touches its weight's, the two are cut apart at the dip between them.
-    split_valley_ratio=0.3,
-    # An echo that continues beside the band may be an object with a neighbour next to it: it is
-    # kept, at 0.05 of its score, for when the band holds nothing better.
-    blob_spill_factor=0.05,
-    max_extent_factor=1.0,
-    # The values below serve range_method="profile" (the previous default, kept for comparison:
-    # range_method=profile diffusion_iterations=2 merge_gap_per_size=0.1 prior_tolerance=0.5).
-    refine_margin_deg=1.5,
-    refine_fraction=0.1,
-    refine_row_fraction=0.1,
-    profile_sigma=1.3,
-    profile_sigma_by_class={"person": 0.4},
 )
+
+# The presets in one table.
+PRESETS: dict[str, TransferParams] = {"paper": _PAPER, "default": _DEFAULT}
 
 
 def preset(name: PresetName | str) -> TransferParams:
     """The named parameter set: ``paper`` (every value the paper gives) or ``default`` (best measured)."""
-    if name == "paper":
-        return _PAPER
-    if name == "default":
-        return _DEFAULT
+    if name in PRESETS:
+        return PRESETS[name]
     raise InputError(f"unknown preset {name!r}; use 'paper' or 'default'", field="preset")
+
+
+def _bounds_table() -> str:
+    lines = ["", "    Ranges:", ""]
+    lines += [f"    - ``{name}``: [{lo:g}, {hi:g}] {unit}" for name, (lo, hi, unit) in BOUNDS.items()]
+    lines.append(
+        f"    - ``class_sizes_m`` values: [{CLASS_SIZE_BOUNDS_M[0]:g}, {CLASS_SIZE_BOUNDS_M[1]:g}] metres"
+    )
+    return "\n".join(lines) + "\n"
+
+
+TransferParams.__doc__ = (TransferParams.__doc__ or "") + _bounds_table()

@@ -33,9 +33,9 @@ class Stages:
     row_threshold: float = 0.0
     occupied_rows: np.ndarray | None = None  # bool per row: passed the row test
     note: str | None = None  # why nothing can be occupied (empty or constant frame), if so
-    row_median: np.ndarray | None = None  # robust per-row statistics of the brightened frame
-    row_spread: np.ndarray | None = None
-    contrast: np.ndarray | None = None  # smoothed contrast map (range_method="blob"), made on first need
+    smoothed: np.ndarray | None = (
+        None  # float32 raw frame averaged over a resolution cell (range_method="band")
+    )
 
     def get(self, name: str) -> np.ndarray:
         if name not in STAGES:
@@ -216,8 +216,8 @@ def preprocess(
     raw = check_sonar_image(image, geometry)
     brightened = brighten(raw, params)
     clock.lap("brighten")
-    if params.range_method == "blob":
-        return _preprocess_blob(raw, brightened, geometry, params, clock)
+    if params.range_method == "band":
+        return _preprocess_band(raw, brightened, geometry, params, clock)
     n_iter = params.diffusion_iterations
     n_rows = raw.shape[0]
     bg_rows = background_rows(geometry, params)
@@ -236,16 +236,7 @@ def preprocess(
     bg_mean = float(background.mean(dtype=np.float64))
     bg_std = float(background.std(dtype=np.float64))
     row_threshold = bg_mean + params.row_sigma * bg_std
-    median: np.ndarray | None = None
-    spread: np.ndarray | None = None
-    if params.binarisation == "robust" or params.range_method in ("profile", "blob"):
-        median, spread = robust_row_stats(brightened)
-    if params.binarisation == "robust":
-        assert median is not None and spread is not None
-        thresholds = median + params.robust_sigma * np.maximum(spread, max(bg_std, 0.5))
-        thresholds = thresholds.astype(np.float32)
-    else:
-        thresholds = np.full(n_rows, row_threshold, np.float32)
+    thresholds = np.full(n_rows, row_threshold, np.float32)
 
     if params.diffusion_method == "fast" and not full_diffusion and n_iter > 0:
         row_max_in = brightened.max(axis=1).astype(np.float32)
@@ -269,23 +260,15 @@ def preprocess(
     rows_idx = np.flatnonzero(occupied_rows)
     if rows_idx.size:
         block = diffused_f[rows_idx]
-        if params.binarisation == "robust":
-            assert median is not None
-            base = median[rows_idx]
-            pixel_thr = np.maximum(
-                thresholds[rows_idx], base + params.peak_fraction * (row_max[rows_idx] - base)
-            )
-        else:
-            mean, std = _row_stats(block)
-            pixel_thr = mean + params.pixel_sigma * std
+        mean, std = _row_stats(block)
+        pixel_thr = mean + params.pixel_sigma * std
         binarised[rows_idx] = np.where(block > pixel_thr.astype(np.float32)[:, None], 255, 0).astype(np.uint8)
     elif note is None:
         note = "no range row stands out from the background (row test)"
 
     clock.lap("binarise")
     kernel_rows, kernel_cols = params.closing_kernel(geometry.range_step_m, _beam_step_deg(geometry))
-    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (kernel_cols, kernel_rows))
-    closed = cv2.morphologyEx(binarised, cv2.MORPH_CLOSE, kernel) if rows_idx.size else binarised.copy()
+    closed = close(binarised, kernel_rows, kernel_cols) if rows_idx.size else binarised.copy()
     diffused = np.clip(np.rint(diffused_f), 0, 255).astype(np.uint8)
     clock.lap("close")
     return Stages(
@@ -299,79 +282,79 @@ def preprocess(
         row_threshold,
         occupied_rows,
         note,
-        median,
-        spread,
     )
 
 
-def _preprocess_blob(
+def close(binary: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Morphological closing with a ``rows`` x ``cols`` rectangle, centred for even sizes too.
+
+    OpenCV anchors a kernel at ``size // 2``; for an even size the dilation then reaches one
+    pixel further on one side than the other, and an erosion with the same anchor does not undo
+    it, so ``morphologyEx(MORPH_CLOSE)`` moves every region by one pixel. The erosion here uses the
+    reflected anchor, as the definition of closing (dilation, then erosion by the reflected
+    element) asks, so a closed region stays where it was.
+    """
+    rows = max(1, min(rows, 2 * binary.shape[0] + 1))
+    cols = max(1, min(cols, 2 * binary.shape[1] + 1))
+    kernel = np.ones((rows, cols), np.uint8)
+    anchor = (cols // 2, rows // 2)
+    dilated = cv2.dilate(binary, kernel, anchor=anchor)
+    return cv2.erode(dilated, kernel, anchor=(cols - 1 - anchor[0], rows - 1 - anchor[1]))
+
+
+def odd_size(cells: float) -> int:
+    """The odd number of cells nearest below ``cells`` (at least 1): a window that stays centred."""
+    return 2 * int(max(cells, 1.0) // 2) + 1
+
+
+def smoothing_kernel(geometry: SonarGeometry, params: TransferParams) -> tuple[int, int]:
+    """(rows, cols) of the resolution-cell average of ``range_method="band"``: odd, so it stays centred."""
+    rows = odd_size(params.band_smooth_m / geometry.range_step_m)
+    cols = odd_size(params.band_smooth_deg / _beam_step_deg(geometry))
+    return min(rows, 2 * (geometry.n_ranges // 2) + 1), min(cols, 2 * (geometry.n_beams // 2) + 1)
+
+
+def _preprocess_band(
     raw: np.ndarray, brightened: np.ndarray, geometry: SonarGeometry, params: TransferParams, clock: _Clock
 ) -> Stages:
-    """Stages of ``range_method="blob"`` (the default preset), each the quantity the transfer uses.
+    """Stages of ``range_method="band"`` (the default preset).
 
-    diffused: the brightened frame (Perona-Malik diffused first when ``diffusion_iterations`` > 0)
-    averaged over ``blob_smooth_m`` x ``blob_smooth_deg``, which tames the speckle at the scale of
-    the pulse and the beam. Its contrast is measured per row against the row's median, in robust
-    standard deviations of the brightened row, then in robust standard deviations of the smoothed
-    map itself over the frame (``Stages.contrast``). binarised: contrast above ``blob_edge_sigma``.
-    closed: the binarised pieces that reach ``blob_seed_sigma`` somewhere (hysteresis), the
-    echoes; the transfer's range clusters and boxes come from this stage.
+    diffused: the raw frame averaged over about one resolution cell (``band_smooth_m`` x
+    ``band_smooth_deg``), which tames speckle correlated over that cell; the transfer reads this
+    frame (``Stages.smoothed``, float32). The raw frame, not the brightened one: brightening clips
+    the strongest echoes at 255, and the band profile compares the bright end of the band with its
+    flanks. binarised and closed (the same here): for the reviewer, cells of the smoothed frame
+    more than 2 robust standard deviations over their row's median, the echoes the band profile
+    can see. brightened is the paper's, for display.
     """
-    bg_rows = background_rows(geometry, params)
-    if params.diffusion_iterations > 0:
-        smooth_in = (
-            diffuse_fast(brightened, params)
-            if params.diffusion_method == "fast"
-            else (diffuse_reference(brightened, params))
-        )
-    else:
-        smooth_in = brightened
-    # Odd sizes keep the average centred on its cell.
-    rows = 2 * int(round(params.blob_smooth_m / geometry.range_step_m / 2)) + 1
-    cols = 2 * int(round(params.blob_smooth_deg / _beam_step_deg(geometry) / 2)) + 1
-    diffused_f = cv2.boxFilter(smooth_in, cv2.CV_32F, (cols, rows), borderType=cv2.BORDER_REFLECT_101)
+    rows, cols = smoothing_kernel(geometry, params)
+    smoothed = cv2.boxFilter(raw, cv2.CV_32F, (cols, rows), borderType=cv2.BORDER_REFLECT_101)
     clock.lap("diffuse")
-    background = brightened[:bg_rows]
+    median, spread = robust_row_stats(smoothed)
+    threshold = (median + 2.0 * np.maximum(spread, 0.5)).astype(np.float32)
+    binarised = np.where(smoothed > threshold[:, None], np.uint8(255), np.uint8(0))
+    clock.lap("binarise")
+    bg_rows = background_rows(geometry, params)
+    background = raw[:bg_rows]
     bg_mean = float(background.mean(dtype=np.float64))
     bg_std = float(background.std(dtype=np.float64))
-    median, spread = robust_row_stats(brightened)
-    scale = (1.0 / np.maximum(spread, max(bg_std, 0.5))).astype(np.float32)
-    # In units of the smoothed map's own noise (its robust spread over the frame, where echoes are
-    # sparse): how much the averaging tames the speckle depends on the grid and on the frame.
-    step = max(1, diffused_f.shape[1] // 64)
-    sample = ((diffused_f[::4, ::step] - median[::4, None]) * scale[::4, None]).ravel()
-    k1, k3 = sample.size // 4, (3 * sample.size) // 4
-    part = np.partition(sample, [k1, k3])
-    noise = float(part[k3] - part[k1]) / 1.349
-    if noise > 1e-6:
-        scale = (scale / noise).astype(np.float32)
-    contrast = cv2.multiply(cv2.subtract(diffused_f, median[:, None]), scale[:, None])
-    edge = np.full((1, 1), params.blob_edge_sigma, np.float32)
-    binarised = np.asarray(cv2.compare(contrast, edge, cv2.CMP_GT), dtype=np.uint8)
-    clock.lap("binarise")
-    seeds = contrast > max(params.blob_seed_sigma, params.blob_edge_sigma)
-    closed = _seeded_pieces(seeds, binarised, 255) if seeds.any() else np.zeros_like(binarised)
     note = None
-    if bg_std == 0 and int(brightened.max()) == int(brightened.min()):
+    if int(raw.max()) == int(raw.min()):
         note = "the frame is constant (or empty): nothing stands out from the background"
-    elif not seeds.any():
-        note = "no echo stands out from its row"
-    diffused = np.clip(np.rint(diffused_f), 0, 255).astype(np.uint8)
+    diffused = np.clip(np.rint(smoothed), 0, 255).astype(np.uint8)
     clock.lap("close")
     return Stages(
         raw,
         brightened,
         diffused,
         binarised,
-        closed,
+        binarised.copy(),
         bg_mean,
         bg_std,
-        float(params.blob_seed_sigma),
-        np.asarray(closed.max(axis=1) > 0),
+        0.0,
+        np.asarray(binarised.max(axis=1) > 0),
         note,
-        median,
-        spread,
-        contrast,
+        smoothed,
     )
 
 
@@ -391,18 +374,13 @@ class _Clock:
 
 
 def grown_from_seeds(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell: the
-    hysteresis that grows strong cells into whole echoes (boolean masks in and out)."""
-    return _seeded_pieces(seeds, (region | seeds).view(np.uint8), 1).view(bool)
-
-
-def _seeded_pieces(seeds: np.ndarray, region: np.ndarray, on: int) -> np.ndarray:
-    """``on`` where a cell's 8-connected piece of the nonzero uint8 ``region`` holds a seed, else 0."""
-    count, labels = cv2.connectedComponents(region, connectivity=8, ltype=cv2.CV_32S)
-    keep = np.zeros(count, dtype=np.uint8)
-    keep[np.unique(labels[seeds])] = on
-    keep[0] = 0
-    return np.take(keep, np.asarray(labels, dtype=np.int32))
+    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell
+    (boolean masks in and out). Kept for the simulator until its truth no longer uses it."""
+    count, labels = cv2.connectedComponents((region | seeds).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    keep = np.zeros(count, dtype=bool)
+    keep[np.unique(labels[seeds])] = True
+    keep[0] = False
+    return np.asarray(keep[labels])
 
 
 def _beam_step_deg(geometry: SonarGeometry) -> float:

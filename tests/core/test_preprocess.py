@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -15,6 +16,7 @@ from app.core.preprocess import (
     STAGES,
     background_rows,
     brighten,
+    close,
     diffuse_fast,
     diffuse_reference,
     preprocess,
@@ -74,13 +76,23 @@ def test_fast_diffusion_equals_the_numpy_reference() -> None:
     assert np.max(np.abs(diffuse_reference(image, rational) - diffuse_fast(image, rational))) < 1e-3
 
 
-@pytest.mark.parametrize("name", ["paper", "default"])
+# Only presets that diffuse: `default` runs no Perona-Malik, so it could not tell the two apart.
+DIFFUSING = {
+    "paper": preset("paper"),
+    "paper-rational-geometric": dataclasses.replace(
+        preset("paper"), diffusion_conduction="rational", mapping="geometric", diffusion_iterations=4
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(DIFFUSING))
 def test_row_restricted_fast_path_gives_the_same_boxes_as_the_reference(name: str) -> None:
     geometry, camera = bench_geometry(), bench_camera()
+    found = 0
     for seed in range(3):
         image, boxes = _scene(seed)
-        fast = dataclasses.replace(preset(name), diffusion_method="fast")
-        slow = dataclasses.replace(preset(name), diffusion_method="reference")
+        fast = dataclasses.replace(DIFFUSING[name], diffusion_method="fast")
+        slow = dataclasses.replace(DIFFUSING[name], diffusion_method="reference")
         stages_fast = preprocess(image, geometry, fast)
         stages_slow = preprocess(image, geometry, slow)
         differing = np.count_nonzero(stages_fast.binarised != stages_slow.binarised)
@@ -89,13 +101,25 @@ def test_row_restricted_fast_path_gives_the_same_boxes_as_the_reference(name: st
         result_slow = transfer(image, geometry, boxes, camera, slow, stages=stages_slow)
         assert [d.box for d in result_fast.boxes] == [d.box for d in result_slow.boxes]
         assert [m.reason for m in result_fast.misses] == [m.reason for m in result_slow.misses]
+        found += len(result_fast.boxes)
+        # The diffusion did something the boxes depend on (else the comparison proves nothing).
+        assert np.any(stages_slow.diffused != stages_slow.brightened)
+    assert found >= 1
 
 
-def test_full_diffusion_for_display_changes_no_binarised_pixel() -> None:
-    image, _ = _scene(2)
-    params = preset("default")
+def test_full_diffusion_for_display_shows_every_row_diffused_and_changes_no_binarised_pixel() -> None:
+    """The review page asks for the whole frame diffused: the rows the fast path skips look
+    smoothed there (a reviewer sees no raw stripes), and no binarised or closed pixel moves."""
+    rng = np.random.default_rng(2)
+    image = rng.integers(5, 25, bench_geometry().shape).astype(np.uint8)  # a quiet frame ...
+    image[700:760, 200:240] = 220  # ... with one object
+    params = preset("paper")
     restricted = preprocess(image, bench_geometry(), params)
     full = preprocess(image, bench_geometry(), params, full_diffusion=True)
+    skipped = np.all(restricted.diffused == restricted.brightened, axis=1)
+    assert skipped.sum() > 100  # the fast path left these rows undiffused
+    assert np.all(np.any(full.diffused[skipped] != full.brightened[skipped], axis=1))
+    assert full.binarised.any()
     assert np.array_equal(restricted.binarised, full.binarised)
     assert np.array_equal(restricted.closed, full.closed)
 
@@ -119,6 +143,22 @@ def test_closing_joins_nearby_returns() -> None:
     stages = preprocess(image, SMALL, dataclasses.replace(preset("paper"), diffusion_iterations=0))
     assert not stages.binarised[106, 30]
     assert stages.closed[106, 30] == 255
+
+
+@pytest.mark.parametrize(("rows", "cols"), [(18, 18), (5, 4), (3, 3), (1, 6)])
+def test_closing_keeps_regions_where_they_are_even_with_an_even_kernel(rows: int, cols: int) -> None:
+    """OpenCV anchors an even kernel off-centre: MORPH_CLOSE moved every region by one pixel."""
+    image = np.zeros((80, 60), np.uint8)
+    image[30:40, 20:26] = 255
+    image[50, 40] = 255
+    closed = close(image, rows, cols)
+    assert np.array_equal(closed, image)  # closing an isolated rectangle or point changes nothing
+    opencv = cv2.morphologyEx(image, cv2.MORPH_CLOSE, np.ones((rows, cols), np.uint8))
+    assert np.array_equal(opencv, image) == (rows % 2 == 1 and cols % 2 == 1)  # what was fixed
+    image[30:40, 28:30] = 255  # a 2-column gap: closed when cols > 2, symmetric about it
+    joined = close(image, rows, cols)
+    ys, xs = np.nonzero(joined[25:45, 15:35])
+    assert (ys.min() + 25, ys.max() + 25, xs.min() + 15, xs.max() + 15) == (30, 39, 20, 29)
 
 
 @pytest.mark.parametrize("value", [0, 128, 255])

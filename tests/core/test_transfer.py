@@ -6,6 +6,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -69,6 +70,7 @@ def test_boxes_land_on_the_objects() -> None:
     pair = synthetic_pair(objects, geometry, camera, seed=4, seabed_m=None)
     result = transfer(pair.image, geometry, pair.optical_boxes, camera, preset("default"))
     assert len(result.bands) == 2
+    assert all(0.0 <= d.confidence <= 1.0 for d in result.boxes)
     found = {d.box.label: d for d in result.boxes}
     for truth in pair.truth_boxes:
         assert truth.label in found, result.misses
@@ -77,26 +79,6 @@ def test_boxes_land_on_the_objects() -> None:
         # Range and bearing extents agree with the pixel box.
         assert det.range_m[0] == pytest.approx(float(geometry.range_m_at(det.box.y0)), abs=1e-9)
         assert det.bearing_deg[0] < det.bearing_deg[1]
-
-
-def test_default_box_is_drawn_around_an_echo_of_its_closed_stage() -> None:
-    """What the review page shows for `default` explains its box: the closed stage's echo."""
-    geometry, camera = bench_geometry(), bench_camera()
-    pair = synthetic_pair(
-        [SyntheticObject("pot", 3.0, 15.0, 0.4, 170.0)], geometry, camera, seed=4, seabed_m=None
-    )
-    params = preset("default")
-    result = transfer(pair.image, geometry, pair.optical_boxes, camera, params)
-    stages = result.stages
-    assert stages.contrast is not None
-    # binarised = contrast above the edge threshold; closed = the pieces of it holding a seed.
-    assert np.array_equal(stages.binarised > 0, stages.contrast > params.blob_edge_sigma)
-    assert not np.any((stages.closed > 0) & (stages.binarised == 0))
-    x0, y0, x1, y1 = (int(v) for v in result.boxes[0].box.xyxy)
-    echo = stages.closed[y0:y1, x0:x1] > 0
-    # The box is tight around closed-stage echo: every edge row and column of it holds some.
-    assert echo[0].any() and echo[-1].any() and echo[:, 0].any() and echo[:, -1].any()
-    assert iou(result.boxes[0].box.xyxy, pair.truth_boxes[0].xyxy) > 0.5
 
 
 def test_default_is_closer_to_the_truth_than_paper_on_synthetic_frames() -> None:
@@ -116,90 +98,6 @@ def test_default_is_closer_to_the_truth_than_paper_on_synthetic_frames() -> None
                 box = by_label.get(truth.label)
                 scores[name].append(iou(box.xyxy, truth.xyxy) if box else 0.0)
     assert np.mean(scores["default"]) > np.mean(scores["paper"])
-
-
-def test_default_fits_the_box_columns_to_the_echo_when_the_optical_band_is_off() -> None:
-    geometry, camera = bench_geometry(), bench_camera()
-    pair = synthetic_pair(
-        [SyntheticObject("pot", 3.0, 15.0, 0.4, 170.0)], geometry, camera, seed=4, seabed_m=None
-    )
-    truth = pair.truth_boxes[0]
-    # A detector box whose edges sit 25 % of its width to the right (jitter, parallax, time gap).
-    b = pair.optical_boxes[0]
-    shifted = Box(b.x0 + 0.25 * b.width, b.y0, b.x1 + 0.25 * b.width, b.y1, b.label, b.score)
-    unfitted = dataclasses.replace(preset("default"), blob_margin_deg=0.0)
-    fitted = transfer(pair.image, geometry, [shifted], camera, preset("default")).boxes[0].box
-    plain = transfer(pair.image, geometry, [shifted], camera, unfitted).boxes[0].box
-    assert iou(fitted.xyxy, truth.xyxy) > iou(plain.xyxy, truth.xyxy) + 0.05
-    assert abs(fitted.x0 - truth.x0) < abs(plain.x0 - truth.x0)
-
-
-def _first_object_boxes(
-    objects: list[SyntheticObject], seed: int, **overrides: object
-) -> tuple[list[Box], list[Box]]:
-    """Truth boxes of a clean synthetic frame, and `default`'s boxes (with overrides) for the
-    optical box of its first object only: the others are there to be seen by the sonar alone."""
-    geometry, camera = bench_geometry(), bench_camera()
-    pair = synthetic_pair(objects, geometry, camera, seed=seed, seabed_m=None)
-    params = dataclasses.replace(preset("default"), **overrides)
-    result = transfer(pair.image, geometry, pair.optical_boxes[:1], camera, params)
-    return pair.truth_boxes, [d.box for d in result.boxes]
-
-
-POT_AND_WEIGHT = [
-    SyntheticObject("pot", 4.0, 10.0, 0.4, 170.0),
-    SyntheticObject("pot", 4.32, 10.5, 0.25, 170.0),
-]
-
-
-def test_a_pot_box_leaves_out_the_mooring_weight_just_behind_it() -> None:
-    """A rigid object's echo is one blob: the weight 8 cm behind the pot is another echo."""
-    (pot, weight), (box,) = _first_object_boxes(POT_AND_WEIGHT, seed=3)
-    assert box.y1 <= weight.y0 and iou(box.xyxy, pot.xyxy) > 0.6
-    _, (joined,) = _first_object_boxes(POT_AND_WEIGHT, seed=3, merge_gap_by_class_m={"pot": 0.12})
-    assert joined.y1 > weight.y0  # joined over 12 cm, the box takes the weight in
-
-
-@pytest.mark.parametrize("seed", [3, 4])
-def test_a_pot_echo_touching_its_weight_is_cut_at_the_dip_between_them(seed: int) -> None:
-    touching = [POT_AND_WEIGHT[0], dataclasses.replace(POT_AND_WEIGHT[1], range_m=4.28)]
-    (pot, weight), (box,) = _first_object_boxes(touching, seed=seed)
-    assert box.y1 <= weight.y0 and iou(box.xyxy, pot.xyxy) > 0.6
-    _, (whole,) = _first_object_boxes(touching, seed=seed, split_valley_ratio=0.0)
-    assert whole.y1 > weight.y0
-
-
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_the_nearest_echo_wins_only_when_it_lies_just_before_the_best(seed: int) -> None:
-    """A pan at 5 m, something else at 4 m on the same bearing: a metre in front is not the pan."""
-    objects = [SyntheticObject("pan", 5.0, 10.0, 0.5, 110.0), SyntheticObject("pot", 4.0, 10.0, 0.3, 100.0)]
-    (pan, _), (box,) = _first_object_boxes(objects, seed=seed)
-    assert iou(box.xyxy, pan.xyxy) > 0.6
-    _, (nearest,) = _first_object_boxes(objects, seed=seed, prior_nearest_within_m=None)
-    assert iou(nearest.xyxy, pan.xyxy) == 0.0
-
-
-def test_two_divers_on_one_line_of_sight_get_one_echo_each() -> None:
-    """The far diver's echo is the brighter one; each optical box still gets its own diver."""
-    geometry, camera = bench_geometry(), bench_camera()
-    divers = [
-        SyntheticObject("person", 4.0, -3.0, 1.2, 70.0),
-        SyntheticObject("person", 5.5, 0.0, 1.2, 220.0),
-    ]
-    pair = synthetic_pair(divers, geometry, camera, seed=3, seabed_m=None)
-    result = transfer(pair.image, geometry, pair.optical_boxes, camera, preset("default"))
-    assert [m.reason for m in result.misses] == []
-    for detection, truth in zip(result.boxes, pair.truth_boxes, strict=True):
-        assert iou(detection.box.xyxy, truth.xyxy) > 0.7
-
-
-def test_an_echo_that_only_reaches_into_the_band_loses_to_the_one_spanning_it() -> None:
-    # A pan, and something small and bright just nearer whose echo pokes into the pan's band.
-    objects = [SyntheticObject("pan", 4.3, 10.0, 0.5, 110.0), SyntheticObject("pot", 4.0, 6.6, 0.15, 250.0)]
-    (pan, _), (fitted,) = _first_object_boxes(objects, seed=5)
-    assert iou(fitted.xyxy, pan.xyxy) > 0.7
-    _, (nearest,) = _first_object_boxes(objects, seed=5, band_fit_power=0.0)
-    assert iou(nearest.xyxy, pan.xyxy) == 0.0
 
 
 def test_objects_the_camera_does_not_show_are_told_apart() -> None:
@@ -236,18 +134,63 @@ def test_a_cluster_spilling_far_outside_the_band_is_rejected() -> None:
     assert "outside the azimuth band" in result.misses[0].reason
 
 
-def test_default_keeps_an_echo_going_on_beside_the_band_only_as_a_last_resort() -> None:
-    """An object flanked by neighbours looks like a sidelobe arc: boxed only if nothing better is there."""
-    image = (np.random.default_rng(0).rayleigh(1.0, (200, 64)) * 8).astype(np.uint8)
-    image[100:110, 25:40] = 200  # echo continuing 1.5-3 deg beside the band on both sides
-    alone = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], preset("default"))
-    assert [d.box.y0 for d in alone.boxes] == [100.0]
-    strict = dataclasses.replace(preset("default"), blob_spill_factor=0.0)
-    rejected = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], strict)
-    assert not rejected.boxes and "continues outside it" in rejected.misses[0].reason
-    image[140:150, 29:35] = 200  # a compact echo within the band, further out
-    both = transfer_azimuths(image, SMALL, [("pot", -3.0, 3.0)], preset("default"))
-    assert [d.box.y0 for d in both.boxes] == [142.0]
+def _speckle(shape: tuple[int, int], seed: int = 0, level: float = 12.0) -> np.ndarray:
+    """Rayleigh speckle correlated over 3 rows x 3 beams, as a real sonar's is over its cell."""
+    noise = np.random.default_rng(seed).rayleigh(1.0, shape).astype(np.float32)
+    return np.asarray(cv2.blur(noise, (3, 3)) * level, dtype=np.float32)
+
+
+def _clip(image: np.ndarray) -> np.ndarray:
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def test_default_finds_the_echo_confined_to_the_band_not_the_floor_spanning_it() -> None:
+    """A bright tank floor (or seabed, or wall) crosses the band and its flanks: it cancels; the
+    object, fainter but only over the band's bearings, is the one boxed."""
+    image = _speckle((200, 64))
+    image[40:70, :] += 90  # floor return across every beam, brighter than the object
+    image[120:135, 28:36] += 60  # the object, over the band only
+    result = transfer_azimuths(_clip(image), SMALL, [("Tire", -4.0, 4.0)], preset("default"))
+    (found,) = result.boxes
+    assert iou(found.box.xyxy, (28, 120, 36, 135)) > 0.6, found.box
+
+
+def test_default_joins_an_echo_broken_by_a_short_gap_and_keeps_its_dim_tail() -> None:
+    image = _speckle((200, 64), seed=2)
+    image[100:108, 28:36] += 80  # bright leading edge
+    image[109:125, 28:36] += 35  # the object's dimmer body after a one-row (5 cm) gap
+    (found,) = transfer_azimuths(_clip(image), SMALL, [("Chain", -4.0, 4.0)], preset("default")).boxes
+    assert 99 <= found.box.y0 <= 101 and 123 <= found.box.y1 <= 127
+
+
+def test_confidence_is_higher_for_a_clear_lone_echo_than_for_a_faint_one_with_a_rival() -> None:
+    clear = _speckle((200, 64), seed=3)
+    clear[120:135, 28:36] += 120
+    faint = _speckle((200, 64), seed=3)
+    faint[60:75, 28:36] += 30
+    faint[120:135, 28:36] += 32  # a rival as strong, further out
+    (a,) = transfer_azimuths(_clip(clear), SMALL, [("Can", -4.0, 4.0)], preset("default")).boxes
+    (b,) = transfer_azimuths(_clip(faint), SMALL, [("Can", -4.0, 4.0)], preset("default")).boxes
+    assert 0.0 <= b.confidence < a.confidence <= 1.0
+    assert a.confidence > 0.5 and b.confidence < 0.3
+    assert a.as_dict()["confidence"] == round(a.confidence, 4)
+
+
+def test_a_survey_class_size_turns_the_range_prior_on_for_that_class_only() -> None:
+    """Two echoes in the band; the size the survey gives for the class picks the one at its range."""
+    geometry, camera = bench_geometry(), bench_camera()
+    objects = [
+        SyntheticObject("Valve", 3.0, 10.0, 0.4, 160.0),
+        SyntheticObject("Valve", 6.0, 10.0, 0.4, 200.0),
+    ]
+    pair = synthetic_pair(objects, geometry, camera, seed=2, seabed_m=None)
+    near_truth, far_truth = pair.truth_boxes
+    box = pair.optical_boxes[0]  # the camera shows the near one (3 m)
+    plain = transfer(pair.image, geometry, [box], camera, preset("default")).boxes[0].box
+    sized = preset("default").with_class_sizes({"Valve": 0.4})
+    with_prior = transfer(pair.image, geometry, [box], camera, sized).boxes[0].box
+    assert iou(with_prior.xyxy, near_truth.xyxy) > 0.3
+    assert iou(plain.xyxy, far_truth.xyxy) > 0.3  # without a size the stronger echo wins
 
 
 def test_short_clusters_are_not_objects() -> None:
@@ -310,17 +253,6 @@ def test_odd_frames_and_boxes_never_crash_and_boxes_stay_in_the_frame(preset_nam
         assert len(result.boxes) + len(result.misses) == len(boxes)
         for d in result.boxes:
             assert 0 <= d.box.x0 < d.box.x1 <= cols and 0 <= d.box.y0 < d.box.y1 <= rows
-
-
-def test_a_band_just_past_the_sector_edge_searches_the_edge_beams() -> None:
-    """Parallax and the frames' time gap can leave an object's echo on the last beams."""
-    geometry = bench_geometry()
-    image = (np.random.default_rng(0).rayleigh(1.0, geometry.shape) * 8).astype(np.uint8)
-    image[400:430, 505:512] = 180  # an echo on the starboard edge (+45 degrees)
-    near = transfer_azimuths(image, geometry, [("pot", 46.0, 49.0)], preset("default"))
-    assert [tuple(d.box.xyxy) for d in near.boxes] == [(503.0, 400.0, 512.0, 430.0)]
-    far = transfer_azimuths(image, geometry, [("pot", 47.5, 52.0)], preset("default"))
-    assert not far.boxes and far.misses[0].reason == "outside the sonar field of view"
 
 
 @pytest.mark.parametrize(

@@ -1,14 +1,16 @@
-"""The engine on real recordings: both presets run over every frame of the ARIS and Oculus
-fixtures, from a band across the middle of the fan, without raising; every box it returns lies in
-the frame, and every miss gives a reason."""
+"""The engine on real recordings (the ARIS and Oculus fixtures), from a band across the middle of
+the fan: what `default` boxes is an echo that stands out from the beams beside it, and the same
+echo from ping to ping, as a reviewer walking through the pings would see it."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from app.core.boxes import iou
 from app.core.formats.aris import read_aris
 from app.core.formats.base import SonarFrame
 from app.core.formats.oculus import iter_raw_messages, parse_simple_ping
@@ -26,22 +28,52 @@ def _oculus_pings(path: Path) -> Iterator[SonarFrame]:
 RECORDINGS = [("aris/sample.aris", read_aris), ("oculus/three_pings_8bit.raw", _oculus_pings)]
 
 
+def _middle_band(frame: SonarFrame) -> tuple[float, float]:
+    lo, hi = float(frame.bearings_deg[0]), float(frame.bearings_deg[-1])
+    return lo + 0.4 * (hi - lo), lo + 0.6 * (hi - lo)
+
+
 @pytest.mark.fixtures
 @pytest.mark.parametrize(("relative", "reader"), RECORDINGS, ids=["aris", "oculus"])
-@pytest.mark.parametrize("preset_name", ["paper", "default"])
-def test_both_presets_run_on_every_real_frame(real_fixture, relative: str, reader, preset_name: str) -> None:  # type: ignore[no-untyped-def]
-    params = preset(preset_name)
-    frames = 0
+def test_default_boxes_a_real_echo_and_the_same_one_from_ping_to_ping(
+    real_fixture, relative: str, reader
+) -> None:  # type: ignore[no-untyped-def]
+    params = preset("default")
+    boxes = []
     for frame in reader(Path(real_fixture(relative))):
         geometry = frame.geometry()
-        lo, hi = float(frame.bearings_deg[0]), float(frame.bearings_deg[-1])
-        band = (lo + 0.4 * (hi - lo), lo + 0.6 * (hi - lo))
+        result = transfer_azimuths(frame.image, geometry, [("object", *_middle_band(frame))], params)
+        assert len(result.boxes) == 1, [m.reason for m in result.misses]
+        found = result.boxes[0]
+        x0, y0, x1, y1 = (int(v) for v in found.box.xyxy)
+        assert 0 <= x0 < x1 <= frame.n_beams and 0 <= y0 < y1 <= frame.n_ranges
+        assert 0.0 <= found.confidence <= 1.0
+        # An echo, not empty water: over its rows the band is brighter than the beams beside it.
+        image = frame.image.astype(np.float64)
+        width = x1 - x0
+        flanks = np.hstack([image[y0:y1, max(0, x0 - width) : x0], image[y0:y1, x1 : x1 + width]])
+        assert np.percentile(image[y0:y1, x0:x1], 90) > 1.1 * np.percentile(flanks, 90)
+        boxes.append(found.box.xyxy)
+    # The pings follow each other: most boxes are the same echo as the ping's median box.
+    median = tuple(float(v) for v in np.median(np.array(boxes), axis=0))
+    same = [iou(b, median) > 0.5 for b in boxes]
+    assert sum(same) >= 2 and sum(same) > len(boxes) / 2, boxes
+
+
+@pytest.mark.fixtures
+@pytest.mark.parametrize(("relative", "reader"), RECORDINGS, ids=["aris", "oculus"])
+def test_paper_gives_every_real_frame_a_box_in_the_frame_or_a_reason(
+    real_fixture, relative: str, reader
+) -> None:  # type: ignore[no-untyped-def]
+    params = preset("paper")
+    for frame in reader(Path(real_fixture(relative))):
+        geometry = frame.geometry()
         stages = preprocess(frame.image, geometry, params)
-        result = transfer_azimuths(frame.image, geometry, [("person", *band)], params, stages=stages)
+        result = transfer_azimuths(
+            frame.image, geometry, [("object", *_middle_band(frame))], params, stages=stages
+        )
         for found in result.boxes:
             box = found.box
             assert 0 <= box.x0 < box.x1 <= frame.n_beams and 0 <= box.y0 < box.y1 <= frame.n_ranges, box
         assert all(miss.reason for miss in result.misses)
-        assert len(result.boxes) + len(result.misses) >= 1
-        frames += 1
-    assert frames >= 1
+        assert len(result.boxes) + len(result.misses) == 1

@@ -1,0 +1,213 @@
+"""Range finders: one band of sonar columns -> echo candidates, best first (paper III.C).
+
+``clusters`` (the paper): runs of rows where the closed image holds occupancy in the band, longer
+than ``min_run``, not spilling outside it; the nearest wins; its connected component is the box.
+
+``band`` (the default): a matched contrast profile. Per row, the bright end of the band (its
+``band_percentile``) is compared with the same percentile of the band's flanks, the columns just
+beside it. An object's echo is bright over the band's bearings and not beside them, while what
+spans the band and its flanks alike (the seabed or a tank floor, a wall, sidelobe arcs, near-field
+clutter, a noise floor rising with range) cancels. The profile, in units of its own robust spread,
+holds the candidates: runs above ``edge_sigma`` that reach ``seed_sigma``, joined over
+``join_gap_m``. Each scores its contrast mass (sum of the profile over its rows), weighted by the
+range prior when the survey gives the class's size; the box spans the band and the run's rows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from app.core.geometry import SonarGeometry
+from app.core.params import TransferParams
+from app.core.preprocess import Stages, _beam_step_deg, _segments, odd_size
+from app.core.transfer.band import Request
+from app.core.transfer.results import Candidate, Search
+
+_TOO_NEAR = "every candidate is much nearer than the optical box size implies for its class"
+
+
+class ComponentFinder:
+    """Connected components of the closed frame, labelled once, on first need."""
+
+    def __init__(self, closed: np.ndarray) -> None:
+        self.closed = closed
+        self.labels: np.ndarray | None = None
+        self.stats: np.ndarray | None = None
+
+    def get(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.labels is None or self.stats is None:
+            _, labels, stats, _ = cv2.connectedComponentsWithStats(
+                self.closed, connectivity=8, ltype=cv2.CV_32S
+            )
+            self.labels, self.stats = labels, stats
+        return self.labels, self.stats
+
+
+def search(
+    stages: Stages,
+    geometry: SonarGeometry,
+    request: Request,
+    params: TransferParams,
+    finder: ComponentFinder,
+) -> Search:
+    """Candidates for one band with the preset's range method, or the reason there are none."""
+    n_cols = stages.closed.shape[1]
+    c0, c1 = request.band
+    col0 = int(math.floor(max(c0, 0.0)))
+    col1 = int(math.ceil(min(c1, float(n_cols))))
+    if c1 <= 0 or c0 >= n_cols or col1 <= col0:
+        return Search.miss("outside the sonar field of view")
+    if stages.note and not np.any(stages.binarised):
+        return Search.miss(stages.note)
+    if params.range_method == "band":
+        return _band_profile(stages, geometry, request, params, col0, col1)
+    return _clusters(stages, geometry, request, params, finder, col0, col1)
+
+
+def prior_weights(
+    runs: list[tuple[int, int]], geometry: SonarGeometry, request: Request, params: TransferParams
+) -> list[float | None]:
+    """Per run, the log-normal range prior about the expected range (1 without a prior); None for
+    runs nearer than ``prior_tolerance`` x the expected range."""
+    if params.cluster_choice == "nearest" or request.expected_range_m is None:
+        return [1.0] * len(runs)
+    expected = request.expected_range_m
+    out: list[float | None] = []
+    for a, b in runs:
+        centre = float(geometry.range_m_at((a + b) / 2))
+        if centre < params.prior_tolerance * expected:
+            out.append(None)
+            continue
+        log_ratio = math.log(max(centre, 1e-3) / expected)
+        out.append(math.exp(-0.5 * (log_ratio / params.prior_sigma) ** 2))
+    return out
+
+
+def band_profile(
+    stages: Stages, geometry: SonarGeometry, params: TransferParams, col0: int, col1: int
+) -> np.ndarray:
+    """Per row, the band's contrast against its flanks in units of the profile's robust spread."""
+    smoothed = stages.smoothed
+    if smoothed is None:
+        smoothed = stages.raw.astype(np.float32)
+    n_cols = smoothed.shape[1]
+    width = col1 - col0
+    flank = max(2, int(round(params.flank_fraction * width)))
+    left = smoothed[:, max(0, col0 - flank) : col0]
+    right = smoothed[:, col1 : min(n_cols, col1 + flank)]
+    flanks = np.hstack([left, right]) if left.size or right.size else smoothed
+    fraction = params.band_percentile / 100.0
+    inside = _percentile_rows(smoothed[:, col0:col1], fraction)
+    outside = _percentile_rows(flanks, fraction)
+    diff = (inside - outside).astype(np.float32)
+    rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
+    if rows > 1:
+        diff = cv2.blur(diff.reshape(-1, 1), (1, rows), borderType=cv2.BORDER_REFLECT_101).ravel()
+    spread = 1.4826 * float(np.median(np.abs(diff - np.median(diff))))
+    return np.asarray(diff / max(spread, 1e-3), dtype=np.float32)
+
+
+def _percentile_rows(block: np.ndarray, fraction: float) -> np.ndarray:
+    k = int(round(fraction * (block.shape[1] - 1)))
+    return np.partition(block, k, axis=1)[:, k]
+
+
+def _band_profile(
+    stages: Stages, geometry: SonarGeometry, request: Request, params: TransferParams, col0: int, col1: int
+) -> Search:
+    profile = band_profile(stages, geometry, params, col0, col1)
+    range_step = geometry.range_step_m
+    runs = _merge(_segments(profile > params.edge_sigma), int(round(params.join_gap_m / range_step)))
+    min_rows = max(1, int(round(params.min_echo_m / range_step)))
+    runs = [(a, b) for a, b in runs if b - a >= min_rows and float(profile[a:b].max()) >= params.seed_sigma]
+    if not runs:
+        return Search.miss("no echo in the azimuth band stands out from its flanks")
+    weights = prior_weights(runs, geometry, request, params)
+    found = []
+    for (a, b), weight in zip(runs, weights, strict=True):
+        if weight is None:
+            continue
+        mass = float(np.maximum(profile[a:b], 0.0).sum())
+        peak = float(profile[a:b].max())
+        contrast = 1.0 - math.exp(-peak / (2.0 * max(params.seed_sigma, 1e-3)))
+        found.append(Candidate(mass * weight, (col0, a, col1, b), contrast))
+    if not found:
+        return Search.miss(_TOO_NEAR)
+    found.sort(key=lambda c: -c.score)
+    return Search(found)
+
+
+def _clusters(
+    stages: Stages,
+    geometry: SonarGeometry,
+    request: Request,
+    params: TransferParams,
+    finder: ComponentFinder,
+    col0: int,
+    col1: int,
+) -> Search:
+    closed = stages.closed
+    n_cols = closed.shape[1]
+    band = closed[:, col0:col1]
+    nonzero_rows = band.max(axis=1) > 0
+    if not nonzero_rows.any():
+        return Search.miss("no occupied pixels in the azimuth band")
+    range_step = geometry.range_step_m
+    min_run = params.min_run(range_step)
+    runs = [(a, b) for a, b in _segments(nonzero_rows) if b - a > min_run]
+    if not runs:
+        return Search.miss(f"no range cluster longer than {min_run} rows in the azimuth band")
+    outside = params.outside(_beam_step_deg(geometry))
+    kept: list[tuple[int, int]] = []
+    for start, end in runs:
+        spill = np.zeros(end - start, dtype=bool)
+        left_lo = col0 - outside - 1
+        if left_lo >= 0:
+            spill |= np.all(closed[start:end, left_lo:col0] == 255, axis=1)
+        right_hi = col1 + outside + 1
+        if right_hi <= n_cols:
+            spill |= np.all(closed[start:end, col1:right_hi] == 255, axis=1)
+        if np.count_nonzero(spill) <= params.outside_row_fraction * (end - start) and not (
+            params.outside_row_fraction == 0 and spill.any()
+        ):
+            kept.append((start, end))
+    if not kept:
+        return Search.miss(
+            f"every range cluster extends more than {outside} columns outside the azimuth band"
+        )
+    weights = prior_weights(kept, geometry, request, params)
+    labels, stats = finder.get()
+    found = []
+    for index, ((start, end), weight) in enumerate(zip(kept, weights, strict=True)):
+        if weight is None:
+            continue
+        occupancy = float(np.count_nonzero(band[start:end])) / max(1, band[start:end].size)
+        # The paper takes the nearest cluster; with a prior, its evidence (occupied cells) counts.
+        score = (
+            weight * float(np.count_nonzero(band[start:end]))
+            if params.cluster_choice != "nearest"
+            else float(len(kept) - index)
+        )
+        counts = np.bincount(labels[start:end, col0:col1].ravel(), minlength=stats.shape[0])
+        counts[0] = 0
+        component = int(np.argmax(counts))
+        x, y, w, h = (int(v) for v in stats[component, :4])
+        found.append(Candidate(score, (x, y, x + w, y + h), occupancy))
+    if not found:
+        return Search.miss(_TOO_NEAR)
+    found.sort(key=lambda c: -c.score)
+    return Search(found)
+
+
+def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, int]]:
+    """Join runs separated by at most ``gap_rows`` rows (one object's returns often break up)."""
+    merged: list[tuple[int, int]] = []
+    for start, end in segments:
+        if merged and start - merged[-1][1] <= gap_rows:
+            merged[-1] = (merged[-1][0], end)
+        else:
+            merged.append((start, end))
+    return merged
