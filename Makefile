@@ -28,8 +28,15 @@ test: install browser
 	$(BIN)/python -m pytest
 
 # Speed targets are measured here, never in tests. Run on a quiet machine.
-bench: install
-	$(BIN)/knots bench --json
+# OpenCV contrib (for the anisotropic-diffusion yardstick of `knots bench`) goes in a folder of its
+# own so it never replaces the project's cv2.
+CONTRIB := $(VENV)/contrib
+$(CONTRIB)/cv2:
+	$(BIN)/pip install -q --target $(CONTRIB) --no-deps "opencv-contrib-python-headless==$$($(BIN)/python -c 'import cv2; print(cv2.__version__)').*" \
+		|| $(BIN)/pip install -q --target $(CONTRIB) --no-deps opencv-contrib-python-headless
+
+bench: install $(CONTRIB)/cv2
+	$(BIN)/knots bench --contrib-path $(CONTRIB)
 	$(BIN)/python benchmarks/bench_formats.py
 	$(BIN)/python benchmarks/bench_export.py --json
 	$(BIN)/python benchmarks/bench_server.py --pairs 1000

@@ -197,6 +197,7 @@ def autolabel_command(
 
     params = _params(preset_name, param)
     bundle = load_bundle(bundle_path, check_images=False)
+    _note_missing_sizes(bundle, params)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     n_boxes = n_misses = n_frames = 0
@@ -283,6 +284,27 @@ def _given_band_frames(
         frames.append((autos, truth))
         advance()
     return frames, misses
+
+
+def _note_missing_sizes(bundle: Any, params: Any) -> None:
+    """Say on stderr which classes have no size in survey.json (their range prior is off)."""
+    from app.core.bundle import load_bundle
+    from app.core.transfer import classes_without_size
+
+    if params.cluster_choice != "range_prior":
+        return
+    if not hasattr(bundle, "classes"):
+        try:
+            bundle = load_bundle(bundle, check_images=False)
+        except InputError:
+            return  # evaluate reports the bundle's problems itself
+    missing = classes_without_size(bundle, params)
+    if missing:
+        typer.echo(
+            f'note: no size for {", ".join(missing)} (survey.json "class_sizes_m", e.g. '
+            f'{{"{missing[0]}": 0.5}} in metres): those boxes get no range prior',
+            err=True,
+        )
 
 
 def evaluate_bundle(
@@ -448,6 +470,7 @@ def evaluate_command(
 ) -> None:
     """Run the transfer on a bundle and print the paper's Table I against truth or manual boxes."""
     params = _params(preset_name, param)
+    _note_missing_sizes(bundle_path, params)
     report = evaluate_bundle(
         bundle_path,
         against,
@@ -572,13 +595,24 @@ def bench_command(
         int, typer.Option("--workers", help="Processes for the all-core run (0 = one per core).")
     ] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    contrib_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--contrib-path",
+            help="Folder holding OpenCV contrib (pip install --target DIR opencv-contrib-python-headless): "
+            "its anisotropicDiffusion, 10 iterations on one thread, is timed on the same frame for the "
+            "ratio. Default: $KNOTS_CONTRIB_PATH.",
+        ),
+    ] = None,
 ) -> None:
     """Time preprocessing + transfer of two optical boxes on a 512-beam x 1500-range frame."""
     from app.core.bench import run_bench
 
     if pairs < 1:
         raise InputError("--pairs must be at least 1", field="pairs")
-    report = run_bench(_params(preset_name, param), pairs=pairs, workers=_workers(workers))
+    report = run_bench(
+        _params(preset_name, param), pairs=pairs, workers=_workers(workers), contrib_path=contrib_path
+    )
     if as_json:
         typer.echo(json.dumps(report, indent=2))
         return
@@ -588,3 +622,11 @@ def bench_command(
         f"({report['speedup_all_cores']:.2f}x)"
     )
     typer.echo("stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in report["stages_ms"].items()))
+    reference = report["anisotropic_diffusion_10"]
+    if "ratio" in reference:
+        typer.echo(
+            "OpenCV contrib anisotropicDiffusion (10 iterations, one thread, same frame): "
+            f"{reference['ms']:.2f} ms; ratio {reference['ratio']:.3f} (target <= 0.12)"
+        )
+    else:
+        typer.echo(f"OpenCV contrib anisotropicDiffusion: {reference['error']}")

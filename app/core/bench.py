@@ -7,12 +7,17 @@ benchmark runs anywhere without a bundle.
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -25,6 +30,8 @@ from app.core.params import TransferParams, preset
 from app.core.preprocess import preprocess
 from app.core.transfer import transfer
 
+# Where `make bench` installs OpenCV contrib apart from the project's cv2 (see contrib_diffusion_ms).
+CONTRIB_ENV = "KNOTS_CONTRIB_PATH"
 BENCH_BEAMS = 512
 BENCH_RANGES = 1500
 
@@ -169,10 +176,69 @@ def _bench_worker(n: int) -> tuple[int, float, float]:
     return n, start, time.perf_counter()
 
 
+_CONTRIB_SCRIPT = """
+import json, statistics, sys, time
+import numpy as np
+import cv2
+if not hasattr(cv2, "ximgproc"):
+    print(json.dumps({"error": "cv2 at " + cv2.__file__ + " has no ximgproc (not the contrib build)"}))
+    sys.exit(0)
+cv2.setNumThreads(1)
+frame = cv2.cvtColor(np.load(sys.argv[1]), cv2.COLOR_GRAY2BGR)  # it takes 8-bit 3-channel only
+times = []
+for i in range(int(sys.argv[2]) + 2):
+    start = time.perf_counter()
+    cv2.ximgproc.anisotropicDiffusion(frame, 0.125, 30.0 / 255.0, 10)
+    if i >= 2:
+        times.append((time.perf_counter() - start) * 1e3)
+print(json.dumps({"ms": statistics.median(times), "version": cv2.__version__}))
+"""
+
+
+def contrib_diffusion_ms(contrib_path: str | Path, frame: np.ndarray, repeats: int = 15) -> dict[str, Any]:
+    """Median ms of OpenCV contrib's ``cv2.ximgproc.anisotropicDiffusion`` (10 iterations, one thread)
+    on ``frame``, in a child process whose ``cv2`` comes from ``contrib_path`` (a folder made by
+    ``pip install --target DIR opencv-contrib-python-headless``), so the project's cv2 stays.
+
+    Returns ``{"ms", "version"}``, or ``{"error"}`` saying what to do when the build is not there.
+    """
+    path = Path(contrib_path)
+    if not (path / "cv2").is_dir():
+        return {
+            "error": f"no OpenCV contrib build at {path}: install one with `pip install --target {path} "
+            "opencv-contrib-python-headless` (or `make bench`)"
+        }
+    with tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+        npy = Path(tmp) / "frame.npy"
+        np.save(npy, frame)
+        env = {**os.environ, "PYTHONPATH": str(path), "OMP_NUM_THREADS": "1"}
+        done = subprocess.run(
+            [sys.executable, "-c", _CONTRIB_SCRIPT, str(npy), str(repeats)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    try:
+        out: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return {"error": f"the contrib timing failed: {(done.stderr or done.stdout).strip()[-300:]}"}
+    return out
+
+
 def run_bench(
-    params: TransferParams | None = None, *, pairs: int = 200, workers: int | None = None
+    params: TransferParams | None = None,
+    *,
+    pairs: int = 200,
+    workers: int | None = None,
+    contrib_path: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Median ms per pair on one core, pairs/s on one and on all cores, and per-stage medians."""
+    """Median ms per pair on one core, pairs/s on one and on all cores, and per-stage medians.
+
+    With ``contrib_path`` (or ``$KNOTS_CONTRIB_PATH``), also OpenCV contrib's anisotropic diffusion
+    (10 iterations, one thread) on the same frame, timed in the same run, and the ratio of the two.
+    """
     params = params or preset("default")
     workers = workers or os.cpu_count() or 1
     threads_before = cv2.getNumThreads()
@@ -192,7 +258,17 @@ def run_bench(
     wall = max(r[2] for r in results) - min(r[1] for r in results)
     single_rate = 1000.0 / median_ms
     all_rate = total / wall
+    contrib_path = contrib_path or os.environ.get(CONTRIB_ENV)
+    reference: dict[str, Any] = (
+        contrib_diffusion_ms(contrib_path, frames[0].image)
+        if contrib_path
+        else {"error": f"not measured: give --contrib-path DIR or set ${CONTRIB_ENV} (see `make bench`)"}
+    )
+    if "ms" in reference:
+        reference["ratio"] = round(median_ms / reference["ms"], 4)
+        reference["ms"] = round(reference["ms"], 3)
     return {
+        "anisotropic_diffusion_10": reference,
         "ms_per_pair": round(median_ms, 3),
         "pairs_per_s": round(single_rate, 2),
         "pairs_per_s_all_cores": round(all_rate, 2),

@@ -55,6 +55,8 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "edge_sigma": (0.0, 50.0, "profile noise units"),
     "join_gap_m": (0.0, 2.0, "metres"),
     "min_echo_m": (0.0, 2.0, "metres"),
+    "shadow_m": (0.0, 5.0, "metres"),
+    "shadow_weight": (0.0, 10.0, "share of the echo's score"),
 }
 CLASS_SIZE_BOUNDS_M = (0.001, 100.0)
 
@@ -122,6 +124,10 @@ class TransferParams:
     edge_sigma: float = 1.0
     join_gap_m: float = 0.05
     min_echo_m: float = 0.03
+    # An object above the floor casts an acoustic shadow: over shadow_m behind an echo, the band's
+    # median darker than its flanks' adds shadow_weight x that darkness to the echo's score.
+    shadow_m: float = 0.3
+    shadow_weight: float = 1.0
 
     def __post_init__(self) -> None:
         problems = self.problems()

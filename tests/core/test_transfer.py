@@ -163,6 +163,20 @@ def test_default_joins_an_echo_broken_by_a_short_gap_and_keeps_its_dim_tail() ->
     assert 99 <= found.box.y0 <= 101 and 123 <= found.box.y1 <= 127
 
 
+def test_of_two_like_echoes_the_one_casting_an_acoustic_shadow_wins() -> None:
+    """An object above the floor hides the floor behind it; a patch of the floor itself does not."""
+    image = _speckle((200, 64), seed=4)
+    image[60:190, :] += 40  # the floor, lit across the sector
+    image[80:88, 28:36] += 75  # a bright patch of floor, brighter than the object
+    image[130:138, 28:36] += 60  # the object ...
+    image[138:150, 28:36] -= 40  # ... and its shadow on the floor behind it
+    (found,) = transfer_azimuths(_clip(image), SMALL, [("Valve", -4.0, 4.0)], preset("default")).boxes
+    assert 128 <= found.box.y0 <= 131
+    no_shadow = dataclasses.replace(preset("default"), shadow_weight=0.0)
+    (plain,) = transfer_azimuths(_clip(image), SMALL, [("Valve", -4.0, 4.0)], no_shadow).boxes
+    assert plain.box.y0 < 100, plain.box  # without the shadow the patch, being as bright and nearer, wins
+
+
 def test_confidence_is_higher_for_a_clear_lone_echo_than_for_a_faint_one_with_a_rival() -> None:
     clear = _speckle((200, 64), seed=3)
     clear[120:135, 28:36] += 120

@@ -87,9 +87,15 @@ def prior_weights(
 
 
 def band_profile(
-    stages: Stages, geometry: SonarGeometry, params: TransferParams, col0: int, col1: int
+    stages: Stages,
+    geometry: SonarGeometry,
+    params: TransferParams,
+    col0: int,
+    col1: int,
+    fraction: float | None = None,
 ) -> np.ndarray:
-    """Per row, the band's contrast against its flanks in units of the profile's robust spread."""
+    """Per row, the band's contrast against its flanks in units of the profile's robust spread
+    (at the band's ``fraction`` quantile; default ``band_percentile``)."""
     smoothed = stages.smoothed
     if smoothed is None:
         smoothed = stages.raw.astype(np.float32)
@@ -99,7 +105,7 @@ def band_profile(
     left = smoothed[:, max(0, col0 - flank) : col0]
     right = smoothed[:, col1 : min(n_cols, col1 + flank)]
     flanks = np.hstack([left, right]) if left.size or right.size else smoothed
-    fraction = params.band_percentile / 100.0
+    fraction = params.band_percentile / 100.0 if fraction is None else fraction
     inside = _percentile_rows(smoothed[:, col0:col1], fraction)
     outside = _percentile_rows(flanks, fraction)
     diff = (inside - outside).astype(np.float32)
@@ -126,11 +132,17 @@ def _band_profile(
     if not runs:
         return Search.miss("no echo in the azimuth band stands out from its flanks")
     weights = prior_weights(runs, geometry, request, params)
+    dark = None
+    if params.shadow_weight > 0:
+        dark = np.maximum(-band_profile(stages, geometry, params, col0, col1, 0.5), 0.0)
+    shadow_rows = int(round(params.shadow_m / range_step))
     found = []
     for (a, b), weight in zip(runs, weights, strict=True):
         if weight is None:
             continue
         mass = float(np.maximum(profile[a:b], 0.0).sum())
+        if dark is not None:
+            mass += params.shadow_weight * float(dark[b : b + shadow_rows].sum())
         peak = float(profile[a:b].max())
         contrast = 1.0 - math.exp(-peak / (2.0 * max(params.seed_sigma, 1e-3)))
         found.append(Candidate(mass * weight, (col0, a, col1, b), contrast))
