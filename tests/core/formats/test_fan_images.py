@@ -275,33 +275,14 @@ def test_a_stretched_fan_gives_the_same_polar_truth_as_a_square_one(tmp_path: Pa
     """Exports that resize the fan to fit their image stretch it: x and y pixels differ in size."""
     square = write_dataset(tmp_path / "square", n_frames=1)
     stretched = write_dataset(tmp_path / "stretched", n_frames=1, m_per_px=(0.025, 0.02))
-    boxes = ("--boxes", "--masks")
     truth = {}
     for name, data, scale in (("square", square, "0.02"), ("stretched", stretched, "0.025,0.02")):
-        args = [
-            GEOMETRY_ARGS[i] if GEOMETRY_ARGS[i - 1] != "--m-per-px" else scale
-            for i in range(len(GEOMETRY_ARGS))
-        ]
-        result = runner.invoke(
-            cli,
-            [
-                "convert-fan",
-                str(data["Images"]),
-                "--out",
-                str(tmp_path / f"{name}-bundle"),
-                "--classes",
-                ",".join(CLASSES),
-                "--ignore-class",
-                "wall",
-                *args,
-                boxes[0],
-                str(data["BoxAnnotations"]),
-                boxes[1],
-                str(data["Masks"]),
-            ],
-        )
-        assert result.exit_code == 0, result.stderr
-        truth[name] = _truth(tmp_path / f"{name}-bundle")["fan-0"]
+        out = tmp_path / f"{name}-bundle"
+        masks = ("--boxes", str(data["BoxAnnotations"]), "--masks", str(data["Masks"]))
+        # The last option wins: --m-per-px given again overrides the square one of GEOMETRY_ARGS.
+        code, _, err = _convert(data, out, *masks, "--m-per-px", scale)
+        assert code == 0, err
+        truth[name] = _truth(out)["fan-0"]
     for (label, a), (_, b), obj in zip(truth["square"], truth["stretched"], OBJECTS, strict=False):
         assert np.allclose(a, expected_polar_box(obj), atol=1.01), label
         assert np.allclose(b, expected_polar_box(obj), atol=1.01), label
