@@ -1,7 +1,7 @@
 """The engine on real ARIS frames: the Marine Debris FLS water-tank set, range stage with given bands.
 
     .venv/bin/python benchmarks/accuracy_real.py PATH [--frames 0-1199] [--preset default --preset paper]
-        [--jitter-deg 1] [--seed 0] [--cache DIR] [--json]
+        [--jitter-deg 1] [--seed 0] [--cache DIR] [--workers N] [--json]
 
 PATH is the set's ``watertank-segmentation`` folder (``Images/``, ``Masks/``, ``BoxAnnotations/``);
 the data is read in place and never copied into the project. The frames are converted with
@@ -151,6 +151,9 @@ def main() -> None:
     parser.add_argument(
         "--held-out", action="store_true", help="allow frames >= 1200 (the independent check)"
     )
+    parser.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="processes (default: one per core)"
+    )
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
     args = parser.parse_args()
     ranges = parse_frame_selection(args.frames)
@@ -182,6 +185,7 @@ def main() -> None:
                     bands="truth",
                     band_jitter_deg=jitter,
                     seed=args.seed,
+                    workers=args.workers,
                 )["table"]
                 for name, bundle in bundles.items()
             }

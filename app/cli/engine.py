@@ -260,28 +260,65 @@ def transfer_given_bands(
     return transfer_azimuths(image, geometry, bands, params)
 
 
-def _given_band_frames(
-    bundle: Any, params: Any, indices: list[int], jitter_deg: float, seed: int, advance: Any
-) -> tuple[list[tuple[list[Any], list[Any]]], dict[str, int]]:
+def _given_band_frame(
+    bundle: Any, params: Any, index: int, jitter_deg: float, seed: int
+) -> tuple[list[Any], list[Any], list[str]]:
+    """One frame with truth bands: (automatic boxes, truth boxes, reasons of the bands without a box)."""
     import numpy as np
 
     geometry = bundle.geometry()
+    rec = bundle.sonar_frames[index]
+    truth = bundle.truth_sonar_boxes(rec) or []
+    # One generator per frame: the same seed gives the same bands whatever frames are chosen.
+    bands = given_bands(truth, geometry, jitter_deg, np.random.default_rng([seed, index]))
+    if not bands:
+        return [], truth, []
+    result = transfer_given_bands(bundle.read_sonar(rec), geometry, bands, params)
+    return [d.box for d in result.boxes], truth, [m.reason for m in result.misses]
+
+
+_GIVEN: dict[str, Any] = {}
+
+
+def _given_worker_init(root: str, params: Any, jitter_deg: float, seed: int) -> None:
+    import cv2
+
+    from app.core.bundle import load_bundle
+
+    cv2.setNumThreads(1)  # one process per core
+    _GIVEN.update(
+        bundle=load_bundle(Path(root), check_images=False), params=params, jitter=jitter_deg, seed=seed
+    )
+
+
+def _given_worker_run(index: int) -> tuple[list[Any], list[Any], list[str]]:
+    return _given_band_frame(_GIVEN["bundle"], _GIVEN["params"], index, _GIVEN["jitter"], _GIVEN["seed"])
+
+
+def _given_band_frames(
+    bundle: Any, params: Any, indices: list[int], jitter_deg: float, seed: int, workers: int, advance: Any
+) -> tuple[list[tuple[list[Any], list[Any]]], dict[str, int]]:
+    """Every frame with truth bands, in frame order, over ``workers`` processes."""
+    import multiprocessing
+
     frames: list[tuple[list[Any], list[Any]]] = []
     misses: dict[str, int] = {}
-    for index in indices:
-        rec = bundle.sonar_frames[index]
-        truth = bundle.truth_sonar_boxes(rec) or []
-        # One generator per frame: the same seed gives the same bands whatever frames are chosen.
-        rng = np.random.default_rng([seed, index])
-        bands = given_bands(truth, geometry, jitter_deg, rng)
-        autos: list[Any] = []
-        if bands:
-            result = transfer_given_bands(bundle.read_sonar(rec), geometry, bands, params)
-            autos = [d.box for d in result.boxes]
-            for miss in result.misses:
-                misses[miss.reason] = misses.get(miss.reason, 0) + 1
-        frames.append((autos, truth))
+
+    def keep(found: tuple[list[Any], list[Any], list[str]]) -> None:
+        frames.append((found[0], found[1]))
+        for reason in found[2]:
+            misses[reason] = misses.get(reason, 0) + 1
         advance()
+
+    if workers <= 1 or len(indices) < 2 * workers:
+        for index in indices:
+            keep(_given_band_frame(bundle, params, index, jitter_deg, seed))
+        return frames, misses
+    context = multiprocessing.get_context("spawn" if sys.platform == "darwin" else "forkserver")
+    init = (str(bundle.root), params, jitter_deg, seed)
+    with context.Pool(workers, initializer=_given_worker_init, initargs=init) as pool:
+        for found in pool.imap(_given_worker_run, indices, chunksize=8):
+            keep(found)
     return frames, misses
 
 
@@ -337,11 +374,11 @@ def evaluate_bundle(
             with _progress() as bar:
                 task = bar.add_task("evaluating with truth bands", total=len(indices))
                 given, given_misses = _given_band_frames(
-                    bundle, params, indices, band_jitter_deg, seed, lambda: bar.advance(task)
+                    bundle, params, indices, band_jitter_deg, seed, workers, lambda: bar.advance(task)
                 )
         else:
             given, given_misses = _given_band_frames(
-                bundle, params, indices, band_jitter_deg, seed, lambda: None
+                bundle, params, indices, band_jitter_deg, seed, workers, lambda: None
             )
         return {
             "table": dict(iou_table(given, bundle.classes)),

@@ -304,3 +304,13 @@ def test_evaluate_with_truth_bands_on_a_bundle_with_optical_frames(sim_bundle: P
 def test_evaluate_band_options_are_checked(fan_bundle: Path, args: tuple[str, ...], needle: str) -> None:
     code, _, err = _run("evaluate", str(fan_bundle), *args)
     assert code == 2 and needle in err, err
+
+
+def test_truth_bands_on_two_processes_give_the_one_process_table(fan_bundle: Path) -> None:
+    one = _evaluate_json(fan_bundle, "--bands", "truth", "--band-jitter-deg", "2", "--seed", "5")
+    code, out, err = _run(
+        "evaluate", str(fan_bundle), "--against", "truth", "--json", "--workers", "2",
+        "--bands", "truth", "--band-jitter-deg", "2", "--seed", "5",
+    )  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out) == one
