@@ -151,9 +151,7 @@ def main() -> None:
     parser.add_argument(
         "--held-out", action="store_true", help="allow frames >= 1200 (the independent check)"
     )
-    parser.add_argument(
-        "--workers", type=int, default=os.cpu_count() or 1, help="processes (default: one per core)"
-    )
+    parser.add_argument("--workers", type=int, default=1, help="processes (the table does not depend on it)")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
     args = parser.parse_args()
     ranges = parse_frame_selection(args.frames)
