@@ -29,6 +29,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.cli.engine import evaluate_bundle  # noqa: E402
+from app.core.formats import fanimages  # noqa: E402
 from app.core.formats.fanimages import (  # noqa: E402
     FanDataset,
     convert_fan_images,
@@ -78,7 +79,9 @@ SETUPS: dict[str, dict[str, Any]] = {
 
 
 def _cache_dir(root: Path, frames: str, setup: dict[str, Any], cache: Path) -> Path:
-    key = json.dumps([str(root.resolve()), frames, setup], sort_keys=True)
+    # The converter's own source is part of the key: a changed converter converts afresh.
+    converter = hashlib.sha256(Path(fanimages.__file__).read_bytes()).hexdigest()
+    key = json.dumps([str(root.resolve()), frames, setup, converter], sort_keys=True)
     return cache / hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
