@@ -368,7 +368,7 @@ class FanSampler:
 
 @dataclass(frozen=True)
 class FanBox:
-    """One annotated object on a fan image; ``where`` locates it for messages (file, line)."""
+    """One annotated object on a fan image; ``file`` and ``line`` locate it for messages."""
 
     label: str
     box: tuple[float, float, float, float]

@@ -300,3 +300,17 @@ def test_frames_drawn_with_another_fan_are_flagged_or_skipped(tmp_path: Path) ->
     code, stdout, _ = _convert(data, tmp_path / "one", *boxes, "--skip-other-fans")
     assert code == 0 and "skipped 2 frames" in stdout
     assert [r.stem for r in load_bundle(tmp_path / "one").sonar_frames] == ["fan-0", "fan-1", "fan-2"]
+
+
+def test_coco_and_yolo_problems_are_named(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "set", n_frames=1)
+    coco = json.loads(data["coco"].read_text())
+    coco["annotations"][1]["category_id"] = 99
+    data["coco"].write_text(json.dumps(coco))
+    code, _, err = _convert(data, tmp_path / "a", "--boxes", str(data["coco"]))
+    assert code == 2 and "coco.json [annotations[1].category_id]: category_id 99" in err
+    yolo = data["Yolo"] / "fan-0.txt"
+    yolo.write_text(yolo.read_text() + "7 0.5 0.5 0.1 0.1\n")
+    code, _, err = _convert(data, tmp_path / "b", "--boxes", str(data["Yolo"]))
+    assert code == 2 and "Yolo/fan-0.txt:4: unknown class id 7" in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
