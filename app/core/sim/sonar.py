@@ -42,8 +42,9 @@ ABSORPTION_DB_PER_M = 0.1
 OBJECT_GAIN = 2.2
 DISPLAY_GAIN = 280.0
 REFERENCE_RANGE_M = 3.0
-# The part of the vertical beam that counts as insonifying an object: within 10 dB of its peak
-# (two-way), i.e. +-0.91 x the half-power aperture.
+# The part of an object that counts as insonified: where the two-way vertical beam pattern is
+# within 10 dB of its value at the object's best-insonified point (an object at the edge of the
+# beam is seen through the edge; a tall one is not boxed out to elevations 20 dB down).
 TRUTH_ELEVATION_DB = -10.0
 # Faces count as insonified up to this incidence: beyond it a facet returns next to nothing
 # (Lambert: under a fifth of its broadside echo) and only grazing rays sample it.
@@ -83,6 +84,7 @@ class RayHits:
     range_m: np.ndarray
     bearing_deg: np.ndarray
     elevation_deg: np.ndarray
+    pattern: np.ndarray  # two-way vertical beam pattern at the ray's elevation
     insonified: np.ndarray
 
 
@@ -328,8 +330,9 @@ def render_sonar(
     image = np.clip(cv2.sqrt(intensity) * DISPLAY_GAIN + 0.5, 0, 255).astype(np.uint8)
 
     insonified = valid & (cos_inc > math.cos(math.radians(INCIDENCE_MAX_DEG)))
-    insonified &= np.abs(elevation) <= elevation_at_db(config.vertical_aperture_deg, TRUTH_ELEVATION_DB)
-    rays = RayHits(hits.object_id, range_m, bearing, elevation, insonified)
+    insonified &= np.abs(elevation) <= main_extent_deg(config.vertical_aperture_deg)
+    pattern = vertical_pattern(elevation, config.vertical_aperture_deg)
+    rays = RayHits(hits.object_id, range_m, bearing, elevation, pattern, insonified)
     object_deposits = (flat0, e, hits.object_id[deposit])
     views = truth_views(snapshot, geometry, config, rays, object_deposits, signal, floor)
     mean = mean_echo(signal, geometry, config) * beam_gain(config)[None, :] if keep_signal else None
@@ -419,8 +422,9 @@ def truth_views(
     """Truth boxes from geometry: per object, the range and bearing extent of its insonified surface.
 
     The insonified surface is the set of first hits of the object (so nothing hidden behind another
-    object counts) on faces turned towards the sonar (incidence under 80 deg), within the part of the vertical beam that is
-    within 10 dB of its peak, between the blanking range and the maximum range. Its extent is
+    object counts) on faces turned towards the sonar (incidence under 80 deg), between the
+    blanking range and the maximum range, where the vertical beam pattern is within 10 dB of its
+    value at the object's best-insonified point. Its extent is
     widened by the sonar's own resolution: half a beam width on each side in bearing, half the
     range resolution (pulse length, or one bin) on each side in range.
 
@@ -448,6 +452,8 @@ def truth_views(
         mine = object_ids == obj.object_id
         if not lit.any() or not mine.any():
             continue
+        best = float(rays.pattern[lit].max())
+        lit &= rays.pattern >= best * 10 ** (TRUTH_ELEVATION_DB / 10)
         # Visibility: the object's own mean echo against the mean background at its ranges.
         cells = flat[mine]
         rows, cols = cells // n_beams, cells % n_beams

@@ -121,9 +121,10 @@ def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
 
 
 def insonified_extent(config, center, pose, samples: int = 400) -> tuple[float, float, float, float]:
-    """Range and bearing extent of a pot's surface facing the sonar (incidence under 80 deg) inside
-    the truth's elevation aperture, by sampling the cylinder densely (not with the renderer's rays)."""
-    from app.core.sim.sonar import INCIDENCE_MAX_DEG, TRUTH_ELEVATION_DB, elevation_at_db
+    """Range and bearing extent of a pot's surface facing the sonar (incidence under 80 deg) where
+    the vertical beam is within 10 dB of its best point on the pot, by sampling the cylinder
+    densely (not with the renderer's rays)."""
+    from app.core.sim.sonar import INCIDENCE_MAX_DEG, TRUTH_ELEVATION_DB, vertical_pattern
 
     radius, half_h = 0.2, 0.15
     angle = np.linspace(0, 2 * np.pi, samples, endpoint=False)
@@ -152,7 +153,8 @@ def insonified_extent(config, center, pose, samples: int = 400) -> tuple[float, 
     ranges = np.linalg.norm(local, axis=1)
     bearings = np.degrees(np.arctan2(local[:, 0], local[:, 1]))
     elevations = np.degrees(np.arcsin(local[:, 2] / ranges))
-    inside = np.abs(elevations) <= elevation_at_db(config.vertical_aperture_deg, TRUTH_ELEVATION_DB)
+    pattern = vertical_pattern(elevations, config.vertical_aperture_deg)
+    inside = pattern >= pattern.max() * 10 ** (TRUTH_ELEVATION_DB / 10)
     return (
         float(ranges[inside].min()),
         float(ranges[inside].max()),
@@ -161,7 +163,9 @@ def insonified_extent(config, center, pose, samples: int = 400) -> tuple[float, 
     )
 
 
-@pytest.mark.parametrize(("range_m", "bearing_deg", "elevation_deg"), [(3.0, 0.0, 0.0), (5.0, 25.0, 6.0)])
+@pytest.mark.parametrize(
+    ("range_m", "bearing_deg", "elevation_deg"), [(3.0, 0.0, 0.0), (5.0, 25.0, 6.0), (4.0, -8.0, 17.0)]
+)
 def test_truth_box_is_the_insonified_surface_widened_by_the_resolution(
     range_m: float, bearing_deg: float, elevation_deg: float
 ) -> None:
@@ -222,7 +226,10 @@ def test_an_object_partly_hidden_behind_another_is_boxed_by_its_visible_part() -
 
 def test_objects_outside_the_vertical_beam_or_inside_the_blanking_have_no_truth() -> None:
     config = replace(SMALL, water_depth_m=30.0)
-    high = pot_scene(config, 3.0, 0.0, elevation_deg=28.0)
+    # At the beam's upper edge (22 deg: 9 dB down) a pot still shows; far above it, it does not.
+    edge = pot_scene(config, 3.0, 0.0, elevation_deg=22.0)
+    assert len(render(config, edge[0], edge[1]).views) == 1
+    high = pot_scene(config, 3.0, 0.0, elevation_deg=40.0)
     assert render(config, high[0], high[1]).views == []
     close = pot_scene(config, 0.9, 0.0)
     assert len(render(replace(config, blanking_m=0.3), close[0], close[1]).views) == 1
