@@ -153,3 +153,77 @@ def test_memory_and_other_databases_have_no_lock_file() -> None:
     assert lock_file_path("sqlite://") is None
     assert lock_file_path("sqlite:///:memory:") is None
     assert lock_file_path("postgresql://u@h/db") is None
+
+
+@pytest.fixture
+def pg_url(server_run: object) -> str:
+    """A counter table in this run's PostgreSQL database (runs with --db postgres)."""
+    from app.config import get_settings
+
+    get_settings.cache_clear()
+    url = get_settings().db_url
+    assert url.startswith("postgresql")
+    with engine_for(url).begin() as connection:
+        connection.execute(text("DROP TABLE IF EXISTS counter"))
+        connection.execute(text("CREATE TABLE counter (id INTEGER PRIMARY KEY, n INTEGER NOT NULL)"))
+        connection.execute(text("INSERT INTO counter VALUES (1, 0)"))
+    yield url
+    with engine_for(url).begin() as connection:
+        connection.execute(text("DROP TABLE counter"))
+
+
+def test_postgres_writers_in_threads_lose_no_update(pg_url: str) -> None:
+    """READ COMMITTED alone loses updates here (two writers read the same n); write_session's lock does not."""
+    from app.db import write_session
+
+    errors: list[BaseException] = []
+
+    def writer() -> None:
+        try:
+            for _ in range(25):
+                with write_session(pg_url) as session:
+                    n = session.execute(text("SELECT n FROM counter WHERE id = 1")).scalar_one()
+                    session.execute(text("UPDATE counter SET n = :n WHERE id = 1"), {"n": n + 1})
+                    session.commit()
+        except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=writer) for _ in range(6)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=120)
+    assert not errors
+    with Session(engine_for(pg_url)) as session:
+        assert session.execute(text("SELECT n FROM counter")).scalar_one() == 6 * 25
+
+
+def test_postgres_write_lock_is_released_by_rollback_and_readers_never_wait(pg_url: str) -> None:
+    from app.db import write_session
+
+    with write_session(pg_url) as session, pytest.raises(IntegrityError):
+        session.execute(text("INSERT INTO counter VALUES (1, 5)"))  # duplicate key: rolled back
+    holder = write_session(pg_url)
+    session = holder.__enter__()
+    session.execute(text("UPDATE counter SET n = 3"))  # holds the write lock until its transaction ends
+    try:
+        with Session(engine_for(pg_url)) as reader:  # a reader does not wait for the writer
+            assert reader.execute(text("SELECT n FROM counter")).scalar_one() == 0
+        done = threading.Event()
+
+        def second_writer() -> None:
+            with write_session(pg_url) as other:
+                other.execute(text("UPDATE counter SET n = n + 10"))
+                other.commit()
+            done.set()
+
+        thread = threading.Thread(target=second_writer)
+        thread.start()
+        assert not done.wait(0.5)  # queued behind the first writer
+        session.rollback()
+        thread.join(timeout=10)
+        assert done.is_set()
+    finally:
+        holder.__exit__(None, None, None)
+    with Session(engine_for(pg_url)) as reader:
+        assert reader.execute(text("SELECT n FROM counter")).scalar_one() == 10

@@ -35,8 +35,9 @@ def _typed(value: Any, model: Any, name: str) -> Any:
 def generate_survey(
     connection: Connection, *, template_survey_id: int, n_pairs: int, reference_every: int, name: str
 ) -> int:
-    """A survey of `n_pairs` pairs: an automatic sonar box on each, a manual one on every `reference_every`-th
-    (the reference pairs of the dashboard), statuses, classes and IOUs spread for the filters. Returns its id."""
+    """A survey of `n_pairs` pairs: an automatic sonar box on each, a manual one on every
+    `reference_every`-th (the dashboard's reference pairs), statuses, classes and IOUs spread for the
+    filters. Returns its id."""
     template = connection.execute(select(Survey).where(Survey.id == template_survey_id)).one()
     sonar = connection.execute(
         select(SonarFrame).where(SonarFrame.survey_id == template_survey_id).limit(1)
