@@ -173,7 +173,7 @@ def pg_url(server_run: object) -> str:
 
 
 def test_postgres_writers_in_threads_lose_no_update(pg_url: str) -> None:
-    """READ COMMITTED alone loses updates here (two writers read the same n); write_session's lock does not."""
+    """READ COMMITTED alone loses updates here (two writers read the same n); write_session does not."""
     from app.db import write_session
 
     errors: list[BaseException] = []

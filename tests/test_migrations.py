@@ -42,3 +42,29 @@ def test_login_failure_migration_downgrades_and_upgrades_again(tmp_path: Path) -
     check(url)
     indexes = {ix["name"] for ix in inspect(create_engine(url)).get_indexes("login_failure")}
     assert "ix_login_failure_key" in indexes
+
+
+def test_upgrade_head_then_check_is_clean_on_postgres(server_run: object) -> None:
+    """The same migrations build the same schema on PostgreSQL (a database of this test's own)."""
+    from alembic import command
+
+    from app.migrate import alembic_config
+    from tests.servers import create_database, drop_database
+
+    name = f"{server_run.name}_migrations"  # type: ignore[attr-defined]
+    url = create_database(name)
+    try:
+        upgrade_head(url)
+        check(url)
+        engine = create_engine(url)
+        try:
+            indexes = {ix["name"] for ix in inspect(engine).get_indexes("pair")}
+            assert {"ix_pair_filters", "ix_pair_survey_index", "ix_pair_survey_timestamp"} <= indexes
+            command.downgrade(alembic_config(url), "0003")
+            assert "login_failure" not in inspect(engine).get_table_names()
+            upgrade_head(url)
+            check(url)
+        finally:
+            engine.dispose()
+    finally:
+        drop_database(name)
