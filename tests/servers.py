@@ -30,8 +30,9 @@ class NoServer(Exception):
     """PostgreSQL or Redis does not answer."""
 
 
-def admin_engine(url: str = POSTGRES_URL) -> Engine:
-    return create_engine(url, isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 3})
+def admin_engine(url: str | None = None) -> Engine:
+    options = {"connect_timeout": 3}
+    return create_engine(url or POSTGRES_URL, isolation_level="AUTOCOMMIT", connect_args=options)
 
 
 def check_servers() -> None:

@@ -12,7 +12,7 @@ from sqlalchemy.engine import Connection
 from app.models import Box, LabelClass, OpticalFrame, Pair, SonarFrame, Survey, utcnow
 
 CLASSES = ("pot", "pan", "person")
-STATUS_CYCLE = 8  # in every 8 pairs: 6 unreviewed, 1 reviewed, 1 skipped
+STATUS_CYCLE = 8  # 1 in 8 pairs that are not reference pairs is skipped
 
 
 def _series(connection: Connection, n: int) -> Any:
@@ -35,9 +35,9 @@ def _typed(value: Any, model: Any, name: str) -> Any:
 def generate_survey(
     connection: Connection, *, template_survey_id: int, n_pairs: int, reference_every: int, name: str
 ) -> int:
-    """A survey of `n_pairs` pairs: an automatic sonar box on each, a manual one on every
-    `reference_every`-th (the dashboard's reference pairs), statuses, classes and IOUs spread for the
-    filters. Returns its id."""
+    """A survey of `n_pairs` pairs: an automatic sonar box on each, a manual one and the status
+    `reviewed` on every `reference_every`-th (the dashboard's reference pairs), classes, skips and IOUs
+    spread for the filters. Returns its id."""
     template = connection.execute(select(Survey).where(Survey.id == template_survey_id)).one()
     sonar = connection.execute(
         select(SonarFrame).where(SonarFrame.survey_id == template_survey_id).limit(1)
@@ -100,8 +100,9 @@ def generate_survey(
     s, o = SonarFrame.__table__.alias("s"), OpticalFrame.__table__.alias("o")
     position = s.c.position
     is_reference = position % reference_every == 0
+    # The reviewed pairs are the reference pairs (a manual box each); of the others 1 in 8 is skipped.
     status = case(
-        (position % STATUS_CYCLE == STATUS_CYCLE - 2, "reviewed"),
+        (is_reference, "reviewed"),
         (position % STATUS_CYCLE == STATUS_CYCLE - 1, "skipped"),
         else_="unreviewed",
     )

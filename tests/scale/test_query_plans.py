@@ -25,7 +25,8 @@ N_SURVEYS, PAIRS_PER_SURVEY = 4, 5_000
 FILTERS: list[dict[str, Any]] = [
     {},
     {"status": "unreviewed"},
-    {"status": "unreviewed", "has_manual": True},
+    {"status": "reviewed", "has_manual": True},
+    {"status": "skipped"},
     {"cls": "pot"},
     {"has_auto": True},
     {"iou_below": 0.5},

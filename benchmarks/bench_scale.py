@@ -1,0 +1,445 @@
+"""Scale-out benchmarks on PostgreSQL and RQ workers (docs/server.md, "Scale-out"); prints numbers.
+
+  bench_scale.py workers [--pairs 600] [--repeats 2]   auto-label pairs/s with 1 and 2 `knots worker`s
+  bench_scale.py survey [--pairs 1000000]              pair list / detail latency and the dashboard on a
+                                                       survey of that many rows generated in PostgreSQL
+  bench_scale.py ingest [--pairs 10000]                ingest of a bundle of that many pairs into PostgreSQL
+
+Each run creates its own database `knots_bench_<pid>_<random>` on --postgres (dropped at the end) and its
+own queue on --redis. Run it with `nice` on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import secrets
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
+
+import httpx  # noqa: E402
+import numpy as np  # noqa: E402
+from sqlalchemy import select, text  # noqa: E402
+from sqlmodel import Session  # noqa: E402
+
+from app.config import Settings  # noqa: E402
+from app.db import engine_for, write_session  # noqa: E402
+from app.jobs.runner import FINISHED  # noqa: E402
+from app.migrate import upgrade_head  # noqa: E402
+from app.models import Job, JobKind, Pair  # noqa: E402
+from app.services.ingest import ingest_bundle  # noqa: E402
+from tests import servers  # noqa: E402
+
+SIM_SMALL = {"n_beams": 128, "n_ranges": 400, "optical_width": 320, "optical_height": 240}
+
+
+def simulated(path: Path, pairs: int, **config: object) -> Path:
+    """A simulated bundle, made once and kept under /tmp."""
+    if (path / "survey.json").is_file():
+        return path
+    from app.core.sim import SimConfig, simulate_survey
+
+    print(f"simulating {pairs} pairs into {path} (once) ...", file=sys.stderr, flush=True)
+    return simulate_survey(
+        path,
+        SimConfig(pairs=pairs, seed=1, calibration_images=0, name="bench", **config),  # type: ignore[arg-type]
+    )
+
+
+class Database:
+    """A PostgreSQL database of this run's own."""
+
+    def __init__(self, keep: bool = False) -> None:
+        self.name = f"knots_bench_{os.getpid()}_{secrets.token_hex(3)}"
+        self.keep = keep
+        self.url = servers.create_database(self.name)
+        upgrade_head(self.url)
+
+    def __enter__(self) -> Database:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        engine_for.cache_clear()
+        if self.keep:
+            print(f"kept database {self.url}", file=sys.stderr)
+        else:
+            servers.drop_database(self.name)
+
+
+def ingest(settings: Settings, bundle: Path) -> tuple[int, int, float]:
+    """(survey id, pairs, seconds) of ingesting `bundle`."""
+    start_s = time.perf_counter()
+    with write_session(settings.db_url) as session:
+        survey = ingest_bundle(session=session, settings=settings, path=bundle)
+        n_pairs = len(session.execute(select(Pair.id).where(Pair.survey_id == survey.id)).all())
+    return int(survey.id), n_pairs, time.perf_counter() - start_s  # type: ignore[arg-type]
+
+
+# --- workers ------------------------------------------------------------------------------------------
+def _wait_workers(queue: str, n: int, redis_url: str) -> None:
+    import redis
+    from rq import Queue, Worker
+
+    connection = redis.Redis.from_url(redis_url)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if len(Worker.all(queue=Queue(queue, connection=connection))) >= n:
+            return
+        time.sleep(0.2)
+    raise SystemExit(f"{n} workers did not register on {queue}")
+
+
+def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
+    from app.jobs.rq_executor import RQExecutor
+
+    with write_session(settings.db_url) as session:
+        job = Job(kind=JobKind.autolabel, survey_id=survey_id, params={"preset": "default", "params": {}})
+        session.add(job)
+        session.commit()
+        job_id = job.id
+    executor = RQExecutor(settings)
+    start_s = time.perf_counter()
+    executor.start()
+    executor.submit(job_id)  # type: ignore[arg-type]
+    try:
+        while True:
+            with Session(engine_for(settings.db_url)) as session:
+                row = session.get(Job, job_id)
+                assert row is not None
+                if row.status in FINISHED:
+                    break
+            time.sleep(0.05)
+    finally:
+        executor.shutdown()
+    if row.status != "done":
+        raise SystemExit(f"the auto-label job ended {row.status}: {row.error}")
+    return time.perf_counter() - start_s, row.total
+
+
+def bench_workers(args: argparse.Namespace) -> None:
+    bundle = simulated(Path(tempfile.gettempdir()) / f"knots-bench-bundle-{args.pairs}", args.pairs)
+    with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+        queue = db.name
+        settings = Settings(
+            data_dir=Path(tmp) / "data", database_url=db.url, queue_url=args.redis, queue_name=queue
+        )
+        settings.ensure_dirs()
+        survey_id, n_pairs, _ = ingest(settings, bundle)
+        env = {"KNOTS_DATABASE_URL": db.url, "KNOTS_QUEUE_URL": args.redis, "KNOTS_QUEUE_NAME": queue}
+        rates: dict[int, list[float]] = {1: [], 2: []}
+        try:
+            for _ in range(args.repeats):
+                for n_workers in (1, 2):
+                    workers = [
+                        servers.start_worker(env, Path(tmp) / f"worker-{i}.log", f"{queue}-{n_workers}-{i}")
+                        for i in range(n_workers)
+                    ]
+                    try:
+                        _wait_workers(queue, n_workers, args.redis)
+                        elapsed_s, total = _run_autolabel(settings, survey_id)
+                    finally:
+                        for worker in workers:
+                            servers.stop_worker(worker)
+                    rates[n_workers].append(total / elapsed_s)
+                    print(
+                        f"  {n_workers} worker(s): {total} pairs in {elapsed_s:.1f} s = "
+                        f"{total / elapsed_s:.1f} pairs/s (load {os.getloadavg()[0]:.1f})",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+        finally:
+            servers.delete_queue_keys(queue)
+    one, two = rates[1], rates[2]
+    ratios = [b / a for a, b in zip(one, two, strict=True)]
+    print(
+        f"auto-label on RQ workers, {n_pairs} pairs, chunks of {settings.chunk_pairs}, {args.repeats} rounds:"
+    )
+    print(f"  1 worker:  {min(one):.1f}-{max(one):.1f} pairs/s")
+    print(f"  2 workers: {min(two):.1f}-{max(two):.1f} pairs/s")
+    print(f"  2 workers / 1 worker per round: {', '.join(f'{r:.2f}x' for r in ratios)} (target >= 1.8x)")
+    print(f"  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+# --- survey -------------------------------------------------------------------------------------------
+def _percentiles(values: list[float]) -> str:
+    return f"p50 {np.percentile(values, 50):.1f} ms, p95 {np.percentile(values, 95):.1f} ms, n={len(values)}"
+
+
+def bench_survey(args: argparse.Namespace) -> None:
+    from tests.scale.rows import generate_survey
+
+    bundle = simulated(Path(tempfile.gettempdir()) / "knots-bench-bundle-20", 20)
+    with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+        settings = Settings(data_dir=Path(tmp) / "data", database_url=db.url)
+        settings.ensure_dirs()
+        template_id, _, _ = ingest(settings, bundle)
+        start_s = time.perf_counter()
+        with engine_for(db.url, immediate=True).begin() as connection:
+            survey_id = generate_survey(
+                connection,
+                template_survey_id=template_id,
+                n_pairs=args.pairs,
+                reference_every=max(1, args.pairs // args.reference_pairs),
+                name=f"{args.pairs} pairs",
+            )
+        generate_s = time.perf_counter() - start_s
+        with engine_for(db.url).connect() as connection:
+            connection.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql("VACUUM ANALYZE")
+            counts = connection.execute(
+                text(
+                    "SELECT (SELECT count(*) FROM pair), (SELECT count(*) FROM box), "
+                    "(SELECT count(*) FROM pair WHERE survey_id = :s AND n_manual > 0)"
+                ),
+                {"s": survey_id},
+            ).one()
+        analyse_s = time.perf_counter() - start_s - generate_s
+        print(
+            f"generated {counts[0]} pairs, {counts[1]} boxes ({counts[2]} reference pairs) "
+            f"in {generate_s:.0f} s "
+            f"(+ VACUUM ANALYZE {analyse_s:.0f} s)",
+            flush=True,
+        )
+        latency, dashboard_ms = _serve_and_measure(settings, survey_id, args)
+    print(f"survey of {args.pairs} pairs on PostgreSQL, {args.clients} clients for {args.duration_s:.0f} s:")
+    for kind, values in latency.items():
+        print(f"  {kind:46s} {_percentiles(values)}")
+    print(
+        f"  dashboard ({counts[2]} reference pairs): {', '.join(f'{v:.0f}' for v in dashboard_ms)} ms "
+        "(target < 1000 ms)"
+    )
+    print(f"  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+def _serve_and_measure(
+    settings: Settings, survey_id: int, args: argparse.Namespace
+) -> tuple[dict[str, list[float]], list[float]]:
+    import random
+    import threading
+
+    port = servers_free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = os.environ | {
+        "KNOTS_DATA_DIR": str(settings.data_dir),
+        "KNOTS_DATABASE_URL": settings.db_url,
+        "KNOTS_RUN_JOBS": "false",
+    }
+    env.pop("KNOTS_QUEUE_URL", None)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", "--web-workers", "2"],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        for _ in range(600):
+            try:
+                if httpx.get(f"{base}/api/surveys/{survey_id}", timeout=5).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        n = args.pairs
+        rng = random.Random(5)
+        with httpx.Client(base_url=base, timeout=30) as probe:
+            # Cursors deep into the survey: follow pages from a few starting points spread over it.
+            cursors: list[str] = []
+            ids = [
+                p["id"]
+                for p in probe.get(f"/api/surveys/{survey_id}/pairs", params={"limit": 100}).json()["data"]
+            ]
+            first_id = ids[0]
+            for _ in range(20):
+                at = rng.randrange(n)
+                page = probe.get(
+                    f"/api/surveys/{survey_id}/pairs",
+                    params={"limit": 100, "t_from": 1000.0 + at * 0.1},
+                ).json()
+                if page["next_cursor"]:
+                    cursors.append(page["next_cursor"])
+            dashboard_ms = []
+            for _ in range(3):
+                start_s = time.perf_counter()
+                response = probe.get(f"/api/surveys/{survey_id}/dashboard")
+                dashboard_ms.append((time.perf_counter() - start_s) * 1000)
+                if response.status_code != 200:
+                    raise SystemExit(f"dashboard answered {response.status_code}: {response.text[:300]}")
+        filters = [
+            {"status": "unreviewed"},
+            {"has_manual": "true"},
+            {"iou_below": 0.5},
+            {"cls": "pot"},
+            {"disagree": "true"},
+            {"status": "reviewed", "cls": "pan"},
+        ]
+        timings: dict[str, list[float]] = {
+            "pair list, filtered page 1": [],
+            "pair list, deep page": [],
+            "pair list, time range": [],
+            "pair detail": [],
+        }
+        # The server's own time per request (its Server-Timing header), apart from queueing for a core.
+        server_ms: dict[str, list[float]] = {kind: [] for kind in timings}
+        lock = threading.Lock()
+        stop_at = time.monotonic() + args.duration_s
+
+        def client(seed: int) -> None:
+            local = random.Random(seed)
+            with httpx.Client(base_url=base, timeout=30) as http:
+                while time.monotonic() < stop_at:
+                    roll = local.random()
+                    url = f"/api/surveys/{survey_id}/pairs"
+                    if roll < 0.25:
+                        kind, params = (
+                            "pair list, filtered page 1",
+                            dict(local.choice(filters)) | {"limit": 100},
+                        )
+                    elif roll < 0.4:
+                        kind, params = "pair list, deep page", {"limit": 100, "cursor": local.choice(cursors)}
+                    elif roll < 0.5:
+                        at = 1000.0 + local.randrange(n) * 0.1
+                        kind, params = "pair list, time range", {"limit": 100, "t_from": at, "t_to": at + 60}
+                    else:
+                        kind, params = "pair detail", {}
+                        url = f"/api/pairs/{first_id + local.randrange(n)}"
+                    start_s = time.perf_counter()
+                    response = http.get(url, params=params)
+                    elapsed_ms = (time.perf_counter() - start_s) * 1000
+                    if response.status_code != 200:
+                        raise SystemExit(
+                            f"{url} {params} answered {response.status_code}: {response.text[:200]}"
+                        )
+                    served = response.headers.get("server-timing", "").partition("dur=")[2]
+                    with lock:
+                        timings[kind].append(elapsed_ms)
+                        if served:
+                            server_ms[kind].append(float(served))
+
+        threads = [threading.Thread(target=client, args=(i,)) for i in range(args.clients)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        server.wait(timeout=30)
+    for kind in list(timings):
+        timings[f"{kind} (server's own time)"] = server_ms[kind]
+    return timings, dashboard_ms
+
+
+def servers_free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+# --- ingest -------------------------------------------------------------------------------------------
+def replicated_bundle(path: Path, pairs: int) -> Path:
+    """A bundle of `pairs` pairs made from a simulated 100-pair one (small frames): every frame is a
+    re-encoded copy with one pixel changed, so every file is distinct (nothing is deduplicated)."""
+    if (path / "survey.json").is_file():
+        return path
+    import csv
+
+    import cv2
+
+    source = simulated(Path(tempfile.gettempdir()) / "knots-bench-bundle-100-small", 100, **SIM_SMALL)
+    print(f"writing {pairs} pairs into {path} (once) ...", file=sys.stderr, flush=True)
+    partial = path.with_name(path.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    for name in ("survey.json", "camera.json", "sonar.json"):
+        (partial / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(source / name, partial / name)
+    for folder in ("optical", "sonar"):
+        rows = list(csv.DictReader((source / folder / "frames.csv").open()))
+        rows.sort(key=lambda r: float(r["timestamp"]))
+        (partial / folder).mkdir(parents=True)
+        (partial / "labels" / folder).mkdir(parents=True, exist_ok=True)
+        images = [cv2.imread(str(source / folder / r["file"]), cv2.IMREAD_UNCHANGED) for r in rows]
+        labels = [source / "labels" / folder / (Path(r["file"]).stem + ".txt") for r in rows]
+        per_sonar = len(rows) / 100  # optical frames run faster than sonar ones
+        n = int(round(pairs * per_sonar))
+        lines = ["file,timestamp"]
+        for i in range(n):
+            k = i % len(rows)
+            image = images[k].copy()
+            flat = image.reshape(-1)
+            flat[i % flat.size] ^= 1 + (i // flat.size) % 255  # a distinct file per copy
+            ext = Path(rows[k]["file"]).suffix
+            name = f"f_{i:06d}{ext}"
+            cv2.imwrite(str(partial / folder / name), image)
+            lines.append(f"{name},{10.0 + i / per_sonar * 0.1:.6f}")
+            if labels[k].is_file():
+                shutil.copy(labels[k], partial / "labels" / folder / f"f_{i:06d}.txt")
+        (partial / folder / "frames.csv").write_text("\n".join(lines) + "\n")
+    partial.rename(path)
+    return path
+
+
+def bench_ingest(args: argparse.Namespace) -> None:
+    bundle = replicated_bundle(
+        Path(tempfile.gettempdir()) / f"knots-bench-bundle-{args.pairs}-replicated", args.pairs
+    )
+    rates = []
+    for _ in range(args.repeats):
+        with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+            settings = Settings(data_dir=Path(tmp) / "data", database_url=db.url)
+            settings.ensure_dirs()
+            _, n_pairs, elapsed_s = ingest(settings, bundle)
+            rates.append(n_pairs / elapsed_s)
+            print(
+                f"  {n_pairs} pairs in {elapsed_s:.1f} s = {rates[-1]:.0f} pairs/s",
+                file=sys.stderr,
+                flush=True,
+            )
+    print(
+        f"ingest into PostgreSQL, {n_pairs} pairs ({SIM_SMALL['n_beams']}x{SIM_SMALL['n_ranges']} sonar PNG, "
+        f"{SIM_SMALL['optical_width']}x{SIM_SMALL['optical_height']} optical JPEG): "
+        f"{min(rates):.0f}-{max(rates):.0f} pairs/s over {len(rates)} runs (target >= 100), "
+        f"median {statistics.median(rates):.0f}"
+    )
+    print(f"  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=("workers", "survey", "ingest"))
+    parser.add_argument("--pairs", type=int, default=None)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--reference-pairs", type=int, default=20_000)
+    parser.add_argument("--clients", type=int, default=4)
+    parser.add_argument("--duration-s", type=float, default=20.0)
+    parser.add_argument(
+        "--postgres", default=servers.POSTGRES_URL, help="a server where this may create databases"
+    )
+    parser.add_argument("--redis", default=servers.REDIS_URL)
+    parser.add_argument("--keep", action="store_true", help="keep the database (prints its URL)")
+    args = parser.parse_args()
+    servers.POSTGRES_URL = args.postgres
+    servers.check_servers()
+    if args.what == "workers":
+        args.pairs = args.pairs or 300
+        bench_workers(args)
+    elif args.what == "survey":
+        args.pairs = args.pairs or 1_000_000
+        bench_survey(args)
+    else:
+        args.pairs = args.pairs or 10_000
+        bench_ingest(args)
+
+
+if __name__ == "__main__":
+    main()
