@@ -197,8 +197,8 @@ class RQExecutor(Dispatcher):
                         del in_flight[chunk]
                         self._drop_waiting(in_flight)
                         raise ChunkFailed(state.removeprefix("error:"))
-                    elif state == "finished" and cancelling:
-                        del in_flight[chunk]  # it stopped for the cancel
+                    elif state in ("dead", "finished") and cancelling:
+                        del in_flight[chunk]  # it stopped for the cancel, or died: nothing to run again
                     elif state in ("dead", "finished"):
                         # Died, or skipped without committing (it ran while the job was not running).
                         if attempt + 1 >= MAX_ATTEMPTS:
