@@ -36,9 +36,15 @@ bench: install
 	$(BIN)/python benchmarks/bench_load.py --seconds 60
 	$(BIN)/python benchmarks/bench_ui.py
 
-lint: install
+# ESLint from the npm registry, pinned by package-lock.json into ./node_modules (no global install).
+node_modules/.installed: package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+lint: install node_modules/.installed
 	$(BIN)/python -m ruff check app tests benchmarks
 	$(BIN)/python -m mypy app
+	npx --no-install eslint static/js tests/ui/js
 
 clean:
 	rm -rf $(VENV) knots-data .pytest_cache

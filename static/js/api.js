@@ -50,8 +50,8 @@ export async function request(method, url, body, { signal } = {}) {
   const resp = await fetch(url, init);
   recordTiming(resp, method, url);
   if (resp.status === 204) return null;
-  let data = null;
   const type = resp.headers.get("content-type") || "";
+  let data;
   if (type.includes("json")) data = await resp.json();
   else { const text = await resp.text(); data = text ? { detail: text } : null; }
   if (resp.status === 401 && !url.startsWith("/api/auth/login")) toLogin();
@@ -76,6 +76,9 @@ export const api = {
   patchBox: (id, body) => request("PATCH", `/api/boxes/${id}`, body),
   deleteBox: (id, version) => request("DELETE", `/api/boxes/${id}?version=${version}`),
   acceptBox: (id) => request("POST", `/api/boxes/${id}/accept`, {}),
+  box: (id) => request("GET", `/api/boxes/${id}`),
+  history: (pairId) => request("GET", `/api/pairs/${pairId}/history`),
+  restoreRevision: (id, version) => request("POST", `/api/revisions/${id}/restore`, { version }),
   jobs: (surveyId) => request("GET", `/api/jobs${surveyId ? `?survey_id=${surveyId}` : ""}`),
   startJob: (body) => request("POST", "/api/jobs", body),
   cancelJob: (id) => request("POST", `/api/jobs/${id}/cancel`, {}),

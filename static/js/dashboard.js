@@ -1,19 +1,12 @@
-// IOU dashboard: Table I, histogram, IOU against range, misses and false positives, as SVG.
+// IOU dashboard: Table I, histogram, IOU against range, misses and false positives.
 
 import { api, el } from "./api.js";
 import { metricsTable } from "./jobs.js";
+import uPlot from "/static/vendor/uplot-1.6.32/uPlot.esm.js";
 
 const DATA = JSON.parse(document.getElementById("page-data").textContent);
 const $ = (s) => document.querySelector(s);
-const NS = "http://www.w3.org/2000/svg";
 let current = null;
-
-function svg(tag, attrs = {}, ...children) {
-  const n = document.createElementNS(NS, tag);
-  for (const [k, v] of Object.entries(attrs)) n.setAttribute(k, v);
-  for (const c of children) n.append(c.nodeType ? c : document.createTextNode(String(c)));
-  return n;
-}
 
 const f3 = (v) => (v == null || !isFinite(v) ? "–" : Number(v).toFixed(3));
 
@@ -24,7 +17,7 @@ const COLUMNS = [
 
 function tableOf(title, table, classes) {
   const rows = [...classes, "all"].filter((c) => table[c]);
-  return el("div", {}, el("h3", { text: title }), el("table", { class: "table1" },
+  return el("div", { class: "table-wrap" }, el("h3", { text: title }), el("table", { class: "table1" },
     el("thead", {}, el("tr", {}, el("th", { scope: "col", text: "class" }), ...COLUMNS.map(([, t]) => el("th", { scope: "col", text: t })))),
     el("tbody", {}, ...rows.map((c) => {
       const r = table[c];
@@ -36,49 +29,64 @@ function tableOf(title, table, classes) {
     }))));
 }
 
-function barChart(labels, series, { title, yLabel = "count" }) {
-  const W = 460, H = 220, L = 40, B = 34, T = 10, R = 10;
-  const max = Math.max(1, ...series.flatMap((s) => s.values));
-  const n = labels.length, k = series.length;
-  const bw = (W - L - R) / n;
-  const g = svg("svg", { viewBox: `0 0 ${W} ${H}`, class: "chart", role: "img", "aria-label": title });
-  g.append(svg("line", { x1: L, y1: H - B, x2: W - R, y2: H - B, class: "axis" }), svg("line", { x1: L, y1: T, x2: L, y2: H - B, class: "axis" }));
-  for (let t = 0; t <= 4; t++) {
-    const y = H - B - (H - B - T) * t / 4;
-    g.append(svg("text", { x: L - 4, y: y + 4, "text-anchor": "end" }, Math.round(max * t / 4)));
-  }
-  labels.forEach((lab, i) => {
-    series.forEach((s, j) => {
-      const v = s.values[i];
-      const h = (H - B - T) * v / max;
-      const rect = svg("rect", { x: L + i * bw + 2 + j * (bw - 4) / k, y: H - B - h, width: Math.max(1, (bw - 4) / k - 1), height: h, class: `bar ${j ? "b" : ""}` });
-      rect.append(svg("title", {}, `${s.name} ${lab}: ${v}`));
-      g.append(rect);
-    });
-    g.append(svg("text", { x: L + i * bw + bw / 2, y: H - B + 14, "text-anchor": "middle" }, lab));
-  });
-  g.append(svg("text", { x: 4, y: T + 4 }, yLabel));
-  series.forEach((s, j) => g.append(svg("text", { x: W - R - 150, y: T + 10 + j * 14, class: "legend" }, `${j ? "▮ orange" : "▮ blue"}: ${s.name}`)));
-  return g;
+// Charts are drawn by uPlot (static/vendor/uplot-1.6.32, MIT): its axes choose even, distinct
+// ticks and keep titles and labels clear of each other. Each chart's container keeps the uPlot
+// object in `.chart` and its data as JSON in data-chart, which is what the tests read.
+const COLOURS = ["#4aa3ff", "#ffb000", "#2ecc40", "#ff6ec7"];
+const AXIS = { stroke: "#9aa4b2", grid: { stroke: "#39414d", width: 1 }, ticks: { stroke: "#39414d", width: 1 } };
+const countIncrs = [1, 2, 5, 10, 20, 25, 50, 100, 200, 250, 500, 1000, 2000, 5000, 10000];
+
+function chartWidth(node) { return Math.max(280, Math.floor(node.clientWidth || node.parentElement.clientWidth || 460)); }
+
+function mount(node, opts, data, summary) {
+  node.chart?.destroy();
+  node.replaceChildren();
+  node.setAttribute("role", "img");
+  node.setAttribute("aria-label", opts.title);
+  node.dataset.chart = JSON.stringify(summary);
+  const u = new uPlot({ width: chartWidth(node), height: 230, ...opts, title: undefined }, data, node);
+  node.chart = u;
+  return u;
 }
 
-function scatter(points, title) {
-  const W = 460, H = 220, L = 40, B = 34, T = 10, R = 10;
-  const maxR = Math.max(1, ...points.map((p) => p.range_m));
-  const g = svg("svg", { viewBox: `0 0 ${W} ${H}`, class: "chart", role: "img", "aria-label": title });
-  g.append(svg("line", { x1: L, y1: H - B, x2: W - R, y2: H - B, class: "axis" }), svg("line", { x1: L, y1: T, x2: L, y2: H - B, class: "axis" }));
-  for (let t = 0; t <= 4; t++) {
-    const y = H - B - (H - B - T) * t / 4;
-    g.append(svg("text", { x: L - 4, y: y + 4, "text-anchor": "end" }, (t / 4).toFixed(2)));
-    g.append(svg("text", { x: L + (W - L - R) * t / 4, y: H - B + 14, "text-anchor": "middle" }, `${(maxR * t / 4).toFixed(1)} m`));
-  }
-  for (const p of points) {
-    const c = svg("circle", { cx: L + (W - L - R) * p.range_m / maxR, cy: H - B - (H - B - T) * p.iou, r: 3, class: "dot" });
-    c.append(svg("title", {}, `${p.cls}: IOU ${p.iou.toFixed(2)} at ${p.range_m.toFixed(2)} m`));
-    g.append(c);
-  }
-  g.append(svg("text", { x: 4, y: T + 4 }, "IOU"));
-  return g;
+/** Grouped bars over categories (histogram bins or classes): one series per run or measure. */
+function barChart(node, labels, series, { title, xLabel, yLabel = "count" }) {
+  const xs = labels.map((_, i) => i);
+  const k = series.length, slot = 0.8;
+  const bars = (j) => uPlot.paths.bars({
+    disp: {
+      x0: { unit: 1, values: () => xs.map((x) => x - slot / 2 + (j * slot) / k) },
+      size: { unit: 1, values: () => [slot / k] },
+    },
+  });
+  return mount(node, {
+    title,
+    scales: { x: { time: false, range: () => [-0.5, labels.length - 0.5] }, y: { range: (u, min, max) => [0, Math.max(2, max * 1.1)] } },
+    axes: [
+      { ...AXIS, label: xLabel, splits: () => xs, values: (u, splits) => splits.map((i) => labels[i] ?? ""), gap: 4 },
+      { ...AXIS, label: yLabel, incrs: countIncrs, values: (u, splits) => splits.map((v) => String(v)), size: 48 },
+    ],
+    series: [{}, ...series.map((s, j) => ({ label: s.name, fill: `${COLOURS[j % COLOURS.length]}cc`,
+      stroke: COLOURS[j % COLOURS.length], width: 1, paths: bars(j), points: { show: false } }))],
+    legend: { live: false },
+    cursor: { show: false },
+  }, [xs, ...series.map((s) => s.values)], { kind: "bars", labels, series });
+}
+
+function scatter(node, points, title) {
+  const sorted = [...points].sort((a, b) => a.range_m - b.range_m);
+  const maxR = Math.max(1, ...sorted.map((p) => p.range_m));
+  return mount(node, {
+    title,
+    scales: { x: { time: false, range: () => [0, maxR * 1.05] }, y: { range: () => [0, 1] } },
+    axes: [
+      { ...AXIS, label: "range (m)", values: (u, splits) => splits.map((v) => v.toFixed(v % 1 ? 1 : 0)) },
+      { ...AXIS, label: "IOU", incrs: [0.1, 0.2, 0.25, 0.5], values: (u, splits) => splits.map((v) => v.toFixed(1)), size: 48 },
+    ],
+    series: [{}, { label: "reference boxes", stroke: "#2ecc40", fill: "#2ecc4099", paths: () => null, points: { show: true, size: 5, fill: "#2ecc4099" } }],
+    legend: { live: false },
+    cursor: { show: false },
+  }, [sorted.map((p) => p.range_m), sorted.map((p) => p.iou)], { kind: "scatter", n: sorted.length });
 }
 
 function render(d) {
@@ -92,16 +100,21 @@ function render(d) {
   for (const [name, run] of Object.entries(d.runs || {})) tables.push(tableOf(`re-run: ${name}`, run.table, classes));
   $("#tables").replaceChildren(...tables);
   const edges = d.histogram.edges;
-  const labels = edges.slice(0, -1).map((e) => e.toFixed(1));
-  const series = [{ name: "stored", values: d.histogram.counts.all }];
-  const runNames = Object.keys(d.runs || {});
-  if (runNames.length) series.push({ name: `re-run ${runNames[runNames.length - 1]}`, values: d.runs[runNames[runNames.length - 1]].histogram.counts.all });
-  $("#hist").replaceChildren(barChart(labels, series, { title: "IOU histogram" }));
-  $("#scatter").replaceChildren(scatter(d.iou_vs_range || [], "IOU against range"));
+  const labels = edges.slice(0, -1).map((e, i) => `${e.toFixed(1)}–${edges[i + 1].toFixed(1)}`);
+  // Every run compared sits next to the stored boxes, bin by bin.
+  const series = [{ name: "stored", values: d.histogram.counts.all },
+    ...Object.entries(d.runs || {}).map(([name, run]) => ({ name: `re-run ${name}`, values: run.histogram.counts.all }))];
+  barChart($("#hist"), labels, series, { title: "IOU histogram", xLabel: "IOU" });
+  scatter($("#scatter"), d.iou_vs_range || [], "IOU against range");
   const rows = [...classes, "all"].filter((c) => d.table[c]);
-  $("#errors").replaceChildren(barChart(rows, [{ name: "misses", values: rows.map((c) => d.table[c].misses) },
-    { name: "false positives", values: rows.map((c) => d.table[c].false_positives) }], { title: "Misses and false positives per class" }));
+  barChart($("#errors"), rows, [{ name: "misses", values: rows.map((c) => d.table[c].misses) },
+    { name: "false positives", values: rows.map((c) => d.table[c].false_positives) }], { title: "Misses and false positives per class", xLabel: "class" });
 }
+
+// Charts follow their card's width.
+new ResizeObserver(() => {
+  for (const node of document.querySelectorAll("[data-chart]")) if (node.chart) node.chart.setSize({ width: chartWidth(node), height: 230 });
+}).observe(document.querySelector("main"));
 
 function csv(d) {
   const head = ["run", "class", ...COLUMNS.map(([k]) => k), "mean_iou_se", "mean_iou_overlap_se"];

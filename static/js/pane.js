@@ -55,9 +55,11 @@ export class Pane {
     this.image = null;
     this.contentW = 1; this.contentH = 1;
     this.scale = 1; this.tx = 0; this.ty = 0;
+    // stretch: the content may be drawn wider than tall (the polar sonar frame, whose columns are
+    // beams, not metres) so that it fills the pane; aspect is the x scale over the y scale.
+    this.stretch = false; this.aspect = 1;
     this.minScale = minScale; this.maxScale = maxScale;
     this.mapping = identityMapping;
-    this.filter = "none";
     this.smooth = false;
     this.overlay = null;  // (ctx, pane) => void, drawn in screen space
     this.dpr = window.devicePixelRatio || 1;
@@ -70,9 +72,10 @@ export class Pane {
     const rect = this.canvas.getBoundingClientRect();
     const w = Math.max(1, Math.round(rect.width * this.dpr)), h = Math.max(1, Math.round(rect.height * this.dpr));
     if (this.canvas.width !== w || this.canvas.height !== h) {
-      const hadFit = this.isFit;
+      const hadFit = this.isFit, view = this.viewSet && !hadFit ? this.getView() : null;
       this.canvas.width = w; this.canvas.height = h;
-      if (hadFit || !this.viewSet) this.fit();
+      this.updateAspect();
+      if (view) this.setView(view); else this.fit();
       this.draw();
     }
   }
@@ -80,34 +83,61 @@ export class Pane {
   get viewW() { return this.canvas.width / this.dpr; }
   get viewH() { return this.canvas.height / this.dpr; }
 
-  setContent(image, w, h) {
+  setContent(image, w, h, { stretch = this.stretch } = {}) {
     this.image = image;
-    const sizeChanged = w !== this.contentW || h !== this.contentH;
-    this.contentW = w; this.contentH = h;
+    const sizeChanged = w !== this.contentW || h !== this.contentH || stretch !== this.stretch;
+    this.contentW = w; this.contentH = h; this.stretch = stretch;
+    this.updateAspect();
     if (sizeChanged && !this.keepView) this.fit();
   }
 
+  updateAspect() {
+    const a = (this.viewW / this.contentW) / (this.viewH / this.contentH);
+    this.aspect = this.stretch ? Math.max(1, Math.min(8, a)) : 1;
+  }
+
+  /** The scale (y) at which the whole content just fits the pane. */
+  get baseScale() { return Math.min(this.viewW / (this.contentW * this.aspect), this.viewH / this.contentH); }
+
   fit() {
-    const s = Math.min(this.viewW / this.contentW, this.viewH / this.contentH) * 0.98;
+    const s = this.baseScale * 0.98;
     this.scale = s;
-    this.tx = (this.viewW - this.contentW * s) / 2;
+    this.tx = (this.viewW - this.contentW * s * this.aspect) / 2;
     this.ty = (this.viewH - this.contentH * s) / 2;
     this.isFit = true;
     this.viewSet = true;
   }
 
+  /**
+   * Show a content rectangle with a margin (a fraction of its size), never zoomed out past the
+   * whole content nor in past `maxZoom` times it; the view stays on the content where it can.
+   */
+  frame(u0, v0, u1, v1, { margin = 0.15, maxZoom = 6 } = {}) {
+    const pw = Math.max(u1 - u0, 1), ph = Math.max(v1 - v0, 1);
+    u0 -= pw * margin; u1 += pw * margin; v0 -= ph * margin; v1 += ph * margin;
+    const base = this.baseScale * 0.98;
+    const s = Math.max(base, Math.min(base * maxZoom, this.viewW / ((u1 - u0) * this.aspect), this.viewH / (v1 - v0)));
+    this.scale = s;
+    const sx = s * this.aspect;
+    const clampT = (t, view, size) => (size <= view ? (view - size) / 2 : Math.min(0, Math.max(view - size, t)));
+    this.tx = clampT(this.viewW / 2 - ((u0 + u1) / 2) * sx, this.viewW, this.contentW * sx);
+    this.ty = clampT(this.viewH / 2 - ((v0 + v1) / 2) * s, this.viewH, this.contentH * s);
+    this.isFit = s === base;
+    this.viewSet = true;
+  }
+
   /** The view as fractions of content, so it survives a change of image of the same kind. */
   getView() {
-    return { scale: this.scale / Math.min(this.viewW / this.contentW, this.viewH / this.contentH),
-      cx: (this.viewW / 2 - this.tx) / this.scale / this.contentW, cy: (this.viewH / 2 - this.ty) / this.scale / this.contentH,
+    return { scale: this.scale / this.baseScale,
+      cx: (this.viewW / 2 - this.tx) / (this.scale * this.aspect) / this.contentW,
+      cy: (this.viewH / 2 - this.ty) / this.scale / this.contentH,
       fit: this.isFit };
   }
 
   setView(v) {
     if (!v || v.fit) { this.fit(); return; }
-    const base = Math.min(this.viewW / this.contentW, this.viewH / this.contentH);
-    this.scale = Math.max(this.minScale, Math.min(this.maxScale, v.scale * base));
-    this.tx = this.viewW / 2 - v.cx * this.contentW * this.scale;
+    this.scale = Math.max(this.minScale, Math.min(this.maxScale, v.scale * this.baseScale));
+    this.tx = this.viewW / 2 - v.cx * this.contentW * this.scale * this.aspect;
     this.ty = this.viewH / 2 - v.cy * this.contentH * this.scale;
     this.isFit = false;
     this.viewSet = true;
@@ -126,13 +156,13 @@ export class Pane {
 
   /** Centre the view on a content point without changing the zoom. */
   centreOn(cx, cy) {
-    this.tx = this.viewW / 2 - cx * this.scale;
+    this.tx = this.viewW / 2 - cx * this.scale * this.aspect;
     this.ty = this.viewH / 2 - cy * this.scale;
     this.isFit = false;
   }
 
-  contentToScreen(cx, cy) { return [cx * this.scale + this.tx, cy * this.scale + this.ty]; }
-  screenToContent(sx, sy) { return [(sx - this.tx) / this.scale, (sy - this.ty) / this.scale]; }
+  contentToScreen(cx, cy) { return [cx * this.scale * this.aspect + this.tx, cy * this.scale + this.ty]; }
+  screenToContent(sx, sy) { return [(sx - this.tx) / (this.scale * this.aspect), (sy - this.ty) / this.scale]; }
   boxToScreen(x, y) { const [u, v] = this.mapping.toView(x, y); return this.contentToScreen(u, v); }
   screenToBox(sx, sy) { const [u, v] = this.screenToContent(sx, sy); return this.mapping.fromView(u, v); }
 
@@ -154,8 +184,7 @@ export class Pane {
       ctx.save();
       // Pixels stay crisp when zoomed in: reviewers count them when nudging edges.
       ctx.imageSmoothingEnabled = this.scale < 2;
-      ctx.filter = this.filter;
-      ctx.drawImage(this.image, this.tx, this.ty, this.contentW * this.scale, this.contentH * this.scale);
+      ctx.drawImage(this.image, this.tx, this.ty, this.contentW * this.scale * this.aspect, this.contentH * this.scale);
       ctx.restore();
     }
     if (this.overlay) this.overlay(ctx, this);

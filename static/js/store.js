@@ -13,6 +13,12 @@ export function sameFields(a, b) {
   return FIELDS.every((f) => a[f] === b[f]);
 }
 
+function pickGeometry(box) {
+  const out = {};
+  for (const f of GEOMETRY) out[f] = box[f];
+  return out;
+}
+
 function pick(box) {
   const out = {};
   for (const f of FIELDS) out[f] = box[f];
@@ -39,11 +45,13 @@ export class BoxStore {
     this.undoStack = [];
     this.redoStack = [];
     this.coalesce = null;        // {key, tag, until} of the last nudge, merged into one undo step
+    this.previews = new Map();   // key -> box shown while a drag is under way (never saved)
+    this.readOnly = false;
   }
 
   load(pairId, boxes) {
     this.pairId = pairId;
-    this.boxes.clear(); this.server.clear(); this.blocked.clear(); this.errors.clear();
+    this.boxes.clear(); this.server.clear(); this.blocked.clear(); this.errors.clear(); this.previews.clear();
     this.undoStack = []; this.redoStack = []; this.coalesce = null;
     for (const b of boxes) {
       const key = newKey();
@@ -67,12 +75,48 @@ export class BoxStore {
     this.changed();
   }
 
-  list() { return [...this.boxes.values()].filter(Boolean); }
-  get(key) { return this.boxes.get(key) || null; }
-  keyOfId(id) { for (const [k, b] of this.boxes) if (b && b.id === id) return k; return null; }
+  list() { return this.shown().filter(Boolean); }
+  get(key) { return this.previews.get(key) || this.boxes.get(key) || null; }
+  keyOfId(id) {
+    for (const map of [this.boxes, this.server]) for (const [k, b] of map) if (b && b.id === id) return k;
+    return null;
+  }
   pending() { return this.inflight.size + this.blocked.size; }
   canUndo() { return this.undoStack.length > 0; }
   canRedo() { return this.redoStack.length > 0; }
+
+  /** How far the save of one box has got: "conflict", "saving", "error", "saved" or "unsaved". */
+  boxState(key) {
+    if (this.blocked.has(key)) return "conflict";
+    if (this.inflight.has(key)) return "saving";
+    if (this.errors.has(key)) return "error";
+    return this.boxes.get(key)?.id ? "saved" : "unsaved";
+  }
+
+  /** The toolbar's save state: requests out (or blocked on a conflict) and the words for it. */
+  saveState() {
+    const n = this.pending();
+    return { pending: n, text: n ? `saving ${n}…` : "all changes saved" };
+  }
+
+  // ---- previews (a drag in progress: shown, not saved, not in the history) ---------------
+
+  /** Show a box with other geometry until `endPreview`; nothing is saved or recorded. */
+  preview(key, geometry) {
+    const cur = this.boxes.get(key);
+    if (!cur) return;
+    this.previews.set(key, { ...cur, ...pickGeometry(geometry), key });
+    this.changed();
+  }
+
+  endPreview(key) {
+    if (this.previews.delete(key)) this.changed();
+  }
+
+  shown() {
+    if (!this.previews.size) return [...this.boxes.values()];
+    return [...this.boxes].map(([k, b]) => (b && this.previews.get(k)) || b);
+  }
 
   changed() { this.hooks.onChange?.(); }
 
@@ -105,6 +149,27 @@ export class BoxStore {
     }
     this.record({ key, before, after });
     this.coalesce = tag ? { key, tag, until: now + 1200 } : null;
+  }
+
+  /**
+   * Change a box's geometry or class. A sonar box that is not manual is left as the method
+   * made it (so its IOU stays measurable) and a manual copy with the new fields is created:
+   * returns the key of the box that now carries the edit.
+   */
+  edit(key, fields, { tag = null } = {}) {
+    const b = this.boxes.get(key);
+    if (!b) return key;
+    if (b.modality === "sonar" && b.source !== "manual") return this.manualCopy(key, fields);
+    this.update(key, fields, { tag });
+    return key;
+  }
+
+  /** A new manual sonar box copied from `key` (with `fields` changed); `accept` records its origin. */
+  manualCopy(key, fields = {}, { accept = false } = {}) {
+    const b = this.boxes.get(key);
+    if (!b) return null;
+    const copy = { modality: "sonar", cls: b.cls, ...pickGeometry(b), ...fields };
+    return this.create(copy, { acceptFrom: accept ? b.id : null });
   }
 
   remove(key) {
@@ -247,6 +312,27 @@ export class BoxStore {
       this.save(key);
     }
     this.changed();
+  }
+
+  /**
+   * Put a box back as one of its revisions on the server, then show the answer in place (no
+   * reload). The undo steps of that box are dropped: they would replay versions from before.
+   * `version` is the box's current version on the server, or null when it is deleted there.
+   */
+  async restoreRevision(revisionId, boxId, version) {
+    const result = await this.api.restoreRevision(revisionId, version);
+    const box = result.box || result;
+    if (result.retransfer) this.hooks.onRetransfer?.(result.retransfer);
+    let key = this.keyOfId(box.id) ?? this.keyOfId(boxId);
+    if (!key) key = newKey();
+    this.boxes.set(key, { ...box, key });
+    this.server.set(key, { ...box });
+    this.errors.delete(key);
+    this.undoStack = this.undoStack.filter((st) => st.key !== key);
+    this.redoStack = this.redoStack.filter((st) => st.key !== key);
+    this.changed();
+    this.hooks.onSaved?.(key, box, null, !!result.retransfer);
+    return key;
   }
 
   /** Wait until every save has finished (or is blocked on a conflict). */

@@ -9,9 +9,13 @@ from tests.ui.server import Server
 R = "window.knotsReview.api"
 
 
-def open_review(page: Any, pair_id: int, query: str = "") -> None:
+def open_review(page: Any, pair_id: int, query: str = "", *, fit: bool = True) -> None:
+    """Open a pair's review page; with `fit` the sonar pane then shows the whole frame (key 0)
+    instead of the first view framing the boxes, so tests can aim at any stored pixel."""
     page.goto(f"/pairs/{pair_id}{query}")
     page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=15000)
+    if fit:
+        page.keyboard.press("0")
 
 
 def point(page: Any, pane: str, x: float, y: float) -> tuple[float, float]:

@@ -74,7 +74,9 @@ def test_dashboard_draws_table_and_charts(page: Any, server: Server) -> None:
     page.goto(f"/surveys/{server.survey_id}/dashboard")
     page.locator("table.table1").first.wait_for()
     assert page.locator("table.table1 th[scope=row]", has_text="all").count() == 1
-    assert page.locator("#hist svg rect").count() >= 10
+    # The histogram's bins, as the chart holds them (issue 15: tests read the chart's data, not pixels).
+    page.wait_for_function("document.querySelector('#hist').chart !== undefined")
+    assert len(page.evaluate("JSON.parse(document.querySelector('#hist').dataset.chart).labels")) >= 10
     api = server.client.get(f"/api/surveys/{server.survey_id}/dashboard").json()
     assert api["table"]["all"]["n"] == sum(api["histogram"]["counts"]["all"])
     page.locator("#dash-compare").select_option("paper,default")

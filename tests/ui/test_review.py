@@ -408,7 +408,8 @@ def test_held_arrow_key_saves_every_nudge_without_flooding(page: Any, server: Se
 def test_going_back_shows_the_edits_made_before_leaving(page: Any, server: Server) -> None:
     pid = fresh_pair(server, 4)
     open_review(page, pid)
-    drag(page, "sonar", (150, 150), (180, 200))
+    # Shift: (150, 150) lies a pixel from an automatic box's corner; this test draws a new box.
+    drag(page, "sonar", (150, 150), (180, 200), hold="Shift")
     drawn = selected(page)
     for _ in range(5):
         page.keyboard.press("ArrowDown")
