@@ -49,21 +49,29 @@ function mount(node, opts, data, summary) {
   return u;
 }
 
-/** Grouped bars over categories (histogram bins or classes): one series per run or measure. */
-function barChart(node, labels, series, { title, xLabel, yLabel = "count" }) {
-  const xs = labels.map((_, i) => i);
-  const k = series.length, slot = 0.8;
+/**
+ * Grouped bars, one series per run or measure: over categories (classes, one tick each) or,
+ * given `edges`, over histogram bins on a numeric axis whose ticks uPlot spaces itself.
+ */
+function barChart(node, labels, series, { title, xLabel, yLabel = "count", edges = null }) {
+  const xs = edges ? labels.map((_, i) => (edges[i] + edges[i + 1]) / 2) : labels.map((_, i) => i);
+  const width = edges ? edges[1] - edges[0] : 1;
+  const k = series.length, slot = 0.8 * width;
   const bars = (j) => uPlot.paths.bars({
     disp: {
       x0: { unit: 1, values: () => xs.map((x) => x - slot / 2 + (j * slot) / k) },
       size: { unit: 1, values: () => [slot / k] },
     },
   });
+  const xAxis = edges
+    ? { ...AXIS, label: xLabel, incrs: [0.1, 0.2, 0.5, 1], values: (u, splits) => splits.map((v) => v.toFixed(1)) }
+    : { ...AXIS, label: xLabel, splits: () => xs, values: (u, splits) => splits.map((i) => labels[i] ?? "") };
+  const xRange = edges ? [edges[0], edges[edges.length - 1]] : [-0.5, labels.length - 0.5];
   return mount(node, {
     title,
-    scales: { x: { time: false, range: () => [-0.5, labels.length - 0.5] }, y: { range: (u, min, max) => [0, Math.max(2, max * 1.1)] } },
+    scales: { x: { time: false, range: () => xRange }, y: { range: (u, min, max) => [0, Math.max(2, max * 1.1)] } },
     axes: [
-      { ...AXIS, label: xLabel, splits: () => xs, values: (u, splits) => splits.map((i) => labels[i] ?? ""), gap: 4 },
+      xAxis,
       { ...AXIS, label: yLabel, incrs: countIncrs, values: (u, splits) => splits.map((v) => String(v)), size: 48 },
     ],
     series: [{}, ...series.map((s, j) => ({ label: s.name, fill: `${COLOURS[j % COLOURS.length]}cc`,
@@ -81,7 +89,7 @@ function scatter(node, points, title) {
     scales: { x: { time: false, range: () => [0, maxR * 1.05] }, y: { range: () => [0, 1] } },
     axes: [
       { ...AXIS, label: "range (m)", values: (u, splits) => splits.map((v) => v.toFixed(v % 1 ? 1 : 0)) },
-      { ...AXIS, label: "IOU", incrs: [0.1, 0.2, 0.25, 0.5], values: (u, splits) => splits.map((v) => v.toFixed(1)), size: 48 },
+      { ...AXIS, label: "IOU", incrs: [0.1, 0.2, 0.5], values: (u, splits) => splits.map((v) => v.toFixed(1)), size: 48 },
     ],
     series: [{}, { label: "reference boxes", stroke: "#2ecc40", fill: "#2ecc4099", paths: () => null, points: { show: true, size: 5, fill: "#2ecc4099" } }],
     legend: { live: false },
@@ -104,7 +112,7 @@ function render(d) {
   // Every run compared sits next to the stored boxes, bin by bin.
   const series = [{ name: "stored", values: d.histogram.counts.all },
     ...Object.entries(d.runs || {}).map(([name, run]) => ({ name: `re-run ${name}`, values: run.histogram.counts.all }))];
-  barChart($("#hist"), labels, series, { title: "IOU histogram", xLabel: "IOU" });
+  barChart($("#hist"), labels, series, { title: "IOU histogram", xLabel: "IOU", edges });
   scatter($("#scatter"), d.iou_vs_range || [], "IOU against range");
   const rows = [...classes, "all"].filter((c) => d.table[c]);
   barChart($("#errors"), rows, [{ name: "misses", values: rows.map((c) => d.table[c].misses) },

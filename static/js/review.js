@@ -160,6 +160,9 @@ window.knotsReview.api = { go: (d) => pair.go(d), showPair: (id, o) => pair.show
   /** The sonar frame on screen: its URL and the contrast window used for it. */
   shownSonar: () => { const img = page.panes.sonar.image; return img ? { src: img.dataset?.src ?? img.src, window: img.window ?? null } : null; },
   sonarView: () => { const p = page.panes.sonar; return { scale: p.scale, aspect: p.aspect, tx: p.tx, ty: p.ty, viewW: p.viewW, viewH: p.viewH, contentW: p.contentW, contentH: p.contentH }; },
+  /** The recoloured sonar frame drawn under the boxes (a canvas), and a redraw of both panes now. */
+  sonarFrame: () => page.panes.sonar.image,
+  redraw: () => page.draw.drawNow(),
   pending: () => pair.pendingSaves(),
   settle: () => pair.settle() };
 

@@ -30,6 +30,7 @@ def chart(page: Any, sel: str) -> dict[str, Any]:
           return {x: r.x, y: r.y, width: r.width, height: r.height}; };
         return { summary: JSON.parse(node.dataset.chart), series: u.series.slice(1).map(s => s.label),
           ySplits: u.axes[1]._splits, yValues: u.axes[1]._values, xValues: u.axes[0]._values,
+          xSplits: u.axes[0]._splits,
           node: box(node), plot: box(u.over), legend: box(u.root.querySelector('.u-legend')),
           root: box(u.root) }; }""",
         sel,
@@ -44,19 +45,19 @@ def test_compare_runs_fits_the_window_and_the_histogram_shows_every_run(
     page.locator("#dash-compare").select_option("paper,default")
     page.get_by_role("button", name="Show").click()
     page.wait_for_function("document.querySelectorAll('table.table1').length === 3", timeout=60000)
-    page.wait_for_function("document.querySelector('#hist').chart?.series.length === 4")
     page.screenshot(path=str(tmp_path / "dashboard-compare-1366.png"), full_page=True)
     width = page.evaluate("document.documentElement.scrollWidth")
     assert width <= 1366, f"the page is {width} px wide in a 1366 px window"
-    tables = [page.locator(".table-wrap").nth(i).bounding_box() for i in range(3)]
+    tables = [page.locator("#tables > div").nth(i).bounding_box() for i in range(3)]
     for i in range(3):
         assert tables[i]["x"] + tables[i]["width"] <= 1366
         for j in range(i + 1, 3):
             assert not overlap(tables[i], tables[j]), (tables[i], tables[j])
     # A table wider than its box scrolls inside it, never over its neighbour.
     for i in range(3):
-        cell = page.locator(".table-wrap").nth(i).locator("table").bounding_box()
+        cell = page.locator("#tables > div").nth(i).locator("table").bounding_box()
         assert cell["x"] >= tables[i]["x"] - 1
+    page.wait_for_function("document.querySelector('#hist').chart?.series.length === 4")
     hist = chart(page, "#hist")
     assert hist["series"] == ["stored", "re-run paper", "re-run default"]
     api = server.client.get(
@@ -83,5 +84,11 @@ def test_charts_have_even_distinct_ticks_and_nothing_drawn_over_anything(page: A
         # The legend sits below the plot, not over the bars; the chart stays inside its card.
         assert c["legend"]["y"] >= c["plot"]["y"] + c["plot"]["height"] - 1, (sel, c)
         assert c["root"]["x"] + c["root"]["width"] <= c["node"]["x"] + c["node"]["width"] + 1, (sel, c)
-    hist = chart(page, "#hist")
-    assert hist["xValues"] == hist["summary"]["labels"]  # one label per bin, none skipped or clipped
+        if sel != "#errors":  # numeric x axes: even, distinct ticks too
+            xt = c["xSplits"]
+            xsteps = {round(b - a, 9) for a, b in zip(xt, xt[1:], strict=False)}
+            assert len(xt) >= 3 and len(xsteps) == 1, (sel, xt)
+            assert len(set(c["xValues"])) == len(c["xValues"]), (sel, c["xValues"])
+    # One tick per class on the per-class chart, named as the table names them.
+    errors = chart(page, "#errors")
+    assert errors["xValues"] == errors["summary"]["labels"]
