@@ -30,6 +30,7 @@ def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None 
     """Serve in one process, or in `web_workers` processes with the job dispatcher in this one."""
     import uvicorn
 
+    from app.cli.startup import announce_when_answering, base_url, check_port_free, reachable_host
     from app.cli.users import prepare_auth
     from app.config import get_settings
 
@@ -38,14 +39,20 @@ def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None 
     workers = settings.web_workers if web_workers is None else web_workers
     if workers < 1:
         raise InputError(f"--web-workers must be 1 or more, not {workers}", field="web_workers")
+    check_port_free(host, port)
     where = "" if workers == 1 else f", {workers} web processes"
-    typer.echo(
-        f"KnOTS Studio at http://{host}:{port}/  (API docs at http://{host}:{port}/docs{where}; Ctrl+C stops)"
+    base = base_url(host, port)
+    announce = announce_when_answering(
+        base_url(reachable_host(host), port),
+        f"KnOTS Studio at {base}/  (API docs at {base}/docs{where}; Ctrl+C stops)",
     )
     options: dict[str, Any] = {"host": host, "port": port, "log_level": "warning"}
     if workers == 1:
         # One process: the app runs the job dispatcher itself (KNOTS_RUN_JOBS), as `create_app` does.
-        uvicorn.run("app.main:app_factory", factory=True, **options)
+        try:
+            uvicorn.run("app.main:app_factory", factory=True, **options)
+        finally:
+            announce.set()
         return
     executor = None
     if settings.run_jobs:
@@ -63,6 +70,7 @@ def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None 
     try:
         uvicorn.run("app.main:app_factory", factory=True, workers=workers, **options)
     finally:
+        announce.set()
         # uvicorn's supervisor has stopped and joined the web processes (SIGINT, SIGTERM); a second
         # signal now stops this process at once instead of being queued for the supervisor.
         signal.signal(signal.SIGINT, signal.default_int_handler)

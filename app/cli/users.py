@@ -1,8 +1,10 @@
-"""`knots users add|list|token`, `knots backup`, `knots restore`, and login set-up for `knots serve`."""
+"""`knots users add|list|token|reset-password`, `knots backup`, `knots restore`, and login set-up for
+`knots serve`."""
 
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import typer
@@ -10,7 +12,9 @@ import typer
 from app.cli.base import cli, friendly_errors
 from app.core.errors import InputError
 
-users_cli = typer.Typer(help="User accounts: add, list, make API tokens.", no_args_is_help=True)
+users_cli = typer.Typer(
+    help="User accounts: add, list, make API tokens, reset a password.", no_args_is_help=True
+)
 cli.add_typer(users_cli, name="users")
 LOOPBACK = {"127.0.0.1", "::1", "localhost"}
 
@@ -57,7 +61,10 @@ def prepare_auth(host: str, no_auth: bool) -> None:
     if created:
         name, password = created
         typer.echo(f"created the first admin: user {name!r}, password {password}")
-        typer.echo("  (shown only now; sign in and add users on the admin page, /admin)")
+        typer.echo(
+            "  (shown only now; sign in and add users on the admin page, /admin; "
+            f"lost it? knots users reset-password {name})"
+        )
 
 
 @users_cli.command("add")
@@ -119,6 +126,52 @@ def token(
             raise InputError(f"no user named {name!r}; see knots users list", field="name")
         plain, _ = create_api_token(session=session, user_id=user.id, name=label)  # type: ignore[arg-type]
     typer.echo(plain)
+
+
+@users_cli.command("reset-password")
+@friendly_errors
+def reset_password(
+    name: str = typer.Argument(..., help="the user's login name"),
+    stdin: bool = typer.Option(
+        False, "--stdin", help="read the new password from the first line of standard input"
+    ),
+) -> None:
+    """Give a user a new password (generated and printed once, or read with --stdin); ends their sessions."""
+    from sqlalchemy import func, select
+    from sqlmodel import Session, col
+
+    from app.api.users import update_user
+    from app.auth import generate_password
+    from app.db import get_engine
+    from app.models import User, UserUpdate
+
+    if stdin:
+        password = sys.stdin.readline().rstrip("\r\n")
+        if len(password) < 8:
+            raise InputError(
+                "the password read from standard input needs at least 8 characters", field="stdin"
+            )
+    else:
+        password = generate_password()
+    _settings()
+    with Session(get_engine(write=True)) as session:
+        user = session.execute(
+            select(User).where(func.lower(col(User.name)) == name.strip().lower())
+        ).scalar_one_or_none()
+        if user is None:
+            raise InputError(f"no user named {name!r}; see knots users list", field="name")
+        # The rules of the admin page's password change: a new version, and the browser sessions end.
+        user = update_user(
+            session=session, user_id=user.id, data=UserUpdate(version=user.version, password=password)
+        )
+        shown, active = user.name, user.active
+    if stdin:
+        typer.echo(f"set a new password for {shown!r}; their browser sessions were signed out")
+    else:
+        typer.echo(f"new password for {shown!r}: {password}")
+        typer.echo("  (shown only now; their browser sessions were signed out)")
+    if not active:
+        typer.echo(f"note: {shown!r} is disabled; enable the account on the admin page to sign in", err=True)
 
 
 @cli.command("backup")

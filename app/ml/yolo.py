@@ -26,6 +26,7 @@ import numpy as np
 
 from app.core.boxes import Box
 from app.core.errors import InputError, KnotsError
+from app.ml import require_ml
 
 EpochCallback = Callable[[dict[str, Any]], bool | None]
 _FONTS = ("Arial.ttf", "Arial.Unicode.ttf")
@@ -50,6 +51,7 @@ def ensure_offline() -> None:
     global _ready
     if _ready:
         return
+    require_ml()
     os.environ.setdefault("YOLO_OFFLINE", "1")
     os.environ.setdefault("YOLO_VERBOSE", "False")
     import matplotlib
@@ -133,6 +135,7 @@ def train(data_yaml: Path, out_dir: Path, *, model: str | Path = "yolo11n.yaml",
     ``on_epoch`` receives ``{"epoch", "epochs", "losses", "metrics", "elapsed_s"}`` after each
     epoch's validation. Runs are written to ``out_dir/train`` (weights in ``weights/``).
     """
+    require_ml()  # before anything else: the one thing to fix first
     data_yaml = Path(data_yaml)
     if not data_yaml.is_file():
         raise InputError("data set description not found", file=str(data_yaml))

@@ -26,6 +26,7 @@ from app.core.geometry import polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
 from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk
+from app.ml import require_ml
 from app.models import DetectionModel, Job, Survey
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, export_items, optical_export_items, pair_rows, select_pairs
@@ -64,6 +65,7 @@ class TrainTask:
         check_survey_and_params(
             session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="a training job"
         )
+        require_ml()  # refused at once (the Train button shows what to install), not after an export
         boxes = params.get("boxes", "reviewed_else_auto")
         if boxes not in BOX_CHOICES:
             raise InputError(f"'boxes' must be one of {', '.join(BOX_CHOICES)}", field="boxes")

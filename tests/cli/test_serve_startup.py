@@ -1,0 +1,97 @@
+"""`knots serve` prints its URL only once the server answers there, and refuses a port in use."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.robustness import live
+
+
+def _start(data_dir: Path, port: int, *args: str) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("KNOTS_AUTH", "KNOTS_RUN_JOBS")}
+    return subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", *args],
+        env=env | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        cwd=live.ROOT,
+    )
+
+
+def _lines(process: subprocess.Popen[str]) -> queue.Queue[str]:
+    """The process's output lines as they come (a thread reads them)."""
+    lines: queue.Queue[str] = queue.Queue()
+
+    def read() -> None:
+        assert process.stdout is not None
+        for line in process.stdout:
+            lines.put(line)
+
+    threading.Thread(target=read, daemon=True).start()
+    return lines
+
+
+def _stop(process: subprocess.Popen[str]) -> None:
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGTERM)
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+
+
+@pytest.mark.slow
+def test_the_url_is_printed_once_the_server_answers_there(tmp_path: Path) -> None:
+    port = live.free_port()
+    server = _start(tmp_path / "data", port, "--web-workers", "2")
+    try:
+        lines = _lines(server)
+        seen: list[str] = []
+        deadline = time.monotonic() + 90
+        while not any("KnOTS Studio at" in line for line in seen):
+            assert time.monotonic() < deadline and server.poll() is None, "".join(seen)
+            with contextlib.suppress(queue.Empty):
+                seen.append(lines.get(timeout=1))
+        line = next(line for line in seen if "KnOTS Studio at" in line)
+        url = line.split("KnOTS Studio at ", 1)[1].split()[0]
+        assert url == f"http://127.0.0.1:{port}/"
+        # The moment it is printed, the URL opens (before, it came 3-8 s before the port answered).
+        response = httpx.get(f"{url}api/surveys", timeout=5)
+        assert response.status_code == 200, response.text
+        assert httpx.get(url, timeout=5).status_code == 200  # the surveys page itself
+    finally:
+        _stop(server)
+
+
+@pytest.mark.slow
+def test_a_port_in_use_is_refused_before_any_url_is_printed(tmp_path: Path) -> None:
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        result = subprocess.run(
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth"],
+            env=os.environ | {"KNOTS_DATA_DIR": str(tmp_path / "data"), "KNOTS_WORKERS": "1"},
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=live.ROOT,
+        )
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert f"http://127.0.0.1:{port} is in use (another server?); choose another --port" in result.stderr
+    assert "KnOTS Studio at" not in result.stdout and "Traceback" not in result.stderr
