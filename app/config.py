@@ -34,6 +34,12 @@ class Settings(BaseSettings):
     session_ttl_s: int = Field(default=7 * 24 * 3600, description="how long a browser login lasts")
     login_max_failures: int = Field(default=5, description="failed logins per user name per window")
     login_window_s: float = Field(default=60.0, description="the login rate-limit window")
+    export_keep: int = Field(
+        default=5, ge=0, description="exports kept per survey, newest first, when one finishes (0: all)"
+    )
+    export_max_age_days: float = Field(
+        default=0, ge=0, description="exports older than this are deleted when one finishes (0: none)"
+    )
 
     @property
     def db_url(self) -> str:

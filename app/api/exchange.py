@@ -1,4 +1,4 @@
-"""Exchange: download a finished export job's .zip; import Label Studio / YOLO / COCO boxes into a survey."""
+"""Exchange: download or delete a finished export job's .zip; import Label Studio / YOLO / COCO boxes."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
 
 from app.api.uploads import receive_file
 from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
-from app.jobs.tasks.export import export_zip
+from app.jobs.tasks.export import delete_export, export_zip
 from app.models import BoxSource, Job, JobKind, JobStatus, Modality
 from app.services.errors import NotFoundError
 from app.services.exchange import IMPORT_MAX_BYTES, import_frames, read_import, store_imported
@@ -36,6 +36,16 @@ def download_export(job_id: int, session: SessionDep, settings: SettingsDep) -> 
     return FileResponse(
         path, media_type="application/zip", filename=f"survey{job.survey_id}-{fmt}-job{job_id}.zip"
     )
+
+
+@router.delete("/api/exports/{job_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_export_job(job_id: int, session: WriteSessionDep, settings: SettingsDep) -> Response:
+    """Delete a finished export: its .zip and its job row (409 while it is queued or running)."""
+    job = session.get(Job, job_id)
+    if job is None or job.kind != JobKind.export:
+        raise NotFoundError(f"export job {job_id} not found; list them at GET /api/jobs")
+    delete_export(session=session, data_dir=settings.data_dir, job=job)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.post(

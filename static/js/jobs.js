@@ -3,12 +3,40 @@
 import { api, el, followJob, formatDuration } from "./api.js";
 
 const TERMINAL = new Set(["done", "failed", "cancelled", "interrupted"]);
+// An export in these states has no worker writing to it and may be deleted (DELETE /api/exports/{id}).
+const DELETABLE = new Set(["done", "failed", "cancelled"]);
+
+const pad = (n, width = 2) => String(n).padStart(width, "0");
+
+/** A date and time as YYYY-MM-DD HH:MM[:SS] in the browser's time zone. */
+export function formatDateTime(date, { seconds = false } = {}) {
+  const day = `${date.getFullYear()}-${pad(date.getMonth() + 1)}-${pad(date.getDate())}`;
+  const time = `${pad(date.getHours())}:${pad(date.getMinutes())}${seconds ? `:${pad(date.getSeconds())}` : ""}`;
+  return `${day} ${time}`;
+}
+
+/** The API's datetimes carry no zone when SQLite stored them: they are UTC. */
+export function parseApiTime(text) {
+  if (!text) return null;
+  return new Date(/[zZ]|[+-]\d\d:?\d\d$/.test(text) ? text : `${text}Z`);
+}
+
+function jobWhen(job) {
+  const [label, text] = job.finished_at ? ["finished", job.finished_at]
+    : job.started_at ? ["started", job.started_at] : ["queued", job.created_at];
+  const date = parseApiTime(text);
+  return date ? `${label} ${formatDateTime(date)}` : "";
+}
+
+const formatBytes = (n) => (n >= 1e9 ? `${(n / 1e9).toFixed(1)} GB` : n >= 1e6 ? `${(n / 1e6).toFixed(1)} MB` : `${Math.ceil(n / 1e3)} kB`);
 
 export class JobList {
-  constructor(list, { onDone } = {}) {
+  /** `canDelete`: offer a Delete button on finished exports (reviewers and admins may delete them). */
+  constructor(list, { onDone, canDelete = false } = {}) {
     this.list = list;
     this.rows = new Map();
     this.onDone = onDone;
+    this.canDelete = canDelete;
   }
 
   async loadRecent(surveyId) {
@@ -36,6 +64,25 @@ export class JobList {
     if (!TERMINAL.has(job.status)) followJob(job.id, (j) => this.update(j));
   }
 
+  /** The Delete button of a finished export: removes its .zip and its row, here and on the server. */
+  actions(job, row) {
+    if (job.kind !== "export" || !this.canDelete || !DELETABLE.has(job.status)) return [];
+    const button = el("button", { type: "button", class: "danger", text: "Delete",
+      "aria-label": `Delete export #${job.id}`, onclick: async () => {
+        if (!confirm(`Delete export #${job.id} and its .zip? It cannot be downloaded again.`)) return;
+        button.disabled = true;
+        try {
+          await api.del(`/api/exports/${job.id}`);
+          row.li.remove();
+          this.rows.delete(job.id);
+        } catch (err) {
+          button.disabled = false;
+          row.text.textContent = `could not delete export #${job.id}: ${err.message}`;
+        }
+      } });
+    return [button];
+  }
+
   /** A line in the list that is not a job (e.g. why a job could not start). */
   note(text) {
     this.list.prepend(el("li", { class: "problems", text }));
@@ -51,9 +98,10 @@ export class JobList {
     if (job.rate_per_s) parts.push(`${job.rate_per_s.toFixed(1)}/s`);
     if (!TERMINAL.has(job.status) && job.eta_s != null) parts.push(`ETA ${formatDuration(job.eta_s)}`);
     if (job.error) parts.push(job.error);
+    if (TERMINAL.has(job.status) || job.status === "queued") parts.push(jobWhen(job));
     row.text.textContent = parts.filter(Boolean).join(" · ");
     row.li.dataset.status = job.status;
-    row.extra.replaceChildren(...details(job));
+    row.extra.replaceChildren(...details(job), ...this.actions(job, row));
     row.cancel.hidden = TERMINAL.has(job.status);
     // Only a job seen running ends here; jobs listed already finished change nothing on the page.
     if (TERMINAL.has(job.status) && row.last !== null && !TERMINAL.has(row.last)) this.onDone?.(job);
@@ -79,6 +127,7 @@ function details(job) {
   const r = job.result || {};
   if (job.kind === "export" && job.status === "done") {
     out.push(el("a", { class: "button primary", href: `/api/jobs/${job.id}/download`, download: "", text: "Download .zip" }));
+    if (r.size_bytes) out.push(el("span", { class: "muted", text: `${r.format ?? ""} ${formatBytes(r.size_bytes)}`.trim() }));
   }
   if (job.kind === "train") {
     const p = r.progress;

@@ -1,7 +1,7 @@
 // Survey page: sensor metadata, filters, a grid of pairs and "review the filtered set in order".
 
 import { api, el } from "./api.js";
-import { JobList } from "./jobs.js";
+import { JobList, formatDateTime } from "./jobs.js";
 
 const DATA = JSON.parse(document.getElementById("page-data").textContent);
 const $ = (s) => document.querySelector(s);
@@ -30,6 +30,22 @@ function formFromUrl() {
 
 const fmt = (v, n = 2) => (v == null || !isFinite(v) ? "–" : Number(v).toFixed(n));
 
+// Frame times are seconds on the recording's clock: from 2001 on, the Unix epoch (shown as dates).
+const EPOCH_FROM_S = 1e9;
+let surveyDay = null;  // the date of the first pair listed: cards of that day show the time only
+
+/** A frame time for a card (`short`) and its tooltip (`full`). */
+export function frameTime(seconds) {
+  if (seconds == null || !isFinite(seconds)) return { short: "–", full: "" };
+  if (seconds < EPOCH_FROM_S) return { short: `${fmt(seconds, 2)} s`, full: "seconds on the recording's clock" };
+  const date = new Date(seconds * 1000);
+  const [day, time] = formatDateTime(date, { seconds: true }).split(" ");
+  const hundredths = String(Math.floor((seconds % 1) * 100 + 1e-6)).padStart(2, "0");
+  const clock = `${time}.${hundredths}`;
+  const zone = Intl.DateTimeFormat().resolvedOptions().timeZone || "local time";
+  return { short: day === surveyDay ? clock : `${day} ${clock}`, full: `${day} ${clock} (${zone})`, day };
+}
+
 async function loadMeta() {
   try {
     const s = await api.survey(sid);
@@ -52,12 +68,13 @@ async function loadMeta() {
 }
 
 function card(p) {
+  const when = frameTime(p.timestamp_s);
   const href = `/pairs/${p.id}${query.toString() ? `?${query}` : ""}`;
   const iouText = p.min_iou != null ? `min IOU ${fmt(p.min_iou)}` : "";
   return el("a", { class: `thumb st-${p.status}`, href, role: "listitem",
     "aria-label": `Pair ${p.index}: ${p.status}, ${p.n_auto} auto, ${p.n_manual} manual boxes ${iouText}` },
   el("img", { src: `/api/pairs/${p.id}/thumb`, alt: "", loading: "lazy", width: 180, height: 120 }),
-  el("span", { class: "meta" }, el("span", { text: `#${p.index} · ${fmt(p.timestamp_s, 2)} s` }), el("span", { text: p.status })),
+  el("span", { class: "meta" }, el("span", { class: "when", text: `#${p.index} · ${when.short}`, title: when.full }), el("span", { text: p.status })),
   el("span", { class: "meta muted" }, el("span", { text: `${p.n_auto} auto · ${p.n_manual} manual` }), el("span", { text: iouText })));
 }
 
@@ -71,11 +88,14 @@ async function loadPairs(reset) {
   try {
     const res = await api.get(`/api/surveys/${sid}/pairs?${q}`);
     if (token !== loadToken) return;  // a newer filter or reload answered first
-    if (reset) $("#pair-grid").replaceChildren();
+    if (reset) {
+      $("#pair-grid").replaceChildren();
+      surveyDay = res.data.length ? frameTime(res.data[0].timestamp_s).day ?? null : null;
+    }
     $("#pair-grid").append(...res.data.map(card));
     cursor = res.next_cursor;
     $("#more").hidden = !cursor;
-    $("#pair-count").textContent = `${res.count ?? res.data.length} matching`;
+    $("#pair-count").textContent = `${res.count ?? res.data.length} matching${surveyDay ? ` · recorded ${surveyDay}` : ""}`;
     const first = $("#pair-grid a");
     const link = $("#review-filtered");
     link.href = first ? first.getAttribute("href") : "#";
@@ -129,9 +149,14 @@ async function loadModels() {
   } catch { /* the list stays empty */ }
 }
 
+async function loadJobs() {
+  try { jobs.canDelete = (await api.get("/api/auth/me")).role !== "viewer"; } catch { /* no Delete buttons */ }
+  jobs.loadRecent(sid);
+}
+
 formFromUrl();
 loadModels();
 query = new URLSearchParams(DATA.filter_query || "");
 loadMeta();
 loadPairs(true);
-jobs.loadRecent(sid);
+loadJobs();

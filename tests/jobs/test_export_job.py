@@ -5,14 +5,18 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from datetime import timedelta
 from pathlib import Path
 
 import pytest
 import yaml
 from fastapi.testclient import TestClient
-from sqlmodel import Session, func, select
+from sqlalchemy import update
+from sqlmodel import Session, col, func, select
 
-from app.models import Box, BoxSource, Modality
+from app.config import Settings
+from app.models import Box, BoxSource, Job, JobKind, JobStatus, Modality, utcnow
+from tests.accounts import bearer, make_user
 from tests.bundles import CLASSES, OBJECT_COLS, OBJECT_ROWS
 from tests.jobs.test_autolabel import wait_for
 
@@ -252,3 +256,92 @@ def test_label_studio_export_holds_the_images_its_tasks_point_at(
     originals = {(unpacked / "images" / f"{t['data']['stem']}.png").read_bytes() for t in tasks}
     assert {p.read_bytes() for p in copied} == originals
     assert all(p.read_text().split()[0] == "1" for p in labels)  # the pot, the survey's class 1
+
+
+def _zip_path(settings: Settings, job: dict) -> Path:  # type: ignore[type-arg]
+    return settings.data_dir / "exports" / f"job_{job['id']}.zip"
+
+
+def test_deleting_an_export_removes_its_zip_and_its_row(
+    client: TestClient, survey: dict, settings: Settings
+) -> None:  # type: ignore[type-arg]
+    job = _run(client, survey["id"], format="coco", boxes="manual")
+    kept = _run(client, survey["id"], format="coco", boxes="manual")
+    assert _zip_path(settings, job).is_file()
+    assert client.delete(f"/api/exports/{job['id']}").status_code == 204
+    assert not _zip_path(settings, job).exists()
+    assert client.get(f"/api/jobs/{job['id']}").status_code == 404
+    assert client.get(f"/api/jobs/{job['id']}/download").status_code == 404
+    listed = [j["id"] for j in client.get("/api/jobs", params={"survey_id": survey["id"]}).json()["data"]]
+    assert job["id"] not in listed and kept["id"] in listed
+    assert client.get(f"/api/jobs/{kept['id']}/download").status_code == 200  # the other one is untouched
+    again = client.delete(f"/api/exports/{job['id']}")
+    assert again.status_code == 404 and "not found" in again.json()["detail"]
+
+
+def test_an_export_still_running_or_another_job_is_not_deleted(
+    client: TestClient, survey: dict, session: Session
+) -> None:  # type: ignore[type-arg]
+    running = Job(kind=JobKind.export, survey_id=survey["id"], status=JobStatus.running, params={})
+    autolabel = Job(kind=JobKind.autolabel, survey_id=survey["id"], status=JobStatus.done, params={})
+    session.add_all([running, autolabel])
+    session.commit()
+    refused = client.delete(f"/api/exports/{running.id}")
+    assert refused.status_code == 409 and "cancel it first" in refused.json()["detail"]
+    assert client.delete(f"/api/exports/{autolabel.id}").status_code == 404
+    assert client.get(f"/api/jobs/{running.id}").status_code == 200
+    assert client.get(f"/api/jobs/{autolabel.id}").status_code == 200
+
+
+def test_deleting_an_export_needs_a_reviewer_and_the_csrf_token(
+    client: TestClient, survey: dict, settings: Settings
+) -> None:  # type: ignore[type-arg]
+    job = _run(client, survey["id"], format="coco", boxes="manual")
+    viewer = bearer(make_user(settings.db_url, "vera", "viewer"))
+    refused = client.delete(f"/api/exports/{job['id']}", headers=viewer)
+    assert refused.status_code == 403 and "reviewer" in refused.json()["detail"]
+    password = "correct horse battery"
+    make_user(settings.db_url, "rita", "reviewer", password=password)
+    with TestClient(client.app) as browser:  # signed in by cookie, as the survey page is
+        signed_in = browser.post("/api/auth/login", json={"name": "rita", "password": password})
+        csrf = signed_in.json()["csrf_token"]
+        assert browser.delete(f"/api/exports/{job['id']}").status_code == 403  # no X-CSRF-Token
+        assert _zip_path(settings, job).is_file()
+        deleted = browser.delete(f"/api/exports/{job['id']}", headers={"X-CSRF-Token": csrf})
+        assert deleted.status_code == 204
+    assert not _zip_path(settings, job).exists()
+
+
+def test_finishing_an_export_keeps_the_newest_per_survey(
+    client: TestClient, survey: dict, settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[type-arg]
+    monkeypatch.setattr(settings, "export_keep", 2)
+    first, second = (_run(client, survey["id"], format="coco", boxes="manual") for _ in range(2))
+    assert _zip_path(settings, first).is_file() and "removed_exports" not in second["result"]
+    third = _run(client, survey["id"], format="yolo", boxes="manual")
+    assert third["result"]["removed_exports"] == [first["id"]]
+    assert not _zip_path(settings, first).exists()
+    assert client.get(f"/api/jobs/{first['id']}").status_code == 404
+    assert _zip_path(settings, second).is_file() and _zip_path(settings, third).is_file()
+    assert sorted(p.name for p in (settings.data_dir / "exports").iterdir()) == sorted(
+        f"job_{j['id']}.zip" for j in (second, third)
+    )
+
+
+def test_finishing_an_export_deletes_those_older_than_the_age_limit(
+    client: TestClient, survey: dict, settings: Settings, session: Session, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[type-arg]
+    monkeypatch.setattr(settings, "export_keep", 0)  # no count limit: only the age rule
+    monkeypatch.setattr(settings, "export_max_age_days", 7)
+    old, recent = (_run(client, survey["id"], format="coco", boxes="manual") for _ in range(2))
+    session.execute(
+        update(Job).where(col(Job.id) == old["id"]).values(finished_at=utcnow() - timedelta(days=8))
+    )
+    session.execute(
+        update(Job).where(col(Job.id) == recent["id"]).values(finished_at=utcnow() - timedelta(days=6))
+    )
+    session.commit()
+    newest = _run(client, survey["id"], format="coco", boxes="manual")
+    assert newest["result"]["removed_exports"] == [old["id"]]
+    assert not _zip_path(settings, old).exists()
+    assert _zip_path(settings, recent).is_file() and _zip_path(settings, newest).is_file()

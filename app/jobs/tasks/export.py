@@ -3,7 +3,8 @@
 Chunks write their frames into a staging folder (images hard-linked from the store, label files,
 JSON parts); the split is fixed before the first chunk, so a resumed job writes the same files.
 `finish` adds data.yaml / tasks.json / the COCO file and packs everything into
-`<data_dir>/exports/job_<id>.zip`, served by GET /api/jobs/{id}/download.
+`<data_dir>/exports/job_<id>.zip`, served by GET /api/jobs/{id}/download, then applies the retention
+settings (KNOTS_EXPORT_KEEP, KNOTS_EXPORT_MAX_AGE_DAYS) to the survey's older exports.
 """
 
 from __future__ import annotations
@@ -12,10 +13,12 @@ import json
 import os
 import shutil
 import zipfile
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-from sqlmodel import Session
+from sqlalchemy import select
+from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.core.exchange.coco import coco_document
@@ -39,8 +42,8 @@ from app.jobs.base import (
     claim_chunk,
     record_progress,
 )
-from app.models import Job, Survey
-from app.services.errors import NotFoundError
+from app.models import Job, JobKind, JobStatus, Survey, utcnow
+from app.services.errors import ConflictError, NotFoundError
 from app.services.exchange import BOX_CHOICES, FORMATS, export_items, frame_stems, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
 from app.store import ImageStore
@@ -83,6 +86,71 @@ def export_zip(data_dir: Path, job_id: int) -> Path:
 
 def _staging(data_dir: Path, job_id: int) -> Path:
     return export_dir(data_dir) / f"job_{job_id}.staging"
+
+
+# An export in one of these states has no worker writing to it: its files may go.
+DELETABLE = (JobStatus.done, JobStatus.failed, JobStatus.cancelled)
+
+
+def delete_export(*, session: Session, data_dir: Path, job: Job) -> None:
+    """Delete a finished export: its row, then its .zip and any staging folder left behind."""
+    if job.kind != JobKind.export:
+        raise NotFoundError(f"job {job.id} is a {job.kind.value} job, not an export")
+    if job.status not in DELETABLE:
+        raise ConflictError(f"export job {job.id} is {job.status.value}; cancel it first, then delete it")
+    job_id = int(job.id)  # type: ignore[arg-type]
+    session.delete(job)
+    session.commit()
+    # After the commit: a failed commit leaves the export whole, never a row without its file.
+    export_zip(data_dir, job_id).unlink(missing_ok=True)
+    shutil.rmtree(_staging(data_dir, job_id), ignore_errors=True)
+
+
+def prune_exports(
+    *,
+    session: Session,
+    data_dir: Path,
+    survey_id: int,
+    keep: int,
+    max_age_days: float,
+    newest_job_id: int,
+    now: datetime | None = None,
+) -> list[int]:
+    """Delete the survey's finished exports beyond the newest `keep` or older than `max_age_days`.
+
+    `newest_job_id` is the export finishing now: it counts as the newest and is never deleted. Failed
+    and cancelled exports keep their rows (they say what went wrong) but lose any staging folder.
+    Returns the ids of the exports deleted. `keep` 0 and `max_age_days` 0 switch either rule off.
+    """
+    others = (
+        session.execute(
+            select(Job)
+            .where(
+                col(Job.kind) == JobKind.export,
+                col(Job.survey_id) == survey_id,
+                col(Job.id) != newest_job_id,
+                col(Job.status).in_(DELETABLE),
+            )
+            .order_by(col(Job.id).desc())
+        )
+        .scalars()
+        .all()
+    )
+    for job in others:
+        if job.status != JobStatus.done:
+            shutil.rmtree(_staging(data_dir, int(job.id)), ignore_errors=True)  # type: ignore[arg-type]
+    done = [j for j in others if j.status == JobStatus.done]
+    doomed = {int(j.id) for j in done[max(keep - 1, 0) :]} if keep else set()  # type: ignore[arg-type]
+    if max_age_days:
+        cutoff = (now or utcnow()) - timedelta(days=max_age_days)
+        for job in done:
+            finished = job.finished_at or job.created_at
+            if (finished if finished.tzinfo else finished.replace(tzinfo=UTC)) < cutoff:
+                doomed.add(int(job.id))  # type: ignore[arg-type]
+    for job in done:
+        if int(job.id) in doomed:  # type: ignore[arg-type]
+            delete_export(session=session, data_dir=data_dir, job=job)
+    return sorted(doomed)
 
 
 class ExportTask:
@@ -303,6 +371,16 @@ class ExportTask:
         _zip_folder(staging, target)
         shutil.rmtree(staging, ignore_errors=True)
         result.update(download=f"/api/jobs/{job.id}/download", size_bytes=target.stat().st_size)
+        removed = prune_exports(
+            session=session,
+            data_dir=settings.data_dir,
+            survey_id=job.survey_id,  # type: ignore[arg-type]
+            keep=settings.export_keep,
+            max_age_days=settings.export_max_age_days,
+            newest_job_id=job.id,  # type: ignore[arg-type]
+        )
+        if removed:
+            result["removed_exports"] = removed
         return result
 
 
