@@ -27,6 +27,7 @@ from app.core.metrics import detection_metrics
 from app.db import engine_for
 from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk
 from app.jobs.tasks.schemas import TrainParams, filters_dict, parse_params
+from app.ml import require_ml
 from app.models import DetectionModel, Job, Survey
 from app.services.errors import NotFoundError
 from app.services.exchange import export_items, optical_export_items, pair_rows, select_pairs
@@ -58,6 +59,7 @@ class TrainTask:
         check_survey_and_params(
             session=session, survey_id=survey_id, params=params, allowed=PARAM_KEYS, job_name="a training job"
         )
+        require_ml()  # refused at once (the Train button shows what to install), not after an export
         p = parse_params(TrainParams, params)
         if p.modality == "optical" and p.views != ["polar"]:
             raise InputError("an optical model trains on the raw frames: leave 'views' out", field="views")
