@@ -321,18 +321,19 @@ def _preprocess_band(
 
     diffused: the raw frame averaged over about one resolution cell (``band_smooth_m`` x
     ``band_smooth_deg``), which tames speckle correlated over that cell; the transfer reads this
-    frame (``Stages.smoothed``, float32). The raw frame, not the brightened one: brightening clips
-    the strongest echoes at 255, and the band profile compares the bright end of the band with its
-    flanks. binarised and closed (the same here): for the reviewer, cells of the smoothed frame
-    more than 2 robust standard deviations over their row's median, the echoes the band profile
-    can see. brightened is the paper's, for display.
+    frame (``Stages.smoothed``, the same uint8 image). The raw frame, not the brightened one:
+    brightening clips the strongest echoes at 255, and the band profile compares the bright end
+    of the band with its flanks. binarised and closed (the same here): for the reviewer, cells
+    of the smoothed frame more than 2 robust standard deviations over their row's median, the
+    echoes the band profile can see. brightened is the paper's, for display.
     """
     rows, cols = smoothing_kernel(geometry, params)
-    smoothed = cv2.boxFilter(raw, cv2.CV_32F, (cols, rows), borderType=cv2.BORDER_REFLECT_101)
+    smoothed = cv2.blur(raw, (cols, rows), borderType=cv2.BORDER_REFLECT_101)
     clock.lap("diffuse")
     median, spread = robust_row_stats(smoothed)
-    threshold = (median + 2.0 * np.maximum(spread, 0.5)).astype(np.float32)
-    binarised = np.where(smoothed > threshold[:, None], np.uint8(255), np.uint8(0))
+    threshold = np.clip(np.floor(median + 2.0 * np.maximum(spread, 0.5)), 0, 255).astype(np.uint8)
+    level = np.ascontiguousarray(np.broadcast_to(threshold[:, None], smoothed.shape))
+    binarised = cv2.compare(smoothed, level, cv2.CMP_GT)
     clock.lap("binarise")
     bg_rows = background_rows(geometry, params)
     background = raw[:bg_rows]
@@ -341,14 +342,13 @@ def _preprocess_band(
     note = None
     if int(raw.max()) == int(raw.min()):
         note = "the frame is constant (or empty): nothing stands out from the background"
-    diffused = np.clip(np.rint(smoothed), 0, 255).astype(np.uint8)
     clock.lap("close")
     return Stages(
         raw,
         brightened,
-        diffused,
+        smoothed,
         binarised,
-        binarised.copy(),
+        binarised,  # no closing in this method: the closed stage is the binarised one
         bg_mean,
         bg_std,
         0.0,

@@ -86,45 +86,63 @@ def prior_weights(
     return out
 
 
-def band_profile(
+# At most this many columns of a band (or of its flanks) enter a row's quantile: evenly spread,
+# they estimate it as well as all of them, and a wide band costs no more than a narrow one.
+_QUANTILE_COLUMNS = 24
+
+
+def band_profiles(
     stages: Stages,
     geometry: SonarGeometry,
     params: TransferParams,
     col0: int,
     col1: int,
-    fraction: float | None = None,
-) -> np.ndarray:
-    """Per row, the band's contrast against its flanks in units of the profile's robust spread
-    (at the band's ``fraction`` quantile; default ``band_percentile``)."""
-    smoothed = stages.smoothed
-    if smoothed is None:
-        smoothed = stages.raw.astype(np.float32)
+    fractions: tuple[float, ...],
+) -> list[np.ndarray]:
+    """Per row and per quantile in ``fractions``: the band's quantile minus its flanks' (the
+    ``flank_fraction`` x band width of columns each side), smoothed over ``profile_smooth_m``, in
+    units of that profile's robust spread over the frame's rows."""
+    smoothed = stages.smoothed if stages.smoothed is not None else stages.raw
     n_cols = smoothed.shape[1]
     width = col1 - col0
     flank = max(2, int(round(params.flank_fraction * width)))
-    left = smoothed[:, max(0, col0 - flank) : col0]
-    right = smoothed[:, col1 : min(n_cols, col1 + flank)]
-    flanks = np.hstack([left, right]) if left.size or right.size else smoothed
-    fraction = params.band_percentile / 100.0 if fraction is None else fraction
-    inside = _percentile_rows(smoothed[:, col0:col1], fraction)
-    outside = _percentile_rows(flanks, fraction)
-    diff = (inside - outside).astype(np.float32)
+    flank_cols = [*range(max(0, col0 - flank), col0), *range(col1, min(n_cols, col1 + flank))]
+    if not flank_cols:
+        flank_cols = list(range(n_cols))
+    inside = _row_quantiles(smoothed, list(range(col0, col1)), fractions)
+    outside = _row_quantiles(smoothed, flank_cols, fractions)
     rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
-    if rows > 1:
-        diff = cv2.blur(diff.reshape(-1, 1), (1, rows), borderType=cv2.BORDER_REFLECT_101).ravel()
-    spread = 1.4826 * float(np.median(np.abs(diff - np.median(diff))))
-    return np.asarray(diff / max(spread, 1e-3), dtype=np.float32)
+    out = []
+    for lo_row, hi_row in zip(inside, outside, strict=True):
+        diff = (lo_row - hi_row).reshape(-1, 1)
+        if rows > 1:
+            diff = cv2.blur(diff, (1, rows), borderType=cv2.BORDER_REFLECT_101)
+        diff = diff.ravel()
+        spread = 1.4826 * float(np.median(np.abs(diff - np.median(diff))))
+        out.append(np.asarray(diff / max(spread, 1e-3), dtype=np.float32))
+    return out
 
 
-def _percentile_rows(block: np.ndarray, fraction: float) -> np.ndarray:
-    k = int(round(fraction * (block.shape[1] - 1)))
-    return np.partition(block, k, axis=1)[:, k]
+def band_profile(
+    stages: Stages, geometry: SonarGeometry, params: TransferParams, col0: int, col1: int
+) -> np.ndarray:
+    """The band's contrast profile at ``band_percentile`` (see :func:`band_profiles`)."""
+    return band_profiles(stages, geometry, params, col0, col1, (params.band_percentile / 100.0,))[0]
+
+
+def _row_quantiles(image: np.ndarray, cols: list[int], fractions: tuple[float, ...]) -> list[np.ndarray]:
+    step = max(1, -(-len(cols) // _QUANTILE_COLUMNS))
+    block = image[:, cols[::step]]
+    kth = [int(round(f * (block.shape[1] - 1))) for f in fractions]
+    part = np.partition(block, sorted(set(kth)), axis=1)
+    return [part[:, k].astype(np.float32) for k in kth]
 
 
 def _band_profile(
     stages: Stages, geometry: SonarGeometry, request: Request, params: TransferParams, col0: int, col1: int
 ) -> Search:
-    profile = band_profile(stages, geometry, params, col0, col1)
+    fractions = (params.band_percentile / 100.0, 0.5)
+    profile, median_profile = band_profiles(stages, geometry, params, col0, col1, fractions)
     range_step = geometry.range_step_m
     runs = _merge(_segments(profile > params.edge_sigma), int(round(params.join_gap_m / range_step)))
     min_rows = max(1, int(round(params.min_echo_m / range_step)))
@@ -132,9 +150,7 @@ def _band_profile(
     if not runs:
         return Search.miss("no echo in the azimuth band stands out from its flanks")
     weights = prior_weights(runs, geometry, request, params)
-    dark = None
-    if params.shadow_weight > 0:
-        dark = np.maximum(-band_profile(stages, geometry, params, col0, col1, 0.5), 0.0)
+    dark = np.maximum(-median_profile, 0.0) if params.shadow_weight > 0 else None
     shadow_rows = int(round(params.shadow_m / range_step))
     found = []
     for (a, b), weight in zip(runs, weights, strict=True):
