@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -71,7 +70,7 @@ async def import_boxes(
     settings.ensure_dirs()
     work = Path(tempfile.mkdtemp(prefix="import-", dir=settings.staging_dir))
     try:
-        upload = work / f"upload-{os.getpid()}"
+        upload = work / "upload"  # `work` is this request's own folder; messages name "upload"
         await receive_file(request, upload, IMPORT_MAX_BYTES)
         classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
         frames, pairs_by_stem = import_frames(session=session, survey=survey, modality=modality)

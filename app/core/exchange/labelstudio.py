@@ -15,6 +15,7 @@ import shutil
 import tempfile
 import time
 import zipfile
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -307,22 +308,19 @@ def _pick_result(task: Mapping[str, Any], source: str) -> list[dict[str, Any]] |
     return list(preds[0].get("result") or []) if preds else None
 
 
+TASKS_MAX_BYTES = 1024**3  # the largest task list read from a .zip (its declared size is not trusted)
+
+
 def _load_tasks(path: Path) -> list[Any]:
+    """The task list of a Label Studio JSON export, or of a .zip holding one (`tasks.json`, as our
+    export writes it, else its only .json). The file's content decides, not its name: an upload is
+    saved without a suffix."""
     path = Path(path)
     try:
-        if path.suffix.lower() == ".zip":
-            with zipfile.ZipFile(path) as zf:
-                name = next((n for n in zf.namelist() if n.rsplit("/", 1)[-1] == "tasks.json"), None) or next(
-                    (n for n in zf.namelist() if n.endswith(".json")), None
-                )
-                if name is None:
-                    raise InputError("the .zip holds no JSON task list", file=path.name)
-                text = zf.read(name).decode("utf-8")
-        else:
-            text = path.read_text(encoding="utf-8")
+        text = _zipped_tasks(path) if zipfile.is_zipfile(path) else path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError("file not found", file=str(path)) from None
-    except (UnicodeDecodeError, zipfile.BadZipFile) as exc:
+    except (UnicodeDecodeError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise InputError(f"cannot read: {exc}", file=path.name) from None
     try:
         data = json.loads(text)
@@ -337,6 +335,21 @@ def _load_tasks(path: Path) -> list[Any]:
     if not isinstance(data, list):
         raise InputError("expected a list of Label Studio tasks", file=path.name)
     return data
+
+
+def _zipped_tasks(path: Path) -> str:
+    with zipfile.ZipFile(path) as zf:
+        names = [n for n in zf.namelist() if not n.endswith("/")]
+        name = next((n for n in names if n.rsplit("/", 1)[-1] == "tasks.json"), None) or next(
+            (n for n in names if n.lower().endswith(".json")), None
+        )
+        if name is None:
+            raise InputError("the .zip holds no JSON task list (tasks.json)", file=path.name)
+        with zf.open(name) as handle:
+            data = handle.read(TASKS_MAX_BYTES + 1)
+        if len(data) > TASKS_MAX_BYTES:
+            raise InputError(f"{name} expands past {TASKS_MAX_BYTES} bytes", file=path.name)
+        return data.decode("utf-8-sig")
 
 
 def import_labelstudio(
