@@ -63,6 +63,8 @@ ROUTE_ROLES: dict[tuple[str, str], str] = {
     ("GET", "/admin"): Role.admin,
     ("POST", "/api/surveys"): Role.admin,
     ("DELETE", "/api/surveys/{survey_id}"): Role.admin,
+    # A model file is code-adjacent (loaded weights-only, app.ml.yolo.read_checkpoint): admins only.
+    ("POST", "/api/models"): Role.admin,
 }
 
 _hasher = PasswordHasher()

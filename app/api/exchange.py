@@ -10,9 +10,11 @@ from typing import Any, Literal
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse
+from sqlmodel import Session
 
 from app.api.uploads import receive_file
-from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.db import get_engine
+from app.deps import SessionDep, SettingsDep, UserIdDep
 from app.jobs.tasks.export import export_zip
 from app.models import BoxSource, Job, JobKind, JobStatus, Modality
 from app.services.errors import NotFoundError
@@ -49,7 +51,7 @@ def download_export(job_id: int, session: SessionDep, settings: SettingsDep) -> 
 async def import_boxes(
     survey_id: int,
     request: Request,
-    session: WriteSessionDep,
+    session: SessionDep,
     settings: SettingsDep,
     user_id: UserIdDep,
     format: Literal["labelstudio", "yolo", "coco"] = "labelstudio",  # noqa: A002 (the API's word)
@@ -67,15 +69,18 @@ async def import_boxes(
     added to pairs without manual boxes unless `replace` is true.
     """
     survey = get_survey(session=session, survey_id=survey_id)
+    session.close()  # a read session: nothing of it is held while the body streams in
     settings.ensure_dirs()
     work = Path(tempfile.mkdtemp(prefix="import-", dir=settings.staging_dir))
     try:
         upload = work / "upload"  # `work` is this request's own folder; messages name "upload"
         await receive_file(request, upload, IMPORT_MAX_BYTES)
-        classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
-        frames, pairs_by_stem = import_frames(session=session, survey=survey, modality=modality)
-        report = await run_in_threadpool(
-            lambda: read_import(
+
+        def read() -> tuple[Any, dict[str, list[int]]]:
+            with Session(get_engine()) as reader:
+                classes = survey_classes(session=reader, survey_id=survey.id)  # type: ignore[arg-type]
+                frames, pairs_by_stem = import_frames(session=reader, survey=survey, modality=modality)
+            report = read_import(
                 upload,
                 format,
                 survey=survey,
@@ -86,20 +91,25 @@ async def import_boxes(
                 ls_source=ls_source,
                 view=view,
             )
-        )
-        # The write waits its turn for the write lock: in a thread, not in the event loop.
-        stored = await run_in_threadpool(
-            lambda: store_imported(
-                session=session,
-                survey=survey,
-                report=report,
-                pairs_by_stem=pairs_by_stem,
-                modality=modality,
-                source=BoxSource(source),
-                user_id=user_id,
-                replace=replace,
-            )
-        )
+            return report, pairs_by_stem
+
+        report, pairs_by_stem = await run_in_threadpool(read)
+
+        def store() -> dict[str, Any]:
+            # The one write transaction, in a worker thread: only it takes the write lock.
+            with Session(get_engine(write=True)) as writer:
+                return store_imported(
+                    session=writer,
+                    survey=survey,
+                    report=report,
+                    pairs_by_stem=pairs_by_stem,
+                    modality=modality,
+                    source=BoxSource(source),
+                    user_id=user_id,
+                    replace=replace,
+                )
+
+        stored = await run_in_threadpool(store)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return report.as_dict() | {"stored": stored}

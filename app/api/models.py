@@ -1,4 +1,4 @@
-"""Registered YOLO models: upload a .pt (validated by loading it), list them."""
+"""Registered YOLO models: upload a .pt (checked by loading it weights-only), list them."""
 
 from __future__ import annotations
 
@@ -7,11 +7,12 @@ import os
 
 from fastapi import APIRouter, Request, status
 from fastapi.concurrency import run_in_threadpool
-from sqlmodel import select
+from sqlmodel import Session, select
 
 from app.api.uploads import receive_file
 from app.core.errors import JSON_TOO_DEEP, InputError
-from app.deps import SessionDep, SettingsDep, WriteSessionDep
+from app.db import get_engine
+from app.deps import SessionDep, SettingsDep
 from app.models import DetectionModel, ModelPublic, ModelsPublic
 from app.services.pairs import get_survey, survey_classes
 from app.store import sha256_file
@@ -33,14 +34,21 @@ MODEL_MAX_BYTES = 2 * 1024**3
 )
 async def upload_model(
     request: Request,
-    session: WriteSessionDep,
+    session: SessionDep,
     settings: SettingsDep,
     survey_id: int,
     name: str | None = None,
     mapping: str | None = None,
 ) -> DetectionModel:
-    """Upload Ultralytics .pt weights for a survey; `mapping` is JSON {model class: survey class}."""
+    """Upload Ultralytics .pt weights for a survey (admins); `mapping` is JSON {model class: survey class}.
+
+    The file is checked without unpickling it (app.ml.yolo.read_checkpoint: weights only, the classes of
+    a detection checkpoint and nothing else). It streams to a staging file first; the database write
+    lock is taken only for the final insert, so saves of other users go on during a long upload.
+    """
     survey = get_survey(session=session, survey_id=survey_id)
+    classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+    session.close()  # a read session: nothing of it is held while the body streams in
     try:
         class_map = json.loads(mapping) if mapping else {}
     except json.JSONDecodeError as exc:
@@ -53,7 +61,6 @@ async def upload_model(
     upload = settings.models_dir / f".upload-{os.getpid()}-{id(request)}.pt"
     await receive_file(request, upload, MODEL_MAX_BYTES)
     try:
-        classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
 
         def validate() -> list[str]:
             from app.ml.yolo import load_detector
@@ -63,23 +70,28 @@ async def upload_model(
             return [str(names[k]) for k in sorted(names)]
 
         names = await run_in_threadpool(validate)
-        digest = sha256_file(upload)
+        digest = await run_in_threadpool(sha256_file, upload)
         final = settings.models_dir / f"{digest}.pt"
         os.replace(upload, final)
     finally:
         upload.unlink(missing_ok=True)
-    model = DetectionModel(
-        name=name or f"model {digest[:8]}",
-        survey_id=survey.id,
-        path=final.name,
-        sha256=digest,
-        names=names,
-        mapping=class_map,
-    )
-    session.add(model)
-    session.commit()
-    session.refresh(model)
-    return model
+
+    def register() -> DetectionModel:
+        # The one write: its own short transaction, in a worker thread (it may queue for the lock).
+        with Session(get_engine(write=True), expire_on_commit=False) as write:
+            model = DetectionModel(
+                name=name or f"model {digest[:8]}",
+                survey_id=survey.id,
+                path=final.name,
+                sha256=digest,
+                names=names,
+                mapping=class_map,
+            )
+            write.add(model)
+            write.commit()  # nothing is read afterwards: a read would take the write lock again
+            return model
+
+    return await run_in_threadpool(register)
 
 
 @router.get("", response_model=ModelsPublic)

@@ -1,4 +1,4 @@
-"""Streaming an upload to disk with a size limit (raw body or one multipart file field)."""
+"""Streaming an upload to a staging file with a size limit (raw body or one multipart file field)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import Request
+from fastapi.concurrency import run_in_threadpool
 
 from app.core.errors import InputError
 from app.services.errors import TooLargeError, UnsupportedError
@@ -14,7 +15,13 @@ from app.services.errors import TooLargeError, UnsupportedError
 RAW_TYPES = ("application/zip", "application/x-zip-compressed", "application/octet-stream", "")
 
 
+WRITE_BLOCK_BYTES = 1 << 20  # the body is written to disk in blocks this large, each in a worker thread
+
+
 async def _stream_to(request: Request, target: Path, max_bytes: int) -> int:
+    """Write the body to `target` as it arrives. The event loop only collects blocks; the file
+    writes run in worker threads, and no database session or lock is held meanwhile, so other
+    requests (a reviewer's save) go on while a large upload streams in."""
     declared = request.headers.get("content-length")
     if declared and declared.isdigit() and int(declared) > max_bytes:
         raise TooLargeError(
@@ -22,7 +29,10 @@ async def _stream_to(request: Request, target: Path, max_bytes: int) -> int:
             "split the survey or raise KNOTS_UPLOAD_MAX_BYTES"
         )
     written = 0
-    with target.open("wb") as handle:
+    block: list[bytes] = []
+    pending = 0
+    handle = await run_in_threadpool(target.open, "wb")
+    try:
         async for chunk in request.stream():
             written += len(chunk)
             if written > max_bytes:
@@ -30,7 +40,15 @@ async def _stream_to(request: Request, target: Path, max_bytes: int) -> int:
                     f"the upload is larger than the limit of {max_bytes} bytes; split the survey "
                     "or raise KNOTS_UPLOAD_MAX_BYTES"
                 )
-            handle.write(chunk)
+            block.append(chunk)
+            pending += len(chunk)
+            if pending >= WRITE_BLOCK_BYTES:
+                await run_in_threadpool(handle.write, b"".join(block))
+                block, pending = [], 0
+        if block:
+            await run_in_threadpool(handle.write, b"".join(block))
+    finally:
+        await run_in_threadpool(handle.close)
     return written
 
 
@@ -42,7 +60,8 @@ async def receive_file(request: Request, target: Path, max_bytes: int, *, field:
             raw = target.with_suffix(".multipart")
             try:
                 await _stream_to(request, raw, max_bytes + 64 * 1024)
-                _extract_multipart(raw, request.headers.get("content-type", ""), target, field)
+                content_type_header = request.headers.get("content-type", "")
+                await run_in_threadpool(_extract_multipart, raw, content_type_header, target, field)
             finally:
                 raw.unlink(missing_ok=True)
         elif content_type in RAW_TYPES:

@@ -11,12 +11,17 @@ starts from downloaded weights: a model is a ``.yaml`` architecture shipped with
 
 from __future__ import annotations
 
+import importlib
+import io
 import logging
 import math
 import os
+import re
 import shutil
 import sys
+import threading
 import time
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,8 +50,148 @@ class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
         pass
 
 
+# Exactly the classes the pickle of an Ultralytics detection checkpoint (YOLOv8, YOLO11, YOLO26,
+# including the ones trained here) names, beside what torch's weights-only loader allows anyway
+# (tensors, dicts, lists, numbers, strings). Nothing else is ever unpickled from a model file.
+CHECKPOINT_CLASSES = (
+    "torch.nn.modules.activation.SiLU",
+    "torch.nn.modules.batchnorm.BatchNorm2d",
+    "torch.nn.modules.container.ModuleList",
+    "torch.nn.modules.container.Sequential",
+    "torch.nn.modules.conv.Conv2d",
+    "torch.nn.modules.linear.Identity",
+    "torch.nn.modules.pooling.MaxPool2d",
+    "torch.nn.modules.upsampling.Upsample",
+    "ultralytics.nn.modules.block.Attention",
+    "ultralytics.nn.modules.block.Bottleneck",
+    "ultralytics.nn.modules.block.C2f",
+    "ultralytics.nn.modules.block.C2PSA",
+    "ultralytics.nn.modules.block.C3k",
+    "ultralytics.nn.modules.block.C3k2",
+    "ultralytics.nn.modules.block.DFL",
+    "ultralytics.nn.modules.block.PSABlock",
+    "ultralytics.nn.modules.block.SPPF",
+    "ultralytics.nn.modules.conv.Concat",
+    "ultralytics.nn.modules.conv.Conv",
+    "ultralytics.nn.modules.conv.DWConv",
+    "ultralytics.nn.modules.head.Detect",
+    "ultralytics.nn.tasks.DetectionModel",
+)
+_registered = False
+_register_lock = threading.Lock()
+
+
+def _register_checkpoint_classes() -> None:
+    """Allow the checkpoint classes in torch's weights-only loader, once per process.
+
+    Registered for the process rather than per load (`torch.serialization.safe_globals`): that
+    context manager edits one process-wide set, so one thread leaving it would strip the list from
+    another thread's load in flight.
+    """
+    global _registered
+    with _register_lock:
+        if _registered:
+            return
+        import torch
+
+        classes = []
+        for name in CHECKPOINT_CLASSES:
+            module, _, attr = name.rpartition(".")
+            classes.append(getattr(importlib.import_module(module), attr))
+        torch.serialization.add_safe_globals(classes)
+        _registered = True
+
+
+def _unsupported(names: Sequence[str]) -> str:
+    shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+    return (
+        f"refused: its pickle names {shown}, which no YOLO detection checkpoint holds, so it was not "
+        "loaded (nothing in it ran); upload the .pt that Ultralytics saved for a detection model "
+        "(YOLOv8, YOLO11 or YOLO26), or train one here"
+    )
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """A `.pt` checkpoint loaded without running anything in it: `torch.load(weights_only=True)`,
+    which rebuilds only tensors, plain containers and the `CHECKPOINT_CLASSES`.
+
+    The one way this app opens a model file: uploads, detect and evaluate workers, and (through
+    `ensure_offline`) every load Ultralytics itself makes in our processes.
+    """
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    _register_checkpoint_classes()
+    if not zipfile.is_zipfile(path):
+        # torch.save writes a zip archive (since torch 1.6, as Ultralytics does); other files are refused
+        # unread, naming what their pickle would have called if it is one.
+        named = _pickle_globals(path)
+        refused = sorted(set(named) - set(CHECKPOINT_CLASSES))
+        if refused:
+            raise InputError(_unsupported(refused), file=path.name)
+        raise InputError("does not load as an Ultralytics model: not a PyTorch checkpoint archive",
+                         file=path.name)
+    try:
+        # The archive lists the globals its pickle names: refuse before reading any of it.
+        named = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
+    except Exception as exc:
+        message = f"does not load as an Ultralytics model: {_first_line(exc)}"
+        raise InputError(message, file=path.name) from None
+    refused = sorted(set(named) - set(CHECKPOINT_CLASSES))
+    if refused:
+        raise InputError(_unsupported(refused), file=path.name)
+    try:
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        found = re.findall(r"(?:Unsupported global|GLOBAL) ([\w.]+)", str(exc))
+        if found:
+            raise InputError(_unsupported(sorted(set(found))), file=path.name) from None
+        message = f"does not load as an Ultralytics model: {_first_line(exc)}"
+        raise InputError(message, file=path.name) from None
+    except Exception as exc:  # a damaged file fails in many ways; all mean "not a model"
+        raise InputError(
+            f"does not load as an Ultralytics model: {type(exc).__name__}: {_first_line(exc)}", file=path.name
+        ) from None
+    model = (ckpt.get("ema") or ckpt.get("model")) if isinstance(ckpt, dict) else None
+    if not isinstance(model, torch.nn.Module):
+        raise InputError("does not load as an Ultralytics model: it holds no model", file=path.name)
+    return ckpt
+
+
+def _pickle_globals(path: Path, max_bytes: int = 64 * 2**20) -> list[str]:
+    """The globals a plain pickle names (read as opcodes, never run); [] when it is not a pickle."""
+    import pickletools
+
+    names: list[str] = []
+    strings: list[str] = []
+    try:
+        with path.open("rb") as handle:
+            for opcode, arg, _ in pickletools.genops(io.BytesIO(handle.read(max_bytes))):
+                if opcode.name in ("GLOBAL", "INST"):
+                    names.append(str(arg).replace(" ", "."))
+                elif opcode.name == "STACK_GLOBAL" and len(strings) >= 2:
+                    names.append(f"{strings[-2]}.{strings[-1]}")
+                elif isinstance(arg, str):
+                    strings.append(arg)
+    except Exception:  # not a pickle, or a broken one: nothing it names can be trusted either way
+        pass
+    return names
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [""])[0][:300]
+
+
+def _ultralytics_checkpoint(weight: Any, safe_only: Any = None) -> tuple[dict[str, Any], str]:
+    """Ultralytics' `torch_safe_load` (its full unpickler by default), replaced by `read_checkpoint`."""
+    return read_checkpoint(Path(weight)), str(weight)
+
+
 def ensure_offline() -> None:
-    """Prepare Ultralytics to run without network access (idempotent; call before importing it)."""
+    """Prepare Ultralytics to run without network access and to load checkpoints only through
+    `read_checkpoint` (idempotent; call before importing it)."""
     global _ready
     if _ready:
         return
@@ -54,7 +199,12 @@ def ensure_offline() -> None:
     os.environ.setdefault("YOLO_VERBOSE", "False")
     import matplotlib
     from ultralytics import settings
+    from ultralytics.nn import tasks
     from ultralytics.utils import LOGGER, USER_CONFIG_DIR
+
+    # Every .pt Ultralytics opens (YOLO(path), a trainer's final validation) goes through
+    # tasks.load_checkpoint -> tasks.torch_safe_load: one loading path, weights only.
+    tasks.torch_safe_load = _ultralytics_checkpoint
 
     for handler in list(LOGGER.handlers):
         if type(handler) is logging.StreamHandler:  # Ultralytics' own handler, bound to stdout
@@ -249,10 +399,13 @@ def load_detector(pt_path: Path, survey_classes: Sequence[str],
     ensure_offline()
     from ultralytics import YOLO
 
+    read_checkpoint(path)  # refuses anything but a detection checkpoint, running nothing in it
     try:
-        model = YOLO(str(path))
-    except Exception as exc:  # a torch pickle can fail in many ways; all mean "not a usable model"
-        raise InputError(f"does not load as an Ultralytics model: {type(exc).__name__}: {exc}",
+        model = YOLO(str(path))  # loads through read_checkpoint again (see ensure_offline)
+    except InputError:
+        raise
+    except Exception as exc:  # classes that load but do not make a working model
+        raise InputError(f"does not load as an Ultralytics model: {type(exc).__name__}: {_first_line(exc)}",
                          file=path.name) from None
     if model.task != "detect":
         raise InputError(f"is a {model.task!r} model; a detection model is needed", file=path.name)
@@ -281,4 +434,12 @@ def load_detector(pt_path: Path, survey_classes: Sequence[str],
     return Detector(model, class_map, path, device)
 
 
-__all__ = ["Detector", "TrainResult", "ensure_offline", "load_detector", "train"]
+__all__ = [
+    "CHECKPOINT_CLASSES",
+    "Detector",
+    "TrainResult",
+    "ensure_offline",
+    "load_detector",
+    "read_checkpoint",
+    "train",
+]

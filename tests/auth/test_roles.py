@@ -19,6 +19,7 @@ ADMIN = {
     ("GET", "/api/users"),
     ("POST", "/api/users"),
     ("PATCH", "/api/users/{user_id}"),
+    ("POST", "/api/models"),
 }
 # Changes any signed-in user may make: their own session, password and tokens; jobs check the kind.
 VIEWER_WRITES = {

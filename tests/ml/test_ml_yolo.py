@@ -102,5 +102,6 @@ def test_a_classification_model_is_refused(tmp_path: Path) -> None:
 
     path = tmp_path / "cls.pt"
     YOLO("yolo11n-cls.yaml").save(str(path))
-    with pytest.raises(InputError, match="'classify' model"):
+    # Its pickle names classes no detection checkpoint holds: refused before anything is unpickled.
+    with pytest.raises(InputError, match="refused: its pickle names .*ClassificationModel"):
         load_detector(path, CLASSES)
