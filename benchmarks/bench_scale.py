@@ -125,6 +125,12 @@ def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
     return time.perf_counter() - start_s, row.total
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def bench_workers(args: argparse.Namespace) -> None:
     bundle = simulated(Path(tempfile.gettempdir()) / f"knots-bench-bundle-{args.pairs}", args.pairs)
     with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
@@ -145,14 +151,17 @@ def bench_workers(args: argparse.Namespace) -> None:
                     ]
                     try:
                         _wait_workers(queue, n_workers, args.redis)
+                        cpu_before_s = sum(_cpu_s(w.pid) for w in workers)
                         elapsed_s, total = _run_autolabel(settings, survey_id)
+                        cpu_s = sum(_cpu_s(w.pid) for w in workers) - cpu_before_s
                     finally:
                         for worker in workers:
                             servers.stop_worker(worker)
                     rates[n_workers].append(total / elapsed_s)
                     print(
                         f"  {n_workers} worker(s): {total} pairs in {elapsed_s:.1f} s = "
-                        f"{total / elapsed_s:.1f} pairs/s (load {os.getloadavg()[0]:.1f})",
+                        f"{total / elapsed_s:.1f} pairs/s; the workers' CPU time {cpu_s:.1f} s, "
+                        f"{cpu_s / elapsed_s:.2f} cores busy (load {os.getloadavg()[0]:.1f})",
                         file=sys.stderr,
                         flush=True,
                     )
@@ -251,29 +260,6 @@ def _serve_and_measure(
             time.sleep(0.1)
         n = args.pairs
         rng = random.Random(5)
-        with httpx.Client(base_url=base, timeout=30) as probe:
-            # Cursors deep into the survey: follow pages from a few starting points spread over it.
-            cursors: list[str] = []
-            ids = [
-                p["id"]
-                for p in probe.get(f"/api/surveys/{survey_id}/pairs", params={"limit": 100}).json()["data"]
-            ]
-            first_id = ids[0]
-            for _ in range(20):
-                at = rng.randrange(n)
-                page = probe.get(
-                    f"/api/surveys/{survey_id}/pairs",
-                    params={"limit": 100, "t_from": 1000.0 + at * 0.1},
-                ).json()
-                if page["next_cursor"]:
-                    cursors.append(page["next_cursor"])
-            dashboard_ms = []
-            for _ in range(3):
-                start_s = time.perf_counter()
-                response = probe.get(f"/api/surveys/{survey_id}/dashboard")
-                dashboard_ms.append((time.perf_counter() - start_s) * 1000)
-                if response.status_code != 200:
-                    raise SystemExit(f"dashboard answered {response.status_code}: {response.text[:300]}")
         filters = [
             {"status": "unreviewed"},
             {"has_manual": "true"},
@@ -282,9 +268,30 @@ def _serve_and_measure(
             {"disagree": "true"},
             {"status": "reviewed", "cls": "pan"},
         ]
+        with httpx.Client(base_url=base, timeout=60) as probe:
+            url = f"/api/surveys/{survey_id}/pairs"
+            first_id = probe.get(url, params={"limit": 1}).json()["data"][0]["id"]
+            # Deep pages: the next page after a page somewhere in the survey (t_from), with a filter or
+            # without; such a page carries the first page's count in its cursor and counts nothing.
+            deep: list[dict[str, object]] = []
+            for i in range(24):
+                params = (dict(filters[i % len(filters)]) if i % 2 else {}) | {
+                    "limit": 100,
+                    "t_from": 1000.0 + rng.randrange(n) * 0.1,
+                }
+                page = probe.get(url, params=params).json()
+                if page["next_cursor"]:
+                    deep.append(params | {"cursor": page["next_cursor"]})
+            dashboard_ms = []
+            for _ in range(3):
+                start_s = time.perf_counter()
+                response = probe.get(f"/api/surveys/{survey_id}/dashboard")
+                dashboard_ms.append((time.perf_counter() - start_s) * 1000)
+                if response.status_code != 200:
+                    raise SystemExit(f"dashboard answered {response.status_code}: {response.text[:300]}")
         timings: dict[str, list[float]] = {
             "pair list, filtered page 1": [],
-            "pair list, deep page": [],
+            "pair list, deep page (filtered or not)": [],
             "pair list, time range": [],
             "pair detail": [],
         }
@@ -305,7 +312,7 @@ def _serve_and_measure(
                             dict(local.choice(filters)) | {"limit": 100},
                         )
                     elif roll < 0.4:
-                        kind, params = "pair list, deep page", {"limit": 100, "cursor": local.choice(cursors)}
+                        kind, params = "pair list, deep page (filtered or not)", dict(local.choice(deep))
                     elif roll < 0.5:
                         at = 1000.0 + local.randrange(n) * 0.1
                         kind, params = "pair list, time range", {"limit": 100, "t_from": at, "t_to": at + 60}
