@@ -1,8 +1,11 @@
 """Review page speed on loopback: time to interactive, next pair with prefetch, edit save server time.
 
-Run: `.venv/bin/python benchmarks/bench_ui.py [--pairs 12] [--repeat 7]`. It simulates a survey at the
-simulator's full sonar resolution (512 beams x 1500 ranges), starts the real server with a
-Server-Timing header on every answer, and drives Debian's Chromium. Prints numbers; asserts nothing.
+Run: `nice -n 10 .venv/bin/python benchmarks/bench_ui.py [--pairs 12] [--repeat 7]`. It simulates a
+survey at the simulator's full sonar resolution (512 beams x 1500 ranges), starts the real server
+with a Server-Timing header on every answer, and drives Debian's Chromium. Interactive is counted
+from navigation start to the first pair drawn (both images recoloured, boxes, side panel); next
+pair from the key press to the next pair drawn, after the prefetch settled. Prints numbers (median,
+every run, and the range); asserts nothing.
 """
 
 from __future__ import annotations
@@ -135,13 +138,15 @@ def main() -> None:
             "sonar_frame": f"{args.n_beams}x{args.n_ranges}",
             "review_interactive_ms": round(median(interactive), 1),
             "review_interactive_ms_all": [round(v, 1) for v in interactive],
+            "review_interactive_ms_range": [round(min(interactive), 1), round(max(interactive), 1)],
             "next_pair_prefetched_ms": round(median(nav), 1),
             "next_pair_prefetched_ms_all": [round(v, 1) for v in nav],
+            "next_pair_prefetched_ms_range": [round(min(nav), 1), round(max(nav), 1)] if nav else None,
             "edit_save_server_ms": round(median(patch_ms), 2),
             "edit_save_server_ms_max": round(max(patch_ms), 2) if patch_ms else None,
             "n_saves": len(patch_ms),
             "create_box_server_ms": round(median(post_ms), 2),
-            "targets_ms": {"review_interactive": 300, "next_pair_prefetched": 150, "edit_save_server": 50},
+            "targets_ms": {"review_interactive": 300, "next_pair_prefetched": 50, "edit_save_server": 50},
         }
         print(json.dumps(result, indent=2))
     finally:

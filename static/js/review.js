@@ -124,10 +124,11 @@ const keys = keyTable(page);
 bindKeys(page, keys);
 renderHelp(keys, $("#help-cols"));
 const historyPanel = bindHistory({
-  pairId: () => pair.detail?.id ?? null,
+  pairId: () => pair.detail?.id ?? DATA.pair_id,
   onError: (err) => status(`could not restore: ${err.message}`, "error"),
   async restore(entry) {
     const store = pair.store;
+    if (!store) throw new Error("the pair is still loading; try again in a moment");
     await store.settle();
     let version = null;
     try { version = (await api.box(entry.box_id)).version; } catch (err) { if (err.status !== 404) throw err; }

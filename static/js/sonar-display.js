@@ -61,8 +61,8 @@ export function toneLut([lo, hi], gain = 1, contrast = 1) {
 }
 
 /**
- * Range gain factor per pixel: echo strength falls with range, so far echoes are lifted by
- * range / mid-range (clamped to 0.25-4). `rangeOf(i)` gives the range (m) of pixel i.
+ * Range gain factor per pixel of a width x height image of the polar or fan view: echo strength
+ * falls with range, so each pixel is lifted by its range / mid-range (clamped to 0.25-4).
  */
 export function rangeFactors(width, height, geo, view) {
   const out = new Float32Array(width * height);

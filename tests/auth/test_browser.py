@@ -88,8 +88,9 @@ def test_sign_in_then_history_panel_restores_a_box(browser, site) -> None:  # ty
     # The box as first drawn: its "create" entry; the newest entry is the current state and has no button.
     assert entries.filter(has_text="update").first.get_by_role("button").count() == 0
     entries.filter(has_text="create").first.get_by_role("button").click()
+    # The page shows the restored box in place (no reload).
     page.wait_for_function(
-        "document.querySelector('#history-panel') && !document.querySelector('#history-panel').open"
+        f"window.knotsReview.api.boxes().some(b => b.id === {site['box_id']} && b.x1 === 12)"
     )
     box = site["api"].get(f"/api/boxes/{site['box_id']}").json()
     assert box["version"] == 3 and box["x1"] == 12

@@ -56,8 +56,7 @@ def main() -> None:
                 page.goto(f"/pairs/{best['id']}")
                 page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=30000)
                 page.evaluate(f"window.knotsReview.api.setView('{view}')")
-                page.locator("#gain").fill("2.5")  # the simulated frames are dim; reviewers turn the gain up
-                page.wait_for_timeout(300)
+                page.wait_for_timeout(300)  # automatic contrast makes the dim simulated frames readable
                 cx, cy = (box["x0"] + box["x1"]) / 2, (box["y0"] + box["y1"]) / 2
                 x, y = page.evaluate(f"window.knotsReview.api.pagePoint('sonar', {cx}, {cy})")
                 page.mouse.move(x, y)

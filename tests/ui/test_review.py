@@ -430,3 +430,32 @@ def test_toolbar_is_one_row_on_a_laptop_screen(page: Any, server: Server) -> Non
     button = page.locator("#prev-btn").bounding_box()
     assert bar["height"] < 1.6 * button["height"], (bar, button)
     assert page.locator("#help-btn").bounding_box()["x"] + 20 < bar["x"] + bar["width"] + 1
+
+
+def test_history_restores_a_box_in_place_without_reloading(page: Any, server: Server) -> None:
+    pid = fresh_pair(server, 5)
+    open_review(page, pid)
+    page.keyboard.press("c")  # a box in the middle of the view
+    settle(page)
+    drawn = only_manual(server, pid)
+    for _ in range(3):
+        page.keyboard.press("ArrowRight")
+    settle(page)
+    assert xyxy(only_manual(server, pid))[0] == drawn["x0"] + 3
+    page.evaluate("window.notReloaded = true")
+    page.locator("#history-panel summary").click()
+    entries = page.locator("#history-list li")
+    entries.filter(has_text="create").first.get_by_role("button").click()
+    page.wait_for_function(
+        f"{R}.boxes().some(b => b.id === {drawn['id']} && b.x0 === {drawn['x0']})", timeout=10000
+    )
+    assert page.evaluate("window.notReloaded") is True
+    restored = only_manual(server, pid)
+    assert xyxy(restored) == xyxy(drawn) and restored["version"] > drawn["version"]
+    # The restored box is selected and editable at once: its next nudge is saved on top.
+    assert selected(page)["id"] == drawn["id"]
+    page.keyboard.press("ArrowDown")
+    settle(page)
+    assert xyxy(only_manual(server, pid)) == (drawn["x0"], drawn["y0"] + 1, drawn["x1"], drawn["y1"] + 1)
+    # The list is read again: the newest entry (the restore) offers no button.
+    entries.filter(has_text="restore").first.wait_for()
