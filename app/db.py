@@ -236,18 +236,6 @@ def get_engine(*, write: bool = False) -> Engine:
     return engine_for(settings.db_url, settings.busy_timeout_ms, immediate=write)
 
 
-def get_session() -> Iterator[Session]:
-    """FastAPI dependency: one read session per request."""
-    with Session(get_engine()) as session:
-        yield session
-
-
-def get_write_session() -> Iterator[Session]:
-    """FastAPI dependency: a session whose transactions take the write lock up front."""
-    with Session(get_engine(write=True)) as session:
-        yield session
-
-
 @contextmanager
 def session_scope(url: str | None = None, *, write: bool = False) -> Iterator[Session]:
     """A session outside a request (CLI, jobs); `url` picks another database."""

@@ -20,6 +20,7 @@ from app.config import Settings
 from app.db import get_engine
 from app.jobs.runner import Executor
 from app.models import Role
+from app.store import ImageStore
 
 
 async def app_settings(request: Request) -> Settings:
@@ -46,6 +47,14 @@ async def get_request_write_session() -> AsyncIterator[Session]:
 
 
 WriteSessionDep = Annotated[Session, Depends(get_request_write_session)]
+
+
+async def image_store(settings: SettingsDep) -> ImageStore:
+    """The app's image store: the frames, content-addressed, under the data directory."""
+    return ImageStore(settings.store_dir)
+
+
+ImageStoreDep = Annotated[ImageStore, Depends(image_store)]
 
 
 async def current_user_id(request: Request) -> int | None:

@@ -10,12 +10,10 @@ import sys
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
-from fastapi.staticfiles import StaticFiles
 
 from app.auth import install_auth_errors
 from app.config import Settings, get_settings
@@ -24,7 +22,6 @@ from app.routes import include_routers
 from app.services.errors import ConflictError, NotFoundError, TooLargeError, UnsupportedError
 
 log = logging.getLogger("knots")
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
 def error_response(exc: KnotsError) -> JSONResponse:
@@ -112,8 +109,6 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
     install_auth_errors(app)
     include_routers(app)
     app.add_middleware(ServerTiming)
-    if STATIC_DIR.is_dir():
-        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
 
 

@@ -87,18 +87,6 @@ class User(UserBase, table=True):
     version: int = 1
 
 
-class UserPublic(UserBase):
-    id: int
-    created_at: datetime
-    active: bool = True
-    version: int = 1
-
-
-class UsersPublic(SQLModel):
-    data: list[UserPublic]
-    count: int
-
-
 class UserCreate(SQLModel):
     name: str = Field(min_length=1, max_length=200)
     role: Role = Role.reviewer
@@ -357,6 +345,8 @@ class Box(BoxBase, table=True):
     param_set_id: int | None = Field(default=None, foreign_key="param_set.id", ondelete="SET NULL")
     # The optical box whose azimuth produced this automatic box.
     optical_box_id: int | None = None
+    # The automatic (or predicted) box a reviewer accepted as this manual one.
+    parent_box_id: int | None = Field(default=None, foreign_key="box.id", ondelete="SET NULL")
     version: int = 1
     created_at: datetime = Field(default_factory=utcnow)
     updated_at: datetime = Field(default_factory=utcnow)
@@ -406,6 +396,7 @@ class BoxPublic(BaseModel):
     bearing_deg: list[float] | None
     param_set_id: int | None = None
     optical_box_id: int | None = None
+    parent_box_id: int | None = None
 
 
 class BoxRevision(SQLModel, table=True):

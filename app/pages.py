@@ -8,13 +8,14 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlencode
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
-from sqlmodel import Session, col, select
+from sqlmodel import col, select
 
-from app.db import get_session
-from app.models import LabelClass, Pair, Survey
+from app.deps import SessionDep
+from app.models import Pair, Survey
+from app.services.surveys import survey_classes
 
 ROOT = Path(__file__).resolve().parent.parent
 STATIC_DIR = ROOT / "static"
@@ -83,13 +84,6 @@ def error_page(request: Request, status_code: int, title: str, message: str) -> 
     return render(request, "error.html", {}, status_code=status_code, title=title, message=message)
 
 
-def survey_classes(session: Session, survey_id: int) -> list[str]:
-    rows = session.exec(
-        select(LabelClass).where(LabelClass.survey_id == survey_id).order_by(col(LabelClass.position))
-    ).all()  # type: ignore[arg-type]
-    return [r.name for r in rows]
-
-
 def filter_query(request: Request) -> str:
     """The pair-list filters of the current URL, passed on unchanged to the API."""
     pairs = [(k, v) for k, v in request.query_params.multi_items() if k in FILTER_KEYS and v != ""]
@@ -110,7 +104,7 @@ def surveys_page(request: Request) -> HTMLResponse:
 
 
 @router.get("/surveys/{survey_id}", response_class=HTMLResponse)
-def survey_page(request: Request, survey_id: int, session: Session = Depends(get_session)) -> HTMLResponse:
+def survey_page(request: Request, survey_id: int, session: SessionDep) -> HTMLResponse:
     survey = session.get(Survey, survey_id)
     if survey is None:
         return error_page(
@@ -119,14 +113,14 @@ def survey_page(request: Request, survey_id: int, session: Session = Depends(get
     data = {
         "survey_id": survey_id,
         "survey_name": survey.name,
-        "classes": survey_classes(session, survey_id),
+        "classes": survey_classes(session=session, survey_id=survey_id),
         "filter_query": filter_query(request),
     }
     return render(request, "survey.html", data, nav="surveys", filters=dict(request.query_params))
 
 
 @router.get("/pairs/{pair_id}", response_class=HTMLResponse)
-def review_page(request: Request, pair_id: int, session: Session = Depends(get_session)) -> HTMLResponse:
+def review_page(request: Request, pair_id: int, session: SessionDep) -> HTMLResponse:
     pair = session.get(Pair, pair_id)
     if pair is None:
         return error_page(request, 404, "Pair not found", f"There is no pair {pair_id}.")
@@ -136,7 +130,7 @@ def review_page(request: Request, pair_id: int, session: Session = Depends(get_s
         "pair_index": pair.index,
         "survey_id": pair.survey_id,
         "survey_name": survey.name if survey else "",
-        "classes": survey_classes(session, pair.survey_id),
+        "classes": survey_classes(session=session, survey_id=pair.survey_id),
         "filter_query": filter_query(request),
         "preset": request.query_params.get("preset"),
         "user": signed_in(request),
@@ -147,7 +141,7 @@ def review_page(request: Request, pair_id: int, session: Session = Depends(get_s
 
 
 @router.get("/dashboard", response_class=HTMLResponse)
-def dashboard_all(request: Request, session: Session = Depends(get_session)) -> HTMLResponse:
+def dashboard_all(request: Request, session: SessionDep) -> HTMLResponse:
     surveys = [
         {"id": s.id, "name": s.name} for s in session.exec(select(Survey).order_by(col(Survey.id))).all()
     ]
@@ -155,9 +149,7 @@ def dashboard_all(request: Request, session: Session = Depends(get_session)) -> 
 
 
 @router.get("/surveys/{survey_id}/dashboard", response_class=HTMLResponse)
-def dashboard_survey(
-    request: Request, survey_id: int, session: Session = Depends(get_session)
-) -> HTMLResponse:
+def dashboard_survey(request: Request, survey_id: int, session: SessionDep) -> HTMLResponse:
     survey = session.get(Survey, survey_id)
     if survey is None:
         return error_page(request, 404, "Survey not found", f"There is no survey {survey_id}.")
@@ -168,7 +160,7 @@ def dashboard_survey(
         "survey_id": survey_id,
         "survey_name": survey.name,
         "surveys": surveys,
-        "classes": survey_classes(session, survey_id),
+        "classes": survey_classes(session=session, survey_id=survey_id),
     }
     return render(request, "dashboard.html", data, nav="dashboard")
 

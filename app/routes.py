@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, FastAPI
 
+from app import pages
 from app.api import auth, boxes, dashboard, exchange, history, images, jobs, models, pairs, surveys, users
 from app.deps import authorize
 
@@ -27,9 +28,5 @@ def include_routers(app: FastAPI) -> None:
     guarded = [Depends(authorize)]
     for router in API_ROUTERS:
         app.include_router(router, dependencies=guarded)
-    try:
-        from app import pages  # the HTML pages (and /static)
-    except ImportError:
-        return
-    app.include_router(pages.router, dependencies=guarded)
+    app.include_router(pages.router, dependencies=guarded)  # the HTML pages and /static
     app.include_router(auth.pages_router, dependencies=guarded)  # POST /login (form), /admin

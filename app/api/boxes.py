@@ -6,11 +6,11 @@ from typing import Any
 
 from fastapi import APIRouter, Response, status
 
-from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.models import BoxPublic, BoxUpdate, Modality
-from app.services.autolabel import retransfer_if_optical, retransfer_pair
+from app.services.autolabel import retransfer_pair
 from app.services.boxes import accept_box, box_public, delete_box, get_box, update_box, user_names
-from app.store import ImageStore
+from app.services.pairs import box_answer
 
 router = APIRouter(prefix="/api/boxes", tags=["boxes"])
 
@@ -26,26 +26,22 @@ def edit_box(
     box_id: int,
     body: BoxUpdate,
     session: WriteSessionDep,
-    settings: SettingsDep,
+    store: ImageStoreDep,
     user_id: UserIdDep,
     names: ActorNamesDep,
 ) -> dict[str, Any]:
     """Change a box at `version`; an optical box re-runs the transfer (`retransfer` in the answer)."""
     box = update_box(session=session, box_id=box_id, data=body, user_id=user_id)
-    out = box_public(box, names).model_dump(mode="json")
-    detail = retransfer_if_optical(session=session, store=ImageStore(settings.store_dir), box=box)
-    if detail is not None:
-        out["retransfer"] = detail
-    return out
+    return box_answer(session=session, store=store, box=box, names=names)
 
 
 @router.delete("/{box_id}", status_code=status.HTTP_204_NO_CONTENT)
 def remove_box(
-    box_id: int, version: int, session: WriteSessionDep, settings: SettingsDep, user_id: UserIdDep
+    box_id: int, version: int, session: WriteSessionDep, store: ImageStoreDep, user_id: UserIdDep
 ) -> Response:
     box = delete_box(session=session, box_id=box_id, version=version, user_id=user_id)
     if box.modality == Modality.optical:
-        retransfer_pair(session=session, store=ImageStore(settings.store_dir), pair_id=box.pair_id)
+        retransfer_pair(session=session, store=store, pair_id=box.pair_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 

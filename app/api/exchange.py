@@ -18,7 +18,7 @@ from app.jobs.tasks.export import export_zip
 from app.models import BoxSource, Job, JobKind, JobStatus, Modality
 from app.services.errors import NotFoundError
 from app.services.exchange import IMPORT_MAX_BYTES, import_frames, read_import, store_imported
-from app.services.pairs import get_survey, survey_classes
+from app.services.surveys import get_survey, survey_classes
 
 router = APIRouter(tags=["exchange"])
 

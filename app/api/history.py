@@ -7,11 +7,9 @@ from typing import Any
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
-from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
-from app.services.autolabel import retransfer_if_optical
-from app.services.boxes import box_public
+from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.services.history import pair_history, restore_revision
-from app.store import ImageStore
+from app.services.pairs import box_answer
 
 router = APIRouter(tags=["history"])
 
@@ -36,7 +34,7 @@ def restore(
     revision_id: int,
     body: RestoreRequest,
     session: WriteSessionDep,
-    settings: SettingsDep,
+    store: ImageStoreDep,
     user_id: UserIdDep,
     names: ActorNamesDep,
 ) -> dict[str, Any]:
@@ -45,8 +43,4 @@ def restore(
     An optical box re-runs the transfer, as an edit does, and the answer carries `retransfer`.
     """
     box = restore_revision(session=session, revision_id=revision_id, version=body.version, user_id=user_id)
-    out = box_public(box, names).model_dump(mode="json")
-    detail = retransfer_if_optical(session=session, store=ImageStore(settings.store_dir), box=box)
-    if detail is not None:
-        out["retransfer"] = detail
-    return out
+    return box_answer(session=session, store=store, box=box, names=names)

@@ -13,7 +13,7 @@ from app.api.uploads import receive_file
 from app.core.errors import InputError
 from app.deps import SessionDep, SettingsDep, WriteSessionDep
 from app.models import DetectionModel, ModelPublic, ModelsPublic
-from app.services.pairs import get_survey, survey_classes
+from app.services.surveys import get_survey, survey_classes
 from app.store import sha256_file
 
 router = APIRouter(prefix="/api/models", tags=["models"])

@@ -8,12 +8,11 @@ from fastapi import APIRouter, Query, Response, status
 from pydantic import BaseModel, Field
 
 from app.api.responses import FastJSONResponse
-from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSessionDep
+from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
-from app.services.autolabel import retransfer_if_optical, retransfer_pair
-from app.services.boxes import box_public, create_box
-from app.services.pairs import PairFilters, get_pair, list_pairs, pair_detail, set_review
-from app.store import ImageStore
+from app.services.autolabel import retransfer_pair
+from app.services.boxes import create_box
+from app.services.pairs import PairFilters, box_answer, get_pair, list_pairs, pair_detail, set_review
 
 router = APIRouter(tags=["pairs"])
 
@@ -74,13 +73,13 @@ def update_review(
 
 @router.post("/api/pairs/{pair_id}/retransfer")
 def retransfer(
-    pair_id: int, body: RetransferRequest, session: WriteSessionDep, settings: SettingsDep
+    pair_id: int, body: RetransferRequest, session: WriteSessionDep, store: ImageStoreDep
 ) -> dict[str, Any]:
     """Re-run the transfer for this pair from its current optical boxes; answers the new PairDetail."""
     get_pair(session=session, pair_id=pair_id)
     retransfer_pair(
         session=session,
-        store=ImageStore(settings.store_dir),
+        store=store,
         pair_id=pair_id,
         preset_name=body.preset,
         overrides=body.params or None,
@@ -93,15 +92,11 @@ def add_box(
     pair_id: int,
     body: BoxCreate,
     session: WriteSessionDep,
-    settings: SettingsDep,
+    store: ImageStoreDep,
     user_id: UserIdDep,
     names: ActorNamesDep,
 ) -> dict[str, Any]:
     """Draw a box; an optical box re-runs the transfer and the answer carries `retransfer` (PairDetail)."""
     pair = get_pair(session=session, pair_id=pair_id)
     box = create_box(session=session, pair=pair, data=body, user_id=user_id)
-    out = box_public(box, names).model_dump(mode="json")
-    detail = retransfer_if_optical(session=session, store=ImageStore(settings.store_dir), box=box)
-    if detail is not None:
-        out["retransfer"] = detail
-    return out
+    return box_answer(session=session, store=store, box=box, names=names)

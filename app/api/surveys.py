@@ -4,23 +4,21 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
-from sqlmodel import Session, select
+from sqlmodel import Session
 
 from app.api.uploads import receive_file
 from app.db import get_engine
 from app.deps import SessionDep, SettingsDep, WriteSessionDep
-from app.models import Survey, SurveyPublic, SurveysPublic
+from app.models import SurveyPublic, SurveysPublic
 from app.services.ingest import ingest_bundle, staging_upload_path
-from app.services.pairs import delete_survey, get_survey, survey_public
+from app.services.surveys import delete_survey, get_survey, survey_public, surveys_public
 
 router = APIRouter(prefix="/api/surveys", tags=["surveys"])
 
 
 @router.get("", response_model=SurveysPublic)
 def list_surveys(session: SessionDep) -> SurveysPublic:
-    surveys = session.exec(select(Survey).order_by(Survey.id)).all()  # type: ignore[arg-type]
-    data = [survey_public(session=session, survey=s) for s in surveys]
-    return SurveysPublic(data=data, count=len(data))
+    return surveys_public(session=session)
 
 
 @router.post(

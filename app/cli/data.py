@@ -402,7 +402,7 @@ def _import_into_survey(
     from app.models import BoxSource as DbSource
     from app.models import Modality
     from app.services.exchange import import_frames, read_import, store_imported
-    from app.services.pairs import get_survey, survey_classes
+    from app.services.surveys import get_survey, survey_classes
 
     if modality not in ("sonar", "optical"):
         raise InputError("--modality must be sonar or optical", field="modality")

@@ -106,7 +106,7 @@ def ingest(
     from app.db import get_engine
     from app.migrate import upgrade_head
     from app.services.ingest import ingest_bundle
-    from app.services.pairs import survey_public
+    from app.services.surveys import survey_public
 
     settings = _settings()
     upgrade_head(settings.db_url)

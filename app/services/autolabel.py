@@ -24,7 +24,7 @@ from app.core.geometry import SonarGeometry
 from app.core.optics import CameraModel
 from app.core.params import TransferParams, preset
 from app.models import Box, BoxSource, Modality, ParamSet, TransferOutcome, utcnow
-from app.services.boxes import refresh_pairs_stats, sonar_extents, to_core
+from app.services.boxes import box_row, replace_boxes, to_core
 from app.store import ImageStore
 
 OpticalChoice = Literal["auto", "imported", "optical_detection"]
@@ -181,7 +181,6 @@ def compute_transfer(
                 "y1": y1,
                 "score": box.score,
                 "optical_box_id": optical[index].id if index is not None else None,
-                **sonar_extents((x0, y0, x1, y1), geometry),
             }
         )
         if index is not None:
@@ -192,11 +191,22 @@ def compute_transfer(
 
 
 def write_transfer(
-    *, session: Session, survey_id: int, result: PairTransfer, job_id: int | None, param_set: int | None
+    *,
+    session: Session,
+    survey_id: int,
+    geometry: SonarGeometry,
+    result: PairTransfer,
+    job_id: int | None,
+    param_set: int | None,
 ) -> int:
     """Replace the pair's automatic boxes with `result` (same transaction; manual boxes untouched)."""
     return write_transfers(
-        session=session, survey_id=survey_id, results=[result], job_id=job_id, param_set=param_set
+        session=session,
+        survey_id=survey_id,
+        geometry=geometry,
+        results=[result],
+        job_id=job_id,
+        param_set=param_set,
     )
 
 
@@ -204,6 +214,7 @@ def write_transfers(
     *,
     session: Session,
     survey_id: int,
+    geometry: SonarGeometry,
     results: list[PairTransfer],
     job_id: int | None,
     param_set: int | None,
@@ -212,38 +223,25 @@ def write_transfers(
     if not results:
         return 0
     pair_ids = [r.pair_id for r in results]
-    old_ids = list(
-        session.execute(
-            select(col(Box.id)).where(col(Box.pair_id).in_(pair_ids), col(Box.source) == BoxSource.auto)
-        ).scalars()
-    )
     session.execute(delete(TransferOutcome).where(col(TransferOutcome.pair_id).in_(pair_ids)))
     now = utcnow()
     rows = [
-        {
-            "pair_id": result.pair_id,
-            "survey_id": survey_id,
-            "modality": Modality.sonar,
-            "source": BoxSource.auto,
-            "job_id": job_id,
-            "param_set_id": param_set,
-            "version": 1,
-            "created_at": now,
-            "updated_at": now,
-            **box,
-        }
+        box_row(
+            pair_id=result.pair_id,
+            survey_id=survey_id,
+            modality=Modality.sonar,
+            source=BoxSource.auto,
+            box=core_boxes.Box(box["x0"], box["y0"], box["x1"], box["y1"], box["label"], box["score"]),
+            geometry=geometry,
+            job_id=job_id,
+            param_set_id=param_set,
+            optical_box_id=box["optical_box_id"],
+            now=now,
+        )
         for result in results
         for box in result.boxes
     ]
-    box_ids: list[int] = []
-    if rows:
-        box_ids = list(
-            session.execute(insert(Box).returning(col(Box.id), sort_by_parameter_order=True), rows).scalars()
-        )
-    # Old boxes go after the new ones are in: new ids then lie above every old one, as with
-    # write_transfer pair by pair, instead of reusing the ids just freed (a page may still hold them).
-    if old_ids:
-        session.execute(delete(Box).where(col(Box.id).in_(old_ids)))
+    box_ids = replace_boxes(session=session, pair_ids=pair_ids, source=BoxSource.auto, rows=rows)
     outcome_rows = []
     first = 0  # index in box_ids of the current pair's first new box
     for result in results:
@@ -257,7 +255,6 @@ def write_transfers(
         first += len(result.boxes)
     if outcome_rows:
         session.execute(insert(TransferOutcome), outcome_rows)
-    refresh_pairs_stats(session=session, pair_ids=pair_ids)
     return len(box_ids)
 
 
@@ -337,6 +334,7 @@ def retransfer_pair(
     count = write_transfer(
         session=session,
         survey_id=survey.id,
+        geometry=geometry,
         result=result,
         job_id=None,
         param_set=set_id,

@@ -1,12 +1,15 @@
-"""Boxes: create, update, delete and accept with versions and an audit trail; pair statistics."""
+"""Every write of a box row: the row builder, the one insert and the one delete (each with its audit
+revision and the pair statistics), edits with versions, accept and restore; the box as the API shows it.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from datetime import datetime
 from typing import Any, cast
 
-from sqlalchemy import bindparam, delete, inspect, select, update
+from sqlalchemy import bindparam, delete, insert, inspect, select, update
 from sqlalchemy.orm import InstrumentedAttribute, load_only
 from sqlmodel import Session, col
 
@@ -21,7 +24,6 @@ from app.models import (
     BoxRevision,
     BoxSource,
     BoxUpdate,
-    LabelClass,
     Modality,
     Pair,
     Survey,
@@ -29,18 +31,27 @@ from app.models import (
     utcnow,
 )
 from app.services.errors import ConflictError, NotFoundError
+from app.services.surveys import survey_classes
 
 AGREE_IOU = 0.5
-_GEOMETRY_CACHE: dict[int, SonarGeometry] = {}
+EXTENT_COLUMNS = ("range_m_lo", "range_m_hi", "bearing_deg_lo", "bearing_deg_hi")
+_GEOMETRY_CACHE: dict[tuple[int, datetime], SonarGeometry] = {}
+
+
+def survey_key(survey: Survey) -> tuple[int, datetime]:
+    """What identifies a survey in a cache: SQLite hands a deleted survey's id to the next one, so the
+    id alone could serve the new survey what belonged to the old; the creation time tells them apart."""
+    assert survey.id is not None, "a stored survey has an id"
+    return survey.id, survey.created_at
 
 
 def survey_geometry(survey: Survey) -> SonarGeometry:
-    """The survey's sonar grid (cached per survey id; a survey's geometry never changes)."""
-    assert survey.id is not None
-    cached = _GEOMETRY_CACHE.get(survey.id)
+    """The survey's sonar grid (cached per survey; a survey's geometry never changes)."""
+    key = survey_key(survey)
+    cached = _GEOMETRY_CACHE.get(key)
     if cached is None or cached.n_ranges != survey.sonar_height:
         cached = SonarSpec.from_json(survey.sonar).geometry(survey.sonar_height)
-        _GEOMETRY_CACHE[survey.id] = cached
+        _GEOMETRY_CACHE[key] = cached
     return cached
 
 
@@ -84,6 +95,7 @@ def box_public(box: Box, user_names: dict[int, str] | None = None) -> BoxPublic:
         bearing_deg=[box.bearing_deg_lo, box.bearing_deg_hi] if has_bearing else None,  # type: ignore[list-item]
         param_set_id=box.param_set_id,
         optical_box_id=box.optical_box_id,
+        parent_box_id=box.parent_box_id,
     )
 
 
@@ -98,8 +110,208 @@ def user_names(session: Session, boxes: Sequence[Box]) -> dict[int, str]:
 
 
 def snapshot(box: Box) -> dict[str, Any]:
-    """A box as JSON for the audit trail and 409 answers."""
+    """A box as JSON for the audit trail and 409 answers: the one shape of every revision's box."""
     return box_public(box).model_dump(mode="json")
+
+
+def box_row(
+    *,
+    pair_id: int,
+    survey_id: int,
+    modality: Modality,
+    source: BoxSource,
+    box: core_boxes.Box,
+    geometry: SonarGeometry | None = None,
+    user_id: int | None = None,
+    job_id: int | None = None,
+    param_set_id: int | None = None,
+    optical_box_id: int | None = None,
+    parent_box_id: int | None = None,
+    box_id: int | None = None,
+    version: int = 1,
+    now: datetime | None = None,
+) -> dict[str, Any]:
+    """Every column of a new box row, for `insert_boxes`: the same keys each time, so rows batch.
+
+    A sonar box takes its range and bearing extents from `geometry` (required for one).
+    `box_id` is given only to bring a deleted box back under its old id.
+    """
+    if modality == Modality.sonar and geometry is None:
+        raise ValueError("a sonar box row needs the survey's geometry for its extents")
+    stamp = now or utcnow()
+    row: dict[str, Any] = {
+        "pair_id": pair_id,
+        "survey_id": survey_id,
+        "modality": modality,
+        "source": source,
+        "label": box.label,
+        "x0": float(box.x0),
+        "y0": float(box.y0),
+        "x1": float(box.x1),
+        "y1": float(box.y1),
+        "score": None if box.score is None else float(box.score),
+        "job_id": job_id,
+        "user_id": user_id,
+        "param_set_id": param_set_id,
+        "optical_box_id": optical_box_id,
+        "parent_box_id": parent_box_id,
+        "version": version,
+        "created_at": stamp,
+        "updated_at": stamp,
+        **(
+            sonar_extents(box.xyxy, geometry)
+            if geometry is not None and modality == Modality.sonar
+            else dict.fromkeys(EXTENT_COLUMNS)
+        ),
+    }
+    if box_id is not None:
+        row["id"] = box_id
+    return row
+
+
+def _refresh_stats(session: Session, written: Iterable[tuple[int, Modality, BoxSource]]) -> None:
+    """Refresh the statistics of the pairs of the written (pair id, modality, source) boxes that
+    count in them: automatic and manual sonar boxes."""
+    ids = sorted({
+        pair_id
+        for pair_id, modality, source in written
+        if modality == Modality.sonar and source in (BoxSource.auto, BoxSource.manual)
+    })
+    if len(ids) == 1:  # a reviewer's save: the precompiled single-pair statements
+        refresh_pair_stats(session=session, pair_id=ids[0])
+        return
+    for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
+        refresh_pairs_stats(session=session, pair_ids=ids[start : start + 900])
+
+
+def _written_rows(rows: Iterable[Mapping[str, Any]]) -> list[tuple[int, Modality, BoxSource]]:
+    return [(row["pair_id"], row["modality"], row["source"]) for row in rows]
+
+
+def _written_boxes(boxes: Iterable[Box]) -> list[tuple[int, Modality, BoxSource]]:
+    return [(box.pair_id, box.modality, box.source) for box in boxes]
+
+
+def _record(
+    session: Session,
+    *,
+    box_id: int | None,
+    pair_id: int,
+    action: str,
+    user_id: int | None,
+    before: dict[str, Any] | None,
+    after: dict[str, Any] | None,
+) -> None:
+    session.add(
+        BoxRevision(
+            box_id=box_id, pair_id=pair_id, action=action, user_id=user_id, before=before, after=after
+        )
+    )
+
+
+def _insert(
+    session: Session, rows: Sequence[Mapping[str, Any]], action: str | None, user_id: int | None
+) -> list[int]:
+    if not rows:
+        return []
+    statement = insert(Box).returning(col(Box.id), sort_by_parameter_order=True)
+    ids = list(session.execute(statement, list(rows)).scalars())
+    if action is not None:
+        for box_id, row in zip(ids, rows, strict=True):
+            after = snapshot(Box(**{**row, "id": box_id}))
+            _record(session, box_id=box_id, pair_id=row["pair_id"], action=action, user_id=user_id,
+                    before=None, after=after)
+    return ids
+
+
+_BOX_COLUMNS = tuple(getattr(Box, c.key) for c in Box.__table__.columns)  # type: ignore[attr-defined]
+
+
+def _delete(session: Session, where: Sequence[Any], action: str | None, user_id: int | None) -> list[Box]:
+    removed = [
+        Box(**row._asdict()) for row in session.execute(delete(Box).where(*where).returning(*_BOX_COLUMNS))
+    ]
+    if action is not None:
+        for box in removed:
+            _record(session, box_id=box.id, pair_id=box.pair_id, action=action, user_id=user_id,
+                    before=snapshot(box), after=None)
+    return removed
+
+
+def insert_boxes(
+    *,
+    session: Session,
+    rows: Sequence[Mapping[str, Any]],
+    action: str | None = None,
+    user_id: int | None = None,
+) -> list[int]:
+    """Insert rows made by `box_row` in one batch and return their ids, in order.
+
+    With an `action` ("create", "import", "accept", "restore") each box gets its audit revision, the
+    new box as `after`. The statistics of the pairs the boxes count in are refreshed in the same
+    transaction; the caller commits.
+    """
+    ids = _insert(session, rows, action, user_id)
+    _refresh_stats(session, _written_rows(rows))
+    return ids
+
+
+def delete_boxes(
+    *, session: Session, where: Sequence[Any], action: str | None = None, user_id: int | None = None
+) -> list[Box]:
+    """Delete the boxes matching `where` in one statement and return them as they were (detached).
+
+    With an `action` ("delete") each box gets its audit revision, the removed box as `before`. The
+    pair statistics follow as with `insert_boxes`.
+    """
+    removed = _delete(session, where, action, user_id)
+    _refresh_stats(session, _written_boxes(removed))
+    return removed
+
+
+def replace_boxes(
+    *,
+    session: Session,
+    pair_ids: Sequence[int],
+    source: BoxSource,
+    rows: Sequence[Mapping[str, Any]],
+    modality: Modality | None = None,
+    action: str | None = None,
+    user_id: int | None = None,
+) -> list[int]:
+    """Put the boxes of `rows` in place of the pairs' boxes of `source` (and `modality`); returns the
+    new ids, in order.
+
+    The new boxes go in first, so none takes the id of a box it replaces (a page or a revision may
+    still name that one). With an `action`, the new boxes get `action` revisions and the old ones
+    "delete" revisions. The pair statistics are refreshed once, for both.
+    """
+    by_pair = box_ids_by_pair(session=session, pair_ids=pair_ids, source=source, modality=modality)
+    old_ids = [box_id for ids in by_pair.values() for box_id in ids]
+    ids = _insert(session, rows, action, user_id)
+    removed: list[Box] = []
+    for start in range(0, len(old_ids), 900):  # SQLite's bound-parameter limit
+        where = [col(Box.id).in_(old_ids[start : start + 900])]
+        removed += _delete(session, where, "delete" if action is not None else None, user_id)
+    _refresh_stats(session, _written_rows(rows) + _written_boxes(removed))
+    return ids
+
+
+def box_ids_by_pair(
+    *, session: Session, pair_ids: Sequence[int], source: BoxSource, modality: Modality | None = None
+) -> dict[int, list[int]]:
+    """The ids of the pairs' boxes of `source` (and `modality`), by pair; pairs without any are left out."""
+    out: dict[int, list[int]] = {}
+    ids = sorted(set(pair_ids))
+    for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
+        where = [col(Box.pair_id).in_(ids[start : start + 900]), col(Box.source) == source]
+        if modality is not None:
+            where.append(col(Box.modality) == modality)
+        for pair_id, box_id in session.execute(
+            select(col(Box.pair_id), col(Box.id)).where(*where).order_by(col(Box.id))
+        ):
+            out.setdefault(pair_id, []).append(box_id)
+    return out
 
 
 def sonar_matches(auto: Sequence[Box], manual: Sequence[Box]) -> list[Match]:
@@ -174,18 +386,9 @@ def refresh_pairs_stats(*, session: Session, pair_ids: Sequence[int]) -> None:
     )
 
 
-def _survey_classes(session: Session, survey_id: int) -> list[str]:
-    return list(
-        session.execute(
-            select(col(LabelClass.name))
-            .where(col(LabelClass.survey_id) == survey_id)
-            .order_by(col(LabelClass.position))
-        ).scalars()
-    )
-
-
 def _survey_sizes(session: Session, survey_id: int) -> Survey:
-    """The survey with its image sizes only (what a save checks); the sonar grid loads on first use."""
+    """The survey with its image sizes (what a save checks) and its cache key; the sonar grid loads
+    on first use."""
     survey = session.get(
         Survey,
         survey_id,
@@ -193,7 +396,8 @@ def _survey_sizes(session: Session, survey_id: int) -> Survey:
             load_only(
                 *cast(
                     "tuple[InstrumentedAttribute[Any], ...]",
-                    (Survey.sonar_width, Survey.sonar_height, Survey.optical_width, Survey.optical_height),
+                    (Survey.created_at, Survey.sonar_width, Survey.sonar_height, Survey.optical_width,
+                     Survey.optical_height),
                 )
             )
         ],
@@ -224,23 +428,6 @@ def _checked_coords(
     values["x0"], values["x1"] = max(0.0, values["x0"]), min(float(width), values["x1"])
     values["y0"], values["y1"] = max(0.0, values["y0"]), min(float(height), values["y1"])
     return values
-
-
-def _record(
-    session: Session,
-    *,
-    box: Box,
-    pair_id: int,
-    action: str,
-    user_id: int | None,
-    before: dict[str, Any] | None,
-    after: dict[str, Any] | None,
-) -> None:
-    session.add(
-        BoxRevision(
-            box_id=box.id, pair_id=pair_id, action=action, user_id=user_id, before=before, after=after
-        )
-    )
 
 
 def commit_keeping(session: Session, box: Box) -> Box:
@@ -278,38 +465,23 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
         data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}),
         modality=data.modality,
         survey=survey,
-        classes=_survey_classes(session, survey.id),
+        classes=survey_classes(session=session, survey_id=survey.id),
     )
-    extents: dict[str, Any] = (
-        sonar_extents((values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey))
-        if data.modality == Modality.sonar
-        else {}
-    )
-    values["label"] = values.pop("cls")
-    box = Box(
+    row = box_row(
         pair_id=pair.id,
         survey_id=survey.id,
         modality=data.modality,
         source=data.source,
-        score=data.score,
+        box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["cls"], data.score),
+        geometry=_geometry_for(survey, data.modality),
         user_id=user_id,
-        **values,
-        **extents,
     )
-    session.add(box)
-    session.flush()
-    _record(
-        session,
-        box=box,
-        pair_id=pair.id,
-        action="create",
-        user_id=user_id,
-        before=None,
-        after=snapshot(box),
-    )
-    if box.modality == Modality.sonar:
-        refresh_pair_stats(session=session, pair_id=pair.id)
-    return commit_keeping(session, box)
+    [box_id] = insert_boxes(session=session, rows=[row], action="create", user_id=user_id)
+    return commit_keeping(session, get_box(session=session, box_id=box_id))
+
+
+def _geometry_for(survey: Survey, modality: Modality) -> SonarGeometry | None:
+    return survey_geometry(survey) if modality == Modality.sonar else None
 
 
 def update_box(
@@ -336,7 +508,10 @@ def update_box(
     changes = {k: v for k, v in changes.items() if v is not None}
     merged = {"cls": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
     values = _checked_coords(
-        merged, modality=box.modality, survey=survey, classes=_survey_classes(session, survey.id)
+        merged,
+        modality=box.modality,
+        survey=survey,
+        classes=survey_classes(session=session, survey_id=survey.id),
     )
     if box.modality == Modality.sonar:
         values |= sonar_extents(
@@ -363,15 +538,14 @@ def update_box(
     session.refresh(box)
     _record(
         session,
-        box=box,
+        box_id=box.id,
         pair_id=box.pair_id,
         action=action,
         user_id=user_id,
         before=before,
         after=snapshot(box),
     )
-    if box.modality == Modality.sonar:
-        refresh_pair_stats(session=session, pair_id=box.pair_id)
+    _refresh_stats(session, _written_boxes([box]))
     return commit_keeping(session, box)
 
 
@@ -385,56 +559,68 @@ def delete_box(*, session: Session, box_id: int, version: int, user_id: int | No
             snapshot(box),
             {"delete": True, "version": version},
         )
-    before = snapshot(box)
-    pair_id, modality = box.pair_id, box.modality
-    result = session.execute(delete(Box).where(col(Box.id) == box_id, col(Box.version) == version))
-    if result.rowcount != 1:  # type: ignore[attr-defined]
+    removed = delete_boxes(
+        session=session,
+        where=[col(Box.id) == box_id, col(Box.version) == version],
+        action="delete",
+        user_id=user_id,
+    )
+    if not removed:
         session.rollback()
         current = get_box(session=session, box_id=box_id)
         raise ConflictError(
             f"box {box_id} was changed by someone else meanwhile; reload it", snapshot(current)
         )
-    _record(session, box=box, pair_id=pair_id, action="delete", user_id=user_id, before=before, after=None)
-    if modality == Modality.sonar:
-        refresh_pair_stats(session=session, pair_id=pair_id)
     session.commit()
-    return box
+    return removed[0]
 
 
 def accept_box(*, session: Session, box_id: int, user_id: int | None) -> Box:
-    """Copy an automatic (or predicted) sonar box into a manual one; the automatic box stays."""
+    """Copy an automatic (or predicted) sonar box into a manual one that names it as its parent;
+    the automatic box stays."""
     source = get_box(session=session, box_id=box_id)
     if source.source == BoxSource.manual:
         raise InputError(f"box {box_id} is already manual", field="source")
-    manual = Box(
+    survey = _survey_sizes(session, source.survey_id)
+    row = box_row(
         pair_id=source.pair_id,
         survey_id=source.survey_id,
         modality=source.modality,
         source=BoxSource.manual,
-        label=source.label,
-        x0=source.x0,
-        y0=source.y0,
-        x1=source.x1,
-        y1=source.y1,
-        score=None,
+        box=core_boxes.Box(source.x0, source.y0, source.x1, source.y1, source.label),
+        geometry=_geometry_for(survey, source.modality),
         user_id=user_id,
-        range_m_lo=source.range_m_lo,
-        range_m_hi=source.range_m_hi,
-        bearing_deg_lo=source.bearing_deg_lo,
-        bearing_deg_hi=source.bearing_deg_hi,
+        parent_box_id=source.id,
     )
-    session.add(manual)
-    session.flush()
-    _record(
-        session,
-        box=manual,
-        pair_id=source.pair_id,
-        action="accept",
+    [manual_id] = insert_boxes(session=session, rows=[row], action="accept", user_id=user_id)
+    return commit_keeping(session, get_box(session=session, box_id=manual_id))
+
+
+def restore_deleted_box(
+    *, session: Session, box_id: int, pair_id: int, state: Mapping[str, Any], user_id: int | None
+) -> Box:
+    """Bring a deleted box back under its id, as `state` (a `snapshot`) shows it, one version on."""
+    pair = session.get(Pair, pair_id)
+    if pair is None:
+        raise NotFoundError(f"pair {pair_id} not found")
+    survey = _survey_sizes(session, pair.survey_id)
+    modality = Modality(state["modality"])
+    parent_id = state.get("parent_box_id")
+    if parent_id is not None and session.get(Box, parent_id) is None:
+        parent_id = None  # the box it was accepted from is gone since
+    row = box_row(
+        pair_id=pair_id,
+        survey_id=pair.survey_id,
+        modality=modality,
+        source=BoxSource(state["source"]),
+        box=core_boxes.Box(
+            state["x0"], state["y0"], state["x1"], state["y1"], state["cls"], state.get("score")
+        ),
+        geometry=_geometry_for(survey, modality),
         user_id=user_id,
-        before=snapshot(source),
-        after=snapshot(manual),
+        parent_box_id=parent_id,
+        box_id=box_id,
+        version=int(state.get("version", 1)) + 1,
     )
-    if manual.modality == Modality.sonar:
-        refresh_pair_stats(session=session, pair_id=source.pair_id)
-    commit_keeping(session, manual)
-    return manual
+    insert_boxes(session=session, rows=[row], action="restore", user_id=user_id)
+    return commit_keeping(session, get_box(session=session, box_id=box_id))

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
-from sqlalchemy import delete, insert, select
+from sqlalchemy import select
 from sqlalchemy.orm import InstrumentedAttribute
 from sqlmodel import Session, col
 
@@ -18,7 +18,6 @@ from app.core.errors import InputError
 from app.core.exchange import ExportItem, ImportReport
 from app.models import (
     Box,
-    BoxRevision,
     BoxSource,
     Modality,
     OpticalFrame,
@@ -28,8 +27,8 @@ from app.models import (
     Survey,
     utcnow,
 )
-from app.services.boxes import refresh_pair_stats, sonar_extents, survey_geometry
-from app.services.pairs import survey_classes
+from app.services.boxes import box_ids_by_pair, box_row, replace_boxes, survey_geometry
+from app.services.surveys import survey_classes
 from app.store import ImageStore
 
 IMPORT_MAX_BYTES = 1024**3  # an uploaded file; a zipped YOLO folder may expand to 4x this
@@ -292,101 +291,44 @@ def store_imported(
     """
     if source not in (BoxSource.imported, BoxSource.manual):
         raise InputError("imported boxes are stored as 'imported' or 'manual'", field="source")
-    classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
+    assert survey.id is not None, "a stored survey has an id"
+    classes = survey_classes(session=session, survey_id=survey.id)
     geometry = survey_geometry(survey) if modality == Modality.sonar else None
+    targets = {stem: pairs_by_stem.get(stem, []) for stem in report.boxes_by_stem}
+    labelled = box_ids_by_pair(
+        session=session,
+        pair_ids=[pid for pids in targets.values() for pid in pids],
+        source=source,
+        modality=modality,
+    )
     now = utcnow()
     rows: list[dict[str, Any]] = []
     touched: list[int] = []
     skipped: list[tuple[str, str]] = []
     for stem, boxes in report.boxes_by_stem.items():
-        for pid in pairs_by_stem.get(stem, []):
-            existing = (
-                session.execute(
-                    select(Box).where(
-                        col(Box.pair_id) == pid, col(Box.modality) == modality, col(Box.source) == source
-                    )
-                )
-                .scalars()
-                .all()
-            )
-            if existing and source == BoxSource.manual and not replace:
+        for pid in targets[stem]:
+            if pid in labelled and source == BoxSource.manual and not replace:
                 skipped.append(
                     (stem, "the pair already has manual boxes; import with replace=true to replace them")
                 )
                 continue
-            for old in existing:
-                if source == BoxSource.manual:
-                    session.add(
-                        BoxRevision(
-                            box_id=old.id,
-                            pair_id=pid,
-                            action="delete",
-                            user_id=user_id,
-                            before={
-                                "cls": old.label,
-                                "x0": old.x0,
-                                "y0": old.y0,
-                                "x1": old.x1,
-                                "y1": old.y1,
-                                "source": old.source.value,
-                            },
-                            after=None,
-                        )
-                    )
-            if existing:
-                session.execute(delete(Box).where(col(Box.id).in_([b.id for b in existing])))
             touched.append(pid)
-            for b in boxes:
-                if b.label not in classes:
-                    continue
-                extents = sonar_extents(b.xyxy, geometry) if geometry is not None else {}
-                rows.append(
-                    {
-                        "pair_id": pid,
-                        "survey_id": survey.id,
-                        "modality": modality,
-                        "source": source,
-                        "label": b.label,
-                        "x0": b.x0,
-                        "y0": b.y0,
-                        "x1": b.x1,
-                        "y1": b.y1,
-                        "score": b.score,
-                        "user_id": user_id,
-                        "version": 1,
-                        "created_at": now,
-                        "updated_at": now,
-                        **extents,
-                    }
-                )
-    if rows:
-        session.execute(insert(Box), rows)
-    if source == BoxSource.manual and rows:
-        created = session.execute(
-            select(
-                col(Box.id), col(Box.pair_id), col(Box.label), col(Box.x0), col(Box.y0), col(Box.x1),
-                col(Box.y1),
-            ).where(
-                col(Box.pair_id).in_(touched),
-                col(Box.source) == source,
-                col(Box.modality) == modality,
-                col(Box.created_at) == now,
+            rows.extend(
+                box_row(pair_id=pid, survey_id=survey.id, modality=modality, source=source, box=b,
+                        geometry=geometry, user_id=user_id, now=now)
+                for b in boxes
+                if b.label in classes
             )
-        ).all()
-        for bid, pid, label, x0, y0, x1, y1 in created:
-            session.add(
-                BoxRevision(
-                    box_id=bid,
-                    pair_id=pid,
-                    action="import",
-                    user_id=user_id,
-                    before=None,
-                    after={"cls": label, "x0": x0, "y0": y0, "x1": x1, "y1": y1, "source": source.value},
-                )
-            )
-    if modality == Modality.sonar:
-        for pid in set(touched):
-            refresh_pair_stats(session=session, pair_id=pid)
+    replace_boxes(
+        session=session,
+        pair_ids=touched,
+        source=source,
+        modality=modality,
+        rows=rows,
+        # Manual boxes keep an audit trail; imported ones are labels that come and go wholesale.
+        action="import" if source == BoxSource.manual else None,
+        user_id=user_id,
+    )
     session.commit()
     return {"boxes": len(rows), "pairs": len(set(touched)), "skipped_pairs": [list(s) for s in skipped]}
 

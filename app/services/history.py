@@ -8,11 +8,12 @@ from sqlalchemy import select
 from sqlmodel import Session, col
 
 from app.core.errors import InputError
-from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User, utcnow
-from app.services.boxes import _record, commit_keeping, refresh_pair_stats, snapshot, update_box
+from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User
+from app.services.boxes import restore_deleted_box, update_box
 from app.services.errors import ConflictError, NotFoundError
 
 RESTORABLE_SOURCES = {BoxSource.manual.value, BoxSource.imported.value, BoxSource.optical_detection.value}
+MODALITIES = {m.value for m in Modality}
 
 
 def pair_history(*, session: Session, pair_id: int, limit: int = 200) -> list[dict[str, Any]]:
@@ -38,7 +39,9 @@ def pair_history(*, session: Session, pair_id: int, limit: int = 200) -> list[di
                 "at": revision.at.isoformat(),
                 "before": revision.before,
                 "after": revision.after,
-                "restorable": state is not None and state.get("source") in RESTORABLE_SOURCES,
+                "restorable": state is not None
+                and state.get("source") in RESTORABLE_SOURCES
+                and state.get("modality") in MODALITIES,
             }
         )
     return out
@@ -66,6 +69,12 @@ def restore_revision(*, session: Session, revision_id: int, version: int | None,
             f"revision {revision_id} shows a {state.get('source')} box; accept it as manual instead",
             field="id",
         )
+    if state.get("modality") not in MODALITIES:
+        # Only imports before the one snapshot shape wrote these, for boxes since deleted.
+        raise InputError(
+            f"revision {revision_id} does not record whether its box was sonar or optical; draw it again",
+            field="id",
+        )
     box_id = revision.box_id
     assert box_id is not None
     existing = session.get(Box, box_id)
@@ -81,44 +90,6 @@ def restore_revision(*, session: Session, revision_id: int, version: int | None,
     if version is not None and version != 0:
         current = {"deleted": True, "box_id": box_id}
         raise ConflictError(f"box {box_id} is deleted; send version 0 (or none) to bring it back", current)
-    box = Box(
-        id=box_id,
-        pair_id=revision.pair_id,
-        survey_id=_survey_of(session, revision.pair_id),
-        modality=Modality(state["modality"]),
-        source=BoxSource(state["source"]),
-        label=state["cls"],
-        x0=state["x0"],
-        y0=state["y0"],
-        x1=state["x1"],
-        y1=state["y1"],
-        score=state.get("score"),
-        user_id=user_id,
-        version=int(state.get("version", 1)) + 1,
-        updated_at=utcnow(),
-        range_m_lo=(state.get("range_m") or [None, None])[0],
-        range_m_hi=(state.get("range_m") or [None, None])[1],
-        bearing_deg_lo=(state.get("bearing_deg") or [None, None])[0],
-        bearing_deg_hi=(state.get("bearing_deg") or [None, None])[1],
+    return restore_deleted_box(
+        session=session, box_id=box_id, pair_id=revision.pair_id, state=state, user_id=user_id
     )
-    session.add(box)
-    session.flush()
-    _record(
-        session,
-        box=box,
-        pair_id=revision.pair_id,
-        action="restore",
-        user_id=user_id,
-        before=None,
-        after=snapshot(box),
-    )
-    if box.modality == Modality.sonar:
-        refresh_pair_stats(session=session, pair_id=revision.pair_id)
-    return commit_keeping(session, box)
-
-
-def _survey_of(session: Session, pair_id: int) -> int:
-    pair = session.get(Pair, pair_id)
-    if pair is None:
-        raise NotFoundError(f"pair {pair_id} not found")
-    return pair.survey_id

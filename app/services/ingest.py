@@ -26,7 +26,6 @@ from app.core.bundle import Bundle, FrameRecord, load_bundle, pair_bundle, safe_
 from app.core.errors import InputError, ProblemList
 from app.core.imagesize import header_problem
 from app.models import (
-    Box,
     BoxSource,
     LabelClass,
     Modality,
@@ -36,7 +35,7 @@ from app.models import (
     Survey,
     utcnow,
 )
-from app.services.boxes import pair_stats, sonar_extents
+from app.services.boxes import box_row, insert_boxes
 from app.store import ImageStore
 
 log = logging.getLogger("knots.ingest")
@@ -354,8 +353,6 @@ def _write_survey(
     now = utcnow()
     pair_rows = []
     for index, sonar_index in enumerate(paired):
-        manual = sonar_labels.get(sonar_index, [])
-        stats = pair_stats([], [_stat_box(b) for b in manual])
         pair_rows.append(
             {
                 "survey_id": survey_id,
@@ -367,7 +364,6 @@ def _write_survey(
                 "status": "unreviewed",
                 "no_object": False,
                 "version": 1,
-                **stats,
             }
         )
     pair_ids = (
@@ -382,56 +378,20 @@ def _write_survey(
 
     box_rows: list[dict[str, Any]] = []
     for pair_id, sonar_index in zip(pair_ids, paired, strict=True):
-        base = {
-            "pair_id": pair_id,
-            "survey_id": survey_id,
-            "version": 1,
-            "created_at": now,
-            "updated_at": now,
-        }
-        for box in optical_labels.get(int(pairing.optical_index[sonar_index]), []):
-            box_rows.append(
-                base | _box_values(box) | {"modality": Modality.optical, "source": BoxSource.imported}
-            )
-        for box in sonar_labels.get(sonar_index, []):
-            box_rows.append(
-                base
-                | _box_values(box)
-                | sonar_extents(box.xyxy, geometry)
-                | {"modality": Modality.sonar, "source": BoxSource.manual}
-            )
-    if box_rows:
-        # Same keys in every row, so SQLAlchemy can batch the insert.
-        keys = set().union(*box_rows)
-        session.execute(insert(Box), [{k: row.get(k) for k in keys} for row in box_rows])
+        common = {"pair_id": pair_id, "survey_id": survey_id, "geometry": geometry, "now": now}
+        box_rows.extend(
+            box_row(modality=Modality.optical, source=BoxSource.imported, box=box, **common)
+            for box in optical_labels.get(int(pairing.optical_index[sonar_index]), [])
+        )
+        box_rows.extend(
+            box_row(modality=Modality.sonar, source=BoxSource.manual, box=box, **common)
+            for box in sonar_labels.get(sonar_index, [])
+        )
+    # The bundle's labels carry no audit trail; the pairs' statistics follow their manual boxes.
+    insert_boxes(session=session, rows=box_rows)
     session.commit()
     session.refresh(survey)
     return survey
-
-
-def _box_values(box: CoreBox) -> dict[str, Any]:
-    return {
-        "label": box.label,
-        "x0": float(box.x0),
-        "y0": float(box.y0),
-        "x1": float(box.x1),
-        "y1": float(box.y1),
-        "score": None if box.score is None else float(box.score),
-    }
-
-
-def _stat_box(box: CoreBox) -> Box:
-    return Box(
-        pair_id=0,
-        survey_id=0,
-        modality=Modality.sonar,
-        source=BoxSource.manual,
-        label=box.label,
-        x0=box.x0,
-        y0=box.y0,
-        x1=box.x1,
-        y1=box.y1,
-    )
 
 
 def staging_upload_path(settings: Settings) -> Path:

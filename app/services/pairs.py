@@ -1,4 +1,4 @@
-"""Surveys and pairs as the API shows them: counts, filtered keyset pages, pair detail, review status."""
+"""Pairs as the API shows them: filtered keyset pages, pair detail, review status, a saved box's answer."""
 
 from __future__ import annotations
 
@@ -7,33 +7,27 @@ import binascii
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import and_, delete, exists, func, or_, select, update
+from sqlalchemy import and_, func, or_, select, update
 from sqlalchemy.orm import InstrumentedAttribute
 from sqlmodel import Session, col
 
-from app.config import Settings
 from app.core.errors import InputError
 from app.core.geometry import fan_layout
 from app.models import (
     Box,
     BoxRevision,
     BoxSource,
-    DetectionModel,
-    LabelClass,
     Modality,
-    OpticalFrame,
     Pair,
     ReviewStatus,
     ReviewUpdate,
-    SonarFrame,
     Survey,
-    SurveyCounts,
-    SurveyPublic,
     TransferOutcome,
     User,
     utcnow,
 )
-from app.services.boxes import box_public, sonar_matches, survey_geometry, user_names
+from app.services.autolabel import retransfer_if_optical
+from app.services.boxes import box_public, sonar_matches, survey_geometry, survey_key, user_names
 from app.services.errors import ConflictError, NotFoundError
 from app.store import ImageStore
 
@@ -110,111 +104,11 @@ class PairFilters:
         return where
 
 
-def get_survey(*, session: Session, survey_id: int) -> Survey:
-    survey = session.get(Survey, survey_id)
-    if survey is None:
-        raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
-    return survey
-
-
 def get_pair(*, session: Session, pair_id: int) -> Pair:
     pair = session.get(Pair, pair_id)
     if pair is None:
         raise NotFoundError(f"pair {pair_id} not found; list pairs at GET /api/surveys/{{id}}/pairs")
     return pair
-
-
-def survey_classes(*, session: Session, survey_id: int) -> list[str]:
-    return list(
-        session.execute(
-            select(col(LabelClass.name))
-            .where(col(LabelClass.survey_id) == survey_id)
-            .order_by(col(LabelClass.position))
-        ).scalars()
-    )
-
-
-def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
-    sid = survey.id
-
-    def count(stmt: Any) -> int:
-        return int(session.execute(stmt).scalar() or 0)
-
-    status_counts = dict(
-        session.execute(
-            select(col(Pair.status), func.count()).where(col(Pair.survey_id) == sid).group_by(Pair.status)
-        ).all()
-    )
-    box_counts = {
-        (m, s): n
-        for m, s, n in session.execute(
-            select(col(Box.modality), col(Box.source), func.count())
-            .where(col(Box.survey_id) == sid)
-            .group_by(Box.modality, Box.source)
-        ).all()
-    }
-    return SurveyCounts(
-        pairs=sum(status_counts.values()),
-        optical_frames=count(
-            select(func.count()).select_from(OpticalFrame).where(col(OpticalFrame.survey_id) == sid)
-        ),
-        sonar_frames=count(
-            select(func.count()).select_from(SonarFrame).where(col(SonarFrame.survey_id) == sid)
-        ),
-        unpaired_sonar=survey.n_unpaired_sonar,
-        reviewed=status_counts.get(ReviewStatus.reviewed, 0),
-        skipped=status_counts.get(ReviewStatus.skipped, 0),
-        auto_boxes=box_counts.get((Modality.sonar, BoxSource.auto), 0),
-        manual_boxes=box_counts.get((Modality.sonar, BoxSource.manual), 0),
-        optical_boxes=sum(n for (m, _), n in box_counts.items() if m == Modality.optical),
-    )
-
-
-def survey_public(*, session: Session, survey: Survey) -> SurveyPublic:
-    assert survey.id is not None, "a stored survey has an id"
-    return SurveyPublic(
-        id=survey.id,
-        name=survey.name,
-        created_at=survey.created_at,
-        max_gap_s=survey.max_gap_s,
-        classes=survey_classes(session=session, survey_id=survey.id),
-        counts=survey_counts(session=session, survey=survey),
-        mean_gap_s=survey.mean_gap_s,
-        sonar=survey.sonar,
-        camera=survey.camera,
-        calibration=survey.calibration,
-        sensor=survey.sensor,
-    )
-
-
-def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> None:
-    """Delete a survey with everything it owns; stored images no other survey uses are removed too."""
-    survey = get_survey(session=session, survey_id=survey_id)
-    files = set()
-    for frame_table in (SonarFrame, OpticalFrame):
-        files |= set(
-            session.execute(
-                select(col(frame_table.sha256), col(frame_table.ext))
-                .where(col(frame_table.survey_id) == survey_id)
-            ).all()
-        )
-    model_paths = list(
-        session.execute(
-            select(col(DetectionModel.path)).where(col(DetectionModel.survey_id) == survey_id)
-        ).scalars()
-    )
-    session.execute(delete(Survey).where(col(Survey.id) == survey.id))
-    session.commit()
-    store = ImageStore(settings.store_dir)
-    for sha, ext in files:
-        still_used = any(
-            session.execute(select(exists().where(col(t.sha256) == sha))).scalar()
-            for t in (SonarFrame, OpticalFrame)
-        )
-        if not still_used:
-            store.remove(sha, ext)
-    for path in model_paths:
-        settings.models_dir.joinpath(path).unlink(missing_ok=True)
 
 
 def encode_cursor(index: int, pair_id: int, count: int) -> str:
@@ -316,10 +210,10 @@ _GRID_JSON_CACHE: dict[tuple[int, Any], tuple[dict[str, Any], dict[str, Any]]] =
 def _sonar_grid_json(survey: Survey) -> tuple[dict[str, Any], dict[str, Any]]:
     """The survey's sonar grid and fan layout as JSON-ready dicts (a survey's geometry never changes).
 
-    Keyed on id and creation time, so a new survey that reuses a deleted one's id is not served stale.
-    Callers must not modify the dicts.
+    Keyed like the survey's geometry, so a new survey that reuses a deleted one's id is not served
+    stale. Callers must not modify the dicts.
     """
-    key = (int(survey.id), survey.created_at)  # type: ignore[arg-type]
+    key = survey_key(survey)
     cached = _GRID_JSON_CACHE.get(key)
     if cached is None:
         geometry = survey_geometry(survey)
@@ -422,6 +316,18 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
             "no_object": pair.no_object,
         },
     }
+
+
+def box_answer(
+    *, session: Session, store: ImageStore, box: Box, names: dict[int, str]
+) -> dict[str, Any]:
+    """The answer to a saved box: the box, and for an optical box the re-run transfer's PairDetail
+    under `retransfer` (what the review page redraws)."""
+    out = box_public(box, names).model_dump(mode="json")
+    detail = retransfer_if_optical(session=session, store=store, box=box)
+    if detail is not None:
+        out["retransfer"] = detail
+    return out
 
 
 def set_review(*, session: Session, pair_id: int, data: ReviewUpdate, user_id: int | None) -> Pair:

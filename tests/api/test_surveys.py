@@ -191,3 +191,30 @@ def _idat_chunks(png: bytes) -> list[bytes]:
             out.append(png[pos + 8 : pos + 8 + length])
         pos += 12 + length
     return out
+
+
+def test_a_new_survey_that_reuses_a_deleted_id_gets_its_own_sonar_grid(
+    client: TestClient, tmp_path: Path
+) -> None:
+    import json
+
+    box = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 100, "x1": 20, "y1": 108}
+
+    def first_pair_range_m(survey_id: int) -> tuple[float, list[float]]:
+        pair_id = client.get(f"/api/surveys/{survey_id}/pairs").json()["data"][0]["id"]
+        grid = client.get(f"/api/pairs/{pair_id}").json()["sonar"]["geometry"]
+        return grid["range_max_m"], client.post(f"/api/pairs/{pair_id}/boxes", json=box).json()["range_m"]
+
+    first = upload(client, zip_folder(make_bundle(tmp_path / "near"), tmp_path / "near.zip")).json()
+    near_max_m, near_box_m = first_pair_range_m(first["id"])
+    assert near_max_m == 10.0
+    assert client.delete(f"/api/surveys/{first['id']}").status_code == 204
+    # The same frames, seen by a sonar set to twice the range.
+    far = make_bundle(tmp_path / "far")
+    spec = json.loads((far / "sonar.json").read_text())
+    (far / "sonar.json").write_text(json.dumps(spec | {"range_max_m": 20.0}))
+    second = upload(client, zip_folder(far, tmp_path / "far.zip")).json()
+    assert second["id"] == first["id"]  # SQLite hands the freed id out again
+    far_max_m, far_box_m = first_pair_range_m(second["id"])
+    assert far_max_m == 20.0
+    assert far_box_m == [2 * v for v in near_box_m]

@@ -139,6 +139,7 @@ class AutolabelTask:
             write_transfers(
                 session=session,
                 survey_id=ctx["survey_id"],
+                geometry=geometry,
                 results=results,
                 job_id=spec.job_id,
                 param_set=ctx["param_set_id"],

@@ -8,9 +8,10 @@ from typing import Any
 
 import cv2
 import numpy as np
-from sqlalchemy import delete, func, insert, select
+from sqlalchemy import func, select
 from sqlmodel import Session, col
 
+from app.core.boxes import Box as CoreBox
 from app.core.errors import InputError
 from app.core.optics import CameraModel
 from app.db import engine_for
@@ -23,8 +24,10 @@ from app.jobs.base import (
     record_progress,
 )
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, OpticalFrame, Pair, Survey, utcnow
+from app.services.boxes import box_row, replace_boxes
 from app.services.errors import NotFoundError
-from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.services.pairs import PairFilters, filtered_pair_ids
+from app.services.surveys import survey_classes
 from app.store import ImageStore
 
 PARAM_KEYS = {"model_id", "conf", "undistort", "filters", "chunk_pairs"}
@@ -123,33 +126,20 @@ class DetectTask:
                 if x1 <= x0 or y1 <= y0:
                     continue
                 rows.append(
-                    {
-                        "pair_id": pair_id,
-                        "survey_id": ctx["survey_id"],
-                        "modality": Modality.optical,
-                        "source": BoxSource.optical_detection,
-                        "label": box.label,
-                        "x0": float(x0),
-                        "y0": float(y0),
-                        "x1": float(x1),
-                        "y1": float(y1),
-                        "score": None if box.score is None else float(box.score),
-                        "job_id": spec.job_id,
-                        "version": 1,
-                        "created_at": now,
-                        "updated_at": now,
-                    }
+                    box_row(
+                        pair_id=pair_id,
+                        survey_id=ctx["survey_id"],
+                        modality=Modality.optical,
+                        source=BoxSource.optical_detection,
+                        box=CoreBox(x0, y0, x1, y1, box.label, box.score),
+                        job_id=spec.job_id,
+                        now=now,
+                    )
                 )
         with Session(engine_for(spec.db_url, immediate=True)) as session:
             claim_chunk(session, spec)
-            session.execute(
-                delete(Box).where(
-                    col(Box.pair_id).in_([f[0] for f in frames]),
-                    col(Box.source) == BoxSource.optical_detection,
-                )
-            )
-            if rows:
-                session.execute(insert(Box), rows)
+            pair_ids = [f[0] for f in frames]
+            replace_boxes(session=session, pair_ids=pair_ids, source=BoxSource.optical_detection, rows=rows)
             record_progress(session, spec.job_id, len(spec.item_ids))
             session.commit()
 

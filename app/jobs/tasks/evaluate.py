@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-from sqlalchemy import delete, func, insert, select
+from sqlalchemy import func, select
 from sqlmodel import Session, col
 
 from app.core.boxes import Box as CoreBox
@@ -34,10 +34,11 @@ from app.jobs.base import (
     record_progress,
 )
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, Survey, utcnow
-from app.services.boxes import sonar_extents, survey_geometry
+from app.services.boxes import box_row, replace_boxes, survey_geometry
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, export_items, pair_rows, select_pairs
-from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.services.pairs import PairFilters, filtered_pair_ids
+from app.services.surveys import survey_classes
 from app.store import ImageStore
 
 PARAM_KEYS = {"model_id", "against", "view", "conf", "store_conf", "imgsz", "filters", "chunk_pairs"}
@@ -167,33 +168,20 @@ class EvaluateTask:
                 if xyxy[2] <= xyxy[0] or xyxy[3] <= xyxy[1]:
                     continue
                 stored.append(
-                    {
-                        "pair_id": r.pair_id,
-                        "survey_id": ctx["survey_id"],
-                        "modality": Modality.sonar,
-                        "source": BoxSource.prediction,
-                        "label": b.label,
-                        "x0": xyxy[0],
-                        "y0": xyxy[1],
-                        "x1": xyxy[2],
-                        "y1": xyxy[3],
-                        "score": b.score,
-                        "job_id": spec.job_id,
-                        "version": 1,
-                        "created_at": now,
-                        "updated_at": now,
-                        **sonar_extents(xyxy, geometry),
-                    }
+                    box_row(
+                        pair_id=r.pair_id,
+                        survey_id=ctx["survey_id"],
+                        modality=Modality.sonar,
+                        source=BoxSource.prediction,
+                        box=CoreBox(xyxy[0], xyxy[1], xyxy[2], xyxy[3], b.label, b.score),
+                        geometry=geometry,
+                        job_id=spec.job_id,
+                        now=now,
+                    )
                 )
         with Session(engine_for(spec.db_url, immediate=True)) as session:
             claim_chunk(session, spec)
-            session.execute(
-                delete(Box).where(
-                    col(Box.pair_id).in_(spec.item_ids), col(Box.source) == BoxSource.prediction
-                )
-            )
-            if stored:
-                session.execute(insert(Box), stored)
+            replace_boxes(session=session, pair_ids=spec.item_ids, source=BoxSource.prediction, rows=stored)
             record_progress(session, spec.job_id, len(spec.item_ids))
             session.commit()
 

@@ -33,7 +33,8 @@ from app.jobs.base import (
 from app.models import Job, Survey
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, FORMATS, export_items, frame_stems, pair_rows, select_pairs
-from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.services.pairs import PairFilters, filtered_pair_ids
+from app.services.surveys import survey_classes
 from app.store import ImageStore
 
 PARAM_KEYS = {

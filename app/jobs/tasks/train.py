@@ -29,7 +29,8 @@ from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chun
 from app.models import DetectionModel, Job, Survey
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, export_items, optical_export_items, pair_rows, select_pairs
-from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.services.pairs import PairFilters, filtered_pair_ids
+from app.services.surveys import survey_classes
 from app.store import ImageStore, sha256_file
 
 PARAM_KEYS = {

@@ -1,0 +1,136 @@
+"""Surveys as the API shows them: lookup, classes, counts, the public view, listing and deletion."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import delete, exists, func, select
+from sqlmodel import Session, col
+
+from app.config import Settings
+from app.models import (
+    Box,
+    BoxSource,
+    DetectionModel,
+    LabelClass,
+    Modality,
+    OpticalFrame,
+    Pair,
+    ReviewStatus,
+    SonarFrame,
+    Survey,
+    SurveyCounts,
+    SurveyPublic,
+    SurveysPublic,
+)
+from app.services.errors import NotFoundError
+from app.store import ImageStore
+
+
+def get_survey(*, session: Session, survey_id: int) -> Survey:
+    survey = session.get(Survey, survey_id)
+    if survey is None:
+        raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
+    return survey
+
+
+def survey_classes(*, session: Session, survey_id: int) -> list[str]:
+    """The survey's class names in their fixed order (YOLO class ids are the positions)."""
+    return list(
+        session.execute(
+            select(col(LabelClass.name))
+            .where(col(LabelClass.survey_id) == survey_id)
+            .order_by(col(LabelClass.position))
+        ).scalars()
+    )
+
+
+def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
+    sid = survey.id
+
+    def count(stmt: Any) -> int:
+        return int(session.execute(stmt).scalar() or 0)
+
+    status_counts = dict(
+        session.execute(
+            select(col(Pair.status), func.count()).where(col(Pair.survey_id) == sid).group_by(Pair.status)
+        ).all()
+    )
+    box_counts = {
+        (m, s): n
+        for m, s, n in session.execute(
+            select(col(Box.modality), col(Box.source), func.count())
+            .where(col(Box.survey_id) == sid)
+            .group_by(Box.modality, Box.source)
+        ).all()
+    }
+    return SurveyCounts(
+        pairs=sum(status_counts.values()),
+        optical_frames=count(
+            select(func.count()).select_from(OpticalFrame).where(col(OpticalFrame.survey_id) == sid)
+        ),
+        sonar_frames=count(
+            select(func.count()).select_from(SonarFrame).where(col(SonarFrame.survey_id) == sid)
+        ),
+        unpaired_sonar=survey.n_unpaired_sonar,
+        reviewed=status_counts.get(ReviewStatus.reviewed, 0),
+        skipped=status_counts.get(ReviewStatus.skipped, 0),
+        auto_boxes=box_counts.get((Modality.sonar, BoxSource.auto), 0),
+        manual_boxes=box_counts.get((Modality.sonar, BoxSource.manual), 0),
+        optical_boxes=sum(n for (m, _), n in box_counts.items() if m == Modality.optical),
+    )
+
+
+def survey_public(*, session: Session, survey: Survey) -> SurveyPublic:
+    assert survey.id is not None, "a stored survey has an id"
+    return SurveyPublic(
+        id=survey.id,
+        name=survey.name,
+        created_at=survey.created_at,
+        max_gap_s=survey.max_gap_s,
+        classes=survey_classes(session=session, survey_id=survey.id),
+        counts=survey_counts(session=session, survey=survey),
+        mean_gap_s=survey.mean_gap_s,
+        sonar=survey.sonar,
+        camera=survey.camera,
+        calibration=survey.calibration,
+        sensor=survey.sensor,
+    )
+
+
+def surveys_public(*, session: Session) -> SurveysPublic:
+    """Every survey, oldest first, with its classes and counts."""
+    surveys = session.execute(select(Survey).order_by(col(Survey.id))).scalars().all()
+    data = [survey_public(session=session, survey=s) for s in surveys]
+    return SurveysPublic(data=data, count=len(data))
+
+
+def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> None:
+    """Delete a survey with everything it owns; stored images no other survey uses are removed too."""
+    survey = get_survey(session=session, survey_id=survey_id)
+    files = set()
+    for frame_table in (SonarFrame, OpticalFrame):
+        files |= set(
+            session.execute(
+                select(col(frame_table.sha256), col(frame_table.ext)).where(
+                    col(frame_table.survey_id) == survey_id
+                )
+            ).all()
+        )
+    model_paths = list(
+        session.execute(
+            select(col(DetectionModel.path)).where(col(DetectionModel.survey_id) == survey_id)
+        ).scalars()
+    )
+    session.execute(delete(Survey).where(col(Survey.id) == survey.id))
+    session.commit()
+    store = ImageStore(settings.store_dir)
+    for sha, ext in files:
+        still_used = any(
+            session.execute(select(exists().where(col(t.sha256) == sha))).scalar()
+            for t in (SonarFrame, OpticalFrame)
+        )
+        if not still_used:
+            store.remove(sha, ext)
+    for path in model_paths:
+        settings.models_dir.joinpath(path).unlink(missing_ok=True)
