@@ -278,18 +278,6 @@ def get_engine(*, write: bool = False) -> Engine:
     return engine_for(settings.db_url, settings.busy_timeout_ms, immediate=write)
 
 
-def get_session() -> Iterator[Session]:
-    """FastAPI dependency: one read session per request."""
-    with Session(get_engine()) as session:
-        yield session
-
-
-def get_write_session() -> Iterator[Session]:
-    """FastAPI dependency: a session whose transactions take the write lock up front."""
-    with Session(get_engine(write=True)) as session:
-        yield session
-
-
 @contextmanager
 def write_session(url: str | None = None) -> Iterator[Session]:
     """The one way to write: a session whose every transaction holds the database's write lock from

@@ -14,7 +14,7 @@ from app.core.errors import JSON_TOO_DEEP, InputError
 from app.db import get_engine
 from app.deps import SessionDep, SettingsDep
 from app.models import DetectionModel, ModelPublic, ModelsPublic
-from app.services.pairs import get_survey, survey_classes
+from app.services.surveys import get_survey, survey_classes
 from app.store import sha256_file
 
 router = APIRouter(prefix="/api/models", tags=["models"])

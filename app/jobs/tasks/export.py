@@ -46,7 +46,8 @@ from app.jobs.tasks.schemas import ExportParams, filters_dict, parse_params
 from app.models import Job, JobKind, JobStatus, Survey, utcnow
 from app.services.errors import ConflictError, NotFoundError
 from app.services.exchange import export_items, frame_stems, pair_rows, select_pairs
-from app.services.pairs import PairFilters, filtered_pair_ids, survey_classes
+from app.services.pairs import PairFilters, filtered_pair_ids
+from app.services.surveys import survey_classes
 from app.store import ImageStore
 
 PARAM_KEYS = {
