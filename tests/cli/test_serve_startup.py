@@ -1,4 +1,5 @@
-"""`knots serve` prints its URL only once the server answers there, and refuses a port in use."""
+"""`knots serve` and `knots demo` print their URL only once the server answers there; a port in use is
+refused."""
 
 from __future__ import annotations
 
@@ -19,10 +20,10 @@ import pytest
 from tests.robustness import live
 
 
-def _start(data_dir: Path, port: int, *args: str) -> subprocess.Popen[str]:
+def _start(data_dir: Path, port: int, *args: str, command: str = "serve") -> subprocess.Popen[str]:
     env = {k: v for k, v in os.environ.items() if k not in ("KNOTS_AUTH", "KNOTS_RUN_JOBS")}
     return subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", *args],
+        [sys.executable, "-m", "app.cli", command, "--port", str(port), "--no-auth", *args],
         env=env | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"},
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -55,20 +56,25 @@ def _stop(process: subprocess.Popen[str]) -> None:
         process.wait(timeout=30)
 
 
+def _wait_for_url(process: subprocess.Popen[str], timeout_s: float) -> tuple[str, list[str]]:
+    """The URL the process prints, and every line up to it."""
+    lines = _lines(process)
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while not any("KnOTS Studio at" in line for line in seen):
+        assert time.monotonic() < deadline and process.poll() is None, "".join(seen)
+        with contextlib.suppress(queue.Empty):
+            seen.append(lines.get(timeout=1))
+    line = next(line for line in seen if "KnOTS Studio at" in line)
+    return line.split("KnOTS Studio at ", 1)[1].split()[0], seen
+
+
 @pytest.mark.slow
 def test_the_url_is_printed_once_the_server_answers_there(tmp_path: Path) -> None:
     port = live.free_port()
     server = _start(tmp_path / "data", port, "--web-workers", "2")
     try:
-        lines = _lines(server)
-        seen: list[str] = []
-        deadline = time.monotonic() + 90
-        while not any("KnOTS Studio at" in line for line in seen):
-            assert time.monotonic() < deadline and server.poll() is None, "".join(seen)
-            with contextlib.suppress(queue.Empty):
-                seen.append(lines.get(timeout=1))
-        line = next(line for line in seen if "KnOTS Studio at" in line)
-        url = line.split("KnOTS Studio at ", 1)[1].split()[0]
+        url, _ = _wait_for_url(server, 90)
         assert url == f"http://127.0.0.1:{port}/"
         # The moment it is printed, the URL opens (before, it came 3-8 s before the port answered).
         response = httpx.get(f"{url}api/surveys", timeout=5)
@@ -95,3 +101,23 @@ def test_a_port_in_use_is_refused_before_any_url_is_printed(tmp_path: Path) -> N
     assert result.returncode == 2, result.stdout + result.stderr
     assert f"http://127.0.0.1:{port} is in use (another server?); choose another --port" in result.stderr
     assert "KnOTS Studio at" not in result.stdout and "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_demo_serves_an_auto_labelled_survey_and_reuses_it(tmp_path: Path) -> None:
+    data_dir = tmp_path / "data"
+    for run in ("first", "second"):
+        port = live.free_port()
+        demo = _start(data_dir, port, "--pairs", "4", "--web-workers", "1", command="demo")
+        try:
+            url, seen = _wait_for_url(demo, 300)
+            surveys = httpx.get(f"{url}api/surveys", timeout=5).json()["data"]  # answers at once
+            assert [s["name"] for s in surveys] == ["demo survey"]
+            assert surveys[0]["counts"]["pairs"] == 4 and surveys[0]["counts"]["auto_boxes"] > 0
+            output = "".join(seen)
+            if run == "first":
+                assert "auto-labelled 4 pairs" in output, output
+            else:
+                assert f"reusing the data in {data_dir.resolve()}" in output, output
+        finally:
+            _stop(demo)
