@@ -56,6 +56,7 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "join_gap_m": (0.0, 2.0, "metres"),
     "min_echo_m": (0.0, 2.0, "metres"),
     "shadow_m": (0.0, 5.0, "metres"),
+    "echo_peak_fraction": (0.0, 1.0, "share of the echo's peak contrast"),
     "shadow_weight": (0.0, 10.0, "share of the echo's score"),
 }
 CLASS_SIZE_BOUNDS_M = (0.001, 100.0)
@@ -122,12 +123,14 @@ class TransferParams:
     profile_smooth_m: float = 0.05
     seed_sigma: float = 2.0
     edge_sigma: float = 1.0
-    join_gap_m: float = 0.05
+    join_gap_m: float = 0.1
     min_echo_m: float = 0.03
     # An object above the floor casts an acoustic shadow: over shadow_m behind an echo, the band's
     # median darker than its flanks' adds shadow_weight x that darkness to the echo's score.
     shadow_m: float = 0.3
     shadow_weight: float = 1.0
+    # An echo's box keeps the rows of its run where the profile is within this share of its peak.
+    echo_peak_fraction: float = 0.3
 
     def __post_init__(self) -> None:
         problems = self.problems()

@@ -10,7 +10,7 @@
 from app.core.preprocess import preprocess
 from app.core.transfer.band import Request, bearing_band, expected_range_m, in_camera_view, optical_band
 from app.core.transfer.find import band_profile
-from app.core.transfer.label_bundle import PairResult, classes_without_size, label_bundle, survey_class_sizes
+from app.core.transfer.label_bundle import PairResult, classes_without_size, label_bundle
 from app.core.transfer.results import Candidate, Miss, Search, SonarDetection, TransferResult
 from app.core.transfer.run import transfer, transfer_azimuths
 
@@ -30,7 +30,6 @@ __all__ = [
     "label_bundle",
     "optical_band",
     "preprocess",
-    "survey_class_sizes",
     "transfer",
     "transfer_azimuths",
 ]

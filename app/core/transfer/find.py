@@ -10,7 +10,9 @@ spans the band and its flanks alike (the seabed or a tank floor, a wall, sidelob
 clutter, a noise floor rising with range) cancels. The profile, in units of its own robust spread,
 holds the candidates: runs above ``edge_sigma`` that reach ``seed_sigma``, joined over
 ``join_gap_m``. Each scores its contrast mass (sum of the profile over its rows), weighted by the
-range prior when the survey gives the class's size; the box spans the band and the run's rows.
+range prior when the survey gives the class's size, plus the acoustic shadow behind it (the band
+darker than its flanks), times its peak; the box spans the band and the run's rows within
+``echo_peak_fraction`` of its peak.
 """
 
 from __future__ import annotations
@@ -114,13 +116,41 @@ def band_profiles(
     rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
     out = []
     for lo_row, hi_row in zip(inside, outside, strict=True):
-        diff = (lo_row - hi_row).reshape(-1, 1)
-        if rows > 1:
-            diff = cv2.blur(diff, (1, rows), borderType=cv2.BORDER_REFLECT_101)
-        diff = diff.ravel()
-        spread = 1.4826 * float(np.median(np.abs(diff - np.median(diff))))
-        out.append(np.asarray(diff / max(spread, 1e-3), dtype=np.float32))
+        out.append(_normalised(lo_row - hi_row, rows))
     return out
+
+
+def flank_contrast(
+    stages: Stages,
+    geometry: SonarGeometry,
+    params: TransferParams,
+    col0: int,
+    col1: int,
+    rows: tuple[int, int],
+) -> float:
+    """How much brighter the band is than its flanks over ``rows``, as a share of the flanks' level
+    (at ``band_percentile``): 0 for seabed lit alike across the band, ~1 for an echo twice as bright."""
+    smoothed = stages.smoothed if stages.smoothed is not None else stages.raw
+    block = smoothed[rows[0] : rows[1]]
+    n_cols = block.shape[1]
+    flank = max(2, int(round(params.flank_fraction * (col1 - col0))))
+    flank_cols = [*range(max(0, col0 - flank), col0), *range(col1, min(n_cols, col1 + flank))] or list(
+        range(n_cols)
+    )
+    fraction = (params.band_percentile / 100.0,)
+    inside = float(_row_quantiles(block, list(range(col0, col1)), fraction)[0].mean())
+    outside = float(_row_quantiles(block, flank_cols, fraction)[0].mean())
+    return max(0.0, inside - outside) / max(outside, 1.0)
+
+
+def _normalised(diff_row: np.ndarray, rows: int) -> np.ndarray:
+    """A profile smoothed over ``rows`` in units of its robust spread (MAD) over the frame's rows."""
+    diff = diff_row.reshape(-1, 1)
+    if rows > 1:
+        diff = cv2.blur(diff, (1, rows), borderType=cv2.BORDER_REFLECT_101)
+    diff = diff.ravel()
+    spread = 1.4826 * float(np.median(np.abs(diff - np.median(diff))))
+    return np.asarray(diff / max(spread, 1e-3), dtype=np.float32)
 
 
 def band_profile(
@@ -160,8 +190,13 @@ def _band_profile(
         if dark is not None:
             mass += params.shadow_weight * float(dark[b : b + shadow_rows].sum())
         peak = float(profile[a:b].max())
-        contrast = 1.0 - math.exp(-peak / (2.0 * max(params.seed_sigma, 1e-3)))
-        found.append(Candidate(mass * weight, (col0, a, col1, b), contrast))
+        # The echo's own rows: where the profile stays within echo_peak_fraction of its peak.
+        strong = np.flatnonzero(profile[a:b] >= params.echo_peak_fraction * peak)
+        y0, y1 = a + int(strong[0]), a + int(strong[-1]) + 1
+        # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
+        contrast = 1.0 - math.exp(-flank_contrast(stages, geometry, params, col0, col1, (y0, y1)) / 0.5)
+        # How much stands out, times how clearly: energy times peak contrast.
+        found.append(Candidate(mass * peak * weight, (col0, y0, col1, y1), contrast))
     if not found:
         return Search.miss(_TOO_NEAR)
     found.sort(key=lambda c: -c.score)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import math
 import multiprocessing
 import sys
 from collections.abc import Iterator
@@ -14,8 +12,7 @@ from typing import TYPE_CHECKING
 import cv2
 
 from app.core.boxes import Box
-from app.core.errors import InputError
-from app.core.params import CLASS_SIZE_BOUNDS_M, TransferParams
+from app.core.params import TransferParams
 from app.core.transfer.results import Miss, SonarDetection
 from app.core.transfer.run import transfer
 
@@ -23,36 +20,9 @@ if TYPE_CHECKING:
     from app.core.bundle import Bundle
 
 
-def survey_class_sizes(root: Path) -> dict[str, float]:
-    """``class_sizes_m`` of a bundle's survey.json (optional; {} when absent), checked."""
-    path = Path(root) / "survey.json"
-    try:
-        survey = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError):
-        return {}  # the bundle loader reports a broken survey.json
-    sizes = survey.get("class_sizes_m") if isinstance(survey, dict) else None
-    if sizes is None:
-        return {}
-    lo, hi = CLASS_SIZE_BOUNDS_M
-    if not isinstance(sizes, dict) or not all(
-        isinstance(k, str)
-        and isinstance(v, int | float)
-        and not isinstance(v, bool)
-        and math.isfinite(v)
-        and lo <= v <= hi
-        for k, v in sizes.items()
-    ):
-        raise InputError(
-            f'must be an object of class name -> metres in [{lo:g}, {hi:g}], e.g. {{"person": 1.7}}',
-            file="survey.json",
-            field="class_sizes_m",
-        )
-    return {k: float(v) for k, v in sizes.items()}
-
-
 def classes_without_size(bundle: Bundle, params: TransferParams) -> list[str]:
     """The survey's classes that have no size (the range prior is off for them)."""
-    sizes = {**survey_class_sizes(bundle.root), **params.class_sizes_m}
+    sizes = {**bundle.class_sizes_m, **params.class_sizes_m}
     return [c for c in bundle.classes if c not in sizes]
 
 
@@ -113,7 +83,7 @@ def label_bundle(
     """
     from app.core.bundle import pair_bundle
 
-    params = params.with_class_sizes(survey_class_sizes(bundle.root))
+    params = params.with_class_sizes(bundle.class_sizes_m)
     pairing = pair_bundle(bundle, max_gap_s)
     order = indices if indices is not None else list(range(len(bundle.sonar_frames)))
     tasks = [(i, int(pairing.optical_index[i])) for i in order]

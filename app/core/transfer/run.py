@@ -107,7 +107,8 @@ def _run(
             continue
         pick = found.candidates[chosen[index]]
         others = [c.score for i, c in enumerate(found.candidates) if i != chosen[index]]
-        margin = 1.0 - min(1.0, max(others, default=0.0) / max(pick.score, 1e-12))
+        # Scores grow as energy x peak (about the square of an echo's strength): compare strengths.
+        margin = 1.0 - math.sqrt(min(1.0, max(others, default=0.0) / max(pick.score, 1e-12)))
         confidence = math.sqrt(max(0.0, min(1.0, pick.contrast)) * margin)
         x0, y0, x1, y1 = pick.box
         box = Box(float(x0), float(y0), float(x1), float(y1), request.label, request.score)

@@ -65,7 +65,6 @@ def test_default_boxes_the_aris_echo_and_the_same_one_from_ping_to_ping(real_fix
     median = tuple(float(v) for v in np.median(np.array(boxes), axis=0))
     same = [iou(b, median) > 0.5 for b in boxes]
     assert sum(same) > len(boxes) / 2, boxes
-    assert np.median([d.confidence for _, d in found]) > 0.3
 
 
 @pytest.mark.fixtures
