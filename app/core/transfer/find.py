@@ -145,10 +145,10 @@ def flank_contrast(
 
 def _normalised(diff_row: np.ndarray, rows: int) -> np.ndarray:
     """A profile smoothed over ``rows`` in units of its robust spread (MAD) over the frame's rows."""
-    diff = diff_row.reshape(-1, 1)
+    column = diff_row.reshape(-1, 1)
     if rows > 1:
-        diff = cv2.blur(diff, (1, rows), borderType=cv2.BORDER_REFLECT_101)
-    diff = diff.ravel()
+        column = cv2.blur(column, (1, rows), borderType=cv2.BORDER_REFLECT_101)
+    diff = column.ravel()
     spread = 1.4826 * float(np.median(np.abs(diff - np.median(diff))))
     return np.asarray(diff / max(spread, 1e-3), dtype=np.float32)
 
