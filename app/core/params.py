@@ -57,6 +57,8 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "min_echo_m": (0.0, 2.0, "metres"),
     "shadow_m": (0.0, 5.0, "metres"),
     "echo_peak_fraction": (0.0, 1.0, "share of the echo's peak contrast"),
+    "window_edge_m": (0.0, 10.0, "metres"),
+    "window_edge_factor": (0.0, 1.0, "share of the echo's score"),
     "shadow_weight": (0.0, 10.0, "share of the echo's score"),
 }
 CLASS_SIZE_BOUNDS_M = (0.001, 100.0)
@@ -131,6 +133,11 @@ class TransferParams:
     shadow_weight: float = 1.0
     # An echo's box keeps the rows of its run where the profile is within this share of its peak.
     echo_peak_fraction: float = 0.3
+    # An echo starting within window_edge_m of the window's near end (the near field the paper
+    # takes as empty, 0.4 m) or ending within it of the far end (cut by the window) scores
+    # window_edge_factor of its score: kept, for when the band holds nothing else.
+    window_edge_m: float = 0.4
+    window_edge_factor: float = 0.2
 
     def __post_init__(self) -> None:
         problems = self.problems()

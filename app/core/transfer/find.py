@@ -11,7 +11,8 @@ clutter, a noise floor rising with range) cancels. The profile, in units of its 
 holds the candidates: runs above ``edge_sigma`` that reach ``seed_sigma``, joined over
 ``join_gap_m``. Each scores its contrast mass (sum of the profile over its rows), weighted by the
 range prior when the survey gives the class's size, plus the acoustic shadow behind it (the band
-darker than its flanks), times its peak; the box spans the band and the run's rows within
+darker than its flanks), times its peak, times ``window_edge_factor`` for a run at either end of
+the range window (near-field clutter, or an echo the window cuts); the box spans the band and the run's rows within
 ``echo_peak_fraction`` of its peak.
 """
 
@@ -182,6 +183,7 @@ def _band_profile(
     weights = prior_weights(runs, geometry, request, params)
     dark = np.maximum(-median_profile, 0.0) if params.shadow_weight > 0 else None
     shadow_rows = int(round(params.shadow_m / range_step))
+    edge_rows = int(round(params.window_edge_m / range_step))
     found = []
     for (a, b), weight in zip(runs, weights, strict=True):
         if weight is None:
@@ -196,7 +198,10 @@ def _band_profile(
         # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
         contrast = 1.0 - math.exp(-flank_contrast(stages, geometry, params, col0, col1, (y0, y1)) / 0.5)
         # How much stands out, times how clearly: energy times peak contrast.
-        found.append(Candidate(mass * peak * weight, (col0, y0, col1, y1), contrast))
+        score = mass * peak * weight
+        if a < edge_rows or b > len(profile) - edge_rows:
+            score *= params.window_edge_factor  # near-field clutter, or an echo cut by the window
+        found.append(Candidate(score, (col0, y0, col1, y1), contrast))
     if not found:
         return Search.miss(_TOO_NEAR)
     found.sort(key=lambda c: -c.score)
