@@ -12,8 +12,8 @@ holds the candidates: runs above ``edge_sigma`` that reach ``seed_sigma``, joine
 ``join_gap_m``. Each scores its contrast mass (sum of the profile over its rows), weighted by the
 range prior when the survey gives the class's size, plus the acoustic shadow behind it (the band
 darker than its flanks), times its peak, times ``window_edge_factor`` for a run at either end of
-the range window (near-field clutter, or an echo the window cuts); the box spans the band and the run's rows within
-``echo_peak_fraction`` of its peak.
+the range window (near-field clutter, or an echo the window cuts); the box spans the band and the
+run's rows within ``echo_peak_fraction`` of its peak.
 """
 
 from __future__ import annotations
