@@ -373,16 +373,6 @@ class _Clock:
         self.last = now
 
 
-def grown_from_seeds(seeds: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Cells of ``region`` (8-connected) whose connected piece holds at least one seed cell
-    (boolean masks in and out). Kept for the simulator until its truth no longer uses it."""
-    count, labels = cv2.connectedComponents((region | seeds).view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
-    keep = np.zeros(count, dtype=bool)
-    keep[np.unique(labels[seeds])] = True
-    keep[0] = False
-    return np.asarray(keep[labels])
-
-
 def _beam_step_deg(geometry: SonarGeometry) -> float:
     """Median spacing of neighbouring beams (sine-spaced beams vary by ~2x across the sector)."""
     return float(np.median(np.diff(geometry.bearings_deg)))
