@@ -57,6 +57,19 @@ def test_transfer_by_azimuth_prints_boxes_and_misses_as_json(tmp_path: Path) -> 
     assert box["class"] == "pot" and 118 <= box["y0"] <= 122 and 138 <= box["y1"] <= 142
     assert box["range_m"][0] == pytest.approx(6.0, abs=0.2)
     assert data["misses"][0]["class"] == "pan" and data["misses"][0]["reason"]
+    assert 0.0 <= box["confidence"] <= 1.0
+
+
+def test_transfer_json_carries_each_boxs_confidence_and_a_huge_parameter_is_refused(tmp_path: Path) -> None:
+    png, spec = _sonar_files(tmp_path)
+    code, out, _ = _run("transfer", str(png), "--sonar-json", str(spec), "--azimuth", "Tire:-3:3", "--json")
+    assert code == 0
+    (box,) = json.loads(out)["boxes"]
+    assert box["class"] == "Tire" and box["confidence"] > 0.5  # a lone bright echo
+    code, _, err = _run(
+        "transfer", str(png), "--sonar-json", str(spec), "--azimuth", "Tire:-3:3", "--param", "closing_px=1e8"
+    )
+    assert code == 2 and "closing_px" in err and "must be in [1, 101]" in err
 
 
 def test_transfer_with_optical_boxes_and_a_camera(tmp_path: Path) -> None:
