@@ -1,7 +1,7 @@
 """The engine on real ARIS frames: the Marine Debris FLS water-tank set, range stage with given bands.
 
     .venv/bin/python benchmarks/accuracy_real.py PATH [--frames 0-1199] [--preset default --preset paper]
-        [--jitter-deg 1] [--seed 0] [--cache DIR] [--json]
+        [--jitter-deg 1] [--seed 0] [--cache DIR] [--workers N] [--json]
 
 PATH is the set's ``watertank-segmentation`` folder (``Images/``, ``Masks/``, ``BoxAnnotations/``);
 the data is read in place and never copied into the project. The frames are converted with
@@ -29,6 +29,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.cli.engine import evaluate_bundle  # noqa: E402
+from app.core.formats import fanimages  # noqa: E402
 from app.core.formats.fanimages import (  # noqa: E402
     FanDataset,
     convert_fan_images,
@@ -78,7 +79,9 @@ SETUPS: dict[str, dict[str, Any]] = {
 
 
 def _cache_dir(root: Path, frames: str, setup: dict[str, Any], cache: Path) -> Path:
-    key = json.dumps([str(root.resolve()), frames, setup], sort_keys=True)
+    # The converter's own source is part of the key: a changed converter converts afresh.
+    converter = hashlib.sha256(Path(fanimages.__file__).read_bytes()).hexdigest()
+    key = json.dumps([str(root.resolve()), frames, setup, converter], sort_keys=True)
     return cache / hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
@@ -151,6 +154,7 @@ def main() -> None:
     parser.add_argument(
         "--held-out", action="store_true", help="allow frames >= 1200 (the independent check)"
     )
+    parser.add_argument("--workers", type=int, default=1, help="processes (the table does not depend on it)")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
     args = parser.parse_args()
     ranges = parse_frame_selection(args.frames)
@@ -182,6 +186,7 @@ def main() -> None:
                     bands="truth",
                     band_jitter_deg=jitter,
                     seed=args.seed,
+                    workers=args.workers,
                 )["table"]
                 for name, bundle in bundles.items()
             }

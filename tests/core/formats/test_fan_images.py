@@ -275,33 +275,14 @@ def test_a_stretched_fan_gives_the_same_polar_truth_as_a_square_one(tmp_path: Pa
     """Exports that resize the fan to fit their image stretch it: x and y pixels differ in size."""
     square = write_dataset(tmp_path / "square", n_frames=1)
     stretched = write_dataset(tmp_path / "stretched", n_frames=1, m_per_px=(0.025, 0.02))
-    boxes = ("--boxes", "--masks")
     truth = {}
     for name, data, scale in (("square", square, "0.02"), ("stretched", stretched, "0.025,0.02")):
-        args = [
-            GEOMETRY_ARGS[i] if GEOMETRY_ARGS[i - 1] != "--m-per-px" else scale
-            for i in range(len(GEOMETRY_ARGS))
-        ]
-        result = runner.invoke(
-            cli,
-            [
-                "convert-fan",
-                str(data["Images"]),
-                "--out",
-                str(tmp_path / f"{name}-bundle"),
-                "--classes",
-                ",".join(CLASSES),
-                "--ignore-class",
-                "wall",
-                *args,
-                boxes[0],
-                str(data["BoxAnnotations"]),
-                boxes[1],
-                str(data["Masks"]),
-            ],
-        )
-        assert result.exit_code == 0, result.stderr
-        truth[name] = _truth(tmp_path / f"{name}-bundle")["fan-0"]
+        out = tmp_path / f"{name}-bundle"
+        masks = ("--boxes", str(data["BoxAnnotations"]), "--masks", str(data["Masks"]))
+        # The last option wins: --m-per-px given again overrides the square one of GEOMETRY_ARGS.
+        code, _, err = _convert(data, out, *masks, "--m-per-px", scale)
+        assert code == 0, err
+        truth[name] = _truth(out)["fan-0"]
     for (label, a), (_, b), obj in zip(truth["square"], truth["stretched"], OBJECTS, strict=False):
         assert np.allclose(a, expected_polar_box(obj), atol=1.01), label
         assert np.allclose(b, expected_polar_box(obj), atol=1.01), label
@@ -319,3 +300,17 @@ def test_frames_drawn_with_another_fan_are_flagged_or_skipped(tmp_path: Path) ->
     code, stdout, _ = _convert(data, tmp_path / "one", *boxes, "--skip-other-fans")
     assert code == 0 and "skipped 2 frames" in stdout
     assert [r.stem for r in load_bundle(tmp_path / "one").sonar_frames] == ["fan-0", "fan-1", "fan-2"]
+
+
+def test_coco_and_yolo_problems_are_named(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "set", n_frames=1)
+    coco = json.loads(data["coco"].read_text())
+    coco["annotations"][1]["category_id"] = 99
+    data["coco"].write_text(json.dumps(coco))
+    code, _, err = _convert(data, tmp_path / "a", "--boxes", str(data["coco"]))
+    assert code == 2 and "coco.json [annotations[1].category_id]: category_id 99" in err
+    yolo = data["Yolo"] / "fan-0.txt"
+    yolo.write_text(yolo.read_text() + "7 0.5 0.5 0.1 0.1\n")
+    code, _, err = _convert(data, tmp_path / "b", "--boxes", str(data["Yolo"]))
+    assert code == 2 and "Yolo/fan-0.txt:4: unknown class id 7" in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
