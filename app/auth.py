@@ -14,6 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
+from urllib.parse import urlsplit
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
@@ -378,6 +379,8 @@ def principal_of(request: Request, *, session: Session, settings: Settings) -> P
             raise ForbiddenError(
                 "this server runs without login (--no-auth) and answers loopback clients only"
             )
+        if request.method.upper() not in SAFE_METHODS:
+            check_local_write(request)
         user = local_user(session=session)
         return Principal(user.id, user.name, Role.admin, "local")
     authorization = request.headers.get("authorization", "")
@@ -402,6 +405,61 @@ def principal_of(request: Request, *, session: Session, settings: Settings) -> P
         if not sent or not hmac.compare_digest(sent, principal.csrf_token or ""):
             raise ForbiddenError("missing or wrong CSRF token (X-CSRF-Token header); reload the page")
     return principal
+
+
+def check_local_write(request: Request) -> None:
+    """Without login every loopback request acts as the local admin, so a change must come from this
+    server's own pages or a local script: an `Origin` header, when sent, names this server, and the
+    request carries the run's token in X-CSRF-Token (the pages echo the `knots_csrf` cookie,
+    `LocalTokenCookie` sets it). A web page on another site can send neither."""
+    origin = request.headers.get("origin")
+    if origin is not None:
+        served = request.headers.get("host", "").lower()
+        if origin == "null" or urlsplit(origin).netloc.lower() != served:
+            raise ForbiddenError(
+                f"a change sent from another site ({origin}) is refused: this server runs without login "
+                "(--no-auth) and takes changes from its own pages and local scripts only"
+            )
+    token = getattr(request.app.state, "local_token", None) or ""
+    sent = request.headers.get(CSRF_HEADER, "")
+    if not token or not sent or not hmac.compare_digest(sent, token):
+        raise ForbiddenError(
+            "this server runs without login (--no-auth): a change needs the run's token in the "
+            "X-CSRF-Token header (the pages send it from the knots_csrf cookie; a script reads that "
+            "cookie from any answer, or the token `knots serve` printed)"
+        )
+
+
+class LocalTokenCookie:
+    """Without login: give loopback clients the run's token as the `knots_csrf` cookie (readable by the
+    pages' script, SameSite=Strict), so the pages' writes carry it as they do the CSRF token."""
+
+    def __init__(self, app: Any, token: str) -> None:
+        self.app = app
+        self.token = token
+        self.header = f"{CSRF_COOKIE}={token}; Path=/; SameSite=Strict".encode()
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or not self._needs_cookie(scope):
+            await self.app(scope, receive, send)
+            return
+
+        async def with_cookie(message: Any) -> None:
+            if message["type"] == "http.response.start":
+                headers = [*message.get("headers", []), (b"set-cookie", self.header)]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, with_cookie)
+
+    def _needs_cookie(self, scope: Any) -> bool:
+        from starlette.requests import cookie_parser
+
+        client = scope.get("client") or ("",)
+        if client[0] not in LOOPBACK_HOSTS | IN_PROCESS_HOSTS:
+            return False
+        raw = next((v for k, v in scope.get("headers", []) if k == b"cookie"), b"")
+        return cookie_parser(raw.decode("latin-1")).get(CSRF_COOKIE) != self.token
 
 
 # ---- errors to HTTP ------------------------------------------------------------------------------

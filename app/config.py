@@ -34,6 +34,23 @@ class Settings(BaseSettings):
     session_ttl_s: int = Field(default=7 * 24 * 3600, description="how long a browser login lasts")
     login_max_failures: int = Field(default=5, description="failed logins per user name per window")
     login_window_s: float = Field(default=60.0, description="the login rate-limit window")
+    local_token: str | None = Field(
+        default=None,
+        description="without login: the per-run token every change must carry in X-CSRF-Token "
+        "(`knots serve --no-auth` makes one; generated at start when unset)",
+    )
+    allowed_hosts: str = Field(
+        default="",
+        description="Host header names served besides localhost, 127.0.0.1 and [::1], comma-separated; "
+        "always checked without login, with login only when set",
+    )
+
+    def host_names(self) -> list[str] | None:
+        """The Host names the server answers, or None for any (login on, `allowed_hosts` unset)."""
+        extra = [name.strip().lower() for name in self.allowed_hosts.split(",") if name.strip()]
+        if self.auth and not extra:
+            return None
+        return ["localhost", "127.0.0.1", "[::1]", *extra]
 
     @property
     def db_url(self) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
+import secrets
 import signal
 import sys
 import time
@@ -16,8 +17,9 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-from app.auth import install_auth_errors
+from app.auth import LocalTokenCookie, install_auth_errors
 from app.config import Settings, get_settings
 from app.core.errors import InputError, KnotsError
 from app.routes import include_routers
@@ -116,6 +118,14 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
     install_auth_errors(app)
     include_routers(app)
     app.add_middleware(ServerTiming)
+    if not settings.auth:
+        # Without login: a per-run token for changes (app.auth.check_local_write), handed to the pages.
+        app.state.local_token = settings.local_token or secrets.token_urlsafe(32)
+        app.add_middleware(LocalTokenCookie, token=app.state.local_token)
+    hosts = settings.host_names()
+    if hosts is not None:
+        # Outermost: a request for another name (DNS rebinding) gets 400 before anything runs.
+        app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts)
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import secrets
 from pathlib import Path
 
 import typer
@@ -44,13 +45,14 @@ def prepare_auth(host: str, no_auth: bool) -> None:
     from app.db import get_engine
 
     check_no_auth(host, no_auth)
-    if no_auth:
+    if no_auth or not get_settings().auth:
+        check_no_auth(host, True)
         os.environ["KNOTS_AUTH"] = "0"
+        # One token for the run, the same in every web process (they inherit the environment).
+        token = os.environ.setdefault("KNOTS_LOCAL_TOKEN", secrets.token_urlsafe(32))
         get_settings.cache_clear()
         typer.echo("serving without login (--no-auth): loopback clients only")
-        return
-    if not get_settings().auth:
-        check_no_auth(host, True)
+        typer.echo(f"  scripts send 'X-CSRF-Token: {token}' with every change (the pages do it themselves)")
         return
     with Session(get_engine(write=True)) as session:
         created = ensure_first_admin(session=session)

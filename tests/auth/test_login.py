@@ -1,8 +1,8 @@
-"""Signing in: argon2 hashes, session cookies, CSRF, API tokens, login rate limit, users admin, no-auth."""
+"""Signing in: argon2 hashes, session cookies, CSRF, API tokens, login rate limit, users admin
+(without login: tests/auth/test_no_auth.py)."""
 
 from __future__ import annotations
 
-import pytest
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
@@ -129,19 +129,3 @@ def test_first_admin_is_created_once(settings: Settings) -> None:
         created = ensure_first_admin(session=session)
         assert created is not None and created[0] == "admin" and len(created[1]) >= 12
         assert ensure_first_admin(session=session) is None
-
-
-def test_no_auth_answers_loopback_only(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
-    from app.config import get_settings
-    from app.main import create_app
-
-    monkeypatch.setenv("KNOTS_AUTH", "0")
-    get_settings.cache_clear()
-    local = get_settings()
-    app = create_app(local, run_jobs=False)
-    app.dependency_overrides[get_settings] = lambda: local
-    with TestClient(app, client=("127.0.0.1", 5000)) as client:
-        assert client.get("/api/auth/me").json()["name"] == "local"
-        assert client.post("/api/auth/tokens", json={}).status_code == 201  # no CSRF: nobody signs in
-    with TestClient(app, client=("192.168.1.20", 5000)) as client:
-        assert client.get("/api/surveys").status_code == 403

@@ -117,7 +117,7 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
             assert httpx.get(f"{base}/api/surveys", timeout=5).status_code == 200
 
         body = {"kind": "autolabel", "survey_id": survey_id, "params": {"chunk_pairs": 4}}
-        submitted = httpx.post(f"{base}/api/jobs", json=body, timeout=10)
+        submitted = httpx.post(f"{base}/api/jobs", json=body, timeout=10, headers=live.LOCAL_WRITE)
         assert submitted.status_code == 202, submitted.text
         job = _wait_job(base, submitted.json()["id"])
         assert job["status"] == "done" and job["done"] == job["total"] == 12, (job, log.read_text()[-3000:])
@@ -128,8 +128,8 @@ def test_serve_with_two_web_workers_runs_jobs_in_the_parent_and_stops_cleanly(tm
         assert set(tree.values()) == {server.pid}, tree
 
         # A web process without a dispatcher still queues and cancels jobs.
-        again = httpx.post(f"{base}/api/jobs", json=body, timeout=10).json()
-        cancelled = httpx.post(f"{base}/api/jobs/{again['id']}/cancel", timeout=10)
+        again = httpx.post(f"{base}/api/jobs", json=body, timeout=10, headers=live.LOCAL_WRITE).json()
+        cancelled = httpx.post(f"{base}/api/jobs/{again['id']}/cancel", timeout=10, headers=live.LOCAL_WRITE)
         assert cancelled.status_code == 200, cancelled.text
         assert _wait_job(base, again["id"])["status"] == "cancelled"
 

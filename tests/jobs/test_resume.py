@@ -44,7 +44,7 @@ def test_killed_server_resumes_job_without_duplicates(tmp_path: Path) -> None:
     try:
         live.wait_up(base, server, log)
         body = {"kind": "autolabel", "survey_id": survey_id, "params": {"chunk_pairs": CHUNK_PAIRS}}
-        job_id = httpx.post(f"{base}/api/jobs", json=body).json()["id"]
+        job_id = httpx.post(f"{base}/api/jobs", json=body, headers=live.LOCAL_WRITE).json()["id"]
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             job = httpx.get(f"{base}/api/jobs/{job_id}").json()

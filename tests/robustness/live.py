@@ -4,6 +4,7 @@ and the load script."""
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -14,6 +15,9 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[2]
+# The per-run token a server started with --no-auth here expects on changes (X-CSRF-Token).
+LOCAL_TOKEN = secrets.token_urlsafe(32)
+LOCAL_WRITE = {"X-CSRF-Token": LOCAL_TOKEN}
 
 
 def free_port() -> int:
@@ -25,8 +29,13 @@ def free_port() -> int:
 def start(data_dir: Path, port: int, log: Path, *args: str, **env: str) -> subprocess.Popen[bytes]:
     """Start `knots serve --port PORT ARGS...` in a session of its own, so a kill takes its job workers
     down too, like a crash. Login and the job dispatcher are on unless `args` or `env` say otherwise."""
-    inherited = {k: v for k, v in os.environ.items() if k not in ("KNOTS_AUTH", "KNOTS_RUN_JOBS")}
-    full_env = inherited | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"} | env
+    dropped = ("KNOTS_AUTH", "KNOTS_RUN_JOBS", "KNOTS_LOCAL_TOKEN")
+    inherited = {k: v for k, v in os.environ.items() if k not in dropped}
+    full_env = inherited | {
+        "KNOTS_DATA_DIR": str(data_dir),
+        "KNOTS_WORKERS": "1",
+        "KNOTS_LOCAL_TOKEN": LOCAL_TOKEN,  # used by --no-auth only
+    } | env
     return subprocess.Popen(
         [sys.executable, "-m", "app.cli", "serve", "--port", str(port), *args],
         env=full_env,

@@ -35,7 +35,9 @@ def client(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[TestClie
     settings: Settings = get_settings()
     app = create_app(settings, run_jobs=True)
     app.dependency_overrides[get_settings] = lambda: settings
-    with TestClient(app) as test_client:
+    # A loopback client with the run's token, as the pages send it (docs/security.md, without login).
+    with TestClient(app, base_url="http://127.0.0.1") as test_client:
+        test_client.headers["X-CSRF-Token"] = app.state.local_token
         yield test_client
     get_settings.cache_clear()
 
