@@ -11,7 +11,7 @@ checked by `TransferParams` (app/core/params.py) and the pair filters again by `
 from __future__ import annotations
 
 import re
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -158,12 +158,28 @@ def parse_params(model: type[M], params: Any) -> M:
             field = _field(error["loc"])
             message = str(error["msg"]).removeprefix("Value error, ")
             if error["type"] == "extra_forbidden":
-                known = ", ".join(model.model_fields)
-                message = f"unknown job parameter; use {known}"
+                known = ", ".join(_known_at(model, error["loc"][:-1]))
+                message = f"unknown parameter; use {known}"
             elif "input" in error and error["type"] != "missing":
                 message = f"{message} (got {_short(error['input'])})"
-            problems.append(Problem(f"'{field}': {message}", field=field))
+            problems.append(Problem(message, field=field))
         raise InputError(problems) from None
+
+
+def _known_at(model: type[BaseModel], path: tuple[int | str, ...]) -> list[str]:
+    """The field names of the (nested) model at `path`, e.g. ("filters",) -> FilterParams' fields."""
+    current: type[BaseModel] = model
+    for part in path:
+        field = current.model_fields.get(str(part))
+        if field is None:
+            return []
+        annotation = field.annotation
+        options = get_args(annotation) or (annotation,)
+        nested = [a for a in options if isinstance(a, type) and issubclass(a, BaseModel)]
+        if not nested:
+            return []
+        current = nested[0]
+    return list(current.model_fields)
 
 
 def _short(value: Any) -> str:
