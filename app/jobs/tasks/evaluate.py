@@ -55,13 +55,6 @@ def _parts_dir(data_dir: Path, job_id: int) -> Path:
     return Path(data_dir) / "evaluations" / f"job_{job_id}"
 
 
-def _threshold(params: dict[str, Any], key: str, default: float) -> float:
-    value = params.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise InputError(f"'{key}' must be a confidence threshold in [0, 1]", field=key)
-    return float(value)
-
-
 class EvaluateTask:
     def validate(self, *, session: Session, survey_id: int | None, params: dict[str, Any]) -> dict[str, Any]:
         check_survey_and_params(
