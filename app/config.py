@@ -45,6 +45,23 @@ class Settings(BaseSettings):
     export_max_age_days: float = Field(
         default=0, ge=0, description="exports older than this are deleted when one finishes (0: none)"
     )
+    local_token: str | None = Field(
+        default=None,
+        description="without login: the per-run token every change must carry in X-CSRF-Token "
+        "(`knots serve --no-auth` makes one; generated at start when unset)",
+    )
+    allowed_hosts: str = Field(
+        default="",
+        description="Host header names served besides localhost, 127.0.0.1 and [::1], comma-separated; "
+        "always checked without login, with login only when set",
+    )
+
+    def host_names(self) -> list[str] | None:
+        """The Host names the server answers, or None for any (login on, `allowed_hosts` unset)."""
+        extra = [name.strip().lower() for name in self.allowed_hosts.split(",") if name.strip()]
+        if self.auth and not extra:
+            return None
+        return ["localhost", "127.0.0.1", "[::1]", *extra]
 
     @property
     def db_url(self) -> str:
