@@ -28,7 +28,9 @@ demo: install
 # PostgreSQL database of the run's own with the jobs on RQ workers (`--db postgres`, tests/servers.py;
 # the servers of KNOTS_TEST_POSTGRES_URL and KNOTS_TEST_REDIS_URL, default 127.0.0.1). Where neither
 # answers the second run says so and is skipped, except in CI, where it fails.
-SERVER_TESTS := tests/api tests/jobs tests/robustness/test_concurrency.py tests/scale \
+# Training and evaluation jobs run on SQLite only: they take the executor's path the detect job takes.
+SERVER_TESTS := tests/api tests/jobs --ignore=tests/jobs/test_train_eval_jobs.py \
+	tests/robustness/test_concurrency.py tests/scale \
 	tests/test_migrations.py tests/test_db.py::test_postgres_writers_in_threads_lose_no_update \
 	tests/test_db.py::test_postgres_write_lock_is_released_by_rollback_and_readers_never_wait
 

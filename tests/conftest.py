@@ -96,5 +96,5 @@ def server_run(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
 def _empty_postgres_tables(request: pytest.FixtureRequest) -> Iterator[None]:
     yield
     run = request.config.stash.get(_RUN_KEY, None)
-    if run is not None:
+    if run is not None and not run.keep_rows:
         run.empty_tables()

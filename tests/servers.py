@@ -103,6 +103,7 @@ class ServerRun:
     workers: list[subprocess.Popen[bytes]] = field(default_factory=list)
     saved_env: dict[str, str | None] = field(default_factory=dict)
     started: int = 0
+    keep_rows: bool = False  # a module's fixture holds rows across its tests
 
     @property
     def env(self) -> dict[str, str]:

@@ -19,7 +19,6 @@ from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, list_pairs
 from tests.bundles import make_bundle
 from tests.scale.rows import generate_survey
-from tests.servers import create_database, drop_database
 
 N_SURVEYS, PAIRS_PER_SURVEY = 4, 5_000
 FILTERS: list[dict[str, Any]] = [
@@ -41,10 +40,16 @@ def database(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     tmp_path = tmp_path_factory.mktemp(f"plans-{request.param}")
     if request.param == "postgres":
         run = request.getfixturevalue("server_run")
-        # A database of this module's own: the run's database is emptied after every test.
-        name = f"{run.name}_plans"
-        url = create_database(name)
-        request.addfinalizer(lambda: drop_database(name))
+        # The run's database keeps these rows for this module's tests (it is emptied after each test
+        # otherwise), and is emptied once at the end.
+        url = run.database_url
+        run.keep_rows = True
+
+        def release() -> None:
+            run.keep_rows = False
+            run.empty_tables()
+
+        request.addfinalizer(release)
     else:
         url = f"sqlite:///{tmp_path / 'plans.db'}"
     settings = Settings(data_dir=tmp_path / "data", database_url=url)
