@@ -93,14 +93,25 @@ class PairFilters:
             )
             where.append(differs if self.disagree else ~differs)
         if session is not None and (self.t_from is not None or self.t_to is not None):
-            # Pairs are indexed in time order, so a time range is an index range (via the timestamp index).
+            # Pairs are indexed in time order, so a time range is an index range: its ends are the first
+            # entries of the timestamp index (survey_id, timestamp_s, index) at or after t_from and at or
+            # before t_to. (A min()/max() of index over the range lets PostgreSQL walk the index of
+            # `index` instead, reading up to every pair of the survey.)
             if self.t_from is not None:
-                first = session.execute(select(func.min(Pair.index)).where(
-                    col(Pair.survey_id) == survey_id, col(Pair.timestamp_s) >= self.t_from)).scalar()
+                first = session.execute(
+                    select(col(Pair.index))
+                    .where(col(Pair.survey_id) == survey_id, col(Pair.timestamp_s) >= self.t_from)
+                    .order_by(col(Pair.timestamp_s), col(Pair.index))
+                    .limit(1)
+                ).scalar()
                 where.append(Pair.index >= (first if first is not None else 2**62))
             if self.t_to is not None:
-                last = session.execute(select(func.max(Pair.index)).where(
-                    col(Pair.survey_id) == survey_id, col(Pair.timestamp_s) <= self.t_to)).scalar()
+                last = session.execute(
+                    select(col(Pair.index))
+                    .where(col(Pair.survey_id) == survey_id, col(Pair.timestamp_s) <= self.t_to)
+                    .order_by(col(Pair.timestamp_s).desc(), col(Pair.index).desc())
+                    .limit(1)
+                ).scalar()
                 where.append(Pair.index <= (last if last is not None else -1))
             return where
         if self.t_from is not None:

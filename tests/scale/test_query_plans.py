@@ -95,6 +95,13 @@ def _pair_statements(engine: Engine, run: Any) -> list[tuple[str, Any]]:
     return seen
 
 
+def _plan_text(engine: Engine, statement: str, parameters: Any) -> str:
+    with engine.connect() as connection:
+        prefix = "EXPLAIN" if engine.dialect.name == "postgresql" else "EXPLAIN QUERY PLAN"
+        rows = connection.exec_driver_sql(f"{prefix} {statement}", parameters).all()
+    return "\n".join(str(row[-1]) for row in rows)
+
+
 def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -> list[str]:
     with engine.connect() as connection:
         if engine.dialect.name == "postgresql":
@@ -135,6 +142,12 @@ def test_pair_list_pages_read_pairs_through_indexes(
             ),
         )
     assert len(statements) >= 4  # count, page ids, page rows, neighbours (and the next page's)
+    if "t_from" in filters:
+        # The ends of a time range come from the timestamp index, whatever the range.
+        ends = [(st, params) for st, params in statements if "timestamp_s >=" in st or "timestamp_s <=" in st]
+        assert ends and all(
+            "ix_pair_survey_timestamp" in _plan_text(engine, st, params) for st, params in ends
+        )
     scans = {
         statement: _sequential_scans_of_pair(engine, statement, parameters)
         for statement, parameters in statements
