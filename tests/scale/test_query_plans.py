@@ -19,7 +19,6 @@ from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, list_pairs
 from tests.bundles import make_bundle
 from tests.scale.rows import generate_survey
-from tests.servers import create_database, drop_database
 
 N_SURVEYS, PAIRS_PER_SURVEY = 4, 5_000
 FILTERS: list[dict[str, Any]] = [
@@ -41,10 +40,16 @@ def database(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     tmp_path = tmp_path_factory.mktemp(f"plans-{request.param}")
     if request.param == "postgres":
         run = request.getfixturevalue("server_run")
-        # A database of this module's own: the run's database is emptied after every test.
-        name = f"{run.name}_plans"
-        url = create_database(name)
-        request.addfinalizer(lambda: drop_database(name))
+        # The run's database keeps these rows for this module's tests (it is emptied after each test
+        # otherwise), and is emptied once at the end.
+        url = run.database_url
+        run.keep_rows = True
+
+        def release() -> None:
+            run.keep_rows = False
+            run.empty_tables()
+
+        request.addfinalizer(release)
     else:
         url = f"sqlite:///{tmp_path / 'plans.db'}"
     settings = Settings(data_dir=tmp_path / "data", database_url=url)
@@ -90,6 +95,13 @@ def _pair_statements(engine: Engine, run: Any) -> list[tuple[str, Any]]:
     return seen
 
 
+def _plan_text(engine: Engine, statement: str, parameters: Any) -> str:
+    with engine.connect() as connection:
+        prefix = "EXPLAIN" if engine.dialect.name == "postgresql" else "EXPLAIN QUERY PLAN"
+        rows = connection.exec_driver_sql(f"{prefix} {statement}", parameters).all()
+    return "\n".join(str(row[-1]) for row in rows)
+
+
 def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -> list[str]:
     with engine.connect() as connection:
         if engine.dialect.name == "postgresql":
@@ -130,6 +142,12 @@ def test_pair_list_pages_read_pairs_through_indexes(
             ),
         )
     assert len(statements) >= 4  # count, page ids, page rows, neighbours (and the next page's)
+    if "t_from" in filters:
+        # The ends of a time range come from the timestamp index, whatever the range.
+        ends = [(st, params) for st, params in statements if "timestamp_s >=" in st or "timestamp_s <=" in st]
+        assert ends and all(
+            "ix_pair_survey_timestamp" in _plan_text(engine, st, params) for st, params in ends
+        )
     scans = {
         statement: _sequential_scans_of_pair(engine, statement, parameters)
         for statement, parameters in statements
