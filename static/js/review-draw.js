@@ -107,7 +107,7 @@ export class SonarDisplay {
       contrast: settings.contrast, colourMap: settings.colourMap, factors, ignoreZero: view === "fan" });
     ctx.putImageData(pixels, 0, 0);
     this.cache.set(key, out);
-    if (this.cache.size > 24) this.cache.delete(this.cache.keys().next().value);
+    if (this.cache.size > 12) this.cache.delete(this.cache.keys().next().value);
     return out;
   }
 }

@@ -83,26 +83,34 @@ export function rangeFactors(width, height, geo, view) {
 
 /**
  * Recolour RGBA pixels of a grey sonar frame in place. Returns the window used ([lo, hi]).
- * opts: { autoContrast, gain, contrast, colourMap, factors (Float32Array or null) }
+ * opts: { autoContrast, gain, contrast, colourMap, factors (Float32Array or null), ignoreZero }
  */
 export function renderSonarPixels(rgba, opts) {
-  const n = rgba.length / 4;
-  const values = new Uint8Array(n);
-  const hist = new Uint32Array(256);
+  const px = new Uint32Array(rgba.buffer, rgba.byteOffset, rgba.length / 4);
+  const n = px.length;
   const f = opts.factors;
-  for (let i = 0, j = 0; i < n; i++, j += 4) {
-    const v = f ? Math.min(255, rgba[j] * f[i]) | 0 : rgba[j];
-    values[i] = v;
-    hist[v]++;
+  // The echo value of each pixel (its red byte, lifted by range when asked), and their histogram.
+  const values = f ? new Uint8Array(n) : null;
+  const hist = new Uint32Array(256);
+  if (f) {
+    for (let i = 0; i < n; i++) { const v = Math.min(255, (px[i] & 0xff) * f[i]) | 0; values[i] = v; hist[v]++; }
+  } else {
+    // Every third pixel is plenty for two percentiles of a frame (a quarter of a million samples).
+    for (let i = 0; i < n; i += 3) hist[px[i] & 0xff]++;
   }
   // Fan pixels outside the sonar's sector are zero: leave them out of the window.
   if (opts.ignoreZero) hist[0] = 0;
   const window = opts.autoContrast ? percentileWindow(hist) : [0, 255];
   const tone = toneLut(window, opts.gain ?? 1, opts.contrast ?? 1);
   const lut = colourLut(opts.colourMap || "grey");
-  for (let i = 0, j = 0; i < n; i++, j += 4) {
-    const c = tone[values[i]] * 3;
-    rgba[j] = lut[c]; rgba[j + 1] = lut[c + 1]; rgba[j + 2] = lut[c + 2]; rgba[j + 3] = 255;
+  // One 32-bit write per pixel: value -> tone -> colour, packed as the canvas stores it.
+  const packed = new Uint32Array(256);
+  const probe = new Uint8ClampedArray(packed.buffer);
+  for (let v = 0; v < 256; v++) {
+    const c = tone[v] * 3;
+    probe[v * 4] = lut[c]; probe[v * 4 + 1] = lut[c + 1]; probe[v * 4 + 2] = lut[c + 2]; probe[v * 4 + 3] = 255;
   }
+  if (values) for (let i = 0; i < n; i++) px[i] = packed[values[i]];
+  else for (let i = 0; i < n; i++) px[i] = packed[px[i] & 0xff];
   return window;
 }

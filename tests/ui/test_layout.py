@@ -65,6 +65,7 @@ def test_every_page_loads_without_console_errors_and_fits_the_width(
         "dashboard": ("/dashboard", "table.table1"),
         "survey-dashboard": (f"/surveys/{server.survey_id}/dashboard", "table.table1"),
         "admin": ("/admin", "main"),
+        "login": ("/login", "form"),
     }
     w, h = sized.size
     for name, (url, ready) in pages.items():
