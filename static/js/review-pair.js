@@ -230,12 +230,16 @@ export class PairView {
       },
       onRetransfer: (detail) => { if (store === this.store) this.applyRetransfer(detail); },
       onConflict: (c) => page.side.showConflict(store, c),
-      onReadOnly: () => status(`${page.data.user?.name ?? "you"} can look but not edit (the viewer role); ask an admin for the reviewer role`, "error"),
+      onReadOnly: () => this.sayReadOnly(),
       onError: (err) => status(`save failed: ${err.message}`, "error"),
     });
     store.readOnly = page.data.can_edit === false;
     this.stores.add(store);
     return store;
+  }
+
+  sayReadOnly() {
+    status(`${this.page.data.user?.name ?? "you"} can look but not edit (the viewer role); ask an admin for the reviewer role`, "error");
   }
 
   async show(id, { push = true } = {}) {
@@ -309,7 +313,7 @@ export class PairView {
 
   async setReview(statusValue, noObject = false, advance = false) {
     const d = this.detail;
-    if (this.page.data.can_edit === false) { this.store.hooks.onReadOnly(); if (advance) await this.go(1); return; }
+    if (this.page.data.can_edit === false) { this.sayReadOnly(); if (advance) await this.go(1); return; }
     const body = { status: statusValue, no_object: noObject, version: d.review?.version ?? 0 };
     try {
       const res = await api.review(d.id, body);
