@@ -52,16 +52,15 @@ def main() -> None:
             context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)
             sign_in(context, server.url)
             page = context.new_page()
-            for view, zoom in (("polar", -1400), ("fan", -1100)):
+            for view in ("polar", "fan"):
                 page.goto(f"/pairs/{best['id']}")
                 page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=30000)
                 page.evaluate(f"window.knotsReview.api.setView('{view}')")
-                page.wait_for_timeout(300)  # automatic contrast makes the dim simulated frames readable
-                cx, cy = (box["x0"] + box["x1"]) / 2, (box["y0"] + box["y1"]) / 2
-                x, y = page.evaluate(f"window.knotsReview.api.pagePoint('sonar', {cx}, {cy})")
-                page.mouse.move(x, y)
-                page.mouse.wheel(0, zoom)
-                page.wait_for_timeout(200)
+                # No zoom or gain by hand: the first view frames the boxes and automatic contrast
+                # makes the dim simulated frames readable.
+                page.wait_for_function(
+                    f"(window.knotsReview.api.shownSonar()?.src || '').includes('view={view}')", timeout=30000
+                )
                 page.locator("#sonar-canvas").focus()
                 page.keyboard.press("Tab")  # select a box so its handles and readout show
                 page.wait_for_timeout(200)
