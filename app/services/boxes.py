@@ -1,5 +1,6 @@
-"""Every write of a box row: the row builder, the one insert and the one delete (each with its audit
-revision and the pair statistics), edits with versions, accept and restore; the box as the API shows it.
+"""Every write of a box row: the row builder, the insert, the delete and the replace (each with its
+audit revision and the pair statistics), edits with versions, accept and restore; the box as the API
+shows it, which is also the one shape of a revision's box.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
-from app.core.geometry import SonarGeometry, SonarSpec
+from app.core.geometry import SonarGeometry
 from app.core.metrics import Match, match_boxes
 from app.models import (
     Box,
@@ -31,28 +32,10 @@ from app.models import (
     utcnow,
 )
 from app.services.errors import ConflictError, NotFoundError
-from app.services.surveys import survey_classes
+from app.services.surveys import survey_classes, survey_geometry
 
 AGREE_IOU = 0.5
 EXTENT_COLUMNS = ("range_m_lo", "range_m_hi", "bearing_deg_lo", "bearing_deg_hi")
-_GEOMETRY_CACHE: dict[tuple[int, datetime], SonarGeometry] = {}
-
-
-def survey_key(survey: Survey) -> tuple[int, datetime]:
-    """What identifies a survey in a cache: SQLite hands a deleted survey's id to the next one, so the
-    id alone could serve the new survey what belonged to the old; the creation time tells them apart."""
-    assert survey.id is not None, "a stored survey has an id"
-    return survey.id, survey.created_at
-
-
-def survey_geometry(survey: Survey) -> SonarGeometry:
-    """The survey's sonar grid (cached per survey; a survey's geometry never changes)."""
-    key = survey_key(survey)
-    cached = _GEOMETRY_CACHE.get(key)
-    if cached is None or cached.n_ranges != survey.sonar_height:
-        cached = SonarSpec.from_json(survey.sonar).geometry(survey.sonar_height)
-        _GEOMETRY_CACHE[key] = cached
-    return cached
 
 
 def sonar_extents(box: tuple[float, float, float, float], geometry: SonarGeometry) -> dict[str, float]:

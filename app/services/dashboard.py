@@ -27,9 +27,9 @@ from app.services.autolabel import (
     read_grey,
     resolve_params,
 )
-from app.services.boxes import survey_geometry, to_core
+from app.services.boxes import to_core
 from app.services.errors import NotFoundError
-from app.services.surveys import survey_classes
+from app.services.surveys import survey_classes, survey_geometry
 from app.store import ImageStore
 
 HIST_BINS = 10

@@ -27,8 +27,8 @@ from app.models import (
     Survey,
     utcnow,
 )
-from app.services.boxes import box_ids_by_pair, box_row, replace_boxes, survey_geometry
-from app.services.surveys import survey_classes
+from app.services.boxes import box_ids_by_pair, box_row, replace_boxes
+from app.services.surveys import survey_classes, survey_geometry
 from app.store import ImageStore
 
 IMPORT_MAX_BYTES = 1024**3  # an uploaded file; a zipped YOLO folder may expand to 4x this

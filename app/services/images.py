@@ -24,8 +24,8 @@ from app.core.optics import CameraModel
 from app.core.preprocess import STAGES, preprocess
 from app.models import Box, BoxSource, Modality, OpticalFrame, Pair, SonarFrame, Survey
 from app.services.autolabel import pair_params, params_digest, read_grey, resolve_params
-from app.services.boxes import survey_geometry
 from app.services.pairs import get_pair
+from app.services.surveys import survey_geometry
 from app.store import ImageStore
 
 View = Literal["polar", "fan"]

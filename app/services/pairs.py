@@ -27,8 +27,9 @@ from app.models import (
     utcnow,
 )
 from app.services.autolabel import retransfer_if_optical
-from app.services.boxes import box_public, sonar_matches, survey_geometry, survey_key, user_names
+from app.services.boxes import box_public, sonar_matches, user_names
 from app.services.errors import ConflictError, NotFoundError
+from app.services.surveys import survey_geometry, survey_key
 from app.store import ImageStore
 
 MAX_LIMIT = 1000

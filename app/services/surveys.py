@@ -1,13 +1,15 @@
-"""Surveys as the API shows them: lookup, classes, counts, the public view, listing and deletion."""
+"""Surveys: lookup, classes, the sonar grid (cached), counts, the public view, listing and deletion."""
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import delete, exists, func, select
 from sqlmodel import Session, col
 
 from app.config import Settings
+from app.core.geometry import SonarGeometry, SonarSpec
 from app.models import (
     Box,
     BoxSource,
@@ -25,6 +27,25 @@ from app.models import (
 )
 from app.services.errors import NotFoundError
 from app.store import ImageStore
+
+_GEOMETRY_CACHE: dict[tuple[int, datetime], SonarGeometry] = {}
+
+
+def survey_key(survey: Survey) -> tuple[int, datetime]:
+    """What identifies a survey in a cache: SQLite hands a deleted survey's id to the next one, so the
+    id alone could serve the new survey what belonged to the old; the creation time tells them apart."""
+    assert survey.id is not None, "a stored survey has an id"
+    return survey.id, survey.created_at
+
+
+def survey_geometry(survey: Survey) -> SonarGeometry:
+    """The survey's sonar grid (cached per survey; a survey's geometry never changes)."""
+    key = survey_key(survey)
+    cached = _GEOMETRY_CACHE.get(key)
+    if cached is None or cached.n_ranges != survey.sonar_height:
+        cached = SonarSpec.from_json(survey.sonar).geometry(survey.sonar_height)
+        _GEOMETRY_CACHE[key] = cached
+    return cached
 
 
 def get_survey(*, session: Session, survey_id: int) -> Survey:

@@ -61,6 +61,27 @@ def test_restore_a_manual_box_an_import_replaced(client: TestClient, survey: dic
     assert (again.json()["id"], again.json()["cls"]) == (pan["id"], "pan")
 
 
+def test_an_import_never_gives_its_boxes_the_ids_of_boxes_it_replaced(
+    client: TestClient, survey: dict  # type: ignore[type-arg]
+) -> None:
+    first = client.get(f"/api/surveys/{survey['id']}/pairs").json()["data"][0]
+    # The newest box of the survey: the id SQLite would hand out again once it is deleted.
+    drawn = client.post(
+        f"/api/pairs/{first['id']}/boxes",
+        json={"modality": "sonar", "cls": "person", "x0": 2, "y0": 150, "x1": 9, "y1": 160},
+    ).json()
+    _import_manual(client, survey["id"], _yolo_zip("s_0000", class_id=2))
+    boxes = client.get(f"/api/pairs/{first['id']}").json()["boxes"]
+    imported = next(b for b in boxes if b["source"] == "manual" and b["cls"] == "pan")
+    assert imported["id"] > drawn["id"]
+    history = client.get(f"/api/pairs/{first['id']}/history").json()["data"]
+    removed = next(h for h in history if h["box_id"] == drawn["id"] and h["action"] == "delete")
+    back = client.post(f"/api/revisions/{removed['id']}/restore", json={})
+    assert back.status_code == 200, back.text
+    kept = {b["id"]: b["cls"] for b in client.get(f"/api/pairs/{first['id']}").json()["boxes"]}
+    assert kept[drawn["id"]] == "person" and kept[imported["id"]] == "pan"
+
+
 def test_history_from_before_the_one_snapshot_shape_reads_and_restores(
     client: TestClient, survey: dict, settings: Settings  # type: ignore[type-arg]
 ) -> None:

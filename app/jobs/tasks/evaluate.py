@@ -34,11 +34,11 @@ from app.jobs.base import (
     record_progress,
 )
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, Survey, utcnow
-from app.services.boxes import box_row, replace_boxes, survey_geometry
+from app.services.boxes import box_row, replace_boxes
 from app.services.errors import NotFoundError
 from app.services.exchange import BOX_CHOICES, export_items, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids
-from app.services.surveys import survey_classes
+from app.services.surveys import survey_classes, survey_geometry
 from app.store import ImageStore
 
 PARAM_KEYS = {"model_id", "against", "view", "conf", "store_conf", "imgsz", "filters", "chunk_pairs"}
