@@ -31,7 +31,7 @@ from app.models import (
     User,
     utcnow,
 )
-from app.services.errors import ConflictError, NotFoundError
+from app.services.errors import ConflictError, found
 from app.services.surveys import survey_classes, survey_geometry
 
 AGREE_IOU = 0.5
@@ -385,9 +385,7 @@ def _survey_sizes(session: Session, survey_id: int) -> Survey:
             )
         ],
     )
-    if survey is None:
-        raise NotFoundError(f"survey {survey_id} not found")
-    return survey
+    return found(survey, f"survey {survey_id} not found")
 
 
 def _checked_coords(
@@ -428,10 +426,8 @@ def commit_keeping(session: Session, box: Box) -> Box:
 
 
 def get_box(*, session: Session, box_id: int) -> Box:
-    box = session.get(Box, box_id)
-    if box is None:
-        raise NotFoundError(f"box {box_id} not found; it may have been deleted (reload the pair)")
-    return box
+    missing = f"box {box_id} not found; it may have been deleted (reload the pair)"
+    return found(session.get(Box, box_id), missing)
 
 
 def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | None) -> Box:
@@ -583,9 +579,7 @@ def restore_deleted_box(
     *, session: Session, box_id: int, pair_id: int, state: Mapping[str, Any], user_id: int | None
 ) -> Box:
     """Bring a deleted box back under its id, as `state` (a `snapshot`) shows it, one version on."""
-    pair = session.get(Pair, pair_id)
-    if pair is None:
-        raise NotFoundError(f"pair {pair_id} not found")
+    pair = found(session.get(Pair, pair_id), f"pair {pair_id} not found")
     survey = _survey_sizes(session, pair.survey_id)
     modality = Modality(state["modality"])
     parent_id = state.get("parent_box_id")

@@ -28,8 +28,7 @@ from app.services.autolabel import (
     resolve_params,
 )
 from app.services.boxes import to_core
-from app.services.errors import NotFoundError
-from app.services.surveys import survey_classes, survey_geometry
+from app.services.surveys import get_survey, survey_classes, survey_geometry
 from app.store import ImageStore
 
 HIST_BINS = 10
@@ -139,9 +138,7 @@ def compare_presets(compare: str | None) -> list[str]:
 def survey_dashboard(
     *, session: Session, survey_id: int, compare: Sequence[str], store: ImageStore
 ) -> SurveyDashboard:
-    survey = session.get(Survey, survey_id)
-    if survey is None:
-        raise NotFoundError(f"survey {survey_id} not found")
+    survey = get_survey(session=session, survey_id=survey_id)
     classes = survey_classes(session=session, survey_id=survey_id)
     pair_ids = _reference_pairs(session, survey_id)
     if compare and len(pair_ids) > MAX_COMPARE_PAIRS:

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 from app.core.errors import KnotsError
+
+Row = TypeVar("Row")
 
 
 class NotFoundError(KnotsError):
     """The thing asked for does not exist (404)."""
+
+
+def found(row: Row | None, missing: str) -> Row:
+    """`row`, or a NotFoundError saying `missing` where there is none."""
+    if row is None:
+        raise NotFoundError(missing)
+    return row
 
 
 class ConflictError(KnotsError):

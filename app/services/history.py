@@ -10,7 +10,7 @@ from sqlmodel import Session, col
 from app.core.errors import InputError
 from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User
 from app.services.boxes import restore_deleted_box, update_box
-from app.services.errors import ConflictError, NotFoundError
+from app.services.errors import ConflictError, NotFoundError, found
 
 RESTORABLE_SOURCES = {BoxSource.manual.value, BoxSource.imported.value, BoxSource.optical_detection.value}
 MODALITIES = {m.value for m in Modality}
@@ -56,9 +56,8 @@ def _state_of(revision: BoxRevision) -> dict[str, Any] | None:
 
 def restore_revision(*, session: Session, revision_id: int, version: int | None, user_id: int | None) -> Box:
     """Bring a box back to the state of `revision_id`: an edit at `version`, or re-creation if deleted."""
-    revision = session.get(BoxRevision, revision_id)
-    if revision is None:
-        raise NotFoundError(f"revision {revision_id} not found; see GET /api/pairs/{{id}}/history")
+    missing = f"revision {revision_id} not found; see GET /api/pairs/{{id}}/history"
+    revision = found(session.get(BoxRevision, revision_id), missing)
     state = _state_of(revision)
     if state is None:
         raise InputError(

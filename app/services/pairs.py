@@ -28,7 +28,7 @@ from app.models import (
 )
 from app.services.autolabel import retransfer_if_optical
 from app.services.boxes import box_public, sonar_matches, user_names
-from app.services.errors import ConflictError, NotFoundError
+from app.services.errors import ConflictError, NotFoundError, found
 from app.services.surveys import survey_geometry, survey_key
 from app.store import ImageStore
 
@@ -106,10 +106,8 @@ class PairFilters:
 
 
 def get_pair(*, session: Session, pair_id: int) -> Pair:
-    pair = session.get(Pair, pair_id)
-    if pair is None:
-        raise NotFoundError(f"pair {pair_id} not found; list pairs at GET /api/surveys/{{id}}/pairs")
-    return pair
+    missing = f"pair {pair_id} not found; list pairs at GET /api/surveys/{{id}}/pairs"
+    return found(session.get(Pair, pair_id), missing)
 
 
 def encode_cursor(index: int, pair_id: int, count: int) -> str:

@@ -25,7 +25,7 @@ from app.models import (
     SurveyPublic,
     SurveysPublic,
 )
-from app.services.errors import NotFoundError
+from app.services.errors import found
 from app.store import ImageStore
 
 _GEOMETRY_CACHE: dict[tuple[int, datetime], SonarGeometry] = {}
@@ -49,10 +49,8 @@ def survey_geometry(survey: Survey) -> SonarGeometry:
 
 
 def get_survey(*, session: Session, survey_id: int) -> Survey:
-    survey = session.get(Survey, survey_id)
-    if survey is None:
-        raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
-    return survey
+    missing = f"survey {survey_id} not found; list surveys at GET /api/surveys"
+    return found(session.get(Survey, survey_id), missing)
 
 
 def survey_classes(*, session: Session, survey_id: int) -> list[str]:
