@@ -1,5 +1,6 @@
-"""Every write of a box row: the row builder, the one insert and the one delete (each with its audit
-revision and the pair statistics), edits with versions, accept and restore; the box as the API shows it.
+"""Every write of a box row: the row builder, the insert, the delete and the replace (each with its
+audit revision and the pair statistics), edits with versions, accept and restore; the box as the API
+shows it, which is also the one shape of a revision's box.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
-from app.core.geometry import SonarGeometry, SonarSpec
+from app.core.geometry import SonarGeometry
 from app.core.metrics import Match, match_boxes
 from app.models import (
     Box,
@@ -30,29 +31,11 @@ from app.models import (
     User,
     utcnow,
 )
-from app.services.errors import ConflictError, NotFoundError
-from app.services.surveys import survey_classes
+from app.services.errors import ConflictError, found
+from app.services.surveys import survey_classes, survey_geometry
 
 AGREE_IOU = 0.5
 EXTENT_COLUMNS = ("range_m_lo", "range_m_hi", "bearing_deg_lo", "bearing_deg_hi")
-_GEOMETRY_CACHE: dict[tuple[int, datetime], SonarGeometry] = {}
-
-
-def survey_key(survey: Survey) -> tuple[int, datetime]:
-    """What identifies a survey in a cache: SQLite hands a deleted survey's id to the next one, so the
-    id alone could serve the new survey what belonged to the old; the creation time tells them apart."""
-    assert survey.id is not None, "a stored survey has an id"
-    return survey.id, survey.created_at
-
-
-def survey_geometry(survey: Survey) -> SonarGeometry:
-    """The survey's sonar grid (cached per survey; a survey's geometry never changes)."""
-    key = survey_key(survey)
-    cached = _GEOMETRY_CACHE.get(key)
-    if cached is None or cached.n_ranges != survey.sonar_height:
-        cached = SonarSpec.from_json(survey.sonar).geometry(survey.sonar_height)
-        _GEOMETRY_CACHE[key] = cached
-    return cached
 
 
 def sonar_extents(box: tuple[float, float, float, float], geometry: SonarGeometry) -> dict[str, float]:
@@ -402,9 +385,7 @@ def _survey_sizes(session: Session, survey_id: int) -> Survey:
             )
         ],
     )
-    if survey is None:
-        raise NotFoundError(f"survey {survey_id} not found")
-    return survey
+    return found(survey, f"survey {survey_id} not found")
 
 
 def _checked_coords(
@@ -445,10 +426,8 @@ def commit_keeping(session: Session, box: Box) -> Box:
 
 
 def get_box(*, session: Session, box_id: int) -> Box:
-    box = session.get(Box, box_id)
-    if box is None:
-        raise NotFoundError(f"box {box_id} not found; it may have been deleted (reload the pair)")
-    return box
+    missing = f"box {box_id} not found; it may have been deleted (reload the pair)"
+    return found(session.get(Box, box_id), missing)
 
 
 def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | None) -> Box:
@@ -600,9 +579,7 @@ def restore_deleted_box(
     *, session: Session, box_id: int, pair_id: int, state: Mapping[str, Any], user_id: int | None
 ) -> Box:
     """Bring a deleted box back under its id, as `state` (a `snapshot`) shows it, one version on."""
-    pair = session.get(Pair, pair_id)
-    if pair is None:
-        raise NotFoundError(f"pair {pair_id} not found")
+    pair = found(session.get(Pair, pair_id), f"pair {pair_id} not found")
     survey = _survey_sizes(session, pair.survey_id)
     modality = Modality(state["modality"])
     parent_id = state.get("parent_box_id")
