@@ -186,9 +186,11 @@ def demo(
     """First run: simulate a survey, ingest it and auto-label it; every run: serve it."""
     from sqlmodel import Session, select
 
+    from app.cli.startup import check_port_free
     from app.cli.users import check_no_auth
 
     check_no_auth(host, no_auth)
+    check_port_free(host, port)  # now, not after minutes of simulating
 
     from app.core.sim.config import SimConfig
     from app.core.sim.survey import simulate_survey

@@ -85,13 +85,14 @@ def test_the_url_is_printed_once_the_server_answers_there(tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
-def test_a_port_in_use_is_refused_before_any_url_is_printed(tmp_path: Path) -> None:
+@pytest.mark.parametrize("command", ["serve", "demo"])
+def test_a_port_in_use_is_refused_before_any_url_is_printed(tmp_path: Path, command: str) -> None:
     with socket.socket() as other:
         other.bind(("127.0.0.1", 0))
         other.listen()
         port = other.getsockname()[1]
         result = subprocess.run(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth"],
+            [sys.executable, "-m", "app.cli", command, "--port", str(port), "--no-auth"],
             env=os.environ | {"KNOTS_DATA_DIR": str(tmp_path / "data"), "KNOTS_WORKERS": "1"},
             capture_output=True,
             text=True,
@@ -101,6 +102,8 @@ def test_a_port_in_use_is_refused_before_any_url_is_printed(tmp_path: Path) -> N
     assert result.returncode == 2, result.stdout + result.stderr
     assert f"http://127.0.0.1:{port} is in use (another server?); choose another --port" in result.stderr
     assert "KnOTS Studio at" not in result.stdout and "Traceback" not in result.stderr
+    if command == "demo":
+        assert "simulating" not in result.stdout  # refused before minutes of work, not after
 
 
 @pytest.mark.slow
