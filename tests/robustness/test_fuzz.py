@@ -10,9 +10,11 @@ import pytest
 from tests.robustness.fuzzing import fuzz_schema, fuzz_target
 
 
-@pytest.fixture(scope="module")
-def target(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[object, str]]:
-    with fuzz_target(Path(tmp_path_factory.mktemp("fuzz"))) as app_and_token:
+@pytest.fixture
+def target(tmp_path: Path) -> Iterator[tuple[object, str]]:
+    """A fresh server per test: a fuzz run may revoke its own token (logout, token delete), and the
+    next run must not start signed out."""
+    with fuzz_target(tmp_path) as app_and_token:
         yield app_and_token
 
 
