@@ -6,13 +6,13 @@ import itertools
 import math
 
 from app.core.transfer.band import Request, bands_overlap
+from app.core.transfer.find import MAX_RANKED
 from app.core.transfer.results import Edges, Search
 
 # Two echo boxes are one echo when the smaller lies this much inside the other.
 _SAME_ECHO_OVERLAP = 0.5
 # How much a choice that gives two optical boxes the same echo counts against an assignment.
 _SAME_ECHO_PENALTY = 0.3
-_MAX_JOINT_CANDIDATES = 4
 _MAX_JOINT_REQUESTS = 6
 
 
@@ -24,7 +24,7 @@ def assign(requests: list[Request], searches: list[Search]) -> list[int]:
     that hands two boxes the same echo counts only as a last resort (a duplicate detection).
     """
     chosen = [0] * len(requests)
-    ranked = {i: s.candidates[:_MAX_JOINT_CANDIDATES] for i, s in enumerate(searches) if s.found}
+    ranked = {i: s.candidates[:MAX_RANKED] for i, s in enumerate(searches) if s.found}
     seen: set[int] = set()
     for start in ranked:
         if start in seen or not requests[start].shared:

@@ -29,6 +29,8 @@ from app.core.preprocess import Stages, _beam_step_deg, _segments, odd_size
 from app.core.transfer.band import Request
 from app.core.transfer.results import Candidate, Search
 
+# Candidates beyond this rank are never kept (see assign.py), so their confidence is not computed.
+MAX_RANKED = 4
 _TOO_NEAR = "every candidate is much nearer than the optical box size implies for its class"
 
 
@@ -195,16 +197,18 @@ def _band_profile(
         # The echo's own rows: where the profile stays within echo_peak_fraction of its peak.
         strong = np.flatnonzero(profile[a:b] >= params.echo_peak_fraction * peak)
         y0, y1 = a + int(strong[0]), a + int(strong[-1]) + 1
-        # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
-        contrast = 1.0 - math.exp(-flank_contrast(stages, geometry, params, col0, col1, (y0, y1)) / 0.5)
         # How much stands out, times how clearly: energy times peak contrast.
         score = mass * peak * weight
         if a < edge_rows or b > len(profile) - edge_rows:
             score *= params.window_edge_factor  # near-field clutter, or an echo cut by the window
-        found.append(Candidate(score, (col0, y0, col1, y1), contrast))
+        found.append(Candidate(score, (col0, y0, col1, y1), 0.0))
     if not found:
         return Search.miss(_TOO_NEAR)
     found.sort(key=lambda c: -c.score)
+    for candidate in found[:MAX_RANKED]:  # the only ones the choice can keep
+        # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
+        rows = (candidate.box[1], candidate.box[3])
+        candidate.contrast = 1.0 - math.exp(-flank_contrast(stages, geometry, params, col0, col1, rows) / 0.5)
     return Search(found)
 
 
