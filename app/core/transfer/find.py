@@ -96,6 +96,22 @@ def prior_weights(
 _QUANTILE_COLUMNS = 24
 
 
+def band_levels(
+    stages: Stages, params: TransferParams, col0: int, col1: int, fractions: tuple[float, ...]
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per quantile in ``fractions``: per row, the band's quantile and its flanks' (the
+    ``flank_fraction`` x band width of columns each side), grey levels of the smoothed frame."""
+    smoothed = stages.smoothed if stages.smoothed is not None else stages.raw
+    n_cols = smoothed.shape[1]
+    flank = max(2, int(round(params.flank_fraction * (col1 - col0))))
+    flank_cols = [*range(max(0, col0 - flank), col0), *range(col1, min(n_cols, col1 + flank))]
+    if not flank_cols:
+        flank_cols = list(range(n_cols))
+    inside = _row_quantiles(smoothed, list(range(col0, col1)), fractions)
+    outside = _row_quantiles(smoothed, flank_cols, fractions)
+    return inside, outside
+
+
 def band_profiles(
     stages: Stages,
     geometry: SonarGeometry,
@@ -104,46 +120,19 @@ def band_profiles(
     col1: int,
     fractions: tuple[float, ...],
 ) -> list[np.ndarray]:
-    """Per row and per quantile in ``fractions``: the band's quantile minus its flanks' (the
-    ``flank_fraction`` x band width of columns each side), smoothed over ``profile_smooth_m``, in
-    units of that profile's robust spread over the frame's rows."""
-    smoothed = stages.smoothed if stages.smoothed is not None else stages.raw
-    n_cols = smoothed.shape[1]
-    width = col1 - col0
-    flank = max(2, int(round(params.flank_fraction * width)))
-    flank_cols = [*range(max(0, col0 - flank), col0), *range(col1, min(n_cols, col1 + flank))]
-    if not flank_cols:
-        flank_cols = list(range(n_cols))
-    inside = _row_quantiles(smoothed, list(range(col0, col1)), fractions)
-    outside = _row_quantiles(smoothed, flank_cols, fractions)
+    """Per quantile in ``fractions``: per row, the band's quantile minus its flanks', smoothed over
+    ``profile_smooth_m``, in units of that profile's robust spread over the frame's rows."""
+    inside, outside = band_levels(stages, params, col0, col1, fractions)
     rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
-    out = []
-    for lo_row, hi_row in zip(inside, outside, strict=True):
-        out.append(_normalised(lo_row - hi_row, rows))
-    return out
+    return [_normalised(i - o, rows) for i, o in zip(inside, outside, strict=True)]
 
 
-def flank_contrast(
-    stages: Stages,
-    geometry: SonarGeometry,
-    params: TransferParams,
-    col0: int,
-    col1: int,
-    rows: tuple[int, int],
-) -> float:
-    """How much brighter the band is than its flanks over ``rows``, as a share of the flanks' level
-    (at ``band_percentile``): 0 for seabed lit alike across the band, ~1 for an echo twice as bright."""
-    smoothed = stages.smoothed if stages.smoothed is not None else stages.raw
-    block = smoothed[rows[0] : rows[1]]
-    n_cols = block.shape[1]
-    flank = max(2, int(round(params.flank_fraction * (col1 - col0))))
-    flank_cols = [*range(max(0, col0 - flank), col0), *range(col1, min(n_cols, col1 + flank))] or list(
-        range(n_cols)
-    )
-    fraction = (params.band_percentile / 100.0,)
-    inside = float(_row_quantiles(block, list(range(col0, col1)), fraction)[0].mean())
-    outside = float(_row_quantiles(block, flank_cols, fraction)[0].mean())
-    return max(0.0, inside - outside) / max(outside, 1.0)
+def flank_contrast(inside: np.ndarray, outside: np.ndarray, rows: tuple[int, int]) -> float:
+    """How much brighter the band is than its flanks over ``rows`` (mean of the rows' levels), as a
+    share of the flanks' level: 0 for seabed lit alike across the band, ~1 for an echo twice as bright."""
+    band = float(inside[rows[0] : rows[1]].mean())
+    flanks = float(outside[rows[0] : rows[1]].mean())
+    return max(0.0, band - flanks) / max(flanks, 1.0)
 
 
 def _normalised(diff_row: np.ndarray, rows: int) -> np.ndarray:
@@ -175,7 +164,9 @@ def _band_profile(
     stages: Stages, geometry: SonarGeometry, request: Request, params: TransferParams, col0: int, col1: int
 ) -> Search:
     fractions = (params.band_percentile / 100.0, 0.5)
-    profile, median_profile = band_profiles(stages, geometry, params, col0, col1, fractions)
+    inside, outside = band_levels(stages, params, col0, col1, fractions)
+    smooth_rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
+    profile, median_profile = (_normalised(i - o, smooth_rows) for i, o in zip(inside, outside, strict=True))
     range_step = geometry.range_step_m
     runs = _merge(_segments(profile > params.edge_sigma), int(round(params.join_gap_m / range_step)))
     min_rows = max(1, int(round(params.min_echo_m / range_step)))
@@ -208,7 +199,7 @@ def _band_profile(
     for candidate in found[:MAX_RANKED]:  # the only ones the choice can keep
         # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
         rows = (candidate.box[1], candidate.box[3])
-        candidate.contrast = 1.0 - math.exp(-flank_contrast(stages, geometry, params, col0, col1, rows) / 0.5)
+        candidate.contrast = 1.0 - math.exp(-flank_contrast(inside[0], outside[0], rows) / 0.5)
     return Search(found)
 
 
