@@ -259,6 +259,9 @@ class Pair(SQLModel, table=True):
         # Every list filter's column in keyset order: a filtered count or page reads this index only.
         Index("ix_pair_filters", "survey_id", "index", "id", "status", "n_auto", "n_manual", "n_agree",
               "min_iou", "sonar_classes"),
+        # The same columns in confidence order (order=confidence): least certain pairs first.
+        Index("ix_pair_confidence", "survey_id", "min_confidence", "id", "index", "status", "n_auto",
+              "n_manual", "n_agree", "min_iou", "sonar_classes"),
     )
     id: int | None = Field(default=None, primary_key=True)
     survey_id: int = Field(foreign_key="survey.id", ondelete="CASCADE")
@@ -277,6 +280,8 @@ class Pair(SQLModel, table=True):
     n_manual: int = 0
     n_agree: int = 0
     min_iou: float | None = None
+    # The least transfer confidence of the pair's automatic boxes (None without automatic boxes).
+    min_confidence: float | None = None
     # Classes of the automatic and manual sonar boxes as ",pot,pan," (sorted), for the class filter.
     sonar_classes: str = Field(default=",", sa_column_kwargs={"server_default": ","})
 
@@ -306,6 +311,7 @@ class PairSummary(SQLModel):
     n_auto: int
     n_manual: int
     min_iou: float | None
+    min_confidence: float | None
     classes: list[str]
     prev_id: int | None
     next_id: int | None
@@ -352,6 +358,8 @@ class Box(BoxBase, table=True):
     label: str
     source: BoxSource
     score: float | None = None
+    # An automatic box's transfer confidence in [0, 1] (how clearly its echo stood out); else None.
+    confidence: float | None = None
     job_id: int | None = Field(default=None, foreign_key="job.id", ondelete="SET NULL", index=True)
     user_id: int | None = Field(default=None, foreign_key="user.id", ondelete="SET NULL")
     param_set_id: int | None = Field(default=None, foreign_key="param_set.id", ondelete="SET NULL")
@@ -397,6 +405,7 @@ class BoxPublic(BaseModel):
     pair_id: int
     source: BoxSource
     score: float | None
+    confidence: float | None = None
     job_id: int | None
     user: str | None
     version: int

@@ -19,7 +19,7 @@ from app.models import LabelClass, Pair, Survey
 ROOT = Path(__file__).resolve().parent.parent
 STATIC_DIR = ROOT / "static"
 TEMPLATES_DIR = ROOT / "templates"
-FILTER_KEYS = ("status", "cls", "iou_below", "has_auto", "has_manual", "disagree", "t_from", "t_to")
+FILTER_KEYS = ("status", "cls", "iou_below", "has_auto", "has_manual", "disagree", "t_from", "t_to", "order")
 
 router = APIRouter(include_in_schema=False)
 templates = Jinja2Templates(directory=str(TEMPLATES_DIR))

@@ -1,4 +1,5 @@
-"""IOU dashboard: the paper's Table I, IOU histogram, IOU against range and review progress.
+"""IOU dashboard: the paper's Table I, IOU histogram, IOU against range, review progress and the
+confidence curve (share of bad automatic boxes met against share of pairs reviewed, least confident first).
 
 Automatic boxes are measured against the manual sonar boxes of the reference pairs (reviewed
 pairs, or pairs with manual boxes). `compare=paper,default` also re-runs the transfer with
@@ -24,6 +25,7 @@ from app.db import get_engine
 from app.deps import SessionDep, SettingsDep
 from app.models import Box, BoxSource, LabelClass, Modality, Pair, ReviewStatus, SonarFrame, Survey
 from app.services.boxes import to_core
+from app.services.confidence import PairCheck, bad_boxes, review_curve
 from app.services.errors import NotFoundError
 from app.store import ImageStore
 
@@ -68,6 +70,21 @@ def _sonar_boxes(
         for box in session.exec(query):
             out[box.pair_id].append(to_core(box))
     return out
+
+
+def _pair_checks(
+    session: Session,
+    pair_ids: Sequence[int],
+    auto: dict[int, list[core_boxes.Box]],
+    manual: dict[int, list[core_boxes.Box]],
+) -> list[PairCheck]:
+    """The reference pairs with their least confidence and bad automatic boxes, for the curve."""
+    confidence: dict[int, float | None] = {}
+    for start in range(0, len(pair_ids), 500):
+        chunk = list(pair_ids[start : start + 500])
+        query = select(Pair.id, Pair.min_confidence).where(col(Pair.id).in_(chunk))
+        confidence.update({pid: value for pid, value in session.exec(query) if pid is not None})
+    return [PairCheck(p, confidence.get(p), len(auto[p]), bad_boxes(auto[p], manual[p])) for p in pair_ids]
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
@@ -180,6 +197,9 @@ def survey_dashboard(
         "runs": {},
         "_frames": frames,
     }
+    checks = _pair_checks(session, pair_ids, auto, manual)
+    out["confidence_curve"] = review_curve(checks)
+    out["_checks"] = checks
     for name in compare:
         if len(pair_ids) > MAX_COMPARE_PAIRS:
             raise InputError(
@@ -196,6 +216,7 @@ def survey_dashboard(
 
 def _strip(d: dict[str, Any]) -> dict[str, Any]:
     d.pop("_frames", None)
+    d.pop("_checks", None)
     for run in d.get("runs", {}).values():
         run.pop("_frames", None)
     return d
@@ -244,6 +265,7 @@ async def read_all_dashboards(
             k: sum(d["progress"][k] for d in per) for k in ("pairs", "reviewed", "skipped", "unreviewed")
         }
         combined["n_reference_pairs"] = sum(d["n_reference_pairs"] for d in per)
+        combined["confidence_curve"] = review_curve([c for d in per for c in d["_checks"]])
         for name in names:
             run_frames = [f for d in per for f in d["runs"][name]["_frames"]]
             combined["runs"][name] = _summary(run_frames, classes, None)

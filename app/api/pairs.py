@@ -12,7 +12,7 @@ from app.deps import ActorNamesDep, SessionDep, SettingsDep, UserIdDep, WriteSes
 from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_if_optical, retransfer_pair
 from app.services.boxes import box_public, create_box
-from app.services.pairs import PairFilters, get_pair, list_pairs, pair_detail, set_review
+from app.services.pairs import PairFilters, PairOrder, get_pair, list_pairs, pair_detail, set_review
 from app.store import ImageStore
 
 router = APIRouter(tags=["pairs"])
@@ -37,6 +37,11 @@ async def read_pairs(
     disagree: bool | None = None,
     t_from: float | None = None,
     t_to: float | None = None,
+    order: PairOrder = Query(
+        default="time",
+        description="time (index order) or confidence: the least confident automatic box first, "
+        "pairs without automatic boxes last",
+    ),
     limit: int = Query(default=100, ge=1, le=1000),
     cursor: str | None = None,
 ) -> Response:
@@ -51,7 +56,7 @@ async def read_pairs(
         t_to=t_to,
     )
     data, next_cursor, count = list_pairs(
-        session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor
+        session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor, order=order
     )
     # Rows come straight from the database as JSON-ready dicts: encode once, without validating them.
     return FastJSONResponse({"data": data, "next_cursor": next_cursor, "count": count})

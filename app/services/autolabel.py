@@ -180,6 +180,7 @@ def compute_transfer(
                 "x1": x1,
                 "y1": y1,
                 "score": box.score,
+                "confidence": detection.confidence,
                 "optical_box_id": optical[index].id if index is not None else None,
                 **sonar_extents((x0, y0, x1, y1), geometry),
             }

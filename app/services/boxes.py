@@ -75,6 +75,7 @@ def box_public(box: Box, user_names: dict[int, str] | None = None) -> BoxPublic:
         x1=box.x1,
         y1=box.y1,
         score=box.score,
+        confidence=box.confidence,
         job_id=box.job_id,
         user=user,
         version=box.version,
@@ -106,8 +107,15 @@ def sonar_matches(auto: Sequence[Box], manual: Sequence[Box]) -> list[Match]:
     return match_boxes([to_core(b) for b in auto], [to_core(b) for b in manual])
 
 
+def least_confidence(auto: Sequence[Any]) -> float | None:
+    """A pair's confidence for the review order: its least confident automatic box (None without one
+    that has a confidence: boxes written before confidences were stored have none)."""
+    return min((float(b.confidence) for b in auto if b.confidence is not None), default=None)
+
+
 def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
-    """Counts and the worst IOU of a pair's automatic vs manual sonar boxes (None without manual boxes)."""
+    """Counts, the worst IOU of a pair's automatic vs manual sonar boxes (None without manual boxes)
+    and the least confidence of its automatic boxes."""
     matches = sonar_matches(auto, manual)
     n_agree = sum(
         1 for m in matches if m.auto_index is not None and m.ref_index is not None and m.iou >= AGREE_IOU
@@ -115,13 +123,13 @@ def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
     min_iou = min((m.iou for m in matches), default=None) if manual else None
     labels = sorted({b.label for b in auto} | {b.label for b in manual})
     return {"n_auto": len(auto), "n_manual": len(manual), "n_agree": n_agree, "min_iou": min_iou,
-            "sonar_classes": ",".join(["", *labels, ""])}
+            "min_confidence": least_confidence(auto), "sonar_classes": ",".join(["", *labels, ""])}
 
 
 # The class attributes are InstrumentedAttributes at run time; the models annotate the row values.
 _STATS_COLUMNS = cast(
     "tuple[InstrumentedAttribute[Any], ...]",
-    (Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score),
+    (Box.pair_id, Box.source, Box.x0, Box.y0, Box.x1, Box.y1, Box.label, Box.score, Box.confidence),
 )
 
 

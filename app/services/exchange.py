@@ -147,14 +147,14 @@ def pair_rows(
 def sonar_boxes(
     *, session: Session, pair_ids: Sequence[int], sources: Sequence[BoxSource]
 ) -> dict[int, dict[BoxSource, list[CoreBox]]]:
-    """Sonar boxes of the given pairs, by pair and source."""
+    """Sonar boxes of the given pairs, by pair and source; an automatic box scores its confidence."""
     out: dict[int, dict[BoxSource, list[CoreBox]]] = defaultdict(lambda: defaultdict(list))
     ids = list(pair_ids)
     for start in range(0, len(ids), 900):  # SQLite's bound-parameter limit
         rows = session.execute(
             select(
                 col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
-                col(Box.label), col(Box.score),
+                col(Box.label), col(Box.score), col(Box.confidence),
             )
             .where(
                 col(Box.pair_id).in_(ids[start : start + 900]),
@@ -163,7 +163,9 @@ def sonar_boxes(
             )
             .order_by(col(Box.id))
         ).all()
-        for pid, source, x0, y0, x1, y1, label, score in rows:
+        for pid, source, x0, y0, x1, y1, label, score, confidence in rows:
+            # An automatic box's score in exports is its transfer confidence (when it has one).
+            score = confidence if confidence is not None else score
             out[pid][BoxSource(source)].append(CoreBox(x0, y0, x1, y1, label, score))
     return out
 

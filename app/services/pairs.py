@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import base64
 import binascii
+import math
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 from sqlalchemy import and_, delete, exists, func, or_, select, update
 from sqlalchemy.orm import InstrumentedAttribute
@@ -217,16 +218,41 @@ def delete_survey(*, session: Session, settings: Settings, survey_id: int) -> No
         settings.models_dir.joinpath(path).unlink(missing_ok=True)
 
 
-def encode_cursor(index: int, pair_id: int, count: int) -> str:
-    """The last row's (index, id), and the filtered count of the first page, carried along the walk."""
-    return base64.urlsafe_b64encode(f"{index}:{pair_id}:{count}".encode()).decode().rstrip("=")
+PairOrder = Literal["time", "confidence"]
+PAIR_ORDERS: tuple[PairOrder, ...] = ("time", "confidence")
 
 
-def decode_cursor(cursor: str) -> tuple[int, int, int]:
+def encode_cursor(key: float | None, pair_id: int, count: int, order: PairOrder = "time") -> str:
+    """The last row's sort key and id, and the filtered count of the first page, carried along the walk.
+
+    The key is the pair's index in time order, its least confidence (`c<float>`, `cn` for none) in
+    confidence order.
+    """
+    if order == "time":
+        text = f"{int(key)}:{pair_id}:{count}"  # type: ignore[arg-type]
+    else:
+        text = f"c{'n' if key is None else repr(float(key))}:{pair_id}:{count}"
+    return base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+
+
+def decode_cursor(cursor: str, order: PairOrder = "time") -> tuple[float | None, int, int]:
     try:
         text = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
-        index_text, id_text, count_text = text.split(":")
-        return int(index_text), int(id_text), int(count_text)
+        key_text, id_text, count_text = text.split(":")
+        key: float | None
+        if key_text.startswith("c") != (order == "confidence"):
+            raise InputError(
+                f"this cursor belongs to another order than order={order}; pass the order of the "
+                "first page with its next_cursor",
+                field="cursor",
+            )
+        if order == "time":
+            key = int(key_text)
+        else:
+            key = None if key_text == "cn" else float(key_text[1:])
+            if key is not None and not math.isfinite(key):
+                raise ValueError(key_text)
+        return key, int(id_text), int(count_text)
     except (ValueError, binascii.Error, UnicodeDecodeError):
         raise InputError(
             "bad cursor; pass the next_cursor of the previous page unchanged", field="cursor"
@@ -243,10 +269,48 @@ def filtered_pair_ids(*, session: Session, survey_id: int, filters: PairFilters)
     return list(session.execute(stmt).scalars())
 
 
+def _after(key_column: Any, key: float | None, pair_id: int) -> Any:
+    """Keyset condition: rows after (key, id) in (key, id) order."""
+    return or_(key_column > key, and_(key_column == key, col(Pair.id) > pair_id))
+
+
+def _page_ids(
+    *, session: Session, where: list[Any], order: PairOrder, after: tuple[float | None, int] | None, n: int
+) -> list[int]:
+    """The ids of the next `n` rows after `after`, from the order's covering index.
+
+    Confidence order: pairs with a confidence, least first, then the pairs without one (no automatic
+    box) by id; each part is one range of ix_pair_confidence, so no database sorts them differently.
+    """
+    pair_id = col(Pair.id)
+    if order == "time":
+        terms = [_after(col(Pair.index), *after)] if after else []
+        stmt = select(pair_id).where(*where, *terms).order_by(col(Pair.index), pair_id).limit(n)
+        return list(session.execute(stmt).scalars())
+    confidence = col(Pair.min_confidence)
+    ids: list[int] = []
+    if after is None or after[0] is not None:
+        terms = [confidence.is_not(None)] + ([_after(confidence, *after)] if after else [])
+        stmt = select(pair_id).where(*where, *terms).order_by(confidence, pair_id).limit(n)
+        ids = list(session.execute(stmt).scalars())
+    if len(ids) < n:
+        terms = [confidence.is_(None)] + ([pair_id > after[1]] if after and after[0] is None else [])
+        stmt = select(pair_id).where(*where, *terms).order_by(confidence, pair_id).limit(n - len(ids))
+        ids += session.execute(stmt).scalars()
+    return ids
+
+
 def list_pairs(
-    *, session: Session, survey_id: int, filters: PairFilters, limit: int = 100, cursor: str | None = None
+    *,
+    session: Session,
+    survey_id: int,
+    filters: PairFilters,
+    limit: int = 100,
+    cursor: str | None = None,
+    order: PairOrder = "time",
 ) -> tuple[list[dict[str, Any]], str | None, int]:
-    """One keyset page on (index, id): as fast at the last page of 100k pairs as at the first.
+    """One keyset page on (index, id), or on (least confidence, id) for `order="confidence"`: as fast
+    at the last page of 100k pairs as at the first.
 
     The rows are PairSummary-shaped dicts, JSON-ready: the list is the busiest read of the API, so it
     builds no ORM or pydantic objects.
@@ -255,30 +319,30 @@ def list_pairs(
         raise NotFoundError(f"survey {survey_id} not found; list surveys at GET /api/surveys")
     if not 1 <= limit <= MAX_LIMIT:
         raise InputError(f"limit must be between 1 and {MAX_LIMIT}", field="limit")
+    if order not in PAIR_ORDERS:
+        raise InputError(f"unknown order {order!r}; use {' or '.join(PAIR_ORDERS)}", field="order")
     where = filters.conditions(survey_id, session)
-    page_where = list(where)
+    after: tuple[float | None, int] | None = None
     if cursor:
         # Later pages reuse the first page's count: counting costs a pass over the survey.
-        after_index, after_id, total = decode_cursor(cursor)
-        page_where.append(
-            or_(col(Pair.index) > after_index, and_(col(Pair.index) == after_index, col(Pair.id) > after_id))
-        )
+        after_key, after_id, total = decode_cursor(cursor, order)
+        after = (after_key, after_id)
     else:
         total = int(session.execute(select(func.count(col(Pair.id))).where(*where)).scalar() or 0)
     # Ids first (from the covering index), then the rows of this page only.
-    page_stmt = (
-        select(col(Pair.id)).where(*page_where).order_by(col(Pair.index), col(Pair.id)).limit(limit + 1)
-    )
-    page_ids = list(session.execute(page_stmt).scalars())
+    page_ids = _page_ids(session=session, where=where, order=order, after=after, n=limit + 1)
     more = len(page_ids) > limit
     page_ids = page_ids[:limit]
-    rows_stmt = (
-        select(*SUMMARY_COLUMNS).where(col(Pair.id).in_(page_ids)).order_by(col(Pair.index), col(Pair.id))
-    )
-    rows = session.execute(rows_stmt).all() if page_ids else []
+    stmt = select(*SUMMARY_COLUMNS).where(col(Pair.id).in_(page_ids))
+    rows = session.execute(stmt).all() if page_ids else []
+    position = {pid: k for k, pid in enumerate(page_ids)}
+    rows = sorted(rows, key=lambda r: position[r[0]])  # the page's order
     summaries = summarise(session=session, survey_id=survey_id, rows=list(rows))
     last = summaries[-1] if summaries else None
-    next_cursor = encode_cursor(last["index"], last["id"], total) if more and last else None
+    next_cursor = None
+    if more and last:
+        key = last["index"] if order == "time" else last["min_confidence"]
+        next_cursor = encode_cursor(key, last["id"], total, order)
     return summaries, next_cursor, total
 
 
@@ -286,7 +350,8 @@ def list_pairs(
 SUMMARY_COLUMNS = cast(
     "tuple[InstrumentedAttribute[Any], ...]",
     (Pair.id, Pair.index, Pair.sonar_frame_id, Pair.optical_frame_id, Pair.timestamp_s,
-     Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.sonar_classes),
+     Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.min_confidence,
+     Pair.sonar_classes),
 )
 
 
@@ -304,9 +369,11 @@ def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict
     return [
         {"id": pid, "index": index, "sonar_frame_id": sonar_id, "optical_frame_id": optical_id,
          "timestamp_s": t_s, "gap_s": gap_s, "status": status.value, "n_auto": n_auto, "n_manual": n_manual,
-         "min_iou": min_iou, "classes": [c for c in classes.split(",") if c],
+         "min_iou": min_iou, "min_confidence": min_confidence,
+         "classes": [c for c in classes.split(",") if c],
          "prev_id": by_index.get(index - 1), "next_id": by_index.get(index + 1)}
-        for pid, index, sonar_id, optical_id, t_s, gap_s, status, n_auto, n_manual, min_iou, classes in rows
+        for (pid, index, sonar_id, optical_id, t_s, gap_s, status, n_auto, n_manual, min_iou, min_confidence,
+             classes) in rows
     ]
 
 

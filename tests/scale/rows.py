@@ -108,6 +108,7 @@ def generate_survey(
     )
     label = case(*((position % len(CLASSES) == i, c) for i, c in enumerate(CLASSES)), else_=CLASSES[0])
     iou = cast(position % 97, Integer) / 97.0
+    confidence = cast((position * 37) % 101, Integer) / 101.0  # spread over [0, 1), not in time order
     connection.execute(
         insert(Pair).from_select(
             [
@@ -124,6 +125,7 @@ def generate_survey(
                 "n_manual",
                 "n_agree",
                 "min_iou",
+                "min_confidence",
                 "sonar_classes",
             ],
             select(
@@ -140,6 +142,7 @@ def generate_survey(
                 case((is_reference, 1), else_=0),
                 case((is_reference & (position % 3 != 0), 1), else_=0),
                 case((is_reference, iou), else_=None),
+                confidence,
                 "," + label + ",",
             )
             .select_from(s.join(o, (o.c.survey_id == s.c.survey_id) & (o.c.position == s.c.position)))
@@ -159,6 +162,7 @@ def generate_survey(
         "x1",
         "y1",
         "score",
+        "confidence",
         "version",
         "created_at",
         "updated_at",
@@ -179,6 +183,7 @@ def generate_survey(
             literal(80.0 + shift),
             literal(160.0),
             literal(0.9 if source == "auto" else None),
+            p.c.min_confidence if source == "auto" else literal(None),
             literal(1),
             _typed(now, Box, "created_at"),
             _typed(now, Box, "updated_at"),

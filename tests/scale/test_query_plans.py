@@ -1,6 +1,6 @@
-"""The pair list's queries read pairs through indexes on both engines: keyset pages, every filter, the count
-and the neighbours. Checked with each engine's EXPLAIN on a database of 20 000 pairs in 4 surveys, after
-ANALYZE, where a missing index would show as a sequential scan of `pair`."""
+"""The pair list's queries read pairs through indexes on both engines: keyset pages in time and confidence
+order, every filter, the count and the neighbours. Checked with each engine's EXPLAIN on a database of
+20 000 pairs in 4 surveys, after ANALYZE, where a missing index would show as a sequential scan of `pair`."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from app.config import Settings
 from app.db import engine_for, write_session
 from app.migrate import upgrade_head
 from app.services.ingest import ingest_bundle
-from app.services.pairs import PairFilters, list_pairs
+from app.services.pairs import PairFilters, PairOrder, list_pairs
 from tests.bundles import make_bundle
 from tests.scale.rows import generate_survey
 from tests.servers import create_database, drop_database
@@ -91,6 +91,8 @@ def _pair_statements(engine: Engine, run: Any) -> list[tuple[str, Any]]:
 
 
 def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -> list[str]:
+    """Sequential scans of `pair` in the plan; on SQLite also a sort of the page (the index gives its order;
+    PostgreSQL rightly sorts the few rows of a selective filter read through a bitmap scan)."""
     with engine.connect() as connection:
         if engine.dialect.name == "postgresql":
             plan = connection.exec_driver_sql(f"EXPLAIN (FORMAT JSON) {statement}", parameters).scalar_one()
@@ -101,15 +103,22 @@ def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -
                 nodes.append(node)
                 stack.extend(node.get("Plans", []))
             return [
-                n["Node Type"] for n in nodes if n["Node Type"] == "Seq Scan" and n["Relation Name"] == "pair"
+                n["Node Type"]
+                for n in nodes
+                if n["Node Type"] == "Seq Scan" and n["Relation Name"] == "pair"
             ]
         rows = connection.exec_driver_sql(f"EXPLAIN QUERY PLAN {statement}", parameters).all()
-        return [r[3] for r in rows if r[3].startswith("SCAN pair") and "INDEX" not in r[3]]
+        return [
+            r[3]
+            for r in rows
+            if (r[3].startswith("SCAN pair") and "INDEX" not in r[3]) or "TEMP B-TREE FOR ORDER BY" in r[3]
+        ]
 
 
+@pytest.mark.parametrize("order", ["time", "confidence"])
 @pytest.mark.parametrize("filters", FILTERS, ids=lambda f: ",".join(f) or "none")
 def test_pair_list_pages_read_pairs_through_indexes(
-    database: tuple[str, int], filters: dict[str, Any]
+    database: tuple[str, int], filters: dict[str, Any], order: PairOrder
 ) -> None:
     url, survey_id = database
     engine = engine_for(url)
@@ -118,7 +127,9 @@ def test_pair_list_pages_read_pairs_through_indexes(
         first: dict[str, Any] = {}
 
         def first_page() -> None:
-            first["page"] = list_pairs(session=session, survey_id=survey_id, filters=pair_filters, limit=50)
+            first["page"] = list_pairs(
+                session=session, survey_id=survey_id, filters=pair_filters, limit=50, order=order
+            )
 
         statements = _pair_statements(engine, first_page)
         rows, cursor, total = first["page"]
@@ -126,7 +137,8 @@ def test_pair_list_pages_read_pairs_through_indexes(
         statements += _pair_statements(
             engine,
             lambda: list_pairs(
-                session=session, survey_id=survey_id, filters=pair_filters, limit=50, cursor=cursor
+                session=session, survey_id=survey_id, filters=pair_filters, limit=50, cursor=cursor,
+                order=order,
             ),
         )
     assert len(statements) >= 4  # count, page ids, page rows, neighbours (and the next page's)

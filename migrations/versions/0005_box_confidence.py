@@ -1,0 +1,37 @@
+"""transfer confidence per automatic box, the pair's least one, and the index of the confidence order
+
+Revision ID: box_confidence_and_pair_order
+Revises: 0004
+Create Date: 2026-12-16 18:10:00.000000
+"""
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+import sqlmodel
+from alembic import op
+
+revision: str = 'box_confidence_and_pair_order'
+down_revision: str | None = '0004'
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+_ = sqlmodel  # column types render as sqlmodel.sql.sqltypes.AutoString
+
+
+def upgrade() -> None:
+    # Boxes written before this revision have no confidence: NULL until the survey is auto-labelled again.
+    with op.batch_alter_table('box', schema=None) as batch_op:
+        batch_op.add_column(sa.Column('confidence', sa.Float(), nullable=True))
+    with op.batch_alter_table('pair', schema=None) as batch_op:
+        batch_op.add_column(sa.Column('min_confidence', sa.Float(), nullable=True))
+        batch_op.create_index('ix_pair_confidence', ['survey_id', 'min_confidence', 'id', 'index', 'status',
+                                                     'n_auto', 'n_manual', 'n_agree', 'min_iou', 'sonar_classes'],
+                              unique=False)
+
+
+def downgrade() -> None:
+    with op.batch_alter_table('pair', schema=None) as batch_op:
+        batch_op.drop_index('ix_pair_confidence')
+        batch_op.drop_column('min_confidence')
+    with op.batch_alter_table('box', schema=None) as batch_op:
+        batch_op.drop_column('confidence')
