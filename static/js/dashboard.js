@@ -97,6 +97,26 @@ function scatter(node, points, title) {
   }, [sorted.map((p) => p.range_m), sorted.map((p) => p.iou)], { kind: "scatter", n: sorted.length });
 }
 
+/** Share of bad automatic boxes met against share of pairs reviewed, least confident first, and random order. */
+function confidenceCurve(node, c) {
+  const xs = c.points.map(([x]) => x);
+  const pct = (v) => `${Math.round(v * 100)}%`;
+  const at10 = c.at.find((a) => a.pairs_share === 0.1);
+  $("#confidence-figure").textContent = c.n_bad_boxes
+    ? `${c.n_bad_boxes} of ${c.n_auto_boxes} automatic boxes on ${c.n_pairs} reference pairs are bad; the 10% least confident pairs hold ${pct(at10.bad_met_share)} of them (a random 10%: ${pct(at10.random_share)}).`
+    : "No bad automatic box on the reference pairs yet.";
+  const axis = (label) => ({ ...AXIS, label, incrs: [0.1, 0.2, 0.25, 0.5], values: (u, splits) => splits.map(pct), size: 48 });
+  return mount(node, {
+    title: "Least confident first",
+    scales: { x: { time: false, range: () => [0, 1] }, y: { range: () => [0, 1] } },
+    axes: [axis("pairs reviewed"), axis("bad boxes met")],
+    series: [{}, { label: "least confident first", stroke: COLOURS[0], width: 2, points: { show: false } },
+      { label: "random order", stroke: COLOURS[1], width: 1, dash: [6, 4], points: { show: false } }],
+    legend: { live: false },
+    cursor: { show: false },
+  }, [xs, c.points.map(([, y]) => y ?? 0), xs], { kind: "confidence", at: c.at, n_bad_boxes: c.n_bad_boxes });
+}
+
 function render(d) {
   current = d;
   const classes = d.classes || [];
@@ -117,6 +137,7 @@ function render(d) {
   const rows = [...classes, "all"].filter((c) => d.table[c]);
   barChart($("#errors"), rows, [{ name: "misses", values: rows.map((c) => d.table[c].misses) },
     { name: "false positives", values: rows.map((c) => d.table[c].false_positives) }], { title: "Misses and false positives per class", xLabel: "class" });
+  if (d.confidence_curve) confidenceCurve($("#confidence-curve"), d.confidence_curve);
 }
 
 // Charts follow their card's width.

@@ -73,7 +73,7 @@ export function createSide(page) {
       tr.className = `src-${b.source}${b.key === selKey ? " selected" : ""}`;
       tr.dataset.key = b.key;
       const flag = unmatchedAuto.includes(b) ? "no manual" : unmatchedManual.includes(b) ? "no auto" : "";
-      const src = b.modality === "optical" ? "optical" : b.source;
+      const src = b.modality === "optical" ? "optical" : b.confidence != null ? `${b.source} ${fmt(b.confidence, 2)}` : b.source;
       const cells = [src, b.cls, iouOf.has(b.key) ? iouOf.get(b.key).toFixed(2) : flag,
         `${fmt(b.x0)},${fmt(b.y0)}–${fmt(b.x1)},${fmt(b.y1)}`, SAVED[store.boxState(b.key)]];
       for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.append(td); }

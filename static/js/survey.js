@@ -13,7 +13,7 @@ let query = null;
 export function apiQuery(form) {
   const f = new FormData(form);
   const q = new URLSearchParams();
-  for (const k of ["status", "cls", "iou_below"]) if (f.get(k)) q.set(k, f.get(k));
+  for (const k of ["status", "cls", "iou_below", "order"]) if (f.get(k)) q.set(k, f.get(k));
   if (f.get("auto_no_manual")) { q.set("has_auto", "true"); q.set("has_manual", "false"); }
   if (f.get("manual_no_auto")) { q.set("has_manual", "true"); q.set("has_auto", "false"); }
   if (f.get("disagree")) q.set("disagree", "true");
@@ -70,7 +70,8 @@ async function loadMeta() {
 function card(p) {
   const when = frameTime(p.timestamp_s);
   const href = `/pairs/${p.id}${query.toString() ? `?${query}` : ""}`;
-  const iouText = p.min_iou != null ? `min IOU ${fmt(p.min_iou)}` : "";
+  const iouText = [p.min_iou != null ? `min IOU ${fmt(p.min_iou)}` : "",
+    p.min_confidence != null ? `conf ${fmt(p.min_confidence)}` : ""].filter(Boolean).join(" · ");
   return el("a", { class: `thumb st-${p.status}`, href, role: "listitem",
     "aria-label": `Pair ${p.index}: ${p.status}, ${p.n_auto} auto, ${p.n_manual} manual boxes ${iouText}` },
   el("img", { src: `/api/pairs/${p.id}/thumb`, alt: "", loading: "lazy", width: 180, height: 120 }),

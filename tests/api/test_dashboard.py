@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from fastapi.testclient import TestClient
+from sqlalchemy import update
+from sqlmodel import Session, col
 
 from app.core.boxes import Box
 from app.core.metrics import iou_table
+from app.models import Pair
 
 
 def _auto_label(client: TestClient, survey_id: int) -> list[dict]:  # type: ignore[type-arg]
@@ -74,3 +77,32 @@ def test_bad_requests_say_what_to_fix(client: TestClient, survey: dict) -> None:
     bad = client.get(f"/api/surveys/{survey['id']}/dashboard", params={"compare": "fastest"})
     assert bad.status_code == 422 and "compare" in str(bad.json()["detail"])
     assert client.get("/api/surveys/9999/dashboard").status_code == 404
+
+
+def test_confidence_curve_meets_the_bad_box_first_when_it_is_least_confident(
+    client: TestClient, survey: dict, session: Session
+) -> None:
+    details = _auto_label(client, survey["id"])
+    reference = [d for d in details if _boxes(d, "manual")]
+    assert len(reference) == 3 and all(_boxes(d, "auto") for d in reference)
+    good, bad = reference[:2], reference[2]
+    for d in good:  # the reviewer accepts the automatic box: IOU 1 with it
+        auto = next(b for b in d["boxes"] if b["source"] == "auto")
+        assert client.post(f"/api/boxes/{auto['id']}/accept").status_code == 201
+    manual = next(b for b in bad["boxes"] if b["source"] == "manual")  # moved off the automatic box
+    moved = client.patch(f"/api/boxes/{manual['id']}", json={"version": manual["version"], "x0": 0, "x1": 5})
+    assert moved.status_code == 200, moved.text
+
+    def curve_with(confidences: dict[int, float]) -> dict:  # type: ignore[type-arg]
+        for pid, value in confidences.items():
+            session.execute(update(Pair).where(col(Pair.id) == pid).values(min_confidence=value))
+        session.commit()
+        return client.get(f"/api/surveys/{survey['id']}/dashboard").json()["confidence_curve"]
+
+    last = curve_with({good[0]["id"]: 0.2, good[1]["id"]: 0.5, bad["id"]: 0.9})
+    assert (last["n_pairs"], last["n_auto_boxes"], last["n_bad_boxes"]) == (3, 3, 1)
+    assert [share for _, share in last["points"]] == [0.0, 0.0, 0.0, 1.0]
+    first = curve_with({bad["id"]: 0.1})
+    assert first["points"] == [[0.0, 0.0], [0.3333, 1.0], [0.6667, 1.0], [1.0, 1.0]]
+    assert [a["random_share"] for a in first["at"] if a["pairs_share"] == 0.5] == [0.6667]  # 2 of 3 pairs
+    assert client.get("/api/dashboard").json()["all"]["confidence_curve"]["points"] == first["points"]
