@@ -13,19 +13,21 @@ pytestmark = pytest.mark.browser
 
 def test_least_confident_first_orders_the_grid_and_the_review_queue(page: Any, server: Server) -> None:
     sid = server.survey_id
-    want = server.client.get(f"/api/surveys/{sid}/pairs", params={"order": "confidence", "limit": 1000}).json()
-    by_time = server.client.get(f"/api/surveys/{sid}/pairs", params={"limit": 1000}).json()
+    pairs_url = f"/api/surveys/{sid}/pairs"
+    want = server.client.get(pairs_url, params={"order": "confidence", "limit": 1000}).json()
+    by_time = server.client.get(pairs_url, params={"limit": 1000}).json()
     ids = [p["id"] for p in want["data"]]
     confidences = [p["min_confidence"] for p in want["data"] if p["min_confidence"] is not None]
     assert confidences == sorted(confidences) and len(set(confidences)) > 1
-    assert ids != [p["id"] for p in by_time["data"]], "the simulated survey's confidence order is not its time order"
+    assert ids != [p["id"] for p in by_time["data"]], "confidence order should differ from time order"
     page.goto(f"/surveys/{sid}")
     page.locator("#pair-grid a").first.wait_for()
     page.get_by_label("Order").select_option("confidence")
     page.get_by_role("button", name="Apply").click()
     page.wait_for_url("**order=confidence**")
     page.wait_for_function(
-        "ids => [...document.querySelectorAll('#pair-grid a')].map(a => a.getAttribute('href')).join() === ids",
+        "ids => [...document.querySelectorAll('#pair-grid a')].map(a => a.getAttribute('href')).join()"
+        " === ids",
         arg=",".join(f"/pairs/{i}?order=confidence" for i in ids),
     )
     least = want["data"][0]
@@ -49,7 +51,9 @@ def test_dashboard_draws_the_confidence_curve_the_api_answers(page: Any, server:
     curve = server.client.get(f"/api/surveys/{server.survey_id}/dashboard").json()["confidence_curve"]
     drawn = page.evaluate("JSON.parse(document.querySelector('#confidence-curve').dataset.chart)")
     assert drawn["at"] == curve["at"] and drawn["n_bad_boxes"] == curve["n_bad_boxes"]
-    series = page.evaluate("document.querySelector('#confidence-curve').chart.series.slice(1).map(s => s.label)")
+    series = page.evaluate(
+        "document.querySelector('#confidence-curve').chart.series.slice(1).map(s => s.label)"
+    )
     assert series == ["least confident first", "random order"]
     data = page.evaluate("document.querySelector('#confidence-curve').chart.data")
     assert data[1] == [y or 0 for _, y in curve["points"]] and data[2] == [x for x, _ in curve["points"]]
