@@ -189,8 +189,18 @@ def autolabel_command(
     param: ParamOption = None,
     max_gap_s: Annotated[float, typer.Option("--max-gap-s", help="Pairing limit in seconds.")] = 0.05,
     workers: Annotated[int, typer.Option("--workers", help="Processes (0 = one per core).")] = 0,
+    save_conf: Annotated[
+        bool,
+        typer.Option(
+            "--save-conf",
+            help="End each line with the box's transfer confidence (Ultralytics' save_conf layout), "
+            "not the optical box's score; such files are predictions, not training labels.",
+        ),
+    ] = False,
 ) -> None:
     """Write the automatic sonar boxes of every paired frame as YOLO labels."""
+    from dataclasses import replace
+
     from app.core.boxes import to_yolo_line
     from app.core.bundle import load_bundle
     from app.core.transfer import label_bundle
@@ -210,7 +220,8 @@ def autolabel_command(
                 if result.optical_index < 0:
                     continue
                 rec = bundle.sonar_frames[result.sonar_index]
-                lines = [to_yolo_line(d.box, cols, rows, bundle.classes) for d in result.boxes]
+                boxes = [replace(d.box, score=d.confidence) if save_conf else d.box for d in result.boxes]
+                lines = [to_yolo_line(b, cols, rows, bundle.classes) for b in boxes]
                 (staging / f"{rec.stem}.txt").write_text("".join(line + "\n" for line in lines))
                 n_frames += 1
                 n_boxes += len(result.boxes)

@@ -154,6 +154,26 @@ def test_autolabel_writes_yolo_labels_per_sonar_frame(sim_bundle: Path, tmp_path
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left behind
 
 
+def test_autolabel_save_conf_ends_each_line_with_the_transfer_confidence(
+    sim_bundle: Path, tmp_path: Path
+) -> None:
+    from app.core.params import preset
+    from app.core.transfer import label_bundle
+
+    out = tmp_path / "auto"
+    code, stdout, _ = _run("autolabel", str(sim_bundle), "--out", str(out), "--workers", "1", "--save-conf")
+    assert code == 0, stdout
+    bundle = load_bundle(sim_bundle)
+    want = {
+        bundle.sonar_frames[r.sonar_index].stem: [round(d.confidence, 4) for d in r.boxes]
+        for r in label_bundle(bundle, preset("default"))
+        if r.optical_index >= 0
+    }
+    got = {p.stem: [float(line.split()[5]) for line in p.read_text().splitlines()] for p in out.glob("*.txt")}
+    assert got == want and any(got.values())
+    assert all(0.0 <= c <= 1.0 for values in got.values() for c in values)
+
+
 def test_evaluate_prints_table_one_and_default_beats_paper(sim_bundle: Path) -> None:
     tables = {}
     for name in ("paper", "default"):
