@@ -260,7 +260,7 @@ class Pair(SQLModel, table=True):
         Index("ix_pair_filters", "survey_id", "index", "id", "status", "n_auto", "n_manual", "n_agree",
               "min_iou", "sonar_classes"),
         # The same columns in confidence order (order=confidence): least certain pairs first.
-        Index("ix_pair_confidence", "survey_id", "min_confidence", "id", "index", "status", "n_auto",
+        Index("ix_pair_confidence", "survey_id", "confidence", "id", "index", "status", "n_auto",
               "n_manual", "n_agree", "min_iou", "sonar_classes"),
     )
     id: int | None = Field(default=None, primary_key=True)
@@ -280,8 +280,8 @@ class Pair(SQLModel, table=True):
     n_manual: int = 0
     n_agree: int = 0
     min_iou: float | None = None
-    # The least transfer confidence of the pair's automatic boxes (None without automatic boxes).
-    min_confidence: float | None = None
+    # The product of the transfer confidences of the pair's automatic boxes (None without automatic boxes).
+    confidence: float | None = None
     # Classes of the automatic and manual sonar boxes as ",pot,pan," (sorted), for the class filter.
     sonar_classes: str = Field(default=",", sa_column_kwargs={"server_default": ","})
 
@@ -311,7 +311,7 @@ class PairSummary(SQLModel):
     n_auto: int
     n_manual: int
     min_iou: float | None
-    min_confidence: float | None
+    confidence: float | None
     classes: list[str]
     prev_id: int | None
     next_id: int | None

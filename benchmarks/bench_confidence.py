@@ -6,8 +6,8 @@ Each bundle (from `knots simulate`, with truth/sonar) is auto-labelled by the en
 then ordered as the pair list's `order=confidence` orders them and reviewed from the least
 confident. A bad box is an automatic box with IOU < 0.5 against the truth box it matches (or none).
 Prints, per survey and pooled, the share of bad boxes met after reviewing 5, 10, 20, 30 and 50 %
-of the pairs, and a random order's expectation; beside the app's pair score (the least box
-confidence) it prints the other aggregations tried, so the choice can be checked.
+of the pairs, and a random order's expectation; beside the app's pair score (the product of its
+box confidences) it prints the other aggregations tried, so the choice can be checked.
 Example bundles: `knots simulate /tmp/s1 --pairs 200 --seed 1` (also --seed 2, 3, and
 `--seed 4 --beams 256 --fov-deg 120 --range-max-m 15` for another sonar).
 """
@@ -27,14 +27,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from app.core.bundle import load_bundle  # noqa: E402
 from app.core.params import preset  # noqa: E402
 from app.core.transfer import PairResult, label_bundle  # noqa: E402
-from app.services.boxes import least_confidence  # noqa: E402
+from app.services.boxes import pair_confidence  # noqa: E402
 from app.services.confidence import REVIEW_SHARES, PairCheck, bad_boxes, review_curve  # noqa: E402
 
 # Pair scores from a pair's transfer result: the app's, and the alternatives it was compared with.
 AGGREGATIONS: dict[str, Callable[[PairResult], float | None]] = {
-    "min (app)": lambda r: least_confidence(r.boxes),
-    "min, a miss counts 0": lambda r: 0.0 if r.misses else least_confidence(r.boxes),
+    "product (app)": lambda r: pair_confidence(r.boxes),
+    "product, a miss counts 0": lambda r: 0.0 if r.misses else pair_confidence(r.boxes),
+    "least box confidence": lambda r: min((d.confidence for d in r.boxes), default=None),
     "mean": lambda r: statistics.fmean(d.confidence for d in r.boxes) if r.boxes else None,
+    # Not a confidence in [0, 1]: the expected number of bad boxes, most first.
+    "expected bad boxes": lambda r: -sum(1.0 - d.confidence for d in r.boxes) if r.boxes else None,
 }
 
 
@@ -110,7 +113,7 @@ def main() -> None:
             print(f"{survey:<24}{c['n_pairs']:>6}{c['n_auto_boxes']:>6}{c['n_bad_boxes']:>5} {cells}")
         cells = "".join(f"{(a['bad_met_share'] or 0) * 100:>7.1f}%" for a in agg["pooled"])
         print(f"{'pooled':<41} {cells}")
-    first = next(iter(report["aggregations"]["min (app)"]["surveys"].values()))
+    first = next(iter(report["aggregations"]["product (app)"]["surveys"].values()))
     cells = "".join(f"{(a['random_share'] or 0) * 100:>7.1f}%" for a in first["at"])
     print(f"\n{'random order (expected)':<41} {cells}")
     cells = "".join(f"{(a['bad_met_share'] or 0) * 100:>7.1f}%" for a in report["ceiling"])

@@ -78,11 +78,11 @@ def _pair_checks(
     auto: dict[int, list[core_boxes.Box]],
     manual: dict[int, list[core_boxes.Box]],
 ) -> list[PairCheck]:
-    """The reference pairs with their least confidence and bad automatic boxes, for the curve."""
+    """The reference pairs with their confidence and bad automatic boxes, for the curve."""
     confidence: dict[int, float | None] = {}
     for start in range(0, len(pair_ids), 500):
         chunk = list(pair_ids[start : start + 500])
-        query = select(Pair.id, Pair.min_confidence).where(col(Pair.id).in_(chunk))
+        query = select(Pair.id, Pair.confidence).where(col(Pair.id).in_(chunk))
         confidence.update({pid: value for pid, value in session.exec(query) if pid is not None})
     return [PairCheck(p, confidence.get(p), len(auto[p]), bad_boxes(auto[p], manual[p])) for p in pair_ids]
 

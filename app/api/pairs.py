@@ -39,8 +39,8 @@ async def read_pairs(
     t_to: float | None = None,
     order: PairOrder = Query(
         default="time",
-        description="time (index order) or confidence: the least confident automatic box first, "
-        "pairs without automatic boxes last",
+        description="time (index order) or confidence: the least confident pairs first (the product "
+        "of their automatic boxes' confidences), pairs without automatic boxes last",
     ),
     limit: int = Query(default=100, ge=1, le=1000),
     cursor: str | None = None,

@@ -107,15 +107,18 @@ def sonar_matches(auto: Sequence[Box], manual: Sequence[Box]) -> list[Match]:
     return match_boxes([to_core(b) for b in auto], [to_core(b) for b in manual])
 
 
-def least_confidence(auto: Sequence[Any]) -> float | None:
-    """A pair's confidence for the review order: its least confident automatic box (None without one
-    that has a confidence: boxes written before confidences were stored have none)."""
-    return min((float(b.confidence) for b in auto if b.confidence is not None), default=None)
+def pair_confidence(auto: Sequence[Any]) -> float | None:
+    """A pair's confidence for the review order: the product of its automatic boxes' confidences, as if
+    each were the chance its box is right, so a pair of several doubtful boxes comes before a pair of
+    one (benchmarks/bench_confidence.py: it met more bad boxes early than the least box confidence or
+    the mean). None without a box that has a confidence (boxes written before they were stored)."""
+    known = [float(b.confidence) for b in auto if b.confidence is not None]
+    return math.prod(known) if known else None
 
 
 def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
     """Counts, the worst IOU of a pair's automatic vs manual sonar boxes (None without manual boxes)
-    and the least confidence of its automatic boxes."""
+    and the pair's confidence from its automatic boxes."""
     matches = sonar_matches(auto, manual)
     n_agree = sum(
         1 for m in matches if m.auto_index is not None and m.ref_index is not None and m.iou >= AGREE_IOU
@@ -123,7 +126,7 @@ def pair_stats(auto: Sequence[Box], manual: Sequence[Box]) -> dict[str, Any]:
     min_iou = min((m.iou for m in matches), default=None) if manual else None
     labels = sorted({b.label for b in auto} | {b.label for b in manual})
     return {"n_auto": len(auto), "n_manual": len(manual), "n_agree": n_agree, "min_iou": min_iou,
-            "min_confidence": least_confidence(auto), "sonar_classes": ",".join(["", *labels, ""])}
+            "confidence": pair_confidence(auto), "sonar_classes": ",".join(["", *labels, ""])}
 
 
 # The class attributes are InstrumentedAttributes at run time; the models annotate the row values.

@@ -20,7 +20,7 @@ REVIEW_SHARES = (0.05, 0.10, 0.20, 0.30, 0.50)
 
 @dataclass(frozen=True)
 class PairCheck:
-    """One pair as the curve sees it: its id, its least confidence and how many automatic boxes are bad."""
+    """One pair as the curve sees it: its id, its confidence and how many automatic boxes are bad."""
 
     pair_id: int
     confidence: float | None

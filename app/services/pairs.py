@@ -225,7 +225,7 @@ PAIR_ORDERS: tuple[PairOrder, ...] = ("time", "confidence")
 def encode_cursor(key: float | None, pair_id: int, count: int, order: PairOrder = "time") -> str:
     """The last row's sort key and id, and the filtered count of the first page, carried along the walk.
 
-    The key is the pair's index in time order, its least confidence (`c<float>`, `cn` for none) in
+    The key is the pair's index in time order, its confidence (`c<float>`, `cn` for none) in
     confidence order.
     """
     if order == "time":
@@ -287,7 +287,7 @@ def _page_ids(
         terms = [_after(col(Pair.index), *after)] if after else []
         stmt = select(pair_id).where(*where, *terms).order_by(col(Pair.index), pair_id).limit(n)
         return list(session.execute(stmt).scalars())
-    confidence = col(Pair.min_confidence)
+    confidence = col(Pair.confidence)
     ids: list[int] = []
     if after is None or after[0] is not None:
         terms = [confidence.is_not(None)] + ([_after(confidence, *after)] if after else [])
@@ -309,7 +309,7 @@ def list_pairs(
     cursor: str | None = None,
     order: PairOrder = "time",
 ) -> tuple[list[dict[str, Any]], str | None, int]:
-    """One keyset page on (index, id), or on (least confidence, id) for `order="confidence"`: as fast
+    """One keyset page on (index, id), or on (confidence, id) for `order="confidence"`: as fast
     at the last page of 100k pairs as at the first.
 
     The rows are PairSummary-shaped dicts, JSON-ready: the list is the busiest read of the API, so it
@@ -341,7 +341,7 @@ def list_pairs(
     last = summaries[-1] if summaries else None
     next_cursor = None
     if more and last:
-        key = last["index"] if order == "time" else last["min_confidence"]
+        key = last["index"] if order == "time" else last["confidence"]
         next_cursor = encode_cursor(key, last["id"], total, order)
     return summaries, next_cursor, total
 
@@ -350,7 +350,7 @@ def list_pairs(
 SUMMARY_COLUMNS = cast(
     "tuple[InstrumentedAttribute[Any], ...]",
     (Pair.id, Pair.index, Pair.sonar_frame_id, Pair.optical_frame_id, Pair.timestamp_s,
-     Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.min_confidence,
+     Pair.gap_s, Pair.status, Pair.n_auto, Pair.n_manual, Pair.min_iou, Pair.confidence,
      Pair.sonar_classes),
 )
 
@@ -369,10 +369,10 @@ def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict
     return [
         {"id": pid, "index": index, "sonar_frame_id": sonar_id, "optical_frame_id": optical_id,
          "timestamp_s": t_s, "gap_s": gap_s, "status": status.value, "n_auto": n_auto, "n_manual": n_manual,
-         "min_iou": min_iou, "min_confidence": min_confidence,
+         "min_iou": min_iou, "confidence": confidence,
          "classes": [c for c in classes.split(",") if c],
          "prev_id": by_index.get(index - 1), "next_id": by_index.get(index + 1)}
-        for (pid, index, sonar_id, optical_id, t_s, gap_s, status, n_auto, n_manual, min_iou, min_confidence,
+        for (pid, index, sonar_id, optical_id, t_s, gap_s, status, n_auto, n_manual, min_iou, confidence,
              classes) in rows
     ]
 

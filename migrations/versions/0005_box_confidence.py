@@ -1,4 +1,4 @@
-"""transfer confidence per automatic box, the pair's least one, and the index of the confidence order
+"""transfer confidence per automatic box and per pair, and the index of the confidence order
 
 Revision ID: box_confidence_and_pair_order
 Revises: 0004
@@ -23,8 +23,8 @@ def upgrade() -> None:
     with op.batch_alter_table('box', schema=None) as batch_op:
         batch_op.add_column(sa.Column('confidence', sa.Float(), nullable=True))
     with op.batch_alter_table('pair', schema=None) as batch_op:
-        batch_op.add_column(sa.Column('min_confidence', sa.Float(), nullable=True))
-        batch_op.create_index('ix_pair_confidence', ['survey_id', 'min_confidence', 'id', 'index', 'status',
+        batch_op.add_column(sa.Column('confidence', sa.Float(), nullable=True))
+        batch_op.create_index('ix_pair_confidence', ['survey_id', 'confidence', 'id', 'index', 'status',
                                                      'n_auto', 'n_manual', 'n_agree', 'min_iou', 'sonar_classes'],
                               unique=False)
 
@@ -32,6 +32,6 @@ def upgrade() -> None:
 def downgrade() -> None:
     with op.batch_alter_table('pair', schema=None) as batch_op:
         batch_op.drop_index('ix_pair_confidence')
-        batch_op.drop_column('min_confidence')
+        batch_op.drop_column('confidence')
     with op.batch_alter_table('box', schema=None) as batch_op:
         batch_op.drop_column('confidence')

@@ -71,7 +71,7 @@ function card(p) {
   const when = frameTime(p.timestamp_s);
   const href = `/pairs/${p.id}${query.toString() ? `?${query}` : ""}`;
   const iouText = [p.min_iou != null ? `min IOU ${fmt(p.min_iou)}` : "",
-    p.min_confidence != null ? `conf ${fmt(p.min_confidence)}` : ""].filter(Boolean).join(" · ");
+    p.confidence != null ? `conf ${fmt(p.confidence)}` : ""].filter(Boolean).join(" · ");
   return el("a", { class: `thumb st-${p.status}`, href, role: "listitem",
     "aria-label": `Pair ${p.index}: ${p.status}, ${p.n_auto} auto, ${p.n_manual} manual boxes ${iouText}` },
   el("img", { src: `/api/pairs/${p.id}/thumb`, alt: "", loading: "lazy", width: 180, height: 120 }),

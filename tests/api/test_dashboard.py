@@ -95,7 +95,7 @@ def test_confidence_curve_meets_the_bad_box_first_when_it_is_least_confident(
 
     def curve_with(confidences: dict[int, float]) -> dict:  # type: ignore[type-arg]
         for pid, value in confidences.items():
-            session.execute(update(Pair).where(col(Pair.id) == pid).values(min_confidence=value))
+            session.execute(update(Pair).where(col(Pair.id) == pid).values(confidence=value))
         session.commit()
         return client.get(f"/api/surveys/{survey['id']}/dashboard").json()["confidence_curve"]
 

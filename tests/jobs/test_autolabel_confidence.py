@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import zipfile
 
+import pytest
 from fastapi.testclient import TestClient
 
 from tests.jobs.test_autolabel import wait_for
@@ -29,9 +31,9 @@ def test_autolabel_job_writes_confidences_and_label_studio_scores_them(
     for summary in pairs:
         auto = [b for b in client.get(f"/api/pairs/{summary['id']}").json()["boxes"] if b["source"] == "auto"]
         assert auto and all(0.0 < b["confidence"] <= 1.0 for b in auto)
-        assert summary["min_confidence"] == min(b["confidence"] for b in auto)
+        assert summary["confidence"] == pytest.approx(math.prod(b["confidence"] for b in auto), abs=1e-12)
         confidences[summary["index"]] = [b["confidence"] for b in auto]
-    assert [p["min_confidence"] for p in pairs] == sorted(p["min_confidence"] for p in pairs)
+    assert [p["confidence"] for p in pairs] == sorted(p["confidence"] for p in pairs)
     job = _job(client, kind="export", survey_id=sid, params={"format": "labelstudio"})
     archive = zipfile.ZipFile(io.BytesIO(client.get(job["result"]["download"]).content))
     tasks = json.loads(archive.read("tasks.json"))

@@ -125,7 +125,7 @@ def generate_survey(
                 "n_manual",
                 "n_agree",
                 "min_iou",
-                "min_confidence",
+                "confidence",
                 "sonar_classes",
             ],
             select(
@@ -183,7 +183,7 @@ def generate_survey(
             literal(80.0 + shift),
             literal(160.0),
             literal(0.9 if source == "auto" else None),
-            p.c.min_confidence if source == "auto" else literal(None),
+            p.c.confidence if source == "auto" else literal(None),
             literal(1),
             _typed(now, Box, "created_at"),
             _typed(now, Box, "updated_at"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import pytest
@@ -17,7 +18,7 @@ def test_least_confident_first_orders_the_grid_and_the_review_queue(page: Any, s
     want = server.client.get(pairs_url, params={"order": "confidence", "limit": 1000}).json()
     by_time = server.client.get(pairs_url, params={"limit": 1000}).json()
     ids = [p["id"] for p in want["data"]]
-    confidences = [p["min_confidence"] for p in want["data"] if p["min_confidence"] is not None]
+    confidences = [p["confidence"] for p in want["data"] if p["confidence"] is not None]
     assert confidences == sorted(confidences) and len(set(confidences)) > 1
     assert ids != [p["id"] for p in by_time["data"]], "confidence order should differ from time order"
     page.goto(f"/surveys/{sid}")
@@ -31,7 +32,7 @@ def test_least_confident_first_orders_the_grid_and_the_review_queue(page: Any, s
         arg=",".join(f"/pairs/{i}?order=confidence" for i in ids),
     )
     least = want["data"][0]
-    assert f"conf {least['min_confidence']:.2f}" in page.locator("#pair-grid a").first.inner_text()
+    assert f"conf {least['confidence']:.2f}" in page.locator("#pair-grid a").first.inner_text()
     page.get_by_role("link", name="Review the filtered set in order").click()
     page.wait_for_function("window.knotsReview && window.knotsReview.ready", timeout=15000)
     assert page.evaluate("document.body.dataset.pairId") == str(ids[0])
@@ -39,7 +40,10 @@ def test_least_confident_first_orders_the_grid_and_the_review_queue(page: Any, s
     assert page.evaluate("window.knotsReview.state.queue") == ids
     # The box list shows each automatic box's confidence.
     auto_cells = page.locator("#box-rows tr.src-auto td:first-child").all_inner_texts()
-    assert f"auto {least['min_confidence']:.2f}" in auto_cells
+    detail = server.client.get(f"/api/pairs/{ids[0]}").json()
+    auto = [b["confidence"] for b in detail["boxes"] if b["source"] == "auto"]
+    assert sorted(auto_cells) == sorted(f"auto {c:.2f}" for c in auto)
+    assert math.prod(auto) == pytest.approx(least["confidence"])  # the pair's: the product of its boxes'
     page.locator("#next-btn").click()
     page.wait_for_function(f"document.body.dataset.pairId === '{ids[1]}'")
     assert page.locator("#pair-pos").inner_text().startswith(f"2 / {len(ids)}")
