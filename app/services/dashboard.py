@@ -1,4 +1,5 @@
-"""The IOU dashboard: the paper's Table I, the IOU histogram, IOU against range and review progress.
+"""The IOU dashboard: the paper's Table I, the IOU histogram, IOU against range, review progress and the
+confidence curve (share of bad automatic boxes met against share of pairs reviewed, least confident first).
 
 Automatic boxes are measured against the manual sonar boxes of the reference pairs (reviewed
 pairs, or pairs with manual boxes). Comparing presets re-runs the transfer with them on the
@@ -28,6 +29,7 @@ from app.services.autolabel import (
     resolve_params,
 )
 from app.services.boxes import to_core
+from app.services.confidence import PairCheck, bad_boxes, review_curve
 from app.services.surveys import get_survey, survey_classes, survey_geometry
 from app.store import ImageStore
 
@@ -90,6 +92,7 @@ class SurveyDashboard:
     n_reference_pairs: int
     progress: Progress
     stored: Run  # the stored automatic boxes
+    checks: list[PairCheck]  # the reference pairs as the confidence curve sees them
     runs: dict[str, Run] = field(default_factory=dict)  # per compared preset
 
     def as_json(self) -> dict[str, Any]:
@@ -101,6 +104,7 @@ class SurveyDashboard:
             "progress": asdict(self.progress),
             **asdict(self.stored.summary),
             "runs": {name: asdict(run.summary) for name, run in self.runs.items()},
+            "confidence_curve": review_curve(self.checks),
         }
 
 
@@ -122,6 +126,7 @@ class AllDashboards:
             "runs": {name: asdict(run) for name, run in self.runs.items()},
             "progress": asdict(self.progress),
             "n_reference_pairs": self.n_reference_pairs,
+            "confidence_curve": review_curve([c for d in self.surveys for c in d.checks]),
         }
         return {"all": combined, "surveys": [d.as_json() for d in self.surveys]}
 
@@ -162,6 +167,7 @@ def survey_dashboard(
         n_reference_pairs=len(pair_ids),
         progress=_progress(session, survey_id),
         stored=run(auto),
+        checks=_pair_checks(session, pair_ids, auto, manual),
         runs={name: run(_rerun(session, survey, pair_ids, name, store)) for name in compare},
     )
 
@@ -235,6 +241,21 @@ def _sonar_boxes(
         for box in session.execute(query).scalars():
             out[box.pair_id].append(to_core(box))
     return out
+
+
+def _pair_checks(
+    session: Session,
+    pair_ids: Sequence[int],
+    auto: dict[int, list[core_boxes.Box]],
+    manual: dict[int, list[core_boxes.Box]],
+) -> list[PairCheck]:
+    """The reference pairs with their confidence and bad automatic boxes, for the curve."""
+    confidence: dict[int, float | None] = {}
+    for start in range(0, len(pair_ids), 500):
+        chunk = list(pair_ids[start : start + 500])
+        query = select(col(Pair.id), col(Pair.confidence)).where(col(Pair.id).in_(chunk))
+        confidence.update({pid: value for pid, value in session.execute(query) if pid is not None})
+    return [PairCheck(p, confidence.get(p), len(auto[p]), bad_boxes(auto[p], manual[p])) for p in pair_ids]
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
