@@ -55,6 +55,18 @@ def simulate(
     speckle_looks: int = typer.Option(
         1, help="Independent speckle looks averaged per frame (1 = fully developed speckle)."
     ),
+    volume_db: float = typer.Option(
+        -70.0, help="Volume reverberation of the water column, dB relative to a broadside pot at 3 m."
+    ),
+    range_average_m: float = typer.Option(
+        0.0, help="Range samples averaged (in intensity) over this window into each bin (m; 0 = none)."
+    ),
+    display_gamma: float = typer.Option(
+        0.5, help="Display gamma on amplitude: 8-bit value = 255 (I / I_full) ** (gamma / 2); 1 = linear."
+    ),
+    display_top_db: float = typer.Option(
+        -10.0, help="Intensity shown at full scale (the display gain), dB relative to a broadside pot at 3 m."
+    ),
     snr_db: float = typer.Option(
         None, help="Echo of a pot at 3 m over the noise floor there (dB); default 30."
     ),
@@ -127,6 +139,10 @@ def simulate(
         edge_loss_db=edge_loss_db,
         beam_ripple_db=beam_ripple_db,
         speckle_looks=speckle_looks,
+        volume_db=volume_db,
+        range_average_m=range_average_m,
+        display_gamma=display_gamma,
+        display_top_db=display_top_db,
         tilt_deg=tilt_deg,
         yaw_offset_deg=yaw_offset_deg,
         lever_arm_m=arm,

@@ -53,6 +53,16 @@ class SimConfig:
     beam_ripple_db: float = 0.8
     # Independent speckle looks averaged per frame (1 = fully developed speckle).
     speckle_looks: int = 1
+    # Volume reverberation of the water column (plankton, bubbles, particles) after the TVG, in dB
+    # relative to a broadside pot at 3 m (the reference of snr_db).
+    volume_db: float = -70.0
+    # Incoherent averaging of the sonar's range samples into each output bin, over this length (m;
+    # 0 = one sample per bin): the envelope is sampled finer than the bins and averaged into them.
+    range_average_m: float = 0.0
+    # The display's 8-bit mapping: value = 255 (I / I_full) ** (gamma / 2), I_full the intensity
+    # shown at full scale (dB relative to a broadside pot at 3 m); gamma 1 = linear in amplitude.
+    display_gamma: float = 0.5
+    display_top_db: float = -10.0
     # Mounting: both sensors tilted down, camera below the sonar (body axes right, forward, up).
     tilt_deg: float = 45.0
     lever_arm_m: tuple[float, float, float] = (0.0, 0.02, -0.10)
@@ -131,6 +141,10 @@ class SimConfig:
         need(0 <= self.edge_loss_db <= 20, "edge_loss_db", "edge-loss-db must be 0..20 dB")
         need(0 <= self.beam_ripple_db <= 6, "beam_ripple_db", "beam-ripple-db must be 0..6 dB")
         need(1 <= self.speckle_looks <= 16, "speckle_looks", "speckle-looks must be 1..16")
+        need(-120 <= self.volume_db <= 0, "volume_db", "volume-db must be -120..0 dB")
+        need(0 <= self.range_average_m <= 1, "range_average_m", "range-average-m must be 0..1 m")
+        need(0.1 <= self.display_gamma <= 2, "display_gamma", "display-gamma must be 0.1..2")
+        need(-40 <= self.display_top_db <= 40, "display_top_db", "display-top-db must be -40..40 dB")
         need(0 <= self.calibration_error <= 5, "calibration_error", "calibration-error must be 0..5")
         need(0 <= self.tilt_deg <= 80, "tilt_deg", "tilt must be 0..80 degrees")
         need(1 <= self.water_depth_m <= 50, "water_depth_m", "water depth must be 1..50 m")

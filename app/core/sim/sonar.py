@@ -6,9 +6,11 @@ elevations add up in their (range, beam) cell. Each cell then scatters with a ra
 amplitude (the coherent sum of the many scatterers in it), and the sonar's amplitude
 point-spread function (the pulse along range, the beam pattern with its sidelobes across
 beams) forms the image from these: speckle correlated over one resolution cell, and ringing at
-the range of strong echoes. Receiver noise passes through the same resolution cell, a gain per
-beam (roll-off towards the edges of the sector, ripple between beams) scales echo and noise
-alike, and echoes nearer than the blanking range are dropped.
+the range of strong echoes. The water column itself scatters (volume reverberation, up to the
+first hit of each ray), receiver noise passes through the same resolution cell, a gain per beam
+(roll-off towards the edges of the sector, ripple between beams) scales echo and noise alike,
+echoes nearer than the blanking range are dropped, the range samples are averaged into the
+output bins and the display maps intensity to 8 bits through a gamma.
 
 The truth boxes come from geometry alone (:func:`truth_views`): the range and bearing extent of
 the surface of an object that the sonar insonifies, widened by the sonar's resolution.
@@ -40,17 +42,14 @@ VERTICAL_FLOOR_DB = -35.0
 ABSORPTION_DB_PER_M = 0.1
 # Chosen so that a pot broadside at 3 m peaks near intensity 1 (see calibrate_object_gain in the tests).
 OBJECT_GAIN = 2.2
-DISPLAY_GAIN = 280.0
 REFERENCE_RANGE_M = 3.0
-# The part of an object that counts as insonified: where the two-way vertical beam pattern is
-# within 10 dB of its value at the object's best-insonified point (an object at the edge of the
-# beam is seen through the edge; a tall one is not boxed out to elevations 20 dB down).
-TRUTH_ELEVATION_DB = -10.0
 # Faces count as insonified up to this incidence: beyond it a facet returns next to nothing
 # (Lambert: under a fifth of its broadside echo) and only grazing rays sample it.
 INCIDENCE_MAX_DEG = 80.0
-# An object is labelled when its own mean echo, over at least one resolution cell, is 6 dB over
-# the mean background (noise and other echoes) at its ranges: it then stands out of the speckle.
+# The sonar equation's detection threshold: a resolution cell shows an object when the object's own
+# mean echo there is 6 dB over the mean background (noise, reverberation, other echoes) at that
+# range. An object is labelled when at least one resolution cell of it does, and its box covers
+# the insonified surface elements whose cells do (what a labeller can see of it).
 VISIBLE_RATIO = 4.0
 # The per-beam gain ripple is a property of the sonar unit: one fixed draw per survey seed.
 BEAM_GAIN_STREAM = 9
@@ -95,6 +94,32 @@ def noise_floor(ranges_m: np.ndarray, snr_db: float, range_max_m: float) -> np.n
         return 0.6 + 0.4 * np.minimum(np.asarray(r, dtype=np.float64) / range_max_m, 1.0) ** 1.5
 
     return 10 ** (-snr_db / 10) * shape(ranges_m) / shape(REFERENCE_RANGE_M)
+
+
+def to_display(intensity: np.ndarray, config: SimConfig) -> np.ndarray:
+    """The display's 8-bit mapping: 255 (I / I_full) ** (gamma / 2), I_full = ``display_top_db``
+    (dB relative to a broadside pot at 3 m); gamma 1 is linear in amplitude, smaller compresses."""
+    full = 10 ** (config.display_top_db / 10)
+    scaled = cv2.pow(np.maximum(intensity, 0).astype(np.float32) / full, config.display_gamma / 2)
+    return np.clip(scaled * 255 + 0.5, 0, 255).astype(np.uint8)
+
+
+def from_display(image: np.ndarray, config: SimConfig) -> np.ndarray:
+    """Intensity from 8-bit display values (the inverse of :func:`to_display` below saturation)."""
+    full = 10 ** (config.display_top_db / 10)
+    return full * (np.asarray(image, dtype=np.float64) / 255) ** (2 / config.display_gamma)
+
+
+def volume_weights(ray_weight: np.ndarray, end_row: np.ndarray, start_row: int, n_rows: int) -> np.ndarray:
+    """Per (range, beam) cell, the vertical-beam weight of the rays that pass through water there:
+    every ray from ``start_row`` up to the row of its first hit (``end_row``, ``n_rows`` if none)."""
+    n_beams = ray_weight.shape[1]
+    ends = np.clip(end_row, start_row, n_rows)
+    steps = np.zeros((n_rows + 1) * n_beams, np.float64)
+    cols = np.broadcast_to(np.arange(n_beams), ray_weight.shape)
+    steps += np.bincount((start_row * n_beams + cols).ravel(), ray_weight.ravel(), steps.size)
+    steps -= np.bincount((ends * n_beams + cols).ravel(), ray_weight.ravel(), steps.size)
+    return np.cumsum(steps.reshape(n_rows + 1, n_beams), axis=0)[:n_rows]
 
 
 @lru_cache(maxsize=8)
@@ -146,8 +171,15 @@ def main_lobe_cols(config: SimConfig) -> float:
 
 
 def range_resolution_m(config: SimConfig, geometry: SonarGeometry) -> float:
-    """The smallest range difference the frame resolves: the pulse length, or one range bin."""
-    return max(config.pulse_m, geometry.range_step_m)
+    """The smallest range difference the frame resolves: the pulse length combined with the range
+    averaging window, or one range bin if that is coarser."""
+    return max(math.hypot(config.pulse_m, config.range_average_m), geometry.range_step_m)
+
+
+def average_rows(config: SimConfig, geometry: SonarGeometry) -> int:
+    """Range bins averaged into each output bin (odd, 1 = none)."""
+    bins = int(round(config.range_average_m / geometry.range_step_m))
+    return max(1, bins | 1)
 
 
 @lru_cache(maxsize=8)
@@ -325,9 +357,25 @@ def render_sonar(
         .astype(np.float32)
     )
 
+    # Volume reverberation: the water each ray crosses before its first hit scatters weakly and
+    # uniformly; after the TVG it is level with range but for the residual trend and absorption.
+    if config.volume_db > -120:
+        start = int(math.ceil((config.blanking_m - geometry.range_min_m) / geometry.range_step_m))
+        start = min(max(start, 0), n_rows)
+        reach_m = np.where(np.isfinite(range_m), range_m, np.inf)
+        hit_row = (reach_m - geometry.range_min_m) / geometry.range_step_m
+        end = np.ceil(np.minimum(hit_row, n_rows)).astype(np.int64)
+        water = volume_weights(weight, end, start, n_rows)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        full = float((vertical_pattern(centres, config.vertical_aperture_deg) * width_weights).sum())
+        ranges = geometry.ranges_m()
+        trend = ranges / REFERENCE_RANGE_M * 10 ** (-2 * ABSORPTION_DB_PER_M * ranges / 10)
+        level = 10 ** (config.volume_db / 10) / full
+        signal += (water * (level * trend)[:, None]).astype(np.float32)
+
     floor = noise_floor(geometry.ranges_m(), snr_db, geometry.range_max_m).astype(np.float32)
     intensity = form_intensity(signal, floor, geometry, config, rng)
-    image = np.clip(cv2.sqrt(intensity) * DISPLAY_GAIN + 0.5, 0, 255).astype(np.uint8)
+    image = to_display(intensity, config)
 
     insonified = valid & (cos_inc > math.cos(math.radians(INCIDENCE_MAX_DEG)))
     insonified &= np.abs(elevation) <= main_extent_deg(config.vertical_aperture_deg)
@@ -379,6 +427,11 @@ def form_intensity(
         spectrum *= kernel
         image = scipy.fft.ifft(spectrum, axis=1, overwrite_x=True)[:, :n_beams]
         total += image.real**2 + image.imag**2
+    # The envelope is sampled finer than the output bins and the samples' intensities averaged
+    # over the averaging window: incoherent, so speckle smooths and its grain lengthens in range.
+    window = average_rows(config, geometry)
+    if window > 1:
+        total = cv2.blur(total, (1, window), borderType=cv2.BORDER_REFLECT)
     # Each white component has variance 1; a unit complex Gaussian has E|z|^2 = 1, hence the 1/2.
     return total * (beam_gain(config)[None, :] / (2 * config.speckle_looks))
 
@@ -389,6 +442,9 @@ def mean_echo(signal: np.ndarray, geometry: SonarGeometry, config: SimConfig) ->
     n_beams = signal.shape[1]
     pulse = range_kernel(config.pulse_m, geometry.range_step_m) ** 2
     pulsed = _filter_rows(signal, pulse, cv2.BORDER_CONSTANT)
+    window = average_rows(config, geometry)
+    if window > 1:
+        pulsed = cv2.blur(pulsed, (1, window), borderType=cv2.BORDER_CONSTANT)
     busy = np.flatnonzero(pulsed.max(axis=1) > 0)
     spread = np.zeros_like(pulsed)
     if busy.size:
@@ -423,15 +479,14 @@ def truth_views(
 
     The insonified surface is the set of first hits of the object (so nothing hidden behind another
     object counts) on faces turned towards the sonar (incidence under 80 deg), between the
-    blanking range and the maximum range, where the vertical beam pattern is within 10 dB of its
-    value at the object's best-insonified point. Its extent is
-    widened by the sonar's own resolution: half a beam width on each side in bearing, half the
-    range resolution (pulse length, or one bin) on each side in range.
-
-    Whether an object is labelled at all is a question of its echo against the background: its
-    mean echo alone (its deposits spread by the pulse and the main lobe, without speckle) must be
-    6 dB over the mean of everything else at those ranges (row median of the echoes plus the noise
-    floor) over at least one resolution cell. No image processing enters either (docs/simulator.md).
+    blanking range and the maximum range, inside the vertical beam. What shows of it is decided
+    by the sonar equation per resolution cell: the object's mean echo alone (its deposits spread
+    by the pulse and the main lobe, without speckle) against the mean of everything else at that
+    range (row median of the echoes and reverberation, plus the noise floor). An object is
+    labelled when at least one resolution cell of it is 6 dB over; its box is the range and bearing
+    extent of the surface elements whose cells are, widened by the sonar's own resolution: half a
+    beam width on each side in bearing, half the range resolution on each side in range. No image
+    processing enters either (docs/simulator.md).
     """
     n_rows, n_beams = geometry.shape
     flat, energy, object_ids = deposits
@@ -452,8 +507,6 @@ def truth_views(
         mine = object_ids == obj.object_id
         if not lit.any() or not mine.any():
             continue
-        best = float(rays.pattern[lit].max())
-        lit &= rays.pattern >= best * 10 ** (TRUTH_ELEVATION_DB / 10)
         # Visibility: the object's own mean echo against the mean background at its ranges.
         cells = flat[mine]
         rows, cols = cells // n_beams, cells % n_beams
@@ -472,9 +525,16 @@ def truth_views(
         ratio = echo / surround
         if int((ratio >= VISIBLE_RATIO).sum()) < cell_area:
             continue
-        # Extent: the insonified surface, widened by the resolution.
-        ranges = rays.range_m[lit]
-        bearings = rays.bearing_deg[lit]
+        # Extent: the insonified surface elements whose resolution cell shows the object (its mean
+        # echo there over the threshold), widened by the resolution.
+        lit_rows = np.floor((rays.range_m[lit] - geometry.range_min_m) / geometry.range_step_m)
+        lit_rows = np.clip(lit_rows.astype(np.int64) - r0, 0, r1 - r0 - 1)
+        lit_cols = np.clip(np.nonzero(lit)[1] - c0, 0, c1 - c0 - 1)
+        seen = ratio[lit_rows, lit_cols] >= VISIBLE_RATIO
+        if not seen.any():
+            continue
+        ranges = rays.range_m[lit][seen]
+        bearings = rays.bearing_deg[lit][seen]
         b_lo, b_hi = _widened_bearings(config, float(bearings.min()), float(bearings.max()))
         near_m = max(float(ranges.min()) - resolution_m / 2, geometry.range_min_m)
         far_m = min(float(ranges.max()) + resolution_m / 2, geometry.range_max_m)
@@ -488,7 +548,7 @@ def truth_views(
             SonarView(
                 obj.object_id,
                 (round(x0, 2), round(y0, 2), round(x1, 2), round(y1, 2)),
-                int(lit.sum()),
+                int(seen.sum()),
                 10 * math.log10(float(ratio.max())),
                 (near_m, far_m),
                 (b_lo, b_hi),

@@ -43,7 +43,7 @@ def test_object_at_known_range_and_bearing_lands_on_its_row_and_column(
 
 
 def test_sidelobes_ring_on_both_sides_at_the_objects_range() -> None:
-    config = replace(SMALL, water_depth_m=30.0)
+    config = replace(SMALL, water_depth_m=30.0, volume_db=-120.0)  # the pot's echo alone
     snapshot, pose, _ = pot_scene(config, 3.0, 0.0)
     frame = render(config, snapshot, pose, keep_signal=True)
     x0, y0, x1, y1 = (int(v) for v in frame.views[0].box)
@@ -92,10 +92,10 @@ def test_near_field_holds_only_noise_and_noise_grows_with_range() -> None:
     assert abs(frame.image[:near_rows].mean() - empty.image[:near_rows].mean()) < 1.5
     floor = noise_floor(geometry.ranges_m(), config.snr_db, config.range_max_m)
     assert floor[-1] > 1.5 * floor[0]
-    far = empty.image[-50:].astype(float)
-    assert far.mean() > 1.1 * empty.image[:near_rows].mean()
-    # Speckle: the empty frame is grainy, not flat.
-    assert far.std() > 0.3 * far.mean()
+    far = intensity_of(empty.image[-50:], config)
+    assert far.mean() > 1.1 * intensity_of(empty.image[:near_rows], config).mean()
+    # Speckle: the empty frame is grainy, not flat (exponential intensity: std about the mean).
+    assert far.std() > 0.6 * far.mean()
 
 
 def test_seabed_shows_as_a_band_of_speckled_returns() -> None:
@@ -106,10 +106,13 @@ def test_seabed_shows_as_a_band_of_speckled_returns() -> None:
     # Sonar 3 m above the bed looking 45 deg down with a 20 deg beam: the bed fills about 3.7-5.2 m.
     bed_rows = slice(int(geometry.y_at_range(3.9)), int(geometry.y_at_range(4.8)))
     water_rows = slice(int(geometry.y_at_range(1.5)), int(geometry.y_at_range(2.5)))
-    assert frame.signal[bed_rows].mean() > 100 * frame.signal[water_rows].mean()
-    image = frame.image.astype(float)
-    assert image[bed_rows].mean() > 1.5 * image[water_rows].mean()
-    assert image[bed_rows].std() > 0.4 * image[bed_rows].mean()  # speckled, not smooth
+    # The water in front holds only the weak volume reverberation.
+    assert frame.signal[bed_rows].mean() > 10 * frame.signal[water_rows].mean()
+    image = intensity_of(frame.image, config)
+    assert image[bed_rows].mean() > 3 * image[water_rows].mean()
+    assert image[bed_rows].std() > 0.6 * image[bed_rows].mean()  # speckled, not smooth
+    silent = render(replace(config, clutter=2.0, volume_db=-120.0), snapshot_of([]), pose, keep_signal=True)
+    assert silent.signal[bed_rows].mean() > 100 * silent.signal[water_rows].mean()
 
 
 def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
@@ -121,10 +124,9 @@ def test_lower_snr_buries_the_object_deeper_in_noise() -> None:
 
 
 def insonified_extent(config, center, pose, samples: int = 400) -> tuple[float, float, float, float]:
-    """Range and bearing extent of a pot's surface facing the sonar (incidence under 80 deg) where
-    the vertical beam is within 10 dB of its best point on the pot, by sampling the cylinder
-    densely (not with the renderer's rays)."""
-    from app.core.sim.sonar import INCIDENCE_MAX_DEG, TRUTH_ELEVATION_DB, vertical_pattern
+    """Range and bearing extent of a pot's surface facing the sonar (incidence under 80 deg) inside
+    the vertical beam, by sampling the cylinder densely (not with the renderer's rays)."""
+    from app.core.sim.sonar import INCIDENCE_MAX_DEG, main_extent_deg
 
     radius, half_h = 0.2, 0.15
     angle = np.linspace(0, 2 * np.pi, samples, endpoint=False)
@@ -153,8 +155,7 @@ def insonified_extent(config, center, pose, samples: int = 400) -> tuple[float, 
     ranges = np.linalg.norm(local, axis=1)
     bearings = np.degrees(np.arctan2(local[:, 0], local[:, 1]))
     elevations = np.degrees(np.arcsin(local[:, 2] / ranges))
-    pattern = vertical_pattern(elevations, config.vertical_aperture_deg)
-    inside = pattern >= pattern.max() * 10 ** (TRUTH_ELEVATION_DB / 10)
+    inside = np.abs(elevations) <= main_extent_deg(config.vertical_aperture_deg)
     return (
         float(ranges[inside].min()),
         float(ranges[inside].max()),
@@ -242,10 +243,11 @@ def test_objects_outside_the_vertical_beam_or_inside_the_blanking_have_no_truth(
     assert abs(blanked.image[rows].astype(float).mean() - empty.image[rows].astype(float).mean()) < 1.0
 
 
-def intensity_of(image: np.ndarray) -> np.ndarray:
-    from app.core.sim.sonar import DISPLAY_GAIN
+def intensity_of(image: np.ndarray, config) -> np.ndarray:
+    """Intensity behind the display's 8-bit values (its gamma and gain undone)."""
+    from app.core.sim.sonar import from_display
 
-    return (image.astype(np.float64) / DISPLAY_GAIN) ** 2
+    return from_display(image, config)
 
 
 def half_width(profile: np.ndarray) -> float:
@@ -278,7 +280,7 @@ def test_speckle_is_rayleigh_and_correlated_over_one_resolution_cell() -> None:
     )
     _, pose, _ = pot_scene(config, 3.0, 0.0)
     image = render(config, snapshot_of([]), pose, seed=3).image
-    field = intensity_of(image[100:1400, 128:384])
+    field = intensity_of(image[100:1400, 128:384], config)
     ratio = field / field.mean(axis=1, keepdims=True)
     amplitude = np.sqrt(ratio)
     # Fully developed speckle: exponential intensity, Rayleigh amplitude (std/mean 0.523).
@@ -290,7 +292,7 @@ def test_speckle_is_rayleigh_and_correlated_over_one_resolution_cell() -> None:
     along = 2 * half_width(corr[:40, 0]) / (config.pulse_m / (20.0 / 1499))
     assert 1.0 < across < 1.8 and 1.0 < along < 1.8
     looks = render(replace(config, speckle_looks=4), snapshot_of([]), pose, seed=3).image
-    smooth = np.sqrt(intensity_of(looks[100:1400, 128:384]))
+    smooth = np.sqrt(intensity_of(looks[100:1400, 128:384], config))
     assert smooth.std() / smooth.mean() < 0.35
 
 
@@ -299,7 +301,9 @@ def test_noise_floor_varies_across_beams_with_the_receiver_gain() -> None:
 
     def measured_db(config) -> np.ndarray:
         _, pose, _ = pot_scene(config, 3.0, 0.0)
-        frames = [intensity_of(render(config, snapshot_of([]), pose, seed=s).image)[40:] for s in range(6)]
+        frames = [
+            intensity_of(render(config, snapshot_of([]), pose, seed=s).image, config)[40:] for s in range(6)
+        ]
         per_beam = np.mean([f / f.mean(axis=1, keepdims=True) for f in frames], axis=(0, 1))
         return 10 * np.log10(per_beam / per_beam.mean())
 
@@ -314,3 +318,114 @@ def test_noise_floor_varies_across_beams_with_the_receiver_gain() -> None:
     # The ripple is a property of the unit: the same in every ping of a survey, another in another.
     assert not np.allclose(beam_gain(ripple_only), beam_gain(replace(ripple_only, seed=1)))
     assert np.allclose(beam_gain(replace(ripple_only, beam_ripple_db=0.0)), 1.0)
+
+
+def test_the_water_column_reverberates_up_to_the_first_hit_and_not_behind_objects() -> None:
+    config = replace(SMALL, water_depth_m=30.0)
+    geometry = sonar_geometry(config)
+    snapshot, pose, _ = pot_scene(config, 3.0, 0.0)
+    rows = slice(int(geometry.y_at_range(1.0)), int(geometry.y_at_range(2.5)))
+    loud = render(replace(config, volume_db=-20.0), snapshot_of([]), pose, keep_signal=True).signal
+    quiet = render(replace(config, volume_db=-40.0), snapshot_of([]), pose, keep_signal=True).signal
+    # After the TVG the reverberation of open water is level with range but for a gentle trend,
+    # and at 3 m it sits at volume_db below a broadside pot.
+    assert loud[rows].mean() == pytest.approx(100 * quiet[rows].mean(), rel=0.05)
+    at_3m = int(geometry.y_at_range(3.0))
+    level = loud[at_3m - 3 : at_3m + 3, 64:192].mean() / beam_gain_mean(config)
+    assert 10 * np.log10(level) == pytest.approx(-20.0, abs=1.5)
+    # The pot stops the rays that reach it: the water behind it in its beams is silent.
+    with_pot = render(replace(config, volume_db=-20.0), snapshot, pose, keep_signal=True).signal
+    behind = slice(int(geometry.y_at_range(3.8)), int(geometry.y_at_range(5.0)))
+    cols = slice(int(geometry.x_at_bearing(-1.5)), int(geometry.x_at_bearing(1.5)))
+    side = slice(int(geometry.x_at_bearing(20.0)), int(geometry.x_at_bearing(25.0)))
+    assert with_pot[behind, cols].mean() < 0.75 * with_pot[behind, side].mean()
+    # In the 8-bit frame the reverberation lifts the background over the noise floor.
+    image_loud = render(replace(config, volume_db=-20.0), snapshot_of([]), pose).image[rows]
+    image_quiet = render(replace(config, volume_db=-120.0), snapshot_of([]), pose).image[rows]
+    assert image_loud.mean() > 1.3 * image_quiet.mean()
+
+
+def beam_gain_mean(config) -> float:
+    from app.core.sim.sonar import beam_gain
+
+    return float(beam_gain(config)[64:192].mean())
+
+
+def test_the_display_gamma_compresses_speckle_and_the_gain_sets_the_background_level() -> None:
+    from app.core.sim.sonar import from_display, to_display
+
+    config = replace(SMALL, water_depth_m=40.0, beam_ripple_db=0.0, edge_loss_db=0.0)
+    _, pose, _ = pot_scene(config, 3.0, 0.0)
+
+    def background(**changes) -> np.ndarray:
+        c = replace(config, **changes)
+        image = render(c, snapshot_of([]), pose, seed=2).image[100:500].astype(float)
+        return image / image.mean(axis=1, keepdims=True)
+
+    # Linear amplitude: Rayleigh (std/mean 0.52); gamma 0.5: amplitude ** 0.5, std/mean 0.28.
+    assert background(display_gamma=1.0, display_top_db=-20.0).std() == pytest.approx(0.52, abs=0.04)
+    assert background(display_gamma=0.5).std() == pytest.approx(0.28, abs=0.03)
+    # 12 dB more display gain at gamma 0.5 lifts the 8-bit background by 10 ** (12 / 40) = 2.
+    base = render(config, snapshot_of([]), pose, seed=2).image[100:500].mean()
+    brighter = render(
+        replace(config, display_top_db=config.display_top_db - 12), snapshot_of([]), pose, seed=2
+    )
+    brighter = brighter.image
+    assert brighter[100:500].mean() / base == pytest.approx(2.0, rel=0.05)
+    # The mapping inverts below saturation.
+    intensity = np.array([1e-4, 1e-3, 0.01, 0.1])
+    assert from_display(to_display(intensity, config), config) == pytest.approx(intensity, rel=0.1)
+
+
+def test_range_averaging_smooths_speckle_and_lengthens_its_grain_in_range() -> None:
+    config = replace(SMALL, water_depth_m=40.0, beam_ripple_db=0.0, volume_db=-120.0)
+    _, pose, _ = pot_scene(config, 3.0, 0.0)
+
+    def stats(c) -> tuple[float, float]:
+        field = intensity_of(render(c, snapshot_of([]), pose, seed=4).image[60:560], c)
+        ratio = field / field.mean(axis=1, keepdims=True)
+        return float(ratio.std()), 2 * half_width(autocorrelation(field)[:40, 0])
+
+    cv_single, grain_single = stats(config)
+    # Averaging over 10 cm = 6 bins of 1.67 cm, 4 pulse lengths: a few independent looks.
+    cv_avg, grain_avg = stats(replace(config, range_average_m=0.1))
+    assert cv_single == pytest.approx(1.0, abs=0.12)
+    assert cv_avg < 0.65 * cv_single
+    assert grain_avg > 2.5 * grain_single
+
+
+def two_plate_object(config, weak_mu: float):
+    """One object of two plates at bearing 0, each rising away from the sonar at 30 deg to the line
+    of sight (faces at 60 deg incidence): a strong one at 2.8-3.2 m and a second one at 3.4-3.9 m
+    of reflectivity ``weak_mu``."""
+    from app.core.sim.scene import SceneObject, _prim
+    from app.core.sim.sensors import sonar_pose
+    from tests.core.sim.helpers import auv_pose
+
+    sensor = sonar_pose(config, auv_pose())
+    forward, up = sensor.rotation[:, 1], sensor.rotation[:, 2]
+    along = np.cos(np.radians(30)) * forward + np.sin(np.radians(30)) * up
+    normal = -np.sin(np.radians(30)) * forward + np.cos(np.radians(30)) * up
+    across = np.cross(along, normal)
+    rotation = np.column_stack([across, along, normal])
+    parts = []
+    for start_m, stop_m, lift_deg, mu in ((2.8, 3.2, 0.0, 1.0), (3.4, 3.9, 6.0, weak_mu)):
+        middle_m = (start_m + stop_m) / 2
+        lift = np.radians(lift_deg)
+        centre = sensor.origin + middle_m * (np.cos(lift) * forward + np.sin(lift) * up)
+        half_len = (stop_m - start_m) / 2 / np.cos(np.radians(30))
+        parts.append(_prim("box", centre, rotation, (0.12, half_len, 0.01), 1, mu, 0.0, (0.5, 0.5, 0.5)))
+    return SceneObject(1, "pot", parts[0].center, tuple(parts)), sensor
+
+
+def test_a_part_of_an_object_that_echoes_below_the_background_is_not_boxed() -> None:
+    config = replace(SMALL, water_depth_m=30.0)
+    weak, pose = two_plate_object(config, weak_mu=0.001)
+    strong, _ = two_plate_object(config, weak_mu=0.8)
+    only_front = render(config, snapshot_of([weak]), pose).views[0]
+    both = render(config, snapshot_of([strong]), pose).views[0]
+    # The far plate returns 30 dB less than the near one, below the reverberation and noise there:
+    # a labeller sees the near plate only, and the box ends with it (plus half the resolution).
+    assert only_front.range_m[1] < 3.3
+    assert both.range_m[1] > 3.8
+    assert only_front.range_m[0] == pytest.approx(both.range_m[0], abs=0.02)

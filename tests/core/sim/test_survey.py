@@ -140,8 +140,9 @@ def test_full_size_frames_look_like_gemini_data(sim_bundle_full: Path) -> None:
     for name, _ in frames(sim_bundle_full, "sonar"):
         image = cv2.imread(str(sim_bundle_full / "sonar" / name), cv2.IMREAD_UNCHANGED)
         assert image.shape == (1500, 512)
-        # Sparse bright returns on dark speckle: the frame is dark, its objects are not.
-        assert np.median(image) < 25 and np.percentile(image, 99) < 60
+        # Sparse bright returns on a grey speckle background: the display's gamma and gain lift
+        # the background to about a quarter of full scale, as on a real FLS display.
+        assert 40 < np.median(image) < 110 and np.percentile(image, 99) < 170
         for box in read_yolo(
             sim_bundle_full / "truth" / "sonar" / f"{Path(name).stem}.txt",
             512,
@@ -151,7 +152,7 @@ def test_full_size_frames_look_like_gemini_data(sim_bundle_full: Path) -> None:
             patch = image[int(box.y0) : int(box.y1), int(box.x0) : int(box.x1)]
             # A box reaches out to where its echo fades into the background: judge it by its
             # brightest cells.
-            bright.append(np.percentile(patch, 99) > 3 * np.median(image))
+            bright.append(np.percentile(patch, 99) > 1.6 * np.median(image))
     assert bright and np.mean(bright) > 0.8
 
 
