@@ -107,7 +107,7 @@ def sim_stats(bundle: Path, step: int) -> tuple[list[dict[str, float]], list[flo
     from app.core.boxes import read_yolo
     from app.core.geometry import SonarSpec
     from app.core.sim.config import SimConfig
-    from app.core.sim.sonar import main_lobe_cols
+    from app.core.sim.sonar import main_lobe_cols, range_resolution_m
 
     survey = json.loads((bundle / "survey.json").read_text())
     known = SimConfig.__dataclass_fields__
@@ -138,7 +138,7 @@ def sim_stats(bundle: Path, step: int) -> tuple[list[dict[str, float]], list[flo
             if found is not None:
                 contrasts.append(found)
     step_m = geometry.range_step_m
-    cell = {"cols": main_lobe_cols(config), "rows": max(config.pulse_m, step_m) / step_m}
+    cell = {"cols": main_lobe_cols(config), "rows": range_resolution_m(config, geometry) / step_m}
     return stats, contrasts, cell
 
 

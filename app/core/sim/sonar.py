@@ -115,11 +115,15 @@ def volume_weights(ray_weight: np.ndarray, end_row: np.ndarray, start_row: int, 
     every ray from ``start_row`` up to the row of its first hit (``end_row``, ``n_rows`` if none)."""
     n_beams = ray_weight.shape[1]
     ends = np.clip(end_row, start_row, n_rows)
-    steps = np.zeros((n_rows + 1) * n_beams, np.float64)
-    cols = np.broadcast_to(np.arange(n_beams), ray_weight.shape)
-    steps += np.bincount((start_row * n_beams + cols).ravel(), ray_weight.ravel(), steps.size)
-    steps -= np.bincount((ends * n_beams + cols).ravel(), ray_weight.ravel(), steps.size)
-    return np.cumsum(steps.reshape(n_rows + 1, n_beams), axis=0)[:n_rows]
+    flat = (ends * n_beams + np.arange(n_beams)[None, :]).ravel()
+    stopped = np.bincount(flat, weights=ray_weight.ravel(), minlength=(n_rows + 1) * n_beams)
+    stopped = stopped[: n_rows * n_beams].reshape(n_rows, n_beams)
+    # Running sum down the rows (cv2.integral's column differences: numpy's cumsum over axis 0 is
+    # several times slower here).
+    summed = cv2.integral(stopped, sdepth=cv2.CV_64F)
+    water = ray_weight.sum(axis=0)[None, :] - (summed[1:, 1:] - summed[1:, :-1])
+    water[:start_row] = 0.0
+    return np.maximum(water, 0.0).astype(np.float32)
 
 
 @lru_cache(maxsize=8)
