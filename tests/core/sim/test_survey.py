@@ -282,8 +282,16 @@ def test_cli_writes_a_bundle_and_explains_bad_options(tmp_path: Path) -> None:
         "--snr-db",
         "--beam-ripple-db",
         "--calibration-error",
+        "--volume-db",
+        "--range-average-m",
+        "--display-gamma",
+        "--display-top-db",
     ):
         assert option in help_text
+    gamma = runner.invoke(cli, ["simulate", str(tmp_path / "e"), "--display-gamma", "0", "--volume-db", "5"])
+    assert gamma.exit_code == 2 and "Traceback" not in gamma.output
+    assert "display-gamma" in gamma.output and "volume-db" in gamma.output
+    assert not (tmp_path / "e").exists()
     bad = runner.invoke(cli, ["simulate", str(tmp_path / "c"), "--pairs", "0", "--turbidity", "-1"])
     assert bad.exit_code == 2
     assert "pairs" in bad.output and "turbidity" in bad.output and "Traceback" not in bad.output
