@@ -26,8 +26,12 @@ def _settings():  # type: ignore[no-untyped-def]
     return settings
 
 
-def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None = None) -> None:
-    """Serve in one process, or in `web_workers` processes with the job dispatcher in this one."""
+def _serve(
+    host: str, port: int, no_auth: bool = False, web_workers: int | None = None, note: str = ""
+) -> None:
+    """Serve in one process, or in `web_workers` processes with the job dispatcher in this one.
+
+    `note` is printed under the URL once the server answers there."""
     import uvicorn
 
     from app.cli.startup import announce_when_answering, base_url, check_port_free, reachable_host
@@ -44,7 +48,8 @@ def _serve(host: str, port: int, no_auth: bool = False, web_workers: int | None 
     base = base_url(host, port)
     announce = announce_when_answering(
         base_url(reachable_host(host), port),
-        f"KnOTS Studio at {base}/  (API docs at {base}/docs{where}; Ctrl+C stops)",
+        f"KnOTS Studio at {base}/  (API docs at {base}/docs{where}; Ctrl+C stops)"
+        + (f"\n{note}" if note else ""),
     )
     options: dict[str, Any] = {"host": host, "port": port, "log_level": "warning"}
     if workers == 1:
@@ -217,10 +222,11 @@ def demo(
         None, "--web-workers", help="web server processes (default KNOTS_WEB_WORKERS)"
     ),
 ) -> None:
-    """First run: simulate a survey, ingest it and auto-label it; every run: serve it."""
-    from sqlmodel import Session, select
+    """First run: simulate a survey and ingest it; every run: serve it. The auto-label job is queued
+    for the server's own job runner, so the first page opens while it runs (the survey page shows it)."""
+    from sqlmodel import Session, col, select
 
-    from app.cli.startup import check_port_free
+    from app.cli.startup import base_url, check_port_free
     from app.cli.users import check_no_auth
 
     check_no_auth(host, no_auth)
@@ -229,6 +235,7 @@ def demo(
     from app.core.sim.config import SimConfig
     from app.core.sim.survey import simulate_survey
     from app.db import get_engine
+    from app.jobs.runner import ACTIVE
     from app.migrate import upgrade_head
     from app.models import Job, JobKind, Survey
     from app.services.ingest import ingest_bundle
@@ -255,17 +262,29 @@ def demo(
             typer.echo("ingesting ...")
             with Session(get_engine(write=True)) as session:
                 survey = ingest_bundle(session=session, settings=settings, path=bundle, name="demo survey")
-                job = Job(
-                    kind=JobKind.autolabel, survey_id=survey.id, params={"preset": "default", "params": {}}
+                # Queued, not run here: the server's job runner takes it up as it starts.
+                session.add(
+                    Job(
+                        kind=JobKind.autolabel,
+                        survey_id=survey.id,
+                        params={"preset": "default", "params": {}},
+                    )
                 )
-                session.add(job)
                 session.commit()
-                job_id = job.id
         finally:
             shutil.rmtree(bundle, ignore_errors=True)
-        row = run_job_with_progress(job_id, "auto-labelling")  # type: ignore[arg-type]
-        if row["status"] != "done":
-            typer.echo(f"error: the auto-label job ended {row['status']}: {row['error']}", err=True)
-            raise typer.Exit(2)
-        typer.echo(f"auto-labelled {row['done']} pairs: {row['result']['auto_boxes']} automatic sonar boxes")
-    _serve(host, port, no_auth, web_workers)
+    with Session(get_engine()) as session:
+        labelling = session.exec(
+            select(Job.survey_id, Survey.name)
+            .join(Survey, col(Survey.id) == col(Job.survey_id))
+            .where(col(Job.kind) == JobKind.autolabel, col(Job.status).in_(ACTIVE))
+            .order_by(col(Job.id))
+        ).all()
+    # A job a stopped demo left unfinished resumes as the server starts; either way, say where to watch.
+    runs = "in the background" if settings.run_jobs else "once a server with KNOTS_RUN_JOBS=true runs it"
+    note = "\n".join(
+        f"auto-labelling {name!r} {runs}: the automatic boxes appear as it goes; "
+        f"watch it at {base_url(host, port)}/surveys/{survey_id}"
+        for survey_id, name in labelling
+    )
+    _serve(host, port, no_auth, web_workers, note=note)

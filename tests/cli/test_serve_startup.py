@@ -57,13 +57,16 @@ def _stop(process: subprocess.Popen[str]) -> None:
 
 
 def _wait_for_url(process: subprocess.Popen[str], timeout_s: float) -> tuple[str, list[str]]:
-    """The URL the process prints, and every line up to it."""
+    """The URL the process prints, and every line up to it and printed with it."""
     lines = _lines(process)
     seen: list[str] = []
     deadline = time.monotonic() + timeout_s
     while not any("KnOTS Studio at" in line for line in seen):
         assert time.monotonic() < deadline and process.poll() is None, "".join(seen)
         with contextlib.suppress(queue.Empty):
+            seen.append(lines.get(timeout=1))
+    with contextlib.suppress(queue.Empty):  # the lines printed with the URL (demo's note)
+        for _ in range(20):
             seen.append(lines.get(timeout=1))
     line = next(line for line in seen if "KnOTS Studio at" in line)
     return line.split("KnOTS Studio at ", 1)[1].split()[0], seen
@@ -106,21 +109,43 @@ def test_a_port_in_use_is_refused_before_any_url_is_printed(tmp_path: Path, comm
         assert "simulating" not in result.stdout  # refused before minutes of work, not after
 
 
+def _wait_for_jobs(url: str, survey_id: int, timeout_s: float) -> list[dict]:
+    """The survey's jobs once none of them is queued or running any more."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        jobs = httpx.get(f"{url}api/jobs", params={"survey_id": survey_id}, timeout=5).json()["data"]
+        if all(job["status"] in ("done", "failed", "cancelled") for job in jobs):
+            return jobs
+        assert time.monotonic() < deadline, jobs
+        time.sleep(0.5)
+
+
 @pytest.mark.slow
-def test_demo_serves_an_auto_labelled_survey_and_reuses_it(tmp_path: Path) -> None:
+def test_demo_serves_before_auto_labelling_and_the_server_finishes_the_job(tmp_path: Path) -> None:
     data_dir = tmp_path / "data"
-    for run in ("first", "second"):
+    # The first run as `make demo` runs it on two cores (two web processes, the job runner beside
+    # them); the second in one process.
+    for run, web_workers in (("first", "2"), ("second", "1")):
         port = live.free_port()
-        demo = _start(data_dir, port, "--pairs", "4", "--web-workers", "1", command="demo")
+        demo = _start(data_dir, port, "--pairs", "4", "--web-workers", web_workers, command="demo")
         try:
             url, seen = _wait_for_url(demo, 300)
             surveys = httpx.get(f"{url}api/surveys", timeout=5).json()["data"]  # answers at once
             assert [s["name"] for s in surveys] == ["demo survey"]
-            assert surveys[0]["counts"]["pairs"] == 4 and surveys[0]["counts"]["auto_boxes"] > 0
+            survey = surveys[0]
+            assert survey["counts"]["pairs"] == 4
             output = "".join(seen)
+            note = "auto-labelling 'demo survey' in the background"
             if run == "first":
-                assert "auto-labelled 4 pairs" in output, output
+                # Served first: the terminal says the job is running and where to watch it.
+                assert note in output and f"watch it at {url}surveys/{survey['id']}" in output, output
+                assert httpx.get(f"{url}surveys/{survey['id']}", timeout=5).status_code == 200
+                jobs = _wait_for_jobs(url, survey["id"], 240)
+                assert [(j["kind"], j["status"], j["done"]) for j in jobs] == [("autolabel", "done", 4)]
+                counts = httpx.get(f"{url}api/surveys/{survey['id']}", timeout=5).json()["counts"]
+                assert counts["auto_boxes"] == jobs[0]["result"]["auto_boxes"] > 0
             else:
                 assert f"reusing the data in {data_dir.resolve()}" in output, output
+                assert note not in output and survey["counts"]["auto_boxes"] > 0, output
         finally:
             _stop(demo)
