@@ -237,6 +237,7 @@ def write_transfers(
             job_id=job_id,
             param_set_id=param_set,
             optical_box_id=box["optical_box_id"],
+            confidence=box["confidence"],
             now=now,
         )
         for result in results
