@@ -123,9 +123,13 @@ FRAME_STATS = """() => {
     lum[l]++; r += d[i]; g += d[i + 1]; b += d[i + 2];
     if (Math.floor(p / c.width) < half) near += l; else far += l;
   }
-  const n = d.length / 4; let acc = 0, p99 = 0;
-  for (let v = 0; v < 256; v++) { acc += lum[v]; if (acc >= 0.99 * n) { p99 = v; break; } }
-  return { p99, r: r / n, g: g / n, b: b / n, farOverNear: far / Math.max(1, near) };
+  const n = d.length / 4; let acc = 0, p1 = -1, p99 = 0;
+  for (let v = 0; v < 256; v++) {
+    acc += lum[v];
+    if (p1 < 0 && acc >= 0.01 * n) p1 = v;
+    if (acc >= 0.99 * n) { p99 = v; break; }
+  }
+  return { p1, p99, r: r / n, g: g / n, b: b / n, farOverNear: far / Math.max(1, near) };
 }"""
 
 
@@ -200,7 +204,9 @@ def test_automatic_contrast_colour_map_and_range_gain(page: Any, server: Server)
     page.keyboard.press("k")  # automatic contrast off: the frame as sent, at gain 1
     page.wait_for_function("!window.knotsReview.state.settings.autoContrast")
     plain = page.evaluate(FRAME_STATS)
-    assert auto["p99"] >= 120 and auto["p99"] >= 3 * plain["p99"], (auto, plain)
+    # The percentile window stretches the frame over more of the grey scale, whatever level it was sent at.
+    assert auto["p99"] - auto["p1"] >= 1.4 * (plain["p99"] - plain["p1"]), (auto, plain)
+    assert auto["p99"] >= 120 and auto["p1"] <= plain["p1"], (auto, plain)
     page.keyboard.press("k")
     # The amber map: warm colours, not grey.
     page.locator(".display-menu summary").click()
@@ -233,17 +239,19 @@ def test_labels_of_boxes_out_of_view_are_not_drawn(page: Any, server: Server) ->
     page.keyboard.press("f")
     for _ in range(12):
         page.keyboard.press("+")
-    page.evaluate("window.sonarTexts = []")
-    page.evaluate(f"{R}.redraw()")
-    texts = page.evaluate("window.sonarTexts")
-    in_view = page.evaluate(
+    # One synchronous step: the labels drawn and the boxes in view are read at the same transform
+    # (a zoom step still being applied between two reads would count another view's labels).
+    texts, in_view, n_boxes = page.evaluate(
         """() => { const api = window.knotsReview.api, c = document.getElementById('sonar-canvas');
+        window.sonarTexts = [];
+        window.knotsReview.api.redraw();
         const r = c.getBoundingClientRect();
-        return api.boxes().filter(b => b.modality === 'sonar').filter(b => {
+        const sonar = api.boxes().filter(b => b.modality === 'sonar');
+        const inView = sonar.filter(b => {
           const p = api.pagePoint('sonar', b.x0, b.y0), q = api.pagePoint('sonar', b.x1, b.y1);
-          return q[0] >= r.left && p[0] <= r.right && q[1] >= r.top && p[1] <= r.bottom; }).length; }"""
+          return q[0] >= r.left && p[0] <= r.right && q[1] >= r.top && p[1] <= r.bottom; }).length;
+        return [window.sonarTexts, inView, sonar.length]; }"""
     )
-    n_boxes = page.evaluate(f"{R}.boxes().filter(b => b.modality === 'sonar').length")
     assert in_view < n_boxes, "the zoom should leave some boxes out of view"
     assert len(texts) == in_view, (texts, in_view, n_boxes)
 
