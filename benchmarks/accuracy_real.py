@@ -1,7 +1,7 @@
 """The engine on real ARIS frames: the Marine Debris FLS water-tank set, range stage with given bands.
 
     .venv/bin/python benchmarks/accuracy_real.py PATH [--frames 0-1199] [--preset default --preset paper]
-        [--jitter-deg 1] [--seed 0] [--cache DIR] [--workers N] [--json]
+        [--jitter-deg 1] [--seed 0] [--cache DIR] [--workers N] [--json] [--empty-bands]
 
 PATH is the set's ``watertank-segmentation`` folder (``Images/``, ``Masks/``, ``BoxAnnotations/``);
 the data is read in place and never copied into the project. The frames are converted with
@@ -10,6 +10,12 @@ the data is read in place and never copied into the project. The frames are conv
 ``knots evaluate --bands truth``: each truth box's bearing extent is the band, exact and with each
 edge moved by N(0, jitter) degrees (seeded). Printed per class and overall, for each preset and
 band: objects, mean IOU and the share of objects overlapped (IOU > 0).
+
+With ``--empty-bands`` it measures the detection test instead: per truth box, one "empty" band of
+the same width in the same frame, placed (seeded) where the class mask has no object pixel over
+the whole range window, goes through the same transfer as the truth band. Printed per preset, for
+the tuning frames (0-799) and the confirmation frames (800-1199) apart: the share of object bands
+whose box overlaps the object, and the share of empty bands that get a box (a false box).
 
 Frames 1200-1867 are kept for an independent check: the script refuses them unless asked with
 --held-out, and its default is 0-1199.
@@ -37,7 +43,9 @@ from app.core.formats.fanimages import (  # noqa: E402
     is_fan_bundle,
     parse_frame_selection,
 )
-from app.core.params import preset  # noqa: E402
+from app.core.params import TransferParams, preset  # noqa: E402
+
+TUNE_LAST = 799  # frames 0-799 tune the engine, 800-1199 confirm it
 
 CLASSES = [
     "Bottle",
@@ -128,6 +136,89 @@ def _combine(tables: list[dict[str, dict[str, Any]]]) -> dict[str, dict[str, flo
     return out
 
 
+def _empty_band_frame(
+    bundle: Any, sampler: Any, masks: Path, params: TransferParams, index: int, seed: int
+) -> dict[str, Any]:
+    """One frame: per truth box, its band and an empty band of the same width; what each gets."""
+    import cv2
+    import numpy as np
+
+    from app.cli.engine import given_bands, transfer_given_bands
+    from app.core.boxes import iou
+
+    rec = bundle.sonar_frames[index]
+    number = fanimages.frame_number(Path(rec.file))
+    assert number is not None and number < FIRST_HELD_OUT, rec.file
+    truth = bundle.truth_sonar_boxes(rec) or []
+    out = {"frame": number, "objects": 0, "overlapped": 0, "empty": 0, "false_boxes": 0}
+    if not truth:
+        return out
+    geometry = bundle.geometry()
+    mask = cv2.imread(str(masks / Path(rec.file).name), cv2.IMREAD_GRAYSCALE)
+    polar = sampler.polar(mask, nearest=True)
+    wall = CLASSES.index("Wall") + 1
+    taken = np.r_[((polar > 0) & (polar != wall)).any(axis=0), False]
+    for box in truth:
+        taken[max(0, int(np.floor(box.x0))) : int(np.ceil(box.x1))] = True
+    rng = np.random.default_rng([seed, number])
+    image = bundle.read_sonar(rec)
+    bands = given_bands(truth, geometry, 0.0, rng)
+    result = transfer_given_bands(image, geometry, bands, params)
+    for detection in result.boxes:
+        out["overlapped"] += iou(detection.box.xyxy, truth[detection.optical_index].xyxy) > 0
+    out["objects"] = len(truth)
+    empty = []
+    for box in truth:
+        width = int(np.ceil(box.x1 - box.x0))
+        starts = [c for c in range(geometry.n_beams - width + 1) if not taken[c : c + width].any()]
+        if starts:
+            c0 = float(starts[int(rng.integers(len(starts)))])
+            deg0 = float(geometry.bearing_deg_at(c0)) + geometry.yaw_offset_deg
+            deg1 = float(geometry.bearing_deg_at(c0 + box.x1 - box.x0)) + geometry.yaw_offset_deg
+            empty.append((box.label, deg0, deg1))
+    out["empty"] = len(empty)
+    # One band at a time: an empty band is judged on its own, as a user's moved box would be.
+    out["false_boxes"] = sum(
+        bool(transfer_given_bands(image, geometry, [band], params).boxes) for band in empty
+    )
+    return out
+
+
+def empty_bands(bundles: dict[str, Path], presets: list[str], seed: int) -> None:
+    """The detection test on real frames: object bands overlapped against empty bands boxed."""
+    from app.core.bundle import load_bundle
+    from app.core.formats.fanimages import FanSampler
+
+    print("class-free bands (no object pixel over the range window) of each truth box's width")
+    print(
+        f"{'preset':10} {'frames':>9} {'objects':>8} {'overlapped':>11} "
+        f"{'empty bands':>12} {'false boxes':>12}"
+    )
+    for preset_name in presets:
+        params = preset(preset_name)
+        rows: dict[str, list[dict[str, Any]]] = {
+            f"0-{TUNE_LAST}": [],
+            f"{TUNE_LAST + 1}-{FIRST_HELD_OUT - 1}": [],
+        }
+        for bundle_path in bundles.values():
+            bundle = load_bundle(bundle_path, check_images=False)
+            sonar = json.loads((bundle_path / "sensor.json").read_text())["sonar"]
+            sampler = FanSampler.build(fan_geometry(sonar["fan_geometry"]), *sonar["image_size_px"])
+            masks = Path(sonar["masks"])
+            for index in range(len(bundle.sonar_frames)):
+                found = _empty_band_frame(bundle, sampler, masks, params, index, seed)
+                rows[next(iter(rows)) if found["frame"] <= TUNE_LAST else list(rows)[1]].append(found)
+        for frames, found in rows.items():
+            n = sum(f["objects"] for f in found)
+            overlapped = sum(f["overlapped"] for f in found)
+            empty = sum(f["empty"] for f in found)
+            false_boxes = sum(f["false_boxes"] for f in found)
+            print(
+                f"{preset_name:10} {frames:>9} {n:8d} {100 * overlapped / max(n, 1):10.1f}% "
+                f"{empty:12d} {100 * false_boxes / max(empty, 1):11.1f}%"
+            )
+
+
 def _band_name(jitter_deg: float) -> str:
     return "exact" if jitter_deg == 0 else f"jitter {jitter_deg:g} deg"
 
@@ -156,6 +247,11 @@ def main() -> None:
     )
     parser.add_argument("--workers", type=int, default=1, help="processes (the table does not depend on it)")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
+    parser.add_argument(
+        "--empty-bands",
+        action="store_true",
+        help="measure the detection test: object bands overlapped against empty bands given a box",
+    )
     args = parser.parse_args()
     ranges = parse_frame_selection(args.frames)
     if any(hi >= FIRST_HELD_OUT for _, hi in ranges) and not args.held_out:
@@ -169,6 +265,9 @@ def main() -> None:
     presets = args.preset or ["default", "paper"]
     jitters = [0.0] + ([args.jitter_deg] if args.jitter_deg > 0 else [])
     bundles = convert(root, args.frames, args.cache)
+    if args.empty_bands:
+        empty_bands(bundles, presets, args.seed)
+        return
     results: dict[str, Any] = {"frames": args.frames, "seed": args.seed, "setups": {}, "runs": []}
     for name, bundle in bundles.items():
         sensor = json.loads((bundle / "sensor.json").read_text())["sonar"]

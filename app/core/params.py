@@ -56,6 +56,7 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "join_gap_m": (0.0, 2.0, "metres"),
     "min_echo_m": (0.0, 2.0, "metres"),
     "shadow_m": (0.0, 5.0, "metres"),
+    "detect_sigma": (0.0, 50.0, "sigmas of the echo's summed contrast"),
     "echo_peak_fraction": (0.0, 1.0, "share of the echo's peak contrast"),
     "window_edge_m": (0.0, 10.0, "metres"),
     "window_edge_factor": (0.0, 1.0, "share of the echo's score"),
@@ -131,6 +132,11 @@ class TransferParams:
     # median darker than its flanks' adds shadow_weight x that darkness to the echo's score.
     shadow_m: float = 0.3
     shadow_weight: float = 1.0
+    # Detection: a run is an echo only when its contrast summed over its rows reaches detect_sigma
+    # sigmas of such a sum over noise (sum / sqrt(rows x rows the smoothing correlates)); a band
+    # whose every run falls short is a miss (empty water), not a box. 5.25 balances objects
+    # overlapped against boxes in object-free bands on real frames 0-799 (docs/engine.md).
+    detect_sigma: float = 5.25
     # An echo's box keeps the rows of its run where the profile is within this share of its peak.
     echo_peak_fraction: float = 0.3
     # An echo starting within window_edge_m of the window's near end (the near field the paper

@@ -177,11 +177,14 @@ def _band_profile(
     dark = np.maximum(-median_profile, 0.0) if params.shadow_weight > 0 else None
     shadow_rows = int(round(params.shadow_m / range_step))
     edge_rows = int(round(params.window_edge_m / range_step))
+    # Rows over which the profile's noise is correlated: the frame's smoothing plus the profile's.
+    cell_rows = smooth_rows + odd_size(params.band_smooth_m / range_step) - 1
     found = []
     for (a, b), weight in zip(runs, weights, strict=True):
         if weight is None:
             continue
-        mass = float(np.maximum(profile[a:b], 0.0).sum())
+        echo_mass = float(np.maximum(profile[a:b], 0.0).sum())
+        mass = echo_mass  # the score adds the shadow; the detection test reads the echo alone
         if dark is not None:
             mass += params.shadow_weight * float(dark[b : b + shadow_rows].sum())
         peak = float(profile[a:b].max())
@@ -192,9 +195,19 @@ def _band_profile(
         score = mass * peak * weight
         if a < edge_rows or b > len(profile) - edge_rows:
             score *= params.window_edge_factor  # near-field clutter, or an echo cut by the window
-        found.append(Candidate(score, (col0, y0, col1, y1), 0.0))
+        # The detection test: the echo's contrast summed over its rows, against the spread such a
+        # sum has over noise alone (the profile's unit sigma, correlated over cell_rows rows).
+        echo_sigma = echo_mass / math.sqrt((b - a) * cell_rows)
+        found.append(Candidate(score, (col0, y0, col1, y1), 0.0, echo_sigma))
     if not found:
         return Search.miss(_TOO_NEAR)
+    strongest = max(c.echo_sigma for c in found)
+    found = [c for c in found if c.echo_sigma >= params.detect_sigma]
+    if not found:
+        return Search.miss(
+            f"no echo in the azimuth band is strong enough to be an object: the strongest stands "
+            f"{strongest:.1f} sigma above its flanks, detect_sigma is {params.detect_sigma:g}"
+        )
     found.sort(key=lambda c: -c.score)
     for candidate in found[:MAX_RANKED]:  # the only ones the choice can keep
         # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).

@@ -72,11 +72,13 @@ class TransferResult:
 
 @dataclass
 class Candidate:
-    """One echo that may be the object: its box, its score (for ranking) and its contrast in [0, 1)."""
+    """One echo that may be the object: its box, its score (for ranking), its contrast in [0, 1) and
+    its detection statistic (see find.py)."""
 
     score: float
     box: Edges
     contrast: float
+    echo_sigma: float = 0.0  # the detection statistic: the echo's summed contrast, in sigmas of such a sum
 
 
 @dataclass
