@@ -159,6 +159,8 @@ class Survey(SurveyBase, table=True):
     camera: dict[str, Any] = json_field()
     calibration: dict[str, Any] | None = json_field(default_factory=lambda: None, nullable=True)
     sensor: dict[str, Any] = json_field()
+    # survey.json "class_sizes_m" (metres per class name) as imported; None when it gave none.
+    class_sizes_m: dict[str, float] | None = json_field(default_factory=lambda: None, nullable=True)
     sonar_width: int = 0
     sonar_height: int = 0
     optical_width: int = 0

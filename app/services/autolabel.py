@@ -39,16 +39,21 @@ class PairTransfer:
     outcomes: list[dict[str, Any]] = field(default_factory=list)
 
 
-def resolve_params(preset_name: str = "default", overrides: dict[str, Any] | None = None) -> TransferParams:
-    """A preset with overrides; unknown names or bad values raise InputError naming the field."""
+def resolve_params(
+    preset_name: str = "default",
+    overrides: dict[str, Any] | None = None,
+    *,
+    class_sizes_m: dict[str, float] | None = None,
+) -> TransferParams:
+    """A preset with overrides, and the survey's class sizes (survey.json ``class_sizes_m``) for the
+    classes the overrides give no size; unknown names or bad values raise InputError naming the field."""
     if preset_name not in ("paper", "default"):
         raise InputError(f"unknown preset {preset_name!r}; use 'paper' or 'default'", field="preset")
     base = preset(preset_name)
-    if not overrides:
-        return base
-    if not isinstance(overrides, dict):
+    if overrides and not isinstance(overrides, dict):
         raise InputError("'params' must be an object of parameter names to values", field="params")
-    return TransferParams.from_dict({**base.to_dict(), **overrides}, base=base)
+    params = TransferParams.from_dict({**base.to_dict(), **overrides}, base=base) if overrides else base
+    return params.with_class_sizes(class_sizes_m or {})
 
 
 def params_digest(preset_name: str, params: TransferParams) -> str:
@@ -318,7 +323,7 @@ def retransfer_pair(
         preset_name, params = pair_params(session=session, pair_id=pair_id)
     else:
         preset_name = preset_name or "default"
-        params = resolve_params(preset_name, overrides)
+        params = resolve_params(preset_name, overrides, class_sizes_m=survey.class_sizes_m)
     set_id = param_set_id(session=session, preset_name=preset_name, params=params)
     sources = optical_sources(session=session, survey_id=survey.id)
     optical = optical_boxes_by_pair(session=session, pair_ids=[pair_id], sources=sources)[pair_id]

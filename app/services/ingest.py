@@ -303,6 +303,7 @@ def _write_survey(
         camera=bundle.camera.to_json(),
         calibration=calibration,
         sensor=dict(getattr(bundle, "sensor", None) or {}),
+        class_sizes_m=dict(bundle.class_sizes_m) or None,
         sonar_width=cols,
         sonar_height=rows,
         optical_width=optical_w,

@@ -70,7 +70,7 @@ class AutolabelTask:
         if survey is None:
             raise NotFoundError(f"survey {job.survey_id} was deleted")
         preset_name = job.params.get("preset", "default")
-        params = resolve_params(preset_name, job.params.get("params"))
+        params = resolve_params(preset_name, job.params.get("params"), class_sizes_m=survey.class_sizes_m)
         sources = optical_sources(
             session=session,
             survey_id=survey.id,  # type: ignore[arg-type]
