@@ -1,7 +1,7 @@
 """survey.class_sizes_m: survey.json's class sizes (metres per class), kept for the server's transfer
 
 Revision ID: survey_class_sizes_m
-Revises: box_parent_and_snapshot_shape
+Revises: box_confidence_and_pair_order
 Create Date: 2026-12-16 19:00:00.000000
 
 The range prior of the `default` preset reads each class's size; the CLI took it from survey.json
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "survey_class_sizes_m"
-down_revision: str | None = "box_parent_and_snapshot_shape"
+down_revision: str | None = "box_confidence_and_pair_order"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
