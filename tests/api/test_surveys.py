@@ -194,7 +194,7 @@ def _idat_chunks(png: bytes) -> list[bytes]:
 
 
 def test_a_new_survey_that_reuses_a_deleted_id_gets_its_own_sonar_grid(
-    client: TestClient, tmp_path: Path
+    client: TestClient, settings: Settings, tmp_path: Path
 ) -> None:
     import json
 
@@ -214,7 +214,8 @@ def test_a_new_survey_that_reuses_a_deleted_id_gets_its_own_sonar_grid(
     spec = json.loads((far / "sonar.json").read_text())
     (far / "sonar.json").write_text(json.dumps(spec | {"range_max_m": 20.0}))
     second = upload(client, zip_folder(far, tmp_path / "far.zip")).json()
-    assert second["id"] == first["id"]  # SQLite hands the freed id out again
+    if settings.db_url.startswith("sqlite"):
+        assert second["id"] == first["id"]  # SQLite hands the freed id out again (PostgreSQL never does)
     far_max_m, far_box_m = first_pair_range_m(second["id"])
     assert far_max_m == 20.0
     assert far_box_m == [2 * v for v in near_box_m]
