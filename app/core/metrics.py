@@ -116,6 +116,144 @@ def match_boxes(auto: Sequence[Box], ref: Sequence[Box]) -> list[Match]:
 FramePairs = Iterable[tuple[Sequence[Box], Sequence[Box]]]
 
 
+@dataclass(frozen=True)
+class FrameBoxes:
+    """The boxes of many frames as arrays, in frame order and, within a frame, in list order."""
+
+    frame: np.ndarray  # (n,) int64, non-decreasing
+    xyxy: np.ndarray  # (n, 4) float64
+    label: np.ndarray  # (n,) str
+    n_frames: int
+
+    @classmethod
+    def from_lists(cls, frames: Sequence[Sequence[Box]]) -> FrameBoxes:
+        flat = [b for boxes in frames for b in boxes]
+        return cls(
+            frame=np.repeat(np.arange(len(frames), dtype=np.int64), [len(boxes) for boxes in frames]),
+            xyxy=np.array([b.xyxy for b in flat], dtype=np.float64).reshape(-1, 4),
+            label=np.array([b.label for b in flat], dtype=str),
+            n_frames=len(frames),
+        )
+
+    @classmethod
+    def concat(cls, parts: Sequence[FrameBoxes]) -> FrameBoxes:
+        """The frames of every part one after the other."""
+        offsets = np.cumsum([0, *(p.n_frames for p in parts)])
+        shifted = [p.frame + o for p, o in zip(parts, offsets[:-1], strict=True)]
+        return cls(
+            frame=np.concatenate([np.zeros(0, np.int64), *shifted]),
+            xyxy=np.concatenate([np.zeros((0, 4)), *(p.xyxy for p in parts)]),
+            label=np.concatenate([np.zeros(0, dtype=str), *(p.label for p in parts)]),
+            n_frames=int(offsets[-1]),
+        )
+
+    def __len__(self) -> int:
+        return int(self.frame.size)
+
+
+@dataclass(frozen=True)
+class FrameMatching:
+    """`match_boxes` over many frames at once, as indices into the automatic and reference boxes.
+
+    ``ref``, ``auto`` and ``iou`` hold one entry per reference box in the order of `iou_values`
+    (per frame, per class in order of first appearance, the matches best IOU first, then the misses),
+    ``auto`` -1 and ``iou`` 0 for a miss; ``false_positives`` the unmatched automatic boxes, in order.
+    """
+
+    ref: np.ndarray
+    auto: np.ndarray
+    iou: np.ndarray
+    false_positives: np.ndarray
+
+
+def match_frames(auto: FrameBoxes, ref: FrameBoxes) -> FrameMatching:
+    """Match automatic to reference boxes per frame and class, one-to-one, best IOU first (ties by
+    lower automatic, then reference index): what `match_boxes` does frame by frame, vectorised."""
+    n_auto, n_ref = len(auto), len(ref)
+    if n_auto + n_ref == 0:
+        empty = np.zeros(0, np.int64)
+        return FrameMatching(empty, empty, np.zeros(0), empty)
+    # A group is one class in one frame, keyed by its first position in the frame's reference boxes
+    # followed by its automatic ones: sorting by the key orders groups as match_boxes visits them.
+    frames = np.concatenate([ref.frame, auto.frame])
+    side = np.concatenate([np.zeros(n_ref, np.int64), np.ones(n_auto, np.int64)])
+    position = np.empty(n_ref + n_auto, np.int64)
+    position[np.lexsort((np.arange(n_ref + n_auto), side, frames))] = np.arange(n_ref + n_auto)
+    labels, label_code = np.unique(np.concatenate([ref.label, auto.label]), return_inverse=True)
+    _, group = np.unique(frames * labels.size + label_code.reshape(-1), return_inverse=True)
+    group = group.reshape(-1)
+    n_groups = int(group.max()) + 1
+    first = np.full(n_groups, np.iinfo(np.int64).max, np.int64)
+    np.minimum.at(first, group, position)
+    key = first[group]
+    ref_key, auto_key = key[:n_ref], key[n_ref:]
+    ref_group, auto_group = group[:n_ref], group[n_ref:]
+
+    # Candidates: every (automatic, reference) pair of the same group.
+    ref_order = np.argsort(ref_group, kind="stable")
+    ref_start = np.searchsorted(ref_group[ref_order], np.arange(n_groups))
+    per_auto = np.bincount(ref_group, minlength=n_groups)[auto_group] if n_ref else np.zeros(n_auto, np.int64)
+    rows = np.repeat(np.arange(n_auto), per_auto)
+    offset = np.arange(rows.size) - np.repeat(np.cumsum(per_auto) - per_auto, per_auto)
+    cols = ref_order[ref_start[auto_group[rows]] + offset] if rows.size else np.zeros(0, np.int64)
+    # The IOU as _iou_matrix computes it, operation for operation (so ties stay ties).
+    a, b = auto.xyxy[rows], ref.xyxy[cols]
+    ix = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
+    iy = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
+    inter = np.clip(ix, 0, None) * np.clip(iy, 0, None)
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    union = area_a + area_b - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ious = np.where(union > 0, inter / union, 0.0)
+    overlap = ious > 0
+    rows, cols, ious = rows[overlap], cols[overlap], ious[overlap]
+    order = np.lexsort((cols, rows, -ious))
+    rows, cols, ious = rows[order], cols[order], ious[order]
+
+    # Greedy in rounds: a candidate first (in that order) among the live ones of both its automatic and
+    # its reference box is the one greedy takes there, so a round takes all of those at once and drops
+    # the candidates of the boxes they used.
+    taken = np.zeros(rows.size, bool)
+    live = np.ones(rows.size, bool)
+    used_auto = np.zeros(n_auto, bool)
+    used_ref = np.zeros(n_ref, bool)
+    while live.any():
+        idx = np.flatnonzero(live)
+        first_of_auto = np.zeros(idx.size, bool)
+        first_of_auto[np.unique(rows[idx], return_index=True)[1]] = True
+        first_of_ref = np.zeros(idx.size, bool)
+        first_of_ref[np.unique(cols[idx], return_index=True)[1]] = True
+        take = idx[first_of_auto & first_of_ref]
+        taken[take] = True
+        used_auto[rows[take]] = True
+        used_ref[cols[take]] = True
+        live &= ~used_auto[rows] & ~used_ref[cols]
+
+    matched = np.flatnonzero(taken)  # in greedy order within each group
+    missed = np.flatnonzero(~used_ref)
+    value_ref = np.concatenate([cols[matched], missed])
+    value_auto = np.concatenate([rows[matched], np.full(missed.size, -1, np.int64)])
+    value_iou = np.concatenate([ious[matched], np.zeros(missed.size)])
+    rank = np.concatenate([matched, missed])
+    kind = np.concatenate([np.zeros(matched.size, np.int64), np.ones(missed.size, np.int64)])
+    out = np.lexsort((rank, kind, ref_key[value_ref])) if value_ref.size else np.zeros(0, np.int64)
+    extra = np.flatnonzero(~used_auto)
+    extra = extra[np.lexsort((extra, auto_key[extra]))] if extra.size else extra
+    return FrameMatching(value_ref[out], value_auto[out], value_iou[out], extra)
+
+
+def _pairs_arrays(
+    frames: FramePairs,
+) -> tuple[list[Sequence[Box]], list[Sequence[Box]], FrameBoxes, FrameBoxes]:
+    autos: list[Sequence[Box]] = []
+    refs: list[Sequence[Box]] = []
+    for auto, ref in frames:
+        autos.append(auto)
+        refs.append(ref)
+    return autos, refs, FrameBoxes.from_lists(autos), FrameBoxes.from_lists(refs)
+
+
 def iou_values(frames: FramePairs) -> tuple[list[IouValue], list[IouValue]]:
     """Per reference box IOU values (a miss counts 0) and the unmatched automatic boxes.
 
@@ -123,40 +261,42 @@ def iou_values(frames: FramePairs) -> tuple[list[IouValue], list[IouValue]]:
     bin IOU by range (row) or bearing (column). False positives carry the automatic box in
     ``auto`` and in ``ref`` (there is no reference), with IOU 0.
     """
-    values: list[IouValue] = []
-    extras: list[IouValue] = []
-    for frame_no, (auto, ref) in enumerate(frames):
-        for m in match_boxes(auto, ref):
-            if m.ref_index is None:
-                box = auto[m.auto_index]  # type: ignore[index]
-                extras.append(IouValue(m.label, 0.0, box, box, frame_no))
-            else:
-                a = auto[m.auto_index] if m.auto_index is not None else None
-                values.append(IouValue(m.label, m.iou, ref[m.ref_index], a, frame_no))
+    autos, refs, auto, ref = _pairs_arrays(frames)
+    flat_auto = [b for boxes in autos for b in boxes]
+    flat_ref = [b for boxes in refs for b in boxes]
+    m = match_frames(auto, ref)
+    values = [
+        IouValue(flat_ref[r].label, i, flat_ref[r], flat_auto[a] if a >= 0 else None, int(ref.frame[r]))
+        for r, a, i in zip(m.ref.tolist(), m.auto.tolist(), m.iou.tolist(), strict=True)
+    ]
+    extras = [
+        IouValue(flat_auto[a].label, 0.0, flat_auto[a], flat_auto[a], int(auto.frame[a]))
+        for a in m.false_positives.tolist()
+    ]
     return values, extras
 
 
-def _mean_se(values: Sequence[float]) -> tuple[float, float]:
+def _mean_se(values: np.ndarray) -> tuple[float, float]:
     """Mean and sigma/sqrt(N) (population sigma, as the paper's Delta x = sigma/sqrt(N))."""
-    if not values:
+    if not values.size:
         return 0.0, 0.0
     arr = np.asarray(values, dtype=np.float64)
     return float(arr.mean()), float(arr.std() / math.sqrt(arr.size))
 
 
-def _table_row(ious: Sequence[float], false_positives: int) -> dict[str, float | int]:
-    overlap = [v for v in ious if v > 0]
+def _table_row(ious: np.ndarray, false_positives: int) -> dict[str, float | int]:
+    overlap = ious[ious > 0]
     mean, se = _mean_se(ious)
     mean_o, se_o = _mean_se(overlap)
     return {
-        "n": len(ious),
-        "n_overlap": len(overlap),
-        "n_iou_gt_05": sum(1 for v in ious if v > 0.5),
+        "n": int(ious.size),
+        "n_overlap": int(overlap.size),
+        "n_iou_gt_05": int(np.count_nonzero(ious > 0.5)),
         "mean_iou": mean,
         "mean_iou_se": se,
         "mean_iou_overlap": mean_o,
         "mean_iou_overlap_se": se_o,
-        "misses": sum(1 for v in ious if v == 0),
+        "misses": int(np.count_nonzero(ious == 0)),
         "false_positives": false_positives,
     }
 
@@ -168,13 +308,20 @@ def iou_table(frames: FramePairs, classes: Sequence[str]) -> dict[str, dict[str,
     ``false_positives`` counts automatic boxes left unmatched. Classes outside ``classes`` are
     still counted in "all".
     """
-    values, extras = iou_values(frames)
+    _, _, auto, ref = _pairs_arrays(frames)
+    return matching_table(match_frames(auto, ref), auto, ref, classes)
+
+
+def matching_table(
+    m: FrameMatching, auto: FrameBoxes, ref: FrameBoxes, classes: Sequence[str]
+) -> dict[str, dict[str, float | int]]:
+    """Table I of a `match_frames` result (see `iou_table`)."""
+    value_label = ref.label[m.ref]
+    extra_label = auto.label[m.false_positives]
     table: dict[str, dict[str, float | int]] = {}
     for name in classes:
-        table[name] = _table_row(
-            [v.iou for v in values if v.label == name], sum(1 for e in extras if e.label == name)
-        )
-    table[ALL] = _table_row([v.iou for v in values], len(extras))
+        table[name] = _table_row(m.iou[value_label == name], int(np.count_nonzero(extra_label == name)))
+    table[ALL] = _table_row(m.iou, int(m.false_positives.size))
     return table
 
 
@@ -296,6 +443,8 @@ def detection_metrics(
 
 __all__ = [
     "ALL",
+    "FrameBoxes",
+    "FrameMatching",
     "IouValue",
     "Match",
     "compute_ap",
@@ -304,4 +453,6 @@ __all__ = [
     "iou_table",
     "iou_values",
     "match_boxes",
+    "match_frames",
+    "matching_table",
 ]

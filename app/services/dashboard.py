@@ -11,13 +11,14 @@ from collections.abc import Sequence
 from dataclasses import asdict, astuple, dataclass, field, replace
 from typing import Any
 
+import numpy as np
 from sqlalchemy import func, or_, select
 from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
 from app.core.geometry import SonarGeometry, SonarSpec
-from app.core.metrics import ALL, iou_table, iou_values
+from app.core.metrics import ALL, FrameBoxes, match_frames, matching_table
 from app.core.optics import CameraModel
 from app.models import Box, BoxSource, Modality, Pair, ReviewStatus, SonarFrame, Survey
 from app.services.autolabel import (
@@ -27,7 +28,6 @@ from app.services.autolabel import (
     read_grey,
     resolve_params,
 )
-from app.services.boxes import to_core
 from app.services.surveys import get_survey, survey_classes, survey_geometry
 from app.store import ImageStore
 
@@ -35,8 +35,6 @@ HIST_BINS = 10
 MAX_COMPARE_PAIRS = 2000
 PRESETS = ("paper", "default")
 
-# Per reference pair: its automatic boxes and its manual ones.
-FramePairs = list[tuple[list[core_boxes.Box], list[core_boxes.Box]]]
 
 
 @dataclass(frozen=True)
@@ -62,12 +60,28 @@ class IouSummary:
     iou_vs_range: list[RangePoint]
     n_false_positives: int
 
+    def as_json(self) -> dict[str, Any]:
+        """What asdict gives, built directly (asdict deep-copies every one of the range points)."""
+        return {
+            "table": {name: dict(row) for name, row in self.table.items()},
+            "histogram": {
+                "edges": list(self.histogram.edges),
+                "counts": {name: list(c) for name, c in self.histogram.counts.items()},
+            },
+            "iou_vs_range": [
+                {"cls": p.cls, "iou": p.iou, "range_m": p.range_m, "frame": p.frame}
+                for p in self.iou_vs_range
+            ],
+            "n_false_positives": self.n_false_positives,
+        }
+
 
 @dataclass(frozen=True)
 class Run:
-    """One set of automatic boxes against the manual ones: the frame pairs and their summary."""
+    """One set of automatic boxes against the manual ones (frame i: reference pair i): the summary."""
 
-    frames: FramePairs
+    auto: FrameBoxes
+    manual: FrameBoxes
     summary: IouSummary
 
 
@@ -99,8 +113,8 @@ class SurveyDashboard:
             "classes": self.classes,
             "n_reference_pairs": self.n_reference_pairs,
             "progress": asdict(self.progress),
-            **asdict(self.stored.summary),
-            "runs": {name: asdict(run.summary) for name, run in self.runs.items()},
+            **self.stored.summary.as_json(),
+            "runs": {name: run.summary.as_json() for name, run in self.runs.items()},
         }
 
 
@@ -118,8 +132,8 @@ class AllDashboards:
     def as_json(self) -> dict[str, Any]:
         combined = {
             "classes": self.classes,
-            **asdict(self.summary),
-            "runs": {name: asdict(run) for name, run in self.runs.items()},
+            **self.summary.as_json(),
+            "runs": {name: run.as_json() for name, run in self.runs.items()},
             "progress": asdict(self.progress),
             "n_reference_pairs": self.n_reference_pairs,
         }
@@ -147,13 +161,11 @@ def survey_dashboard(
             f"than {MAX_COMPARE_PAIRS}",
             field="compare",
         )
-    manual = _sonar_boxes(session, pair_ids, BoxSource.manual)
-    auto = _sonar_boxes(session, pair_ids, BoxSource.auto)
+    manual, auto = _sonar_boxes(session, survey_id, pair_ids)
     geometry = _geometry(survey)
 
-    def run(automatic: dict[int, list[core_boxes.Box]]) -> Run:
-        frames = [(automatic[p], manual[p]) for p in pair_ids]
-        return Run(frames, summarise(frames, classes, geometry))
+    def run(automatic: FrameBoxes) -> Run:
+        return Run(automatic, manual, summarise(automatic, manual, classes, geometry))
 
     return SurveyDashboard(
         survey_id=survey_id,
@@ -170,7 +182,11 @@ def all_dashboards(*, session: Session, compare: Sequence[str], store: ImageStor
     ids = list(session.execute(select(col(Survey.id)).order_by(col(Survey.id))).scalars())
     per = [survey_dashboard(session=session, survey_id=sid, compare=compare, store=store) for sid in ids]
     classes = list(dict.fromkeys(c for d in per for c in d.classes))
-    summary = summarise([f for d in per for f in d.stored.frames], classes, None)
+    def together(runs: list[Run]) -> IouSummary:
+        auto = FrameBoxes.concat([r.auto for r in runs])
+        return summarise(auto, FrameBoxes.concat([r.manual for r in runs]), classes, None)
+
+    summary = together([d.stored for d in per])
     return AllDashboards(
         classes=classes,
         n_reference_pairs=sum(d.n_reference_pairs for d in per),
@@ -178,63 +194,88 @@ def all_dashboards(*, session: Session, compare: Sequence[str], store: ImageStor
         # Ranges need each survey's own sonar grid: the points of every survey together.
         summary=replace(summary, iou_vs_range=[p for d in per for p in d.stored.summary.iou_vs_range]),
         runs={
-            name: summarise([f for d in per for f in d.runs[name].frames], classes, None) for name in compare
+            name: together([d.runs[name] for d in per]) for name in compare
         },
         surveys=per,
     )
 
 
-def summarise(frames: FramePairs, classes: list[str], geometry: SonarGeometry | None) -> IouSummary:
+def summarise(
+    auto: FrameBoxes, manual: FrameBoxes, classes: list[str], geometry: SonarGeometry | None
+) -> IouSummary:
     """Table I of the frame pairs, the IOU histogram and (with a sonar grid) IOU against range."""
-    table = iou_table(frames, classes)
-    values, extras = iou_values(frames)
+    matching = match_frames(auto, manual)
+    table = matching_table(matching, auto, manual, classes)
+    labels = manual.label[matching.ref]
+    bins = np.minimum((matching.iou * HIST_BINS).astype(np.int64), HIST_BINS - 1)
     edges = [i / HIST_BINS for i in range(HIST_BINS + 1)]
     counts = {name: [0] * HIST_BINS for name in [*classes, ALL]}
+    counts[ALL] = np.bincount(bins, minlength=HIST_BINS).tolist()
+    for name in classes:
+        counts[name] = np.bincount(bins[labels == name], minlength=HIST_BINS).tolist()
     points = []
-    for v in values:
-        k = min(int(v.iou * HIST_BINS), HIST_BINS - 1)
-        counts[ALL][k] += 1
-        if v.label in counts:
-            counts[v.label][k] += 1
-        if geometry is not None:
-            range_m = float(geometry.range_m_at((v.ref.y0 + v.ref.y1) / 2))
-            points.append(RangePoint(v.label, round(v.iou, 4), round(range_m, 3), v.frame))
-    return IouSummary(table, Histogram(edges, counts), points, len(extras))
+    if geometry is not None:
+        ref = manual.xyxy[matching.ref]
+        range_m = np.asarray(geometry.range_m_at((ref[:, 1] + ref[:, 3]) / 2), dtype=np.float64).reshape(-1)
+        frames = manual.frame[matching.ref]
+        points = [
+            RangePoint(label, round(iou, 4), round(r_m, 3), frame)
+            for label, iou, r_m, frame in zip(
+                labels.tolist(), matching.iou.tolist(), range_m.tolist(), frames.tolist(), strict=True
+            )
+        ]
+    return IouSummary(table, Histogram(edges, counts), points, int(matching.false_positives.size))
 
 
-def _reference_pairs(session: Session, survey_id: int) -> list[int]:
+def _reference_query(survey_id: int) -> Any:
+    """The ids of the reference pairs: reviewed, or with manual sonar boxes."""
     has_manual = select(col(Box.pair_id)).where(
         col(Box.survey_id) == survey_id,
         col(Box.modality) == Modality.sonar,
         col(Box.source) == BoxSource.manual,
     )
-    query = (
-        select(col(Pair.id))
-        .where(
-            col(Pair.survey_id) == survey_id,
-            or_(col(Pair.status) == ReviewStatus.reviewed, col(Pair.id).in_(has_manual)),
-        )
-        .order_by(col(Pair.index))
+    return select(col(Pair.id)).where(
+        col(Pair.survey_id) == survey_id,
+        or_(col(Pair.status) == ReviewStatus.reviewed, col(Pair.id).in_(has_manual)),
     )
-    return list(session.execute(query).scalars())
 
 
-def _sonar_boxes(
-    session: Session, pair_ids: Sequence[int], source: BoxSource
-) -> dict[int, list[core_boxes.Box]]:
-    out: dict[int, list[core_boxes.Box]] = {pid: [] for pid in pair_ids}
-    for start in range(0, len(pair_ids), 500):
-        chunk = list(pair_ids[start : start + 500])
-        query = (
-            select(Box)
-            .where(
-                col(Box.pair_id).in_(chunk), col(Box.modality) == Modality.sonar, col(Box.source) == source
-            )
-            .order_by(col(Box.pair_id), col(Box.id))
+def _reference_pairs(session: Session, survey_id: int) -> list[int]:
+    """The reference pairs in time order."""
+    return list(session.execute(_reference_query(survey_id).order_by(col(Pair.index))).scalars())
+
+
+def _sonar_boxes(session: Session, survey_id: int, pair_ids: Sequence[int]) -> tuple[FrameBoxes, FrameBoxes]:
+    """The manual and the automatic sonar boxes of the pairs (frame i: pair_ids[i]), read as plain
+    columns in one query (no ORM objects) and grouped by pair with numpy."""
+    # One query over the reference pairs' subquery: a list of 20 000 bound ids costs more to send
+    # than the rows it finds.
+    rows = session.execute(
+        select(col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
+               col(Box.label))
+        .where(
+            col(Box.pair_id).in_(_reference_query(survey_id)),
+            col(Box.modality) == Modality.sonar,
+            col(Box.source).in_([BoxSource.manual, BoxSource.auto]),
         )
-        for box in session.execute(query).scalars():
-            out[box.pair_id].append(to_core(box))
-    return out
+        .order_by(col(Box.pair_id), col(Box.id))
+    ).all()
+    ids = np.asarray(pair_ids, dtype=np.int64)
+    by_id = np.argsort(ids)
+    box_pair = np.array([r[0] for r in rows], dtype=np.int64)
+    at = np.minimum(np.searchsorted(ids[by_id], box_pair), max(ids.size - 1, 0))
+    known = ids[by_id][at] == box_pair if ids.size else np.zeros(box_pair.size, bool)
+    frame = by_id[at] if ids.size else np.zeros(0, np.int64)
+    is_manual = np.array([r[1] == BoxSource.manual for r in rows], dtype=bool)
+    xyxy = np.array([r[2:6] for r in rows], dtype=np.float64).reshape(-1, 4)
+    label = np.array([r[6] for r in rows], dtype=str)
+
+    def side(mask: np.ndarray) -> FrameBoxes:
+        keep = np.flatnonzero(mask & known)  # a pair that became a reference since pair_ids was read
+        keep = keep[np.argsort(frame[keep], kind="stable")]  # pair order, box id order within a pair
+        return FrameBoxes(frame[keep], xyxy[keep], label[keep], len(pair_ids))
+
+    return side(is_manual), side(~is_manual)
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
@@ -261,7 +302,7 @@ def _progress(session: Session, survey_id: int) -> Progress:
 
 def _rerun(
     session: Session, survey: Survey, pair_ids: list[int], preset_name: str, store: ImageStore
-) -> dict[int, list[core_boxes.Box]]:
+) -> FrameBoxes:
     """Automatic boxes of another preset for the reference pairs, computed in memory."""
     params = resolve_params(preset_name)
     geometry = survey_geometry(survey)
@@ -273,7 +314,7 @@ def _rerun(
             select(col(Pair.id), col(Pair.sonar_frame_id)).where(col(Pair.id).in_(pair_ids))
         ).all()
     )
-    out: dict[int, list[core_boxes.Box]] = {}
+    out: list[list[core_boxes.Box]] = []
     for pid in pair_ids:
         sonar = session.get(SonarFrame, frames[pid])
         assert sonar is not None
@@ -285,7 +326,7 @@ def _rerun(
             optical=optical[pid],
             params=params,
         )
-        out[pid] = [
-            core_boxes.Box(b["x0"], b["y0"], b["x1"], b["y1"], b["label"], b["score"]) for b in result.boxes
-        ]
-    return out
+        out.append(
+            [core_boxes.Box(b["x0"], b["y0"], b["x1"], b["y1"], b["label"], b["score"]) for b in result.boxes]
+        )
+    return FrameBoxes.from_lists(out)

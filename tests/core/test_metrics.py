@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from app.core.boxes import Box
-from app.core.metrics import detection_metrics, iou_table, iou_values, match_boxes
+from app.core.metrics import (
+    FrameBoxes,
+    detection_metrics,
+    iou_table,
+    iou_values,
+    match_boxes,
+    match_frames,
+)
 
 CLASSES = ["person", "pot", "pan"]
 
@@ -72,6 +79,61 @@ def test_iou_values_keep_the_reference_box_for_binning() -> None:
     values, extras = iou_values([([Box(0, 100, 10, 110, "pot"), Box(50, 0, 60, 5, "pot")], [ref])])
     assert len(values) == 1 and values[0].ref == ref and values[0].iou == pytest.approx(0.5)
     assert len(extras) == 1 and extras[0].auto == Box(50, 0, 60, 5, "pot")
+
+
+def _tied_boxes(rng: np.random.Generator, n: int) -> list[Box]:
+    """Boxes on a small integer grid: many equal IOUs, equal boxes, empty boxes and three classes."""
+    out = []
+    for _ in range(n):
+        x0, y0 = int(rng.integers(0, 6)), int(rng.integers(0, 6))
+        w, h = int(rng.integers(0, 5)), int(rng.integers(1, 5))
+        out.append(Box(x0, y0, x0 + w, y0 + h, str(rng.choice(["pot", "pan", "person"]))))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_matching_all_frames_at_once_equals_matching_each_frame(seed: int) -> None:
+    """The dashboard matches every frame in one vectorised pass; it must pair the same boxes, with the
+    same IOU bit for bit and in the same order, as match_boxes frame by frame (ties included)."""
+    rng = np.random.default_rng(seed)
+    frames = [(_tied_boxes(rng, int(rng.integers(0, 7))), _tied_boxes(rng, int(rng.integers(0, 7))))
+              for _ in range(400)]
+    want_values, want_extras = [], []
+    for f, (auto, ref) in enumerate(frames):
+        for m in match_boxes(auto, ref):
+            if m.ref_index is None:
+                want_extras.append((f, m.auto_index))
+            else:
+                want_values.append((f, m.ref_index, m.auto_index, m.iou))
+    auto_boxes = FrameBoxes.from_lists([a for a, _ in frames])
+    ref_boxes = FrameBoxes.from_lists([r for _, r in frames])
+    first_auto = np.searchsorted(auto_boxes.frame, np.arange(len(frames)))
+    first_ref = np.searchsorted(ref_boxes.frame, np.arange(len(frames)))
+    m = match_frames(auto_boxes, ref_boxes)
+    got_values = [
+        (int(ref_boxes.frame[r]), int(r - first_ref[ref_boxes.frame[r]]),
+         None if a < 0 else int(a - first_auto[auto_boxes.frame[a]]), i)
+        for r, a, i in zip(m.ref.tolist(), m.auto.tolist(), m.iou.tolist(), strict=True)
+    ]
+    got_extras = [
+        (int(auto_boxes.frame[a]), int(a - first_auto[auto_boxes.frame[a]])) for a in m.false_positives
+    ]
+    assert sum(1 for v in want_values if v[2] is not None) > 100  # the case has many matches and ties
+    assert got_values == want_values
+    assert got_extras == want_extras
+    values, extras = iou_values(frames)
+    assert [(v.frame, v.iou) for v in values] == [(v[0], v[3]) for v in want_values]
+    assert len(extras) == len(want_extras)
+
+
+def test_matching_no_frames_or_one_side_empty() -> None:
+    empty = FrameBoxes.from_lists([[], []])
+    some = FrameBoxes.from_lists([[Box(0, 0, 1, 1, "pot")], []])
+    assert match_frames(empty, empty).iou.size == 0
+    only_auto = match_frames(some, empty)
+    assert only_auto.ref.size == 0 and only_auto.false_positives.tolist() == [0]
+    only_ref = match_frames(empty, some)
+    assert only_ref.auto.tolist() == [-1] and only_ref.iou.tolist() == [0.0]
 
 
 def test_detection_metrics_perfect_and_empty() -> None:
