@@ -302,7 +302,8 @@ class PairSummary(SQLModel):
 class PairsPublic(SQLModel):
     data: list[PairSummary]
     next_cursor: str | None
-    count: int
+    count: int  # matches counted up to 10 000
+    count_capped: bool = False  # true: more than `count` pairs match
 
 
 # ---- boxes -------------------------------------------------------------------------------------

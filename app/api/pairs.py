@@ -12,7 +12,15 @@ from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteS
 from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_pair
 from app.services.boxes import create_box
-from app.services.pairs import PairFilters, box_answer, get_pair, list_pairs, pair_detail, set_review
+from app.services.pairs import (
+    PairFilters,
+    box_answer,
+    count_shown,
+    get_pair,
+    list_pairs,
+    pair_detail,
+    set_review,
+)
 
 router = APIRouter(tags=["pairs"])
 
@@ -49,11 +57,16 @@ async def read_pairs(
         t_from=t_from,
         t_to=t_to,
     )
-    data, next_cursor, count = list_pairs(
+    """One keyset page of the pairs matching the filters. `count` is the number of matches, counted up
+    to 10 000: past that `count` is 10 000 and `count_capped` true (the list shows "10,000+")."""
+    data, next_cursor, total = list_pairs(
         session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor
     )
+    count, capped = count_shown(total)
     # Rows come straight from the database as JSON-ready dicts: encode once, without validating them.
-    return FastJSONResponse({"data": data, "next_cursor": next_cursor, "count": count})
+    return FastJSONResponse(
+        {"data": data, "next_cursor": next_cursor, "count": count, "count_capped": capped}
+    )
 
 
 @router.get("/api/pairs/{pair_id}")

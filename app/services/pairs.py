@@ -33,6 +33,7 @@ from app.services.surveys import survey_geometry, survey_key
 from app.store import ImageStore
 
 MAX_LIMIT = 1000
+COUNT_CAP = 10_000  # the list counts its matches up to this many, then answers "more than COUNT_CAP"
 
 
 @dataclass(frozen=True)
@@ -152,6 +153,8 @@ def list_pairs(
 ) -> tuple[list[dict[str, Any]], str | None, int]:
     """One keyset page on (index, id): as fast at the last page of 100k pairs as at the first.
 
+    The count is exact up to `COUNT_CAP`; COUNT_CAP + 1 means more than COUNT_CAP (see `count_shown`).
+
     The rows are PairSummary-shaped dicts, JSON-ready: the list is the busiest read of the API, so it
     builds no ORM or pydantic objects.
     """
@@ -168,7 +171,10 @@ def list_pairs(
             or_(col(Pair.index) > after_index, and_(col(Pair.index) == after_index, col(Pair.id) > after_id))
         )
     else:
-        total = int(session.execute(select(func.count(col(Pair.id))).where(*where)).scalar() or 0)
+        # Counted up to one past the cap: the pairs a filter matches in a 1M-pair survey would take a
+        # sequential scan, and past 10 000 the exact number tells a reviewer nothing.
+        capped = select(col(Pair.id)).where(*where).limit(COUNT_CAP + 1).subquery()
+        total = int(session.execute(select(func.count()).select_from(capped)).scalar() or 0)
     # Ids first (from the covering index), then the rows of this page only.
     page_stmt = (
         select(col(Pair.id)).where(*page_where).order_by(col(Pair.index), col(Pair.id)).limit(limit + 1)
@@ -184,6 +190,11 @@ def list_pairs(
     last = summaries[-1] if summaries else None
     next_cursor = encode_cursor(last["index"], last["id"], total) if more and last else None
     return summaries, next_cursor, total
+
+
+def count_shown(total: int) -> tuple[int, bool]:
+    """The count a client sees and whether it is capped (then the filter matches more than it)."""
+    return min(total, COUNT_CAP), total > COUNT_CAP
 
 
 # The class attributes are InstrumentedAttributes at run time; the models annotate the row values.

@@ -95,7 +95,7 @@ async function loadPairs(reset) {
     $("#pair-grid").append(...res.data.map(card));
     cursor = res.next_cursor;
     $("#more").hidden = !cursor;
-    $("#pair-count").textContent = `${res.count ?? res.data.length} matching${surveyDay ? ` · recorded ${surveyDay}` : ""}`;
+    $("#pair-count").textContent = `${res.count_capped ? `${res.count.toLocaleString("en-US")}+` : (res.count ?? res.data.length)} matching${surveyDay ? ` · recorded ${surveyDay}` : ""}`;
     const first = $("#pair-grid a");
     const link = $("#review-filtered");
     link.href = first ? first.getAttribute("href") : "#";

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 from fastapi.testclient import TestClient
+
+from app.services import pairs as pairs_service
 
 
 def _pairs(client: TestClient, survey_id: int, **params: object) -> dict:  # type: ignore[type-arg]
@@ -23,6 +26,24 @@ def test_pages_walk_every_pair_once_in_time_order(client: TestClient, survey: di
         if cursor is None:
             break
     assert seen == list(range(6))
+
+
+def test_count_stops_at_the_cap_and_says_so(
+    client: TestClient, survey: dict, monkeypatch: pytest.MonkeyPatch  # type: ignore[type-arg]
+) -> None:
+    """Past the cap (10 000; 4 here) the list answers the cap and `count_capped`, on every page."""
+    monkeypatch.setattr(pairs_service, "COUNT_CAP", 4)
+    first = _pairs(client, survey["id"], limit=2)
+    assert (first["count"], first["count_capped"]) == (4, True)
+    assert len(first["data"]) == 2
+    deeper = _pairs(client, survey["id"], limit=2, cursor=first["next_cursor"])
+    assert (deeper["count"], deeper["count_capped"]) == (4, True)
+    # A filter that matches fewer than the cap is counted exactly.
+    small = _pairs(client, survey["id"], has_manual="true")
+    assert (small["count"], small["count_capped"]) == (3, False)
+    monkeypatch.setattr(pairs_service, "COUNT_CAP", 6)
+    exact = _pairs(client, survey["id"])
+    assert (exact["count"], exact["count_capped"]) == (6, False)
 
 
 def test_neighbours_and_summary_fields(client: TestClient, survey: dict) -> None:
