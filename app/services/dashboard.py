@@ -12,7 +12,8 @@ from dataclasses import asdict, astuple, dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, or_, select
+from sqlalchemy import Integer, any_, bindparam, func, or_, select
+from sqlalchemy.dialects.postgresql import ARRAY
 from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
@@ -161,7 +162,7 @@ def survey_dashboard(
             f"than {MAX_COMPARE_PAIRS}",
             field="compare",
         )
-    manual, auto = _sonar_boxes(session, survey_id, pair_ids)
+    manual, auto = _sonar_boxes(session, pair_ids)
     geometry = _geometry(survey)
 
     def run(automatic: FrameBoxes) -> Run:
@@ -227,39 +228,43 @@ def summarise(
     return IouSummary(table, Histogram(edges, counts), points, int(matching.false_positives.size))
 
 
-def _reference_query(survey_id: int) -> Any:
-    """The ids of the reference pairs: reviewed, or with manual sonar boxes."""
+def _reference_pairs(session: Session, survey_id: int) -> list[int]:
+    """The reference pairs in time order: reviewed, or with manual sonar boxes."""
     has_manual = select(col(Box.pair_id)).where(
         col(Box.survey_id) == survey_id,
         col(Box.modality) == Modality.sonar,
         col(Box.source) == BoxSource.manual,
     )
-    return select(col(Pair.id)).where(
-        col(Pair.survey_id) == survey_id,
-        or_(col(Pair.status) == ReviewStatus.reviewed, col(Pair.id).in_(has_manual)),
-    )
-
-
-def _reference_pairs(session: Session, survey_id: int) -> list[int]:
-    """The reference pairs in time order."""
-    return list(session.execute(_reference_query(survey_id).order_by(col(Pair.index))).scalars())
-
-
-def _sonar_boxes(session: Session, survey_id: int, pair_ids: Sequence[int]) -> tuple[FrameBoxes, FrameBoxes]:
-    """The manual and the automatic sonar boxes of the pairs (frame i: pair_ids[i]), read as plain
-    columns in one query (no ORM objects) and grouped by pair with numpy."""
-    # One query over the reference pairs' subquery: a list of 20 000 bound ids costs more to send
-    # than the rows it finds.
-    rows = session.execute(
-        select(col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
-               col(Box.label))
+    query = (
+        select(col(Pair.id))
         .where(
-            col(Box.pair_id).in_(_reference_query(survey_id)),
-            col(Box.modality) == Modality.sonar,
-            col(Box.source).in_([BoxSource.manual, BoxSource.auto]),
+            col(Pair.survey_id) == survey_id,
+            or_(col(Pair.status) == ReviewStatus.reviewed, col(Pair.id).in_(has_manual)),
         )
-        .order_by(col(Box.pair_id), col(Box.id))
-    ).all()
+        .order_by(col(Pair.index))
+    )
+    return list(session.execute(query).scalars())
+
+
+def _sonar_boxes(session: Session, pair_ids: Sequence[int]) -> tuple[FrameBoxes, FrameBoxes]:
+    """The manual and the automatic sonar boxes of the pairs (frame i: pair_ids[i]), read as plain
+    columns (no ORM objects) and grouped by pair with numpy."""
+    columns = (col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
+               col(Box.label))
+    sonar = (col(Box.modality) == Modality.sonar, col(Box.source).in_([BoxSource.manual, BoxSource.auto]))
+    order = (col(Box.pair_id), col(Box.id))
+    rows: list[Any] = []
+    if session.get_bind().dialect.name == "postgresql":
+        # The ids as one array parameter: 20 000 bound values cost more to send than the rows they find,
+        # and the reference pairs' own query as a subquery misleads the planner into a scan of every box.
+        ids_param = bindparam("pair_ids", list(pair_ids), type_=ARRAY(Integer))
+        query = select(*columns).where(col(Box.pair_id) == any_(ids_param), *sonar).order_by(*order)
+        rows = list(session.execute(query))
+    else:
+        for start in range(0, len(pair_ids), 5000):
+            chunk = pair_ids[start : start + 5000]
+            query = select(*columns).where(col(Box.pair_id).in_(chunk), *sonar).order_by(*order)
+            rows += session.execute(query)
     ids = np.asarray(pair_ids, dtype=np.int64)
     by_id = np.argsort(ids)
     box_pair = np.array([r[0] for r in rows], dtype=np.int64)
@@ -271,7 +276,7 @@ def _sonar_boxes(session: Session, survey_id: int, pair_ids: Sequence[int]) -> t
     label = np.array([r[6] for r in rows], dtype=str)
 
     def side(mask: np.ndarray) -> FrameBoxes:
-        keep = np.flatnonzero(mask & known)  # a pair that became a reference since pair_ids was read
+        keep = np.flatnonzero(mask & known)
         keep = keep[np.argsort(frame[keep], kind="stable")]  # pair order, box id order within a pair
         return FrameBoxes(frame[keep], xyxy[keep], label[keep], len(pair_ids))
 
