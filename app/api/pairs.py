@@ -16,6 +16,7 @@ from app.services.pairs import (
     PairFilters,
     PairOrder,
     box_answer,
+    count_shown,
     get_pair,
     list_pairs,
     pair_detail,
@@ -52,6 +53,8 @@ async def read_pairs(
     limit: int = Query(default=100, ge=1, le=1000),
     cursor: str | None = None,
 ) -> Response:
+    """One keyset page of the pairs matching the filters. `count` is the number of matches, counted up
+    to 10 000: past that `count` is 10 000 and `count_capped` true (the list shows "10,000+")."""
     filters = PairFilters(
         status=status,
         cls=cls,
@@ -62,11 +65,14 @@ async def read_pairs(
         t_from=t_from,
         t_to=t_to,
     )
-    data, next_cursor, count = list_pairs(
+    data, next_cursor, total = list_pairs(
         session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor, order=order
     )
+    count, capped = count_shown(total)
     # Rows come straight from the database as JSON-ready dicts: encode once, without validating them.
-    return FastJSONResponse({"data": data, "next_cursor": next_cursor, "count": count})
+    return FastJSONResponse(
+        {"data": data, "next_cursor": next_cursor, "count": count, "count_capped": capped}
+    )
 
 
 @router.get("/api/pairs/{pair_id}")
