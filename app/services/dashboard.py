@@ -20,7 +20,7 @@ from sqlmodel import Session, col
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
 from app.core.geometry import SonarGeometry, SonarSpec
-from app.core.metrics import ALL, FrameBoxes, match_frames, matching_table
+from app.core.metrics import ALL, FrameBoxes, FrameMatching, match_frames, matching_table
 from app.core.optics import CameraModel
 from app.models import Box, BoxSource, Modality, Pair, ReviewStatus, SonarFrame, Survey
 from app.services.autolabel import (
@@ -170,8 +170,10 @@ def survey_dashboard(
     manual, auto = _sonar_boxes(session, pair_ids)
     geometry = _geometry(survey)
 
-    def run(automatic: FrameBoxes) -> Run:
-        return Run(automatic, manual, summarise(automatic, manual, classes, geometry))
+    def run(automatic: FrameBoxes, matching: FrameMatching | None = None) -> Run:
+        return Run(automatic, manual, summarise(automatic, manual, classes, geometry, matching))
+
+    stored_matching = match_frames(auto, manual)  # the stored boxes' matching serves the curve too
 
     return SurveyDashboard(
         survey_id=survey_id,
@@ -179,8 +181,8 @@ def survey_dashboard(
         classes=classes,
         n_reference_pairs=len(pair_ids),
         progress=_progress(session, survey_id),
-        stored=run(auto),
-        checks=_pair_checks(session, pair_ids, auto, manual),
+        stored=run(auto, stored_matching),
+        checks=_pair_checks(session, pair_ids, auto, stored_matching),
         runs={name: run(_rerun(session, survey, pair_ids, name, store)) for name in compare},
     )
 
@@ -208,10 +210,15 @@ def all_dashboards(*, session: Session, compare: Sequence[str], store: ImageStor
 
 
 def summarise(
-    auto: FrameBoxes, manual: FrameBoxes, classes: list[str], geometry: SonarGeometry | None
+    auto: FrameBoxes,
+    manual: FrameBoxes,
+    classes: list[str],
+    geometry: SonarGeometry | None,
+    matching: FrameMatching | None = None,
 ) -> IouSummary:
-    """Table I of the frame pairs, the IOU histogram and (with a sonar grid) IOU against range."""
-    matching = match_frames(auto, manual)
+    """Table I of the frame pairs, the IOU histogram and (with a sonar grid) IOU against range;
+    `matching` is `match_frames(auto, manual)` when the caller has it already."""
+    matching = matching if matching is not None else match_frames(auto, manual)
     table = matching_table(matching, auto, manual, classes)
     labels = manual.label[matching.ref]
     bins = np.minimum((matching.iou * HIST_BINS).astype(np.int64), HIST_BINS - 1)
@@ -290,11 +297,10 @@ def _sonar_boxes(session: Session, pair_ids: Sequence[int]) -> tuple[FrameBoxes,
 
 
 def _pair_checks(
-    session: Session, pair_ids: Sequence[int], auto: FrameBoxes, manual: FrameBoxes
+    session: Session, pair_ids: Sequence[int], auto: FrameBoxes, matching: FrameMatching
 ) -> list[PairCheck]:
     """The reference pairs with their confidence and how many of their automatic boxes are bad
     (IOU below 0.5 against the manual boxes, or matching none), for the confidence curve."""
-    matching = match_frames(auto, manual)
     n_auto = np.bincount(auto.frame, minlength=len(pair_ids))
     low = matching.auto[(matching.auto >= 0) & (matching.iou < BAD_IOU)]
     bad = np.concatenate([low, matching.false_positives]).astype(np.int64)
