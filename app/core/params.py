@@ -229,7 +229,9 @@ class TransferParams:
         problems: list[Problem] = []
         for name, value in data.items():
             if name not in known:
-                problems.append(Problem(f"unknown parameter; known: {', '.join(sorted(known))}", field=name))
+                # A blank name still gets a field the user can see ('' or ' ', quoted).
+                where = name if name.strip() else repr(name)
+                problems.append(Problem(f"unknown parameter; known: {', '.join(sorted(known))}", field=where))
                 continue
             try:
                 values[name] = _coerce(value, hints[name])
