@@ -36,8 +36,14 @@ from app.models import Box, BoxSource, Survey
 from tests.bundles import CLASSES, N_BEAMS, N_RANGES, OPTICAL_H, OPTICAL_W, make_bundle
 from tests.robustness.fuzzing import fuzz_target
 
+# Derandomized: every run draws the same examples, so CI's verdict is repeatable; wider random search
+# is benchmarks/fuzz_api.py's job.
 EXAMPLES = settings(
-    max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+    max_examples=60,
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
 )
 JSON_SCALARS = st.one_of(
     st.none(),
@@ -396,7 +402,13 @@ def test_bundle_zips_never_500_and_a_refusal_leaves_nothing(target: tuple[TestCl
     staging = root / "data" / "staging"
 
     @given(body=bundle_zips(files))
-    @settings(max_examples=20, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=20,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=list(HealthCheck),
+    )
     def check(body: bytes) -> None:
         with Session(engine_for(db_url)) as session:
             before = len(session.exec(select(Survey)).all())
