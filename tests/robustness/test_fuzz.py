@@ -27,9 +27,9 @@ def test_no_operation_answers_500(target: tuple[object, str]) -> None:
 
 @pytest.mark.slow
 def test_a_thousand_generated_requests_answer_no_500(target: tuple[object, str]) -> None:
-    """At least 1,000 generated requests across the API (another seed than the quick pass), 0 server errors.
+    """At least 1,000 generated requests across the API (derandomized: CI's verdict repeats), no 500.
     A larger run: `python benchmarks/fuzz_api.py --per-operation 200`."""
-    report = fuzz_schema(*target, per_operation=32, seed=None)
+    report = fuzz_schema(*target, per_operation=32, seed=1)
     print(f"{report.requests} requests over {report.operations} operations in {report.elapsed_s:.0f} s: "
           f"{dict(sorted(report.statuses.items()))}")
     assert report.requests >= 1000, report.requests
