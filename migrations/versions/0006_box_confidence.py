@@ -24,9 +24,12 @@ def upgrade() -> None:
         batch_op.add_column(sa.Column('confidence', sa.Float(), nullable=True))
     with op.batch_alter_table('pair', schema=None) as batch_op:
         batch_op.add_column(sa.Column('confidence', sa.Float(), nullable=True))
-        batch_op.create_index('ix_pair_confidence', ['survey_id', 'confidence', 'id', 'index', 'status',
-                                                     'n_auto', 'n_manual', 'n_agree', 'min_iou', 'sonar_classes'],
-                              unique=False)
+        batch_op.create_index(
+            'ix_pair_confidence',
+            ['survey_id', 'confidence', 'id', 'index', 'status',
+             'n_auto', 'n_manual', 'n_agree', 'min_iou', 'sonar_classes'],
+            unique=False,
+        )
 
 
 def downgrade() -> None:
