@@ -58,6 +58,9 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "shadow_m": (0.0, 5.0, "metres"),
     "detect_sigma": (0.0, 50.0, "sigmas of the echo's summed contrast"),
     "echo_peak_fraction": (0.0, 1.0, "share of the echo's peak contrast"),
+    "min_depth_widths": (0.0, 5.0, "band widths"),
+    "depth_stop_sigma": (0.0, 50.0, "profile noise units"),
+    "sure_sigma": (0.1, 1000.0, "sigmas of the echo's summed contrast"),
     "window_edge_m": (0.0, 10.0, "metres"),
     "window_edge_factor": (0.0, 1.0, "share of the echo's score"),
     "shadow_weight": (0.0, 10.0, "share of the echo's score"),
@@ -134,11 +137,22 @@ class TransferParams:
     shadow_weight: float = 1.0
     # Detection: a run is an echo only when its contrast summed over its rows reaches detect_sigma
     # sigmas of such a sum over noise (sum / sqrt(rows x rows the smoothing correlates)); a band
-    # whose every run falls short is a miss (empty water), not a box. 5.25 balances objects
-    # overlapped against boxes in object-free bands on real frames 0-799 (docs/engine.md).
-    detect_sigma: float = 5.25
+    # whose every run falls short is a miss (empty water), not a box. On real frames 0-799 a band
+    # holds an object the camera saw: 3 keeps 90 % of them overlapped (5.25 kept 76 %) and leaves
+    # the doubtful rest to the confidence order (docs/engine.md).
+    detect_sigma: float = 3.0
+    # An echo's confidence grows with its strength: one of sure_sigma sigmas counts 63 % sure (an
+    # echo just past detect_sigma, often a noise blip, about 14 %); see docs/engine.md.
+    sure_sigma: float = 20.0
     # An echo's box keeps the rows of its run where the profile is within this share of its peak.
     echo_peak_fraction: float = 0.3
+    # An object reaches back in range about as far as it is wide, and its far side echoes weaker
+    # than its front: past the echo's rows the box grows, up to min_depth_widths x the band's
+    # cross-range width behind its near edge, while the band is not depth_stop_sigma darker than its
+    # flanks (where the object's shadow begins). 0 keeps the echo's rows. On real frames 0-799
+    # (human masks) 0.9 lifts the mean IOU from 0.62 to 0.65 (docs/engine.md).
+    min_depth_widths: float = 0.0
+    depth_stop_sigma: float = 1.0
     # An echo starting within window_edge_m of the window's near end (the near field the paper
     # takes as empty, 0.4 m) or ending within it of the far end (cut by the window) scores
     # window_edge_factor of its score: kept, for when the band holds nothing else.
@@ -318,6 +332,7 @@ _DEFAULT = dataclasses.replace(
     mapping="geometric",
     range_method="band",
     cluster_choice="range_prior",
+    min_depth_widths=0.9,
 )
 
 # The presets in one table.

@@ -297,24 +297,29 @@ def test_label_bundle_over_processes_matches_one_process(sim_bundle: Path) -> No
     assert any(r.boxes for r in one)
 
 
-def test_default_gives_a_band_of_speckle_alone_a_miss_with_its_reason_and_the_object_a_box() -> None:
-    """Off the object there is no echo: empty water is a miss, not the strongest noise blip."""
+def test_default_gives_a_band_of_speckle_alone_a_miss_or_a_doubtful_box_and_the_object_a_sure_one() -> None:
+    """Off the object there is no echo: empty water is a miss with its reason, or a box the review
+    queue puts first (low confidence), never one as sure as the object's."""
     bands = [("Can", -4.0, 4.0), ("Can", 18.0, 26.0)]  # the object's bearings, then empty water
     loose = dataclasses.replace(preset("default"), detect_sigma=0.0)
-    empty_boxed, loose_boxed = 0, 0
+    missed, loose_boxed = 0, 0
     for seed in range(100, 120):
         image = _speckle((200, 64), seed=seed)
         image[120:135, 28:36] += 60  # the object, over bearings -4..4 deg
         result = transfer_azimuths(_clip(image), SMALL, bands, preset("default"))
         on_object = [d for d in result.boxes if d.optical_index == 0]
         assert len(on_object) == 1 and iou(on_object[0].box.xyxy, (28, 120, 36, 135)) > 0.6, seed
-        if any(d.optical_index == 1 for d in result.boxes):
-            empty_boxed += 1
+        assert on_object[0].confidence > 0.9, seed
+        off_object = [d for d in result.boxes if d.optical_index == 1]
+        if off_object:
+            assert off_object[0].confidence < 0.35, (seed, off_object[0].confidence)
         else:
+            missed += 1
             (miss,) = result.misses
-            assert "strong enough to be an object" in miss.reason and "detect_sigma is 5.25" in miss.reason
+            assert "strong enough to be an object" in miss.reason
+            assert f"detect_sigma is {preset('default').detect_sigma:g}" in miss.reason
         loose_boxed += any(
             d.optical_index == 1 for d in transfer_azimuths(_clip(image), SMALL, bands, loose).boxes
         )
-    assert empty_boxed <= 1, empty_boxed
+    assert missed >= 4, missed
     assert loose_boxed == 20  # without the test every empty band gets a box on a noise blip

@@ -190,7 +190,10 @@ def _band_profile(
         peak = float(profile[a:b].max())
         # The echo's own rows: where the profile stays within echo_peak_fraction of its peak.
         strong = np.flatnonzero(profile[a:b] >= params.echo_peak_fraction * peak)
-        y0, y1 = a + int(strong[0]), a + int(strong[-1]) + 1
+        y0, echo_end = a + int(strong[0]), a + int(strong[-1]) + 1
+        y1 = echo_end
+        if params.min_depth_widths > 0:
+            y1 = far_edge(profile, echo_end, y0 + depth_rows(geometry, y0, col0, col1, params), params)
         # How much stands out, times how clearly: energy times peak contrast.
         score = mass * peak * weight
         if a < edge_rows or b > len(profile) - edge_rows:
@@ -198,7 +201,7 @@ def _band_profile(
         # The detection test: the echo's contrast summed over its rows, against the spread such a
         # sum has over noise alone (the profile's unit sigma, correlated over cell_rows rows).
         echo_sigma = echo_mass / math.sqrt((b - a) * cell_rows)
-        found.append(Candidate(score, (col0, y0, col1, y1), 0.0, echo_sigma))
+        found.append(Candidate(score, (col0, y0, col1, y1), 0.0, echo_sigma, (y0, echo_end)))
     if not found:
         return Search.miss(_TOO_NEAR)
     strongest = max(c.echo_sigma for c in found)
@@ -211,8 +214,10 @@ def _band_profile(
     found.sort(key=lambda c: -c.score)
     for candidate in found[:MAX_RANKED]:  # the only ones the choice can keep
         # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
-        rows = (candidate.box[1], candidate.box[3])
+        rows = candidate.echo_rows or (candidate.box[1], candidate.box[3])
         candidate.contrast = 1.0 - math.exp(-flank_contrast(inside[0], outside[0], rows) / 0.5)
+        # ... and sure when it is strong: a noise blip just past detect_sigma stays doubtful.
+        candidate.contrast *= 1.0 - math.exp(-candidate.echo_sigma / params.sure_sigma)
     return Search(found)
 
 
@@ -276,6 +281,23 @@ def _clusters(
         return Search.miss(_TOO_NEAR)
     found.sort(key=lambda c: -c.score)
     return Search(found)
+
+
+def far_edge(profile: np.ndarray, echo_end: int, reach: int, params: TransferParams) -> int:
+    """The box's far edge: past the echo's rows, on while the band is not darker than its flanks by
+    ``depth_stop_sigma`` (the object's weak far side; its shadow stops it), up to ``reach``."""
+    reach = min(len(profile), reach)
+    if reach <= echo_end:
+        return echo_end
+    stops = np.flatnonzero(profile[echo_end:reach] <= -params.depth_stop_sigma)
+    return echo_end + int(stops[0]) if len(stops) else reach
+
+
+def depth_rows(geometry: SonarGeometry, row: int, col0: int, col1: int, params: TransferParams) -> int:
+    """Rows of ``min_depth_widths`` x the band's cross-range width at ``row`` (arc length)."""
+    width_rad = math.radians(abs(float(geometry.bearing_deg_at(col1)) - float(geometry.bearing_deg_at(col0))))
+    width_m = float(geometry.range_m_at(row)) * width_rad
+    return int(round(params.min_depth_widths * width_m / geometry.range_step_m))
 
 
 def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, int]]:

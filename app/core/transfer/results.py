@@ -79,6 +79,7 @@ class Candidate:
     box: Edges
     contrast: float
     echo_sigma: float = 0.0  # the detection statistic: the echo's summed contrast, in sigmas of such a sum
+    echo_rows: tuple[int, int] | None = None  # the echo's own rows, where the box reaches farther
 
 
 @dataclass

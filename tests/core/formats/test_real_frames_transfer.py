@@ -54,8 +54,10 @@ def test_default_boxes_the_aris_echo_and_the_same_one_from_ping_to_ping(real_fix
     found = _default_boxes(read_aris(Path(real_fixture("aris/sample.aris"))))
     assert len(found) >= 5
     for frame, detection in found:
-        # An echo, not empty water: over its rows the band is brighter than the beams beside it.
+        # An echo, not empty water: over the box's near half (its front; the box reaches on over
+        # the object's weaker far side) the band is brighter than the beams beside it.
         x0, y0, x1, y1 = (int(v) for v in detection.box.xyxy)
+        y1 = y0 + max(1, (y1 - y0) // 2)
         image = frame.image.astype(np.float64)
         width = x1 - x0
         flanks = np.hstack([image[y0:y1, max(0, x0 - width) : x0], image[y0:y1, x1 : x1 + width]])
