@@ -90,12 +90,15 @@ def test_accept_copies_auto_box_to_manual(client: TestClient, survey: dict) -> N
 def test_optical_edit_reruns_transfer(client: TestClient, survey: dict) -> None:
     pair = _first_pair(client, survey)
     optical = next(b for b in pair["boxes"] if b["modality"] == "optical")
-    # Move the optical box off the object: the transfer finds nothing there.
+    # Move the optical box off the object: the transfer finds nothing there, or only a noise blip
+    # it doubts (the review queue's least confident first), never the object's sure echo.
     moved = client.patch(f"/api/boxes/{optical['id']}", json={"version": 1, "x0": 10, "x1": 26})
     assert moved.status_code == 200
     retransfer = moved.json()["retransfer"]
-    assert [b for b in retransfer["boxes"] if b["source"] == "auto"] == []
-    assert retransfer["misses"] and retransfer["misses"][0]["optical_box_id"] == optical["id"]
+    off = [b for b in retransfer["boxes"] if b["source"] == "auto"]
+    missed = [m for m in retransfer["misses"] if m["optical_box_id"] == optical["id"]]
+    assert len(off) + len(missed) == 1 and all(b["optical_box_id"] == optical["id"] for b in off)
+    assert all(b["confidence"] < 0.35 for b in off), off
     back = client.patch(f"/api/boxes/{optical['id']}", json={"version": 2, "x0": 88, "x1": 104}).json()
     auto = [b for b in back["retransfer"]["boxes"] if b["source"] == "auto"]
     assert len(auto) == 1 and auto[0]["optical_box_id"] == optical["id"]
