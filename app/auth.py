@@ -1,7 +1,7 @@
 """Accounts: argon2 password hashes, browser sessions, API tokens hashed at rest, CSRF, login rate limits.
 
 Who may call what is one table (`ROUTE_ROLES`) read by the `authorize` dependency that every router
-is included with (app/routes.py), so a new route is covered by the method default without a change here.
+is included with (app/web/routes.py), so a new route is covered by the method default without a change here.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from urllib.parse import urlsplit
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
-from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse, RedirectResponse, Response
+from fastapi import Request
+from fastapi.responses import Response
 from sqlalchemy import delete, func, select, update
 from sqlmodel import Session, col
 
@@ -460,40 +460,6 @@ class LocalTokenCookie:
             return False
         raw = next((v for k, v in scope.get("headers", []) if k == b"cookie"), b"")
         return cookie_parser(raw.decode("latin-1")).get(CSRF_COOKIE) != self.token
-
-
-# ---- errors to HTTP ------------------------------------------------------------------------------
-
-
-def _wants_html(request: Request) -> bool:
-    return not request.url.path.startswith("/api/") and "text/html" in request.headers.get("accept", "")
-
-
-def install_auth_errors(app: FastAPI) -> None:
-    """401 / 403 / 429 answers: JSON for the API, the login page or an error page for browsers."""
-
-    @app.exception_handler(AuthRequiredError)
-    async def on_auth_required(request: Request, exc: AuthRequiredError) -> Response:
-        if _wants_html(request):
-            target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
-            from urllib.parse import quote
-
-            return RedirectResponse(f"/login?next={quote(target, safe='')}", status_code=303)
-        return JSONResponse({"detail": str(exc)}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
-
-    @app.exception_handler(ForbiddenError)
-    async def on_forbidden(request: Request, exc: ForbiddenError) -> Response:
-        if _wants_html(request):
-            from app.pages import error_page
-
-            return error_page(request, 403, "Not allowed", str(exc))
-        return JSONResponse({"detail": str(exc)}, status_code=403)
-
-    @app.exception_handler(RateLimitedError)
-    async def on_rate_limited(_request: Request, exc: RateLimitedError) -> Response:
-        return JSONResponse(
-            {"detail": str(exc)}, status_code=429, headers={"Retry-After": str(exc.retry_after_s)}
-        )
 
 
 def public_user(user: User) -> dict[str, Any]:

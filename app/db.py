@@ -254,7 +254,7 @@ def engine_for(url: str, busy_timeout_ms: int = 30_000, *, immediate: bool = Fal
         url,
         connect_args={"check_same_thread": False, "timeout": busy_timeout_ms / 1000},
         pool_size=16,
-        # Never wait for a pooled connection: the event loop opens read sessions (app.deps), and
+        # Never wait for a pooled connection: the event loop opens read sessions (app.web.deps), and
         # a loop blocked on a checkout could not close the sessions that would free one.
         max_overflow=-1,
     )

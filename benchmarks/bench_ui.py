@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 def timed_app() -> Any:
     """The real app with a `Server-Timing: app;dur=<ms>` header measuring each request in the server."""
-    from app.main import create_app
+    from app.web.main import create_app
 
     app = create_app()
     inner = app.build_middleware_stack

@@ -1,1 +1,1 @@
-"""One router per resource; `app.routes` lists them."""
+"""One router per resource; `app.web.routes` lists them."""

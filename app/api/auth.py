@@ -25,9 +25,9 @@ from app.auth import (
     verify_password,
 )
 from app.core.errors import InputError
-from app.deps import PrincipalDep, SettingsDep, WriteSessionDep
 from app.models import ApiToken, ApiTokenPublic, AuthSession, Role, User
 from app.services.errors import NotFoundError
+from app.web.deps import PrincipalDep, SettingsDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
@@ -153,7 +153,7 @@ async def login_form(request: Request, session: WriteSessionDep, settings: Setti
     """The login form without JavaScript: sign in, then go back to `next` (a path on this server)."""
     form = await request.form()
     name, password = str(form.get("name", "")), str(form.get("password", ""))
-    from app.pages import safe_next
+    from app.web.pages import safe_next
 
     target = safe_next(str(form.get("next", "/")))
     response = RedirectResponse(target, status_code=status.HTTP_303_SEE_OTHER)
@@ -167,7 +167,7 @@ async def login_form(request: Request, session: WriteSessionDep, settings: Setti
             password=password,
         )
     except AuthRequiredError as exc:
-        from app.pages import render
+        from app.web.pages import render
 
         return render(request, "login.html", {"next": target}, status_code=401, error=str(exc))
     return response
@@ -176,7 +176,7 @@ async def login_form(request: Request, session: WriteSessionDep, settings: Setti
 @pages_router.get("/admin", response_class=HTMLResponse)
 def admin_page(request: Request, principal: PrincipalDep) -> HTMLResponse:
     """Users and roles (admins), and the signed-in user's own API tokens."""
-    from app.pages import render
+    from app.web.pages import render
 
     data = {
         "me": {"id": principal.user_id, "name": principal.name, "role": principal.role.value},

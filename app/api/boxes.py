@@ -6,11 +6,11 @@ from typing import Any
 
 from fastapi import APIRouter, Response, status
 
-from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.models import BoxPublic, BoxUpdate, Modality
 from app.services.autolabel import retransfer_pair
 from app.services.boxes import accept_box, box_public, delete_box, get_box, update_box, user_names
 from app.services.pairs import box_answer
+from app.web.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/boxes", tags=["boxes"])
 

@@ -14,8 +14,8 @@ from fastapi.concurrency import run_in_threadpool
 from sqlmodel import Session
 
 from app.db import get_engine
-from app.deps import ImageStoreDep
 from app.services.dashboard import all_dashboards, compare_presets, survey_dashboard
+from app.web.deps import ImageStoreDep
 
 router = APIRouter(tags=["dashboard"])
 

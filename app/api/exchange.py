@@ -14,12 +14,12 @@ from sqlmodel import Session
 
 from app.api.uploads import receive_file
 from app.db import get_engine
-from app.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 from app.jobs.tasks.export import delete_export, export_zip
 from app.models import BoxSource, Job, JobKind, JobStatus, Modality
 from app.services.errors import NotFoundError
 from app.services.exchange import IMPORT_MAX_BYTES, import_frames, read_import, store_imported
 from app.services.surveys import get_survey, survey_classes
+from app.web.deps import SessionDep, SettingsDep, UserIdDep, WriteSessionDep
 
 router = APIRouter(tags=["exchange"])
 

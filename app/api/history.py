@@ -7,9 +7,9 @@ from typing import Any
 from fastapi import APIRouter, Query
 from pydantic import BaseModel, Field
 
-from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.services.history import pair_history, restore_revision
 from app.services.pairs import box_answer
+from app.web.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 
 router = APIRouter(tags=["history"])
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
-from app.deps import SessionDep, SettingsDep
 from app.services.images import ImageFile, optical_image, sonar_image, stage_image, thumbnail
+from app.web.deps import SessionDep, SettingsDep
 
 router = APIRouter(prefix="/api/pairs/{pair_id}", tags=["images"])
 

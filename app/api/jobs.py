@@ -12,11 +12,11 @@ from sqlmodel import Session, select
 
 from app.auth import check_role
 from app.db import get_engine
-from app.deps import ExecutorDep, PrincipalDep, SessionDep, UserIdDep, WriteSessionDep
 from app.jobs.runner import FINISHED, request_cancel
 from app.jobs.tasks import get_task
 from app.models import Job, JobCreate, JobKind, JobPublic, JobsPublic, Role
 from app.services.errors import NotFoundError
+from app.web.deps import ExecutorDep, PrincipalDep, SessionDep, UserIdDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 EVENT_POLL_S = 0.5

@@ -12,10 +12,10 @@ from sqlmodel import Session, select
 from app.api.uploads import receive_file
 from app.core.errors import JSON_TOO_DEEP, InputError
 from app.db import get_engine
-from app.deps import SessionDep, SettingsDep
 from app.models import DetectionModel, ModelPublic, ModelsPublic
 from app.services.surveys import get_survey, survey_classes
 from app.store import sha256_file
+from app.web.deps import SessionDep, SettingsDep
 
 router = APIRouter(prefix="/api/models", tags=["models"])
 MODEL_MAX_BYTES = 2 * 1024**3

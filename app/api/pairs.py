@@ -7,8 +7,6 @@ from typing import Any
 from fastapi import APIRouter, Query, Response, status
 from pydantic import BaseModel, Field
 
-from app.api.responses import FastJSONResponse
-from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_pair
 from app.services.boxes import create_box
@@ -22,6 +20,8 @@ from app.services.pairs import (
     pair_detail,
     set_review,
 )
+from app.web.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
+from app.web.responses import FastJSONResponse
 
 router = APIRouter(tags=["pairs"])
 

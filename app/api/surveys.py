@@ -8,10 +8,10 @@ from sqlmodel import Session
 
 from app.api.uploads import receive_file
 from app.db import get_engine
-from app.deps import SessionDep, SettingsDep, WriteSessionDep
 from app.models import SurveyPublic, SurveysPublic
 from app.services.ingest import ingest_bundle, staging_upload_path
 from app.services.surveys import delete_survey, get_survey, survey_public, surveys_public
+from app.web.deps import SessionDep, SettingsDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/surveys", tags=["surveys"])
 

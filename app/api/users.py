@@ -10,9 +10,9 @@ from sqlmodel import Session, col
 
 from app.auth import create_user, hash_password, public_user
 from app.core.errors import InputError
-from app.deps import PrincipalDep, SessionDep, WriteSessionDep
 from app.models import AuthSession, Role, User, UserCreate, UserUpdate
 from app.services.errors import ConflictError, NotFoundError
+from app.web.deps import PrincipalDep, SessionDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/users", tags=["users"])
 

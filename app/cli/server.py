@@ -55,7 +55,7 @@ def _serve(
     if workers == 1:
         # One process: the app runs the job dispatcher itself (KNOTS_RUN_JOBS), as `create_app` does.
         try:
-            uvicorn.run("app.main:app_factory", factory=True, **options)
+            uvicorn.run("app.web.main:app_factory", factory=True, **options)
         finally:
             announce.set()
         return
@@ -70,10 +70,10 @@ def _serve(
     # The web processes are spawned with this environment: none of them runs a dispatcher; a job
     # they queue is picked up by the dispatcher here within its poll (1 s).
     os.environ["KNOTS_RUN_JOBS"] = "false"
-    # ... and end with this process, even when it is killed outright (app.main._exit_with_supervisor).
+    # ... and end with this process, even when it is killed outright (app.web.main._exit_with_supervisor).
     os.environ["KNOTS_SUPERVISOR_PID"] = str(os.getpid())
     try:
-        uvicorn.run("app.main:app_factory", factory=True, workers=workers, **options)
+        uvicorn.run("app.web.main:app_factory", factory=True, workers=workers, **options)
     finally:
         announce.set()
         # uvicorn's supervisor has stopped and joined the web processes (SIGINT, SIGTERM); a second

@@ -1,4 +1,4 @@
-"""Server-side domain errors; `app.main` maps them (and the core's InputError) to HTTP in one place."""
+"""Server-side domain errors; `app.web.responses` maps them (and the core's InputError) to HTTP."""
 
 from __future__ import annotations
 

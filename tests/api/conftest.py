@@ -11,7 +11,7 @@ from sqlmodel import Session
 
 from app.config import Settings, get_settings
 from app.db import engine_for
-from app.main import create_app
+from app.web.main import create_app
 from tests.accounts import bearer, make_user
 from tests.bundles import make_bundle, zip_folder
 

@@ -13,8 +13,8 @@ from sqlmodel import Session
 
 from app.config import Settings, get_settings
 from app.db import engine_for
-from app.main import create_app
 from app.models import LoginFailure
+from app.web.main import create_app
 
 PASSWORD = "correct horse battery"
 

@@ -11,7 +11,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
-from app.main import create_app
+from app.web.main import create_app
 from tests.accounts import bearer, make_user
 
 SERVED = "http://127.0.0.1:8000"

@@ -8,7 +8,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.auth import pages_router
-from app.pages import router as pages
+from app.web.pages import router as pages
 from tests.accounts import bearer
 
 # Written out here, apart from app.auth.ROUTE_ROLES, so a change to the policy has to change this too.

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from app.cli import cli
 from app.config import Settings, get_settings
-from app.main import create_app
+from app.web.main import create_app
 from tests.accounts import make_user
 from tests.api.conftest import settings  # noqa: F401
 

@@ -22,8 +22,8 @@ from sqlmodel import Session
 
 from app.config import Settings, get_settings
 from app.db import engine_for
-from app.main import create_app
 from app.models import DetectionModel
+from app.web.main import create_app
 from tests.accounts import bearer, make_user
 from tests.bundles import CLASSES, make_bundle, zip_folder
 

@@ -9,8 +9,8 @@ from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
 from app.config import Settings, get_settings
-from app.main import create_app
 from app.models import Box, BoxRevision, BoxSource
+from app.web.main import create_app
 from tests.accounts import bearer, make_user
 from tests.jobs.test_autolabel import wait_for
 

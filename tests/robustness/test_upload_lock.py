@@ -13,7 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
-from app.main import create_app
+from app.web.main import create_app
 from tests.accounts import bearer, make_user
 
 CHUNK = b"\0" * (64 * 1024)

@@ -72,7 +72,7 @@ def start_server(
     seed: int = 3,
     n_beams: int = 256,
     n_ranges: int = 600,
-    factory: str = "app.main:app_factory",
+    factory: str = "app.web.main:app_factory",
 ) -> Server:
     """Simulate a survey, start the server on it (``factory``), upload the bundle and auto-label it."""
     from app.core.sim.config import SimConfig

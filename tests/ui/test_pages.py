@@ -99,7 +99,7 @@ def test_static_files_are_cached_by_content_hash(server: Server) -> None:
     again = server.client.get("/static/js/survey.js", headers={"If-None-Match": plain.headers["etag"]})
     assert again.status_code == 304
     assert '"/static/js/api.js": "/static/js/api.js?v=' in html  # module imports get hashed URLs too
-    assert server.client.get("/static/../app/main.py").status_code == 404
+    assert server.client.get("/static/../app/web/main.py").status_code == 404
     assert server.client.get("/pairs/999999").status_code == 404
 
 

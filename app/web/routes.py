@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, FastAPI
 
-from app import pages
 from app.api import (
     auth,
     boxes,
@@ -19,7 +18,8 @@ from app.api import (
     surveys,
     users,
 )
-from app.deps import authorize
+from app.web import pages
+from app.web.deps import authorize
 
 API_ROUTERS: list[APIRouter] = [
     surveys.router,  # /api/surveys

@@ -1,4 +1,4 @@
-"""The FastAPI app: settings, migrations, the job executor, routers and the one error handler."""
+"""The FastAPI app: settings, migrations, the job executor, the routers and the error handlers."""
 
 from __future__ import annotations
 
@@ -13,36 +13,15 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi import FastAPI
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-from app.auth import LocalTokenCookie, install_auth_errors
+from app.auth import LocalTokenCookie
 from app.config import Settings, get_settings
-from app.core.errors import InputError, KnotsError
-from app.routes import include_routers
-from app.services.errors import ConflictError, NotFoundError, TooLargeError, UnsupportedError
+from app.web.responses import install_error_handlers
+from app.web.routes import include_routers
 
 log = logging.getLogger("knots")
-
-
-def error_response(exc: KnotsError) -> JSONResponse:
-    """Domain errors to HTTP, in one place: every answer is {"detail": ...} saying what to fix."""
-    if isinstance(exc, InputError):
-        located = any(p.file or p.line is not None for p in exc.problems)
-        if located or len(exc.problems) > 1:
-            return JSONResponse({"detail": [p.as_dict() for p in exc.problems]}, status_code=422)
-        return JSONResponse({"detail": str(exc.problems[0])}, status_code=422)
-    if isinstance(exc, NotFoundError):
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-    if isinstance(exc, ConflictError):
-        # Both versions, so the client can show them side by side and lose neither.
-        return JSONResponse({"detail": str(exc), "current": exc.current, "yours": exc.yours}, status_code=409)
-    if isinstance(exc, TooLargeError):
-        return JSONResponse({"detail": str(exc)}, status_code=413)
-    if isinstance(exc, UnsupportedError):
-        return JSONResponse({"detail": str(exc)}, status_code=415)
-    return JSONResponse({"detail": str(exc)}, status_code=422)
 
 
 class ServerTiming:
@@ -101,18 +80,8 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool | None = None
         description="Auto-label forward-looking sonar from paired optical frames; review and export.",
     )
 
-    @app.exception_handler(KnotsError)
-    async def handle_domain_error(_request: Request, exc: KnotsError) -> JSONResponse:
-        return error_response(exc)
-
-    @app.exception_handler(OverflowError)
-    async def handle_overflow(_request: Request, _exc: OverflowError) -> JSONResponse:
-        # An id past what SQLite can hold (2**63) is the caller's input, not a server fault (fuzzing).
-        detail = "a number in the request is out of range: ids and counts fit in 64 bits"
-        return JSONResponse({"detail": detail}, status_code=422)
-
     app.state.settings = settings
-    install_auth_errors(app)
+    install_error_handlers(app)
     include_routers(app)
     app.add_middleware(ServerTiming)
     if not settings.auth:
@@ -143,6 +112,6 @@ def _exit_with_supervisor() -> None:
 
 
 def app_factory() -> FastAPI:
-    """For `uvicorn --factory app.main:app_factory` (each web process of `knots serve`)."""
+    """For `uvicorn --factory app.web.main:app_factory` (each web process of `knots serve`)."""
     _exit_with_supervisor()
     return create_app()

@@ -13,11 +13,11 @@ from fastapi.responses import HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
 from sqlmodel import col, select
 
-from app.deps import SessionDep
 from app.models import Pair, Survey
 from app.services.surveys import survey_classes
+from app.web.deps import SessionDep
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 STATIC_DIR = ROOT / "static"
 TEMPLATES_DIR = ROOT / "templates"
 FILTER_KEYS = ("status", "cls", "iou_below", "has_auto", "has_manual", "disagree", "t_from", "t_to", "order")
