@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from sqlmodel import Session
 
-from app.auth import create_api_token, create_user
 from app.db import engine_for
 from app.migrate import upgrade_head
 from app.models import Role
+from app.services.accounts import create_api_token, create_user
 
 
 def make_user(db_url: str, name: str, role: Role | str, password: str = "correct horse battery") -> str:

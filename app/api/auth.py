@@ -7,26 +7,14 @@ from typing import Any
 from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, Field
-from sqlalchemy import delete, select, update
-from sqlmodel import Session, col
+from sqlmodel import Session
 
-from app.auth import (
-    SESSION_COOKIE,
-    AuthRequiredError,
-    clear_session_cookies,
-    create_api_token,
-    create_session,
-    digest,
-    end_session,
-    hash_password,
-    login,
-    public_user,
-    set_session_cookies,
-    verify_password,
-)
+from app.auth import SESSION_COOKIE, clear_session_cookies, client_host, set_session_cookies
 from app.core.errors import InputError
-from app.models import ApiToken, ApiTokenPublic, AuthSession, Role, User
-from app.services.errors import NotFoundError
+from app.models import ApiToken, ApiTokenPublic, Role, User
+from app.services import accounts
+from app.services.accounts import public_user
+from app.services.errors import AuthRequiredError
 from app.web.deps import PrincipalDep, SettingsDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
@@ -50,8 +38,10 @@ def start_login(
     *, session: Session, settings: SettingsDep, request: Request, response: Response, name: str, password: str
 ) -> tuple[User, str]:
     """Check the password (rate limited), open a session and set its cookies; returns (user, csrf)."""
-    user = login(session=session, settings=settings, request=request, name=name, password=password)
-    token, csrf = create_session(session=session, user=user, ttl_s=settings.session_ttl_s)
+    user = accounts.login(
+        session=session, settings=settings, client_host=client_host(request), name=name, password=password
+    )
+    token, csrf = accounts.create_session(session=session, user=user, ttl_s=settings.session_ttl_s)
     set_session_cookies(response, request, token, csrf, settings.session_ttl_s)
     return user, csrf
 
@@ -76,7 +66,7 @@ def login_json(
 def logout(request: Request, session: WriteSessionDep, _principal: PrincipalDep) -> Response:
     token = request.cookies.get(SESSION_COOKIE)
     if token:
-        end_session(session=session, token=token)
+        accounts.end_session(session=session, token=token)
     response = Response(status_code=status.HTTP_204_NO_CONTENT)
     clear_session_cookies(response)
     return response
@@ -98,31 +88,16 @@ def change_password(
     body: PasswordChange, request: Request, session: WriteSessionDep, principal: PrincipalDep
 ) -> Response:
     """Set a new password; every other browser session of the user ends (this one stays signed in)."""
-    user = session.get(User, principal.user_id)
-    current_hash = user.password_hash if user is not None else None
-    session.commit()  # the slow hashes run outside the write lock
-    if user is None or not verify_password(current_hash, body.current):
-        raise InputError("the current password is wrong", field="current")
-    new_hash = hash_password(body.new)
     keep = request.cookies.get(SESSION_COOKIE) if principal.via == "session" else None
-    session.execute(
-        update(User).where(col(User.id) == user.id).values(password_hash=new_hash, version=User.version + 1)
+    accounts.change_own_password(
+        session=session, user_id=principal.user_id, current=body.current, new=body.new, keep_session=keep
     )
-    others = delete(AuthSession).where(col(AuthSession.user_id) == user.id)
-    if keep:
-        others = others.where(col(AuthSession.token_hash) != digest(keep))
-    session.execute(others)
-    session.commit()
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.get("/tokens", response_model=list[ApiTokenPublic])
 def list_tokens(session: WriteSessionDep, principal: PrincipalDep) -> list[ApiToken]:
-    return list(
-        session.execute(
-            select(ApiToken).where(col(ApiToken.user_id) == principal.user_id).order_by(col(ApiToken.id))
-        ).scalars()
-    )  # type: ignore[arg-type]
+    return accounts.list_api_tokens(session=session, user_id=principal.user_id)
 
 
 @router.post("/tokens", status_code=status.HTTP_201_CREATED)
@@ -130,18 +105,14 @@ def new_token(body: TokenRequest, session: WriteSessionDep, principal: Principal
     """A token for scripts (`Authorization: Bearer <token>`); shown in this answer only."""
     if principal.user_id is None:
         raise InputError("this account cannot hold tokens", field="name")
-    plain, row = create_api_token(session=session, user_id=principal.user_id, name=body.name)
+    plain, row = accounts.create_api_token(session=session, user_id=principal.user_id, name=body.name)
     return {"token": plain, **ApiTokenPublic.model_validate(row).model_dump(mode="json")}
 
 
 @router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
 def revoke_token(token_id: int, session: WriteSessionDep, principal: PrincipalDep) -> Response:
     """Revoke one of your tokens (an admin may revoke anyone's)."""
-    row = session.get(ApiToken, token_id)
-    if row is None or (row.user_id != principal.user_id and principal.role != Role.admin):
-        raise NotFoundError(f"token {token_id} not found; list yours at GET /api/auth/tokens")
-    session.delete(row)
-    session.commit()
+    accounts.revoke_api_token(session=session, token_id=token_id, by=principal)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 

@@ -44,9 +44,9 @@ def prepare_auth(host: str, no_auth: bool) -> None:
     """Before serving: switch login off (loopback only), or create the first admin and print it once."""
     from sqlmodel import Session
 
-    from app.auth import ensure_first_admin
     from app.config import get_settings
     from app.db import get_engine
+    from app.services.accounts import ensure_first_admin
 
     check_no_auth(host, no_auth)
     if no_auth or not get_settings().auth:
@@ -79,8 +79,8 @@ def add(
     """Add a user; prints the password when it was generated."""
     from sqlmodel import Session
 
-    from app.auth import create_user
     from app.db import get_engine
+    from app.services.accounts import create_user
 
     _settings()
     with Session(get_engine(write=True)) as session:
@@ -92,15 +92,14 @@ def add(
 @friendly_errors
 def list_users() -> None:
     """List the users with their roles."""
-    from sqlalchemy import select
     from sqlmodel import Session
 
     from app.db import get_engine
-    from app.models import User
+    from app.services import accounts
 
     _settings()
     with Session(get_engine()) as session:
-        users = session.execute(select(User).order_by(User.id)).scalars().all()  # type: ignore[arg-type]
+        users = accounts.list_users(session=session)
     for user in users:
         state = "" if user.active else "  (disabled)"
         login = "" if user.password_hash else "  (no password)"
@@ -114,18 +113,14 @@ def token(
     label: str = typer.Option("script", help="what the token is for"),
 ) -> None:
     """Make an API token for a user (send it as `Authorization: Bearer <token>`); printed once."""
-    from sqlalchemy import select
-    from sqlmodel import Session, col
+    from sqlmodel import Session
 
-    from app.auth import create_api_token
     from app.db import get_engine
-    from app.models import User
+    from app.services.accounts import create_api_token, user_named
 
     _settings()
     with Session(get_engine(write=True)) as session:
-        user = session.execute(select(User).where(col(User.name) == name)).scalar_one_or_none()
-        if user is None:
-            raise InputError(f"no user named {name!r}; see knots users list", field="name")
+        user = user_named(session=session, name=name)
         plain, _ = create_api_token(session=session, user_id=user.id, name=label)  # type: ignore[arg-type]
     typer.echo(plain)
 
@@ -139,13 +134,11 @@ def reset_password(
     ),
 ) -> None:
     """Give a user a new password (generated and printed once, or read with --stdin); ends their sessions."""
-    from sqlalchemy import func, select
-    from sqlmodel import Session, col
+    from sqlmodel import Session
 
-    from app.api.users import update_user
-    from app.auth import generate_password
     from app.db import get_engine
-    from app.models import User, UserUpdate
+    from app.models import UserUpdate
+    from app.services.accounts import generate_password, update_user, user_named
 
     if stdin:
         password = sys.stdin.readline().rstrip("\r\n")
@@ -157,14 +150,12 @@ def reset_password(
         password = generate_password()
     _settings()
     with Session(get_engine(write=True)) as session:
-        user = session.execute(
-            select(User).where(func.lower(col(User.name)) == name.strip().lower())
-        ).scalar_one_or_none()
-        if user is None:
-            raise InputError(f"no user named {name!r}; see knots users list", field="name")
+        user = user_named(session=session, name=name)
         # The rules of the admin page's password change: a new version, and the browser sessions end.
         user = update_user(
-            session=session, user_id=user.id, data=UserUpdate(version=user.version, password=password)
+            session=session,
+            user_id=user.id,  # type: ignore[arg-type]
+            data=UserUpdate(version=user.version, password=password),
         )
         shown, active = user.name, user.active
     if stdin:

@@ -35,3 +35,19 @@ class TooLargeError(KnotsError):
 
 class UnsupportedError(KnotsError):
     """A request the server understands but cannot do (400)."""
+
+
+class AuthRequiredError(KnotsError):
+    """No valid session or token, or a wrong name or password (401)."""
+
+
+class ForbiddenError(KnotsError):
+    """Signed in, but the role does not allow this, or a CSRF check failed (403)."""
+
+
+class RateLimitedError(KnotsError):
+    """Too many failed logins (429)."""
+
+    def __init__(self, message: str, retry_after_s: int) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s

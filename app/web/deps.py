@@ -15,11 +15,13 @@ from typing import Annotated, Any
 from fastapi import Depends, Request
 from sqlmodel import Session
 
-from app.auth import PUBLIC, AuthRequiredError, Principal, check_role, needed_role, principal_of
+from app.auth import PUBLIC, check_role, needed_role, principal_of
 from app.config import Settings
 from app.db import get_engine
 from app.jobs.runner import Executor
 from app.models import Role
+from app.services.accounts import Principal
+from app.services.errors import AuthRequiredError
 from app.store import ImageStore
 
 

@@ -15,9 +15,16 @@ import orjson
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 
-from app.auth import AuthRequiredError, ForbiddenError, RateLimitedError
 from app.core.errors import InputError, KnotsError
-from app.services.errors import ConflictError, NotFoundError, TooLargeError, UnsupportedError
+from app.services.errors import (
+    AuthRequiredError,
+    ConflictError,
+    ForbiddenError,
+    NotFoundError,
+    RateLimitedError,
+    TooLargeError,
+    UnsupportedError,
+)
 
 
 class FastJSONResponse(JSONResponse):

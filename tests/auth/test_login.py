@@ -6,10 +6,10 @@ from __future__ import annotations
 from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
-from app.auth import ensure_first_admin
 from app.config import Settings
 from app.db import engine_for
 from app.models import ApiToken, User
+from app.services.accounts import ensure_first_admin
 from tests.accounts import bearer
 
 PASSWORD = "correct horse battery"
