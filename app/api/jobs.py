@@ -8,25 +8,17 @@ from collections.abc import AsyncIterator
 
 from fastapi import APIRouter, Request, status
 from fastapi.responses import StreamingResponse
-from sqlmodel import Session, select
+from sqlmodel import Session
 
 from app.auth import check_role
 from app.db import get_engine
-from app.jobs.runner import FINISHED, request_cancel
-from app.jobs.tasks import get_task
+from app.jobs.runner import FINISHED
 from app.models import Job, JobCreate, JobKind, JobPublic, JobsPublic, Role
-from app.services.errors import NotFoundError
+from app.services import jobs
 from app.web.deps import ExecutorDep, PrincipalDep, SessionDep, UserIdDep, WriteSessionDep
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 EVENT_POLL_S = 0.5
-
-
-def _get_job(session: Session, job_id: int) -> Job:
-    job = session.get(Job, job_id)
-    if job is None:
-        raise NotFoundError(f"job {job_id} not found; list jobs at GET /api/jobs")
-    return job
 
 
 @router.post("", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED)
@@ -35,28 +27,25 @@ def submit_job(body: JobCreate, session: WriteSessionDep, executor: ExecutorDep,
     """Queue a job; its parameters are checked now (422 naming the field) and stored with it."""
     # Viewers may export; every other job changes boxes or models and needs a reviewer.
     check_role(principal, Role.viewer if body.kind == JobKind.export else Role.reviewer)
-    params = get_task(body.kind).validate(session=session, survey_id=body.survey_id, params=dict(body.params))
-    job = Job(kind=body.kind, survey_id=body.survey_id, params=params, user_id=user_id)
-    session.add(job)
-    session.commit()
-    session.refresh(job)
-    if executor is not None:
-        executor.submit(job.id)  # type: ignore[arg-type]
-    return job
+    return jobs.submit_job(
+        session=session,
+        kind=body.kind,
+        survey_id=body.survey_id,
+        params=body.params,
+        user_id=user_id,
+        executor=executor,
+    )
 
 
 @router.get("", response_model=JobsPublic)
 def list_jobs(session: SessionDep, survey_id: int | None = None) -> JobsPublic:
-    stmt = select(Job).order_by(Job.id.desc())  # type: ignore[union-attr]
-    if survey_id is not None:
-        stmt = stmt.where(Job.survey_id == survey_id)
-    jobs = session.exec(stmt).all()
-    return JobsPublic(data=[JobPublic.model_validate(j) for j in jobs], count=len(jobs))
+    rows = jobs.list_jobs(session=session, survey_id=survey_id)
+    return JobsPublic(data=[JobPublic.model_validate(j) for j in rows], count=len(rows))
 
 
 @router.get("/{job_id}", response_model=JobPublic)
 def read_job(job_id: int, session: SessionDep) -> Job:
-    return _get_job(session, job_id)
+    return jobs.get_job(session=session, job_id=job_id)
 
 
 @router.get("/{job_id}/events", response_class=StreamingResponse)
@@ -65,7 +54,7 @@ async def job_events(job_id: int, request: Request) -> StreamingResponse:
 
     def snapshot() -> str:
         with Session(get_engine()) as session:
-            return JobPublic.model_validate(_get_job(session, job_id)).model_dump_json()
+            return JobPublic.model_validate(jobs.get_job(session=session, job_id=job_id)).model_dump_json()
 
     first = await asyncio.to_thread(snapshot)  # a 404 before the stream starts
 
@@ -91,7 +80,4 @@ async def job_events(job_id: int, request: Request) -> StreamingResponse:
 @router.post("/{job_id}/cancel", response_model=JobPublic)
 def cancel_job(job_id: int, session: WriteSessionDep, executor: ExecutorDep) -> Job:
     """Cancel: a queued job at once, a running one after the chunks in progress commit."""
-    job = request_cancel(session, _get_job(session, job_id))
-    if executor is not None:
-        executor.cancel(job_id)
-    return job
+    return jobs.cancel_job(session=session, job_id=job_id, executor=executor)

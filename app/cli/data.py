@@ -187,9 +187,10 @@ def _export_survey(survey_id: int, params: dict[str, Any], out: Path) -> dict[st
     from app.cli.server import run_job_with_progress
     from app.config import get_settings
     from app.db import engine_for
-    from app.jobs.tasks.export import TASK, export_zip
+    from app.jobs.tasks.export import export_zip
     from app.migrate import upgrade_head
-    from app.models import Job, JobKind
+    from app.models import JobKind
+    from app.services.jobs import submit_job
 
     if out.suffix.lower() != ".zip":
         raise InputError("with --survey, --out names the .zip to write", field="out")
@@ -199,13 +200,7 @@ def _export_survey(survey_id: int, params: dict[str, Any], out: Path) -> dict[st
     settings.ensure_dirs()
     upgrade_head(settings.db_url)
     with Session(engine_for(settings.db_url, immediate=True)) as session:
-        job = Job(
-            kind=JobKind.export,
-            survey_id=survey_id,
-            params=TASK.validate(session=session, survey_id=survey_id, params=params),
-        )
-        session.add(job)
-        session.commit()
+        job = submit_job(session=session, kind=JobKind.export, survey_id=survey_id, params=params)
         job_id = int(job.id)  # type: ignore[arg-type]
     with contextlib.redirect_stdout(sys.stderr):  # the progress bar; stdout stays for the result
         row = run_job_with_progress(job_id, "export")

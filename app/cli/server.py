@@ -239,6 +239,7 @@ def demo(
     from app.migrate import upgrade_head
     from app.models import Job, JobKind, Survey
     from app.services.ingest import ingest_bundle
+    from app.services.jobs import submit_job
 
     settings = _settings()
     upgrade_head(settings.db_url)
@@ -263,14 +264,12 @@ def demo(
             with Session(get_engine(write=True)) as session:
                 survey = ingest_bundle(session=session, settings=settings, path=bundle, name="demo survey")
                 # Queued, not run here: the server's job runner takes it up as it starts.
-                session.add(
-                    Job(
-                        kind=JobKind.autolabel,
-                        survey_id=survey.id,
-                        params={"preset": "default", "params": {}},
-                    )
+                submit_job(
+                    session=session,
+                    kind=JobKind.autolabel,
+                    survey_id=survey.id,
+                    params={"preset": "default", "params": {}},
                 )
-                session.commit()
         finally:
             shutil.rmtree(bundle, ignore_errors=True)
     with Session(get_engine()) as session:
