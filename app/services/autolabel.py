@@ -23,9 +23,9 @@ from app.core.errors import InputError
 from app.core.geometry import SonarGeometry
 from app.core.optics import CameraModel
 from app.core.params import TransferParams, preset
+from app.image_store import ImageStore
 from app.models import Box, BoxSource, Modality, ParamSet, TransferOutcome, utcnow
 from app.services.boxes import box_row, replace_boxes, to_core
-from app.store import ImageStore
 
 OpticalChoice = Literal["auto", "imported", "optical_detection"]
 

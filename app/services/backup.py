@@ -12,7 +12,7 @@ from pathlib import Path
 
 from app.config import Settings
 from app.core.errors import InputError
-from app.store import ImageStore
+from app.image_store import ImageStore
 
 MANIFEST = "manifest.json"
 DB_NAME = "knots.db"

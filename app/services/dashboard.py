@@ -22,6 +22,7 @@ from app.core.errors import InputError
 from app.core.geometry import SonarGeometry, SonarSpec
 from app.core.metrics import ALL, FrameBoxes, FrameMatching, match_frames, matching_table
 from app.core.optics import CameraModel
+from app.image_store import ImageStore
 from app.models import Box, BoxSource, Modality, Pair, ReviewStatus, SonarFrame, Survey
 from app.services.autolabel import (
     compute_transfer,
@@ -32,7 +33,6 @@ from app.services.autolabel import (
 )
 from app.services.confidence import BAD_IOU, PairCheck, review_curve
 from app.services.surveys import get_survey, survey_classes, survey_geometry
-from app.store import ImageStore
 
 HIST_BINS = 10
 MAX_COMPARE_PAIRS = 2000

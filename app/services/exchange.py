@@ -16,6 +16,7 @@ from sqlmodel import Session, col
 from app.core.boxes import Box as CoreBox
 from app.core.errors import InputError
 from app.core.exchange import ExportItem, ImportReport
+from app.image_store import ImageStore
 from app.models import (
     Box,
     BoxSource,
@@ -29,7 +30,6 @@ from app.models import (
 )
 from app.services.boxes import box_ids_by_pair, box_row, replace_boxes
 from app.services.surveys import survey_classes, survey_geometry
-from app.store import ImageStore
 
 IMPORT_MAX_BYTES = 1024**3  # an uploaded file; a zipped YOLO folder may expand to 4x this
 

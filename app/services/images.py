@@ -22,11 +22,11 @@ from app.core.errors import InputError
 from app.core.geometry import polar_box_to_fan, polar_to_fan
 from app.core.optics import CameraModel
 from app.core.preprocess import STAGES, preprocess
+from app.image_store import ImageStore
 from app.models import Box, BoxSource, Modality, OpticalFrame, Pair, SonarFrame, Survey
 from app.services.autolabel import pair_params, params_digest, read_grey, resolve_params
 from app.services.pairs import get_pair
 from app.services.surveys import survey_geometry
-from app.store import ImageStore
 
 View = Literal["polar", "fan"]
 RENDER_VERSION = "1"  # bump when a renderer changes, so cached files and ETags move on

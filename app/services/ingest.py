@@ -25,6 +25,7 @@ from app.core.boxes import Box as CoreBox
 from app.core.bundle import Bundle, FrameRecord, load_bundle, pair_bundle, safe_extract_zip
 from app.core.errors import InputError, ProblemList
 from app.core.imagesize import header_problem
+from app.image_store import ImageStore
 from app.models import (
     BoxSource,
     LabelClass,
@@ -36,7 +37,6 @@ from app.models import (
     utcnow,
 )
 from app.services.boxes import box_row, insert_boxes
-from app.store import ImageStore
 
 log = logging.getLogger("knots.ingest")
 

@@ -14,6 +14,7 @@ from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.core.geometry import fan_layout
+from app.image_store import ImageStore
 from app.models import (
     Box,
     BoxRevision,
@@ -31,7 +32,6 @@ from app.services.autolabel import retransfer_if_optical
 from app.services.boxes import box_public, sonar_matches, user_names
 from app.services.errors import ConflictError, NotFoundError, found
 from app.services.surveys import survey_geometry, survey_key
-from app.store import ImageStore
 
 MAX_LIMIT = 1000
 COUNT_CAP = 10_000  # the list counts its matches up to this many, then answers "more than COUNT_CAP"

@@ -10,6 +10,7 @@ from sqlmodel import Session, col
 
 from app.config import Settings
 from app.core.geometry import SonarGeometry, SonarSpec
+from app.image_store import ImageStore
 from app.models import (
     Box,
     BoxSource,
@@ -26,7 +27,6 @@ from app.models import (
     SurveysPublic,
 )
 from app.services.errors import found
-from app.store import ImageStore
 
 _GEOMETRY_CACHE: dict[tuple[int, datetime], SonarGeometry] = {}
 

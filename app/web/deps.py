@@ -18,11 +18,11 @@ from sqlmodel import Session
 from app.auth import PUBLIC, check_role, needed_role, principal_of
 from app.config import Settings
 from app.db import get_engine
+from app.image_store import ImageStore
 from app.jobs.runner import Executor
 from app.models import Role
 from app.services.accounts import Principal
 from app.services.errors import AuthRequiredError
-from app.store import ImageStore
 
 
 async def app_settings(request: Request) -> Settings:

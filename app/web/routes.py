@@ -8,12 +8,12 @@ from app.api import (
     auth,
     boxes,
     dashboard,
+    detectors,
     docs,
     exchange,
     history,
     images,
     jobs,
-    models,
     pairs,
     surveys,
     users,
@@ -27,7 +27,7 @@ API_ROUTERS: list[APIRouter] = [
     images.router,  # /api/pairs/{id}/image/..., /api/pairs/{id}/thumb
     boxes.router,  # /api/boxes/{id}
     jobs.router,  # /api/jobs
-    models.router,  # /api/models
+    detectors.router,  # /api/models (the detectors)
     exchange.router,  # /api/jobs/{id}/download, /api/surveys/{id}/import
     dashboard.router,  # /api/surveys/{id}/dashboard, /api/dashboard
     history.router,  # /api/pairs/{id}/history, /api/revisions/{id}/restore

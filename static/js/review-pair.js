@@ -9,7 +9,7 @@ import { api, ApiError } from "./api.js";
 import { CameraModel, SonarGeometry } from "./geometry.js";
 import { cameraMapping, fanMapping, identityMapping } from "./pane.js";
 import { announce, status } from "./review-side.js";
-import { BoxStore } from "./store.js";
+import { BoxStore } from "./box-store.js";
 
 const $ = (sel) => document.querySelector(sel);
 

@@ -5,7 +5,7 @@
 //   review-pair.js      the pair on screen: loading, images, box store, set, review status
 //   review-draw.js      drawing both canvases (sonar-display.js recolours the sonar frame)
 //   review-pointer.js   the mouse; review-keys.js the keys and the help overlay
-//   review-edit.js      selection and edits (through store.js); review-side.js the side panel
+//   review-edit.js      selection and edits (through box-store.js); review-side.js the side panel
 //   history.js          the history panel, restoring through the box store
 
 import { api, serverTimings } from "./api.js";

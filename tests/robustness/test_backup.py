@@ -16,9 +16,9 @@ from sqlmodel import Session, select
 
 from app.config import Settings
 from app.db import engine_for
+from app.image_store import ImageStore
 from app.models import Box, BoxSource, SonarFrame
 from app.services.ingest import ingest_bundle
-from app.store import ImageStore
 from tests.accounts import bearer, make_user
 from tests.bundles import make_bundle
 from tests.robustness import live

@@ -12,6 +12,7 @@ from app.core.geometry import SonarSpec
 from app.core.optics import CameraModel
 from app.core.params import TransferParams
 from app.db import engine_for
+from app.image_store import ImageStore
 from app.jobs.base import ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk, record_progress
 from app.jobs.tasks.schemas import AutolabelParams, filters_dict, parse_params
 from app.models import Box, BoxSource, Job, Pair, SonarFrame, Survey, TransferOutcome
@@ -26,7 +27,6 @@ from app.services.autolabel import (
 )
 from app.services.errors import NotFoundError
 from app.services.pairs import PairFilters, filtered_pair_ids
-from app.store import ImageStore
 
 PARAM_KEYS = {"preset", "params", "filters", "pair_ids", "optical_source", "chunk_pairs"}
 

@@ -15,6 +15,7 @@ from app.core.boxes import Box as CoreBox
 from app.core.errors import InputError
 from app.core.optics import CameraModel
 from app.db import engine_for
+from app.image_store import ImageStore
 from app.jobs.base import (
     ChunkSkipped,
     ChunkSpec,
@@ -29,7 +30,6 @@ from app.services.boxes import box_row, replace_boxes
 from app.services.errors import NotFoundError
 from app.services.pairs import PairFilters, filtered_pair_ids
 from app.services.surveys import survey_classes
-from app.store import ImageStore
 
 PARAM_KEYS = {"model_id", "conf", "undistort", "filters", "chunk_pairs"}
 

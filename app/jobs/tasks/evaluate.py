@@ -25,6 +25,7 @@ from app.core.errors import InputError
 from app.core.geometry import fan_box_to_polar, polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
+from app.image_store import ImageStore
 from app.jobs.base import (
     ChunkSkipped,
     ChunkSpec,
@@ -40,7 +41,6 @@ from app.services.errors import NotFoundError
 from app.services.exchange import export_items, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids
 from app.services.surveys import survey_classes, survey_geometry
-from app.store import ImageStore
 
 PARAM_KEYS = {"model_id", "against", "view", "conf", "store_conf", "imgsz", "filters", "chunk_pairs"}
 

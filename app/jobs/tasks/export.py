@@ -34,6 +34,7 @@ from app.core.exchange.labelstudio import (
 )
 from app.core.exchange.yolo import IMAGE_SUFFIXES, YoloWriter, plan_yolo_split
 from app.db import engine_for
+from app.image_store import ImageStore
 from app.jobs.base import (
     ChunkSkipped,
     ChunkSpec,
@@ -48,7 +49,6 @@ from app.services.errors import ConflictError, NotFoundError
 from app.services.exchange import export_items, frame_stems, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids
 from app.services.surveys import survey_classes
-from app.store import ImageStore
 
 PARAM_KEYS = {
     "format",

@@ -25,6 +25,7 @@ from app.core.exchange import export_yolo
 from app.core.geometry import polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
+from app.image_store import ImageStore, sha256_file
 from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk
 from app.jobs.tasks.schemas import TrainParams, filters_dict, parse_params
 from app.ml import require_ml
@@ -33,7 +34,6 @@ from app.services.errors import NotFoundError
 from app.services.exchange import export_items, optical_export_items, pair_rows, select_pairs
 from app.services.pairs import PairFilters, filtered_pair_ids
 from app.services.surveys import survey_classes
-from app.store import ImageStore, sha256_file
 
 PARAM_KEYS = {
     "boxes",

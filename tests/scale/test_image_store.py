@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from app.store import BlobStore, ImageStore, sha256_file
+from app.image_store import BlobStore, ImageStore, sha256_file
 
 
 def _put(root: str, source: str) -> tuple[str, bool]:

@@ -1,4 +1,4 @@
-"""Registered YOLO models: upload a .pt (checked by loading it weights-only), list them."""
+"""Detectors at /api/models: upload a YOLO .pt (checked by loading it weights-only), list them."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from sqlmodel import Session, select
 from app.api.uploads import receive_file
 from app.core.errors import JSON_TOO_DEEP, InputError
 from app.db import get_engine
+from app.image_store import sha256_file
 from app.models import DetectionModel, ModelPublic, ModelsPublic
 from app.services.surveys import get_survey, survey_classes
-from app.store import sha256_file
 from app.web.deps import SessionDep, SettingsDep
 
 router = APIRouter(prefix="/api/models", tags=["models"])

@@ -1,9 +1,9 @@
-// Unit tests of static/js/store.js in the test Chromium: the real store and API client over a
+// Unit tests of static/js/box-store.js in the test Chromium: the real store and API client over a
 // fake fetch that plays the server (versions, 409 conflicts, held answers). Results are left in
-// window.storeTestResults for tests/ui/test_store.py to read.
+// window.storeTestResults for tests/ui/test_box_store.py to read.
 
 import { api } from "/static/js/api.js";
-import { BoxStore } from "/static/js/store.js";
+import { BoxStore } from "/static/js/box-store.js";
 
 // ---- a fake server behind window.fetch ----------------------------------------------------
 
