@@ -81,6 +81,9 @@ class ImageStore:
             shutil.copyfile(source, partial)
         # A rename is atomic: a reader sees the whole file or none.
         os.replace(partial, target)
+        # rename(2) does nothing when both names already link one file (another process linked the
+        # same source into place first), and the partial name would stay behind.
+        partial.unlink(missing_ok=True)
         return digest, True
 
     def remove(self, sha256: str, ext: str) -> None:
