@@ -44,7 +44,7 @@ demo: $(SERVE_STAMP)
 	$(BIN)/knots demo
 
 # The API, job and concurrency tests run twice: on SQLite with the local process pool, then on a
-# PostgreSQL database of the run's own with the jobs on RQ workers (`--db postgres`, tests/servers.py;
+# PostgreSQL database of the run's own with the jobs on RQ workers (`--db postgres`, tests/support/servers.py;
 # the servers of KNOTS_TEST_POSTGRES_URL and KNOTS_TEST_REDIS_URL, default 127.0.0.1). Where neither
 # answers the second run says so and is skipped, except in CI, where it fails.
 # Training and evaluation jobs run on SQLite only: they take the executor's path the detect job takes.

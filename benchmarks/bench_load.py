@@ -87,9 +87,9 @@ def main() -> None:
     from app.config import Settings
     from app.db import engine_for
     from app.services.ingest import ingest_bundle
-    from tests.accounts import make_user
-    from tests.bundles import make_bundle
     from tests.robustness import live
+    from tests.support.accounts import make_user
+    from tests.support.bundles import make_bundle
 
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

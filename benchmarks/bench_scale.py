@@ -37,7 +37,7 @@ from app.jobs.runner import FINISHED  # noqa: E402
 from app.migrate import upgrade_head  # noqa: E402
 from app.models import Job, JobKind, Pair  # noqa: E402
 from app.services.ingest import ingest_bundle  # noqa: E402
-from tests import servers  # noqa: E402
+from tests.support import servers  # noqa: E402
 
 SIM_SMALL = {"n_beams": 128, "n_ranges": 400, "optical_width": 320, "optical_height": 240}
 

@@ -1,5 +1,5 @@
 """Session fixtures shared by every test area: small simulated survey bundles; `--db postgres` runs the
-tests on a PostgreSQL database and RQ worker of this run's own (tests/servers.py)."""
+tests on a PostgreSQL database and RQ worker of this run's own (tests/support/servers.py)."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     if config.getoption("--db") != "postgres" or hasattr(config, "workerinput"):
         return
-    from tests.servers import NoServer, ServerRun, check_servers
+    from tests.support.servers import NoServer, ServerRun, check_servers
 
     try:
         check_servers()

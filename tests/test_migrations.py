@@ -49,7 +49,7 @@ def test_upgrade_head_then_check_is_clean_on_postgres(server_run: object) -> Non
     from alembic import command
 
     from app.migrate import alembic_config
-    from tests.servers import create_database, drop_database
+    from tests.support.servers import create_database, drop_database
 
     name = f"{server_run.name}_migrations"  # type: ignore[attr-defined]
     url = create_database(name)

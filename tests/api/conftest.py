@@ -12,8 +12,8 @@ from sqlmodel import Session
 from app.config import Settings, get_settings
 from app.db import engine_for
 from app.web.main import create_app
-from tests.accounts import bearer, make_user
-from tests.bundles import make_bundle, zip_folder
+from tests.support.accounts import bearer, make_user
+from tests.support.bundles import make_bundle, zip_folder
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ from sqlmodel import Session, select
 
 from app.models import Box, ParamSet, Survey
 from tests.api.conftest import upload
-from tests.bundles import make_bundle, zip_folder
+from tests.support.bundles import make_bundle, zip_folder
 
 
 def test_a_surveys_class_sizes_are_stored_and_used_by_the_retransfer(

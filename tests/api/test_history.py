@@ -12,7 +12,7 @@ from sqlalchemy import text
 
 from app.config import Settings
 from app.db import engine_for
-from tests.bundles import N_BEAMS, N_RANGES, OBJECT_COLS, OBJECT_ROWS, yolo_line
+from tests.support.bundles import N_BEAMS, N_RANGES, OBJECT_COLS, OBJECT_ROWS, yolo_line
 
 
 def _yolo_zip(stem: str, class_id: int) -> bytes:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.bundles import OBJECT_COLS, OBJECT_ROWS
+from tests.support.bundles import OBJECT_COLS, OBJECT_ROWS
 
 
 def _decode(content: bytes) -> np.ndarray:

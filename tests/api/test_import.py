@@ -10,9 +10,9 @@ from fastapi.testclient import TestClient
 from sqlmodel import Session, select
 
 from app.models import Box, BoxSource, Modality
-from tests.bundles import OBJECT_COLS, OBJECT_ROWS
 from tests.jobs.conftest import client as client  # this module's app runs the export job
 from tests.jobs.test_autolabel import wait_for
+from tests.support.bundles import OBJECT_COLS, OBJECT_ROWS
 
 
 def _labelstudio_zip(

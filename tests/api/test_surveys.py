@@ -13,7 +13,7 @@ from sqlmodel import Session, func, select
 from app.config import Settings
 from app.models import Box, Pair, SonarFrame, Survey
 from tests.api.conftest import upload
-from tests.bundles import make_bundle, zip_folder
+from tests.support.bundles import make_bundle, zip_folder
 
 
 def _store_files(settings: Settings) -> list[Path]:

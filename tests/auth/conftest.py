@@ -9,8 +9,8 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
 from app.web.main import create_app
-from tests.accounts import bearer, make_user
 from tests.api.conftest import bundle_zip, settings, upload  # noqa: F401
+from tests.support.accounts import bearer, make_user
 
 ROLES = ("viewer", "reviewer", "admin")
 

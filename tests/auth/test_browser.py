@@ -13,9 +13,9 @@ from sqlmodel import Session
 from app.config import Settings
 from app.db import engine_for
 from app.services.ingest import ingest_bundle
-from tests.accounts import bearer, make_user
-from tests.bundles import make_bundle
 from tests.robustness import live
+from tests.support.accounts import bearer, make_user
+from tests.support.bundles import make_bundle
 from tests.ui.server import CHROMIUM, CHROMIUM_ARGS
 
 PASSWORD = "correct horse battery"

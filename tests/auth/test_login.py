@@ -10,7 +10,7 @@ from app.config import Settings
 from app.db import engine_for
 from app.models import ApiToken, User
 from app.services.accounts import ensure_first_admin
-from tests.accounts import bearer
+from tests.support.accounts import bearer
 
 PASSWORD = "correct horse battery"
 

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
 from app.web.main import create_app
-from tests.accounts import bearer, make_user
+from tests.support.accounts import bearer, make_user
 
 SERVED = "http://127.0.0.1:8000"
 EVIL = "https://evil.example"

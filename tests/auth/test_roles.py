@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from app.api.auth import pages_router
 from app.web.pages import router as pages
-from tests.accounts import bearer
+from tests.support.accounts import bearer
 
 # Written out here, apart from app.auth.ROUTE_ROLES, so a change to the policy has to change this too.
 PUBLIC = {("POST", "/api/auth/login")}

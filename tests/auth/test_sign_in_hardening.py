@@ -7,7 +7,7 @@ import re
 
 from fastapi.testclient import TestClient
 
-from tests.accounts import bearer
+from tests.support.accounts import bearer
 
 PASSWORD = "correct horse battery"
 # Every one of these would leave the site in some browser (or smuggle a host past a naive check).

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from app.cli import cli
 from app.core.boxes import read_yolo
-from tests.bundles import CLASSES, N_BEAMS, N_RANGES, OBJECT_COLS, OBJECT_ROWS, make_bundle
+from tests.support.bundles import CLASSES, N_BEAMS, N_RANGES, OBJECT_COLS, OBJECT_ROWS, make_bundle
 
 runner = CliRunner()
 
@@ -87,7 +87,7 @@ def test_export_of_missing_manual_labels_is_a_clear_error(tmp_path: Path) -> Non
 
 
 def test_export_of_optical_frames_for_an_optical_detector(tmp_path: Path) -> None:
-    from tests.bundles import OPTICAL_BOX, OPTICAL_H, OPTICAL_W
+    from tests.support.bundles import OPTICAL_BOX, OPTICAL_H, OPTICAL_W
 
     bundle = make_bundle(tmp_path / "b", 6)
     result = runner.invoke(cli, ["export", str(bundle), "--out", str(tmp_path / "o"), "--optical", "--json"])

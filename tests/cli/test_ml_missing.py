@@ -33,7 +33,7 @@ def test_knots_train_without_torch_names_the_command_to_run(without_ml: None, tm
 
 
 def test_knots_predict_without_torch_names_the_command_to_run(without_ml: None, tmp_path: Path) -> None:
-    from tests.bundles import make_bundle
+    from tests.support.bundles import make_bundle
 
     weights = tmp_path / "model.pt"
     weights.write_bytes(b"not loaded")

@@ -19,8 +19,8 @@ from app.config import Settings
 from app.db import engine_for
 from app.migrate import upgrade_head
 from app.services.ingest import ingest_bundle
-from tests.bundles import make_bundle
 from tests.robustness import live
+from tests.support.bundles import make_bundle
 
 
 def _processes() -> dict[int, tuple[int, str]]:

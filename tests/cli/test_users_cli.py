@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 from app.cli import cli
 from app.config import Settings, get_settings
 from app.web.main import create_app
-from tests.accounts import make_user
 from tests.api.conftest import settings  # noqa: F401
+from tests.support.accounts import make_user
 
 runner = CliRunner()
 OLD_PASSWORD = "correct horse battery"

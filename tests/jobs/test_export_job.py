@@ -16,9 +16,9 @@ from sqlmodel import Session, col, func, select
 
 from app.config import Settings
 from app.models import Box, BoxSource, Job, JobKind, JobStatus, Modality, utcnow
-from tests.accounts import bearer, make_user
-from tests.bundles import CLASSES, OBJECT_COLS, OBJECT_ROWS
 from tests.jobs.test_autolabel import wait_for
+from tests.support.accounts import bearer, make_user
+from tests.support.bundles import CLASSES, OBJECT_COLS, OBJECT_ROWS
 
 
 def _run(client: TestClient, survey_id: int, **params: object) -> dict:  # type: ignore[type-arg]

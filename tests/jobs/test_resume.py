@@ -17,8 +17,8 @@ from app.db import engine_for
 from app.migrate import upgrade_head
 from app.models import Box, BoxSource, Job, JobChunk, JobStatus, Pair, TransferOutcome
 from app.services.ingest import ingest_bundle
-from tests.bundles import make_bundle
 from tests.robustness import live
+from tests.support.bundles import make_bundle
 
 N_PAIRS = 240
 CHUNK_PAIRS = 2

@@ -14,8 +14,8 @@ os.environ.setdefault("YOLO_CONFIG_DIR", tempfile.mkdtemp(prefix="knots-yolo-con
 os.environ["YOLO_OFFLINE"] = "1"
 
 from app.models import Box, BoxSource, DetectionModel  # noqa: E402
-from tests.bundles import CLASSES  # noqa: E402
 from tests.jobs.test_autolabel import wait_for  # noqa: E402
+from tests.support.bundles import CLASSES  # noqa: E402
 
 TRAIN = {"epochs": 1, "imgsz": 64, "batch": 4, "test_manual": True}
 

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from yolo_helpers import no_network
 
 from app.cli import cli
-from tests.bundles import CLASSES, make_bundle
+from tests.support.bundles import CLASSES, make_bundle
 
 pytest.importorskip("ultralytics")
 runner = CliRunner()

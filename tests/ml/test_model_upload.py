@@ -14,10 +14,10 @@ from fastapi.testclient import TestClient
 from yolo_helpers import CLASSES
 
 from app.core.errors import InputError
-from tests.accounts import bearer, make_user
 from tests.api.conftest import bundle_zip, session, settings, survey  # noqa: F401
 from tests.jobs.conftest import client  # noqa: F401
 from tests.jobs.test_autolabel import wait_for
+from tests.support.accounts import bearer, make_user
 
 
 class WritesAFile:

@@ -24,8 +24,8 @@ from app.config import Settings, get_settings
 from app.db import engine_for
 from app.models import DetectionModel
 from app.web.main import create_app
-from tests.accounts import bearer, make_user
-from tests.bundles import CLASSES, make_bundle, zip_folder
+from tests.support.accounts import bearer, make_user
+from tests.support.bundles import CLASSES, make_bundle, zip_folder
 
 # Uploads take raw bytes: random ones, and now and then a real zip header over garbage.
 for _media_type in ("application/zip", "application/octet-stream"):

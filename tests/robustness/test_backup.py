@@ -19,9 +19,9 @@ from app.db import engine_for
 from app.image_store import ImageStore
 from app.models import Box, BoxSource, SonarFrame
 from app.services.ingest import ingest_bundle
-from tests.accounts import bearer, make_user
-from tests.bundles import make_bundle
 from tests.robustness import live
+from tests.support.accounts import bearer, make_user
+from tests.support.bundles import make_bundle
 
 ROOT = Path(__file__).resolve().parents[2]
 

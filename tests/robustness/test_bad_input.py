@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.config import Settings
-from tests.bundles import make_bundle
+from tests.support.bundles import make_bundle
 
 DEEP = 100_000  # far past Python's recursion limit
 

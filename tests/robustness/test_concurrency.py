@@ -7,7 +7,7 @@ import threading
 from fastapi.testclient import TestClient
 
 from app.config import Settings
-from tests.accounts import bearer, make_user
+from tests.support.accounts import bearer, make_user
 
 
 def _pair_id(client: TestClient, survey: dict) -> int:  # type: ignore[type-arg]

@@ -16,9 +16,9 @@ from app.config import Settings
 from app.db import engine_for
 from app.models import Box, BoxSource, Job, JobStatus
 from app.services.ingest import ingest_bundle
-from tests.accounts import bearer, make_user
-from tests.bundles import make_bundle
 from tests.robustness import live
+from tests.support.accounts import bearer, make_user
+from tests.support.bundles import make_bundle
 
 N_PAIRS = 160
 CHUNK_PAIRS = 2

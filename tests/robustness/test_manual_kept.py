@@ -11,8 +11,8 @@ from sqlmodel import Session, select
 from app.config import Settings, get_settings
 from app.models import Box, BoxRevision, BoxSource
 from app.web.main import create_app
-from tests.accounts import bearer, make_user
 from tests.jobs.test_autolabel import wait_for
+from tests.support.accounts import bearer, make_user
 
 
 @pytest.fixture

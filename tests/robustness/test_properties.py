@@ -33,8 +33,8 @@ from app.jobs.tasks.schemas import (
     TrainParams,
 )
 from app.models import Box, BoxSource, Survey
-from tests.bundles import CLASSES, N_BEAMS, N_RANGES, OPTICAL_H, OPTICAL_W, make_bundle
 from tests.robustness.fuzzing import fuzz_target
+from tests.support.bundles import CLASSES, N_BEAMS, N_RANGES, OPTICAL_H, OPTICAL_W, make_bundle
 
 # Derandomized: every run draws the same examples, so CI's verdict is repeatable; wider random search
 # is benchmarks/fuzz_api.py's job.

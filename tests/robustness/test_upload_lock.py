@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings, get_settings
 from app.web.main import create_app
-from tests.accounts import bearer, make_user
+from tests.support.accounts import bearer, make_user
 
 CHUNK = b"\0" * (64 * 1024)
 N_CHUNKS = 120  # 7.5 MiB,

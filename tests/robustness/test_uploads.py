@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.config import Settings
-from tests.bundles import make_bundle
+from tests.support.bundles import make_bundle
 
 
 def _zip_bytes(folder: Path, extra: list[tuple[zipfile.ZipInfo | str, bytes]] = ()) -> bytes:  # type: ignore[assignment]

@@ -17,8 +17,8 @@ from app.db import engine_for, write_session
 from app.migrate import upgrade_head
 from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, PairOrder, list_pairs
-from tests.bundles import make_bundle
 from tests.scale.rows import generate_survey
+from tests.support.bundles import make_bundle
 
 N_SURVEYS, PAIRS_PER_SURVEY = 4, 5_000
 FILTERS: list[dict[str, Any]] = [

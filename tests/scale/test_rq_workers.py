@@ -18,8 +18,8 @@ from app.jobs.rq_executor import RQExecutor
 from app.migrate import upgrade_head
 from app.models import Box, BoxSource, Job, JobChunk, JobKind, JobStatus, Pair, TransferOutcome
 from app.services.ingest import ingest_bundle
-from tests.bundles import make_bundle
-from tests.servers import REDIS_URL, ServerRun, stop_worker, wait_for
+from tests.support.bundles import make_bundle
+from tests.support.servers import REDIS_URL, ServerRun, stop_worker, wait_for
 
 N_PAIRS = 160
 CHUNK_PAIRS = 40

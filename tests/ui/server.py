@@ -90,7 +90,7 @@ def start_server(
             name="ui test survey",
         ),
     )
-    from tests.accounts import make_user
+    from tests.support.accounts import make_user
 
     data_dir = workdir / "data"
     data_dir.mkdir(parents=True, exist_ok=True)

@@ -158,8 +158,8 @@ def test_sign_in_page_returns_to_the_asked_page(browser: Any, server: Server) ->
 
 @pytest.mark.browser
 def test_upload_a_bundle_with_progress_and_see_problems(page: Any, server: Server, tmp_path: Path) -> None:
-    from tests.bundles import make_bundle
-    from tests.bundles import zip_folder as zip_bundle
+    from tests.support.bundles import make_bundle
+    from tests.support.bundles import zip_folder as zip_bundle
 
     page.expected_statuses.add(422)  # the broken upload is refused on purpose
     good = zip_bundle(make_bundle(tmp_path / "good", n_pairs=3), tmp_path / "good.zip")

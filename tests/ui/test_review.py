@@ -361,7 +361,7 @@ def test_optical_box_edit_reruns_the_transfer(page: Any, server: Server) -> None
 
 
 def test_a_viewer_can_look_but_not_edit(browser: Any, server: Server) -> None:
-    from tests.accounts import make_user
+    from tests.support.accounts import make_user
 
     make_user(server.db_url, "viewer-one", "viewer", "viewer password 1")
     context = browser.new_context(viewport={"width": 1366, "height": 768}, base_url=server.url)

@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 from app.config import Settings, get_settings
 from app.core.geometry import bearing_table_deg
 from app.web.main import create_app
-from tests.bundles import FOV_DEG, N_BEAMS, N_RANGES, RANGE_MAX_M, make_bundle, zip_folder
+from tests.support.bundles import FOV_DEG, N_BEAMS, N_RANGES, RANGE_MAX_M, make_bundle, zip_folder
 
 from .writers import GlfPing, write_glf
 
