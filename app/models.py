@@ -389,7 +389,9 @@ class BoxUpdate(BaseModel):
 
 class BoxPublic(BaseModel):
     modality: Modality
+    # `label` is the name used everywhere else (tables, core, exports); `cls` stays for existing clients.
     cls: str
+    label: str
     x0: float
     y0: float
     x1: float

@@ -64,6 +64,7 @@ def box_public(box: Box, user_names: dict[int, str] | None = None) -> BoxPublic:
         modality=box.modality,
         source=box.source,
         cls=box.label,
+        label=box.label,
         x0=box.x0,
         y0=box.y0,
         x1=box.x1,
@@ -404,9 +405,9 @@ def _survey_sizes(session: Session, survey_id: int) -> Survey:
 def _checked_coords(
     values: dict[str, Any], *, modality: Modality, survey: Survey, classes: list[str]
 ) -> dict[str, Any]:
-    if values["cls"] not in classes:
+    if values["label"] not in classes:
         raise InputError(
-            f"unknown class {values['cls']!r}; this survey has {', '.join(classes)}", field="cls"
+            f"unknown class {values['label']!r}; this survey has {', '.join(classes)}", field="cls"
         )
     width, height = (
         (survey.sonar_width, survey.sonar_height)
@@ -416,7 +417,7 @@ def _checked_coords(
     for name in ("x0", "y0", "x1", "y1"):
         if not math.isfinite(values[name]):
             raise InputError(f"{name} must be a finite number", field=name)
-    candidate = core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["cls"])
+    candidate = core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["label"])
     core_boxes.validate_box(candidate, width, height, where=f"{modality.value} box")
     # Keep the part inside the image; a box hanging over the edge is a drawing slip.
     values["x0"], values["x1"] = max(0.0, values["x0"]), min(float(width), values["x1"])
@@ -454,7 +455,7 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
             field="source",
         )
     values = _checked_coords(
-        data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}),
+        {"label": data.cls} | data.model_dump(include={"x0", "y0", "x1", "y1"}),
         modality=data.modality,
         survey=survey,
         classes=survey_classes(session=session, survey_id=survey.id),
@@ -464,7 +465,9 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
         survey_id=survey.id,
         modality=data.modality,
         source=data.source,
-        box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["cls"], data.score),
+        box=core_boxes.Box(
+            values["x0"], values["y0"], values["x1"], values["y1"], values["label"], data.score
+        ),
         geometry=_geometry_for(survey, data.modality),
         user_id=user_id,
     )
@@ -498,7 +501,9 @@ def update_box(
     assert survey.id is not None, "a stored survey has an id"
     changes = data.model_dump(exclude_unset=True, exclude={"version"})
     changes = {k: v for k, v in changes.items() if v is not None}
-    merged = {"cls": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
+    if "cls" in changes:  # the API's name for it
+        changes["label"] = changes.pop("cls")
+    merged = {"label": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
     values = _checked_coords(
         merged,
         modality=box.modality,
@@ -509,7 +514,6 @@ def update_box(
         values |= sonar_extents(
             (values["x0"], values["y0"], values["x1"], values["y1"]), survey_geometry(survey)
         )
-    values["label"] = values.pop("cls")
     before = snapshot(box)
     # Compare-and-set in SQL: two racing writers cannot both win.
     result = session.execute(

@@ -48,7 +48,7 @@ class Histogram:
 
 @dataclass(frozen=True)
 class RangePoint:
-    cls: str
+    label: str
     iou: float
     range_m: float
     frame: int
@@ -72,7 +72,7 @@ class IouSummary:
                 "counts": {name: list(c) for name, c in self.histogram.counts.items()},
             },
             "iou_vs_range": [
-                {"cls": p.cls, "iou": p.iou, "range_m": p.range_m, "frame": p.frame}
+                {"cls": p.label, "label": p.label, "iou": p.iou, "range_m": p.range_m, "frame": p.frame}
                 for p in self.iou_vs_range
             ],
             "n_false_positives": self.n_false_positives,

@@ -380,7 +380,7 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
         "boxes": [box_public(b, names).model_dump(mode="json") for b in boxes],
         "matches": matches,
         "misses": [
-            {"optical_box_id": o.optical_box_id, "reason": o.reason, "cls": o.label}
+            {"optical_box_id": o.optical_box_id, "reason": o.reason, "cls": o.label, "label": o.label}
             for o in outcomes
             if o.reason is not None
         ],
@@ -388,6 +388,7 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
             {
                 "optical_box_id": o.optical_box_id,
                 "class": o.label,
+                "label": o.label,
                 "col0": o.col0,
                 "col1": o.col1,
                 "bearing_deg0": o.bearing_deg0,
