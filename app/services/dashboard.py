@@ -22,6 +22,7 @@ from app.core.errors import InputError
 from app.core.geometry import SonarGeometry, SonarSpec
 from app.core.metrics import ALL, FrameBoxes, FrameMatching, match_frames, matching_table
 from app.core.optics import CameraModel
+from app.image_store import ImageStore
 from app.models import Box, BoxSource, Modality, Pair, ReviewStatus, SonarFrame, Survey
 from app.services.autolabel import (
     compute_transfer,
@@ -32,7 +33,6 @@ from app.services.autolabel import (
 )
 from app.services.confidence import BAD_IOU, PairCheck, review_curve
 from app.services.surveys import get_survey, survey_classes, survey_geometry
-from app.store import ImageStore
 
 HIST_BINS = 10
 MAX_COMPARE_PAIRS = 2000
@@ -48,7 +48,7 @@ class Histogram:
 
 @dataclass(frozen=True)
 class RangePoint:
-    cls: str
+    label: str
     iou: float
     range_m: float
     frame: int
@@ -72,7 +72,7 @@ class IouSummary:
                 "counts": {name: list(c) for name, c in self.histogram.counts.items()},
             },
             "iou_vs_range": [
-                {"cls": p.cls, "iou": p.iou, "range_m": p.range_m, "frame": p.frame}
+                {"cls": p.label, "label": p.label, "iou": p.iou, "range_m": p.range_m, "frame": p.frame}
                 for p in self.iou_vs_range
             ],
             "n_false_positives": self.n_false_positives,

@@ -10,9 +10,9 @@ from typer.testing import CliRunner
 
 from app.cli import cli
 from app.config import Settings, get_settings
-from app.main import create_app
-from tests.accounts import make_user
+from app.web.main import create_app
 from tests.api.conftest import settings  # noqa: F401
+from tests.support.accounts import make_user
 
 runner = CliRunner()
 OLD_PASSWORD = "correct horse battery"

@@ -72,7 +72,7 @@ def start_server(
     seed: int = 3,
     n_beams: int = 256,
     n_ranges: int = 600,
-    factory: str = "app.main:app_factory",
+    factory: str = "app.web.main:app_factory",
 ) -> Server:
     """Simulate a survey, start the server on it (``factory``), upload the bundle and auto-label it."""
     from app.core.sim.config import SimConfig
@@ -90,7 +90,7 @@ def start_server(
             name="ui test survey",
         ),
     )
-    from tests.accounts import make_user
+    from tests.support.accounts import make_user
 
     data_dir = workdir / "data"
     data_dir.mkdir(parents=True, exist_ok=True)
