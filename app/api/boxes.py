@@ -5,14 +5,43 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Response, status
+from pydantic import BaseModel, Field
 
 from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
-from app.models import BoxPublic, BoxUpdate, Modality
+from app.models import BoxCreate, BoxPublic, BoxUpdate, Modality
 from app.services.autolabel import retransfer_pair
-from app.services.boxes import accept_box, box_public, delete_box, get_box, update_box, user_names
+from app.services.boxes import (
+    accept_box,
+    box_public,
+    create_sonar_boxes,
+    delete_box,
+    get_box,
+    update_box,
+    user_names,
+)
 from app.services.pairs import box_answer
 
 router = APIRouter(prefix="/api/boxes", tags=["boxes"])
+MAX_BATCH = 1000
+
+
+class PairBoxCreate(BoxCreate):
+    pair_id: int
+
+
+class BoxesCreate(BaseModel):
+    boxes: list[PairBoxCreate] = Field(min_length=1, max_length=MAX_BATCH)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def add_boxes(
+    body: BoxesCreate, session: WriteSessionDep, user_id: UserIdDep, names: ActorNamesDep
+) -> dict[str, Any]:
+    """Draw manual sonar boxes on several pairs of one survey in one transaction (accepting the
+    proposals of POST /api/pairs/{id}/boxes/{box_id}/propagate); all or none are written."""
+    items = [(b.pair_id, BoxCreate(**b.model_dump(exclude={"pair_id"}))) for b in body.boxes]
+    boxes = create_sonar_boxes(session=session, items=items, user_id=user_id)
+    return {"data": [box_public(b, names) for b in boxes], "count": len(boxes)}
 
 
 @router.get("/{box_id}", response_model=BoxPublic)

@@ -22,6 +22,7 @@ from app.services.pairs import (
     pair_detail,
     set_review,
 )
+from app.services.propagate import MAX_PROPAGATE, propose_next
 
 router = APIRouter(tags=["pairs"])
 
@@ -119,3 +120,17 @@ def add_box(
     pair = get_pair(session=session, pair_id=pair_id)
     box = create_box(session=session, pair=pair, data=body, user_id=user_id)
     return box_answer(session=session, store=store, box=box, names=names)
+
+
+@router.post("/api/pairs/{pair_id}/boxes/{box_id}/propagate")
+def propagate(
+    pair_id: int,
+    box_id: int,
+    session: SessionDep,
+    store: ImageStoreDep,
+    count: int = Query(default=10, ge=1, le=MAX_PROPAGATE, description="how many next pairs to search"),
+) -> dict[str, Any]:
+    """Proposals for a sonar box's object in the next `count` pairs (re-found near its range and
+    bearing, following its motion), in pair order with match scores. Writes nothing: accept them
+    through POST /api/pairs/{id}/boxes or POST /api/boxes."""
+    return propose_next(session=session, store=store, pair_id=pair_id, box_id=box_id, count=count)

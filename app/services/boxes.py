@@ -472,6 +472,63 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
     return commit_keeping(session, get_box(session=session, box_id=box_id))
 
 
+def create_sonar_boxes(
+    *, session: Session, items: Sequence[tuple[int, BoxCreate]], user_id: int | None
+) -> list[Box]:
+    """Add manual sonar boxes to several pairs of one survey in one transaction (accepting proposals
+    over the next pairs): every box is checked first, so a bad one writes none."""
+    if not items:
+        return []
+    pair_ids = sorted({pair_id for pair_id, _ in items})
+    pairs = {
+        p.id: p for p in session.execute(select(Pair).where(col(Pair.id).in_(pair_ids))).scalars()
+    }
+    rows = []
+    survey: Survey | None = None
+    classes: list[str] = []
+    for position, (pair_id, data) in enumerate(items):
+        where = f"boxes[{position}]"
+        pair = pairs.get(pair_id)
+        if pair is None:
+            raise InputError(f"{where}: pair {pair_id} not found", field="pair_id")
+        if survey is None:
+            survey = _survey_sizes(session, pair.survey_id)
+            assert survey.id is not None, "a stored survey has an id"
+            classes = survey_classes(session=session, survey_id=survey.id)
+        elif pair.survey_id != survey.id:
+            raise InputError(f"{where}: pair {pair_id} is in another survey; send one survey at a time",
+                             field="pair_id")
+        if data.modality != Modality.sonar or data.source != BoxSource.manual:
+            raise InputError(
+                f"{where}: only manual sonar boxes are written together; draw an optical box on its pair",
+                field="modality",
+            )
+        try:
+            values = _checked_coords(
+                data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}),
+                modality=Modality.sonar, survey=survey, classes=classes,
+            )
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}", field=exc.problems[0].field) from None
+        assert survey.id is not None and pair.id is not None
+        rows.append(box_row(
+            pair_id=pair.id,
+            survey_id=survey.id,
+            modality=Modality.sonar,
+            source=BoxSource.manual,
+            box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["cls"]),
+            geometry=survey_geometry(survey),
+            user_id=user_id,
+        ))
+    ids = insert_boxes(session=session, rows=rows, action="create", user_id=user_id)
+    session.flush()
+    boxes = list(session.execute(select(Box).where(col(Box.id).in_(ids)).order_by(col(Box.id))).scalars())
+    for box in boxes:
+        session.expunge(box)
+    session.commit()
+    return boxes
+
+
 def _geometry_for(survey: Survey, modality: Modality) -> SonarGeometry | None:
     return survey_geometry(survey) if modality == Modality.sonar else None
 
