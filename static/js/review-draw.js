@@ -158,6 +158,7 @@ export function createDrawing(page) {
         below: b.source !== "manual",
         textColour: extraAuto.has(b.key) || missedManual.has(b.key) ? PALETTE.miss : colour });
     }
+    page.propagate?.draw(ctx, pane);
     drawDragged(ctx, pane, PALETTE.manual);
   }
 

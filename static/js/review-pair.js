@@ -217,7 +217,10 @@ export class PairView {
   newStore() {
     const page = this.page;
     const store = new BoxStore(api, {
-      onChange: () => { if (store === this.store) page.draw.drawAll(); else page.side.renderSaveState(); },
+      onChange: () => {
+        page.propagate?.supersede(store);
+        if (store === this.store) page.draw.drawAll(); else page.side.renderSaveState();
+      },
       onSaved: (key, box, prev, retransferred) => {
         // The cached detail of this pair no longer matches the server.
         this.cache.delete(store.pairId);
@@ -268,6 +271,7 @@ export class PairView {
     window.knotsReview.shownId = d.id;
     document.body.dataset.pairId = String(d.id);
     announce(`Pair ${d.index ?? d.id}: ${this.store.list().filter((b) => b.modality === "sonar").length} sonar boxes, ${d.review?.status || "unreviewed"}`);
+    page.propagate?.onShow();
     this.prefetch(d);
   }
 

@@ -7,7 +7,7 @@ const KEY = "knots.review";
 export const COLOUR_MAPS = ["grey", "amber"];
 const DEFAULTS = {
   view: "polar", undistort: false, stage: "image", gain: 1, contrast: 1, showBands: true,
-  autoContrast: true, rangeGain: false, colourMap: "grey",
+  autoContrast: true, rangeGain: false, colourMap: "grey", propagateCount: 10,
 };
 const CHECK = {
   view: (v) => v === "polar" || v === "fan",
@@ -15,6 +15,7 @@ const CHECK = {
   gain: (v) => Number.isFinite(v) && v >= 0.2 && v <= 6,
   contrast: (v) => Number.isFinite(v) && v >= 0.2 && v <= 4,
   colourMap: (v) => COLOUR_MAPS.includes(v),
+  propagateCount: (v) => Number.isInteger(v) && v >= 1 && v <= 50,
 };
 
 export class Settings {

@@ -6,6 +6,7 @@
 //   review-draw.js      drawing both canvases (sonar-display.js recolours the sonar frame)
 //   review-pointer.js   the mouse; review-keys.js the keys and the help overlay
 //   review-edit.js      selection and edits (through store.js); review-side.js the side panel
+//   review-propagate.js a corrected box proposed in the next pairs, accepted pair by pair or all at once
 //   history.js          the history panel, restoring through the box store
 
 import { api, serverTimings } from "./api.js";
@@ -16,6 +17,7 @@ import { createEdit } from "./review-edit.js";
 import { bindKeys, keyTable, renderHelp } from "./review-keys.js";
 import { PairView } from "./review-pair.js";
 import { createPointer } from "./review-pointer.js";
+import { createPropagate } from "./review-propagate.js";
 import { COLOUR_MAPS, Settings } from "./review-settings.js";
 import { createSide, status } from "./review-side.js";
 
@@ -37,6 +39,7 @@ page.side = createSide(page);
 page.draw = createDrawing(page);
 page.edit = createEdit(page);
 page.pointer = createPointer(page);
+page.propagate = createPropagate(page);
 
 // ---- toolbar ---------------------------------------------------------------------------------
 
@@ -89,6 +92,11 @@ function bindControls() {
   on("#auto-contrast", "change", (ev) => page.controls.setDisplay("autoContrast", ev.target.checked));
   on("#range-gain", "change", (ev) => page.controls.setDisplay("rangeGain", ev.target.checked));
   on("#colour-map", "change", (ev) => page.controls.setDisplay("colourMap", ev.target.value));
+  on("#propagate-count", "change", (ev) => {
+    const n = Math.round(Number(ev.target.value));
+    if (Number.isFinite(n) && n >= 1 && n <= 50) settings.set("propagateCount", n);
+    ev.target.value = String(settings.propagateCount);
+  });
   on("#sel-class", "change", (ev) => edit.setClass(ev.target.value));
   for (const f of ["x0", "y0", "x1", "y1"]) {
     on(`#sel-${f}`, "change", (ev) => {
@@ -108,6 +116,7 @@ function bindControls() {
   $("#auto-contrast").checked = settings.autoContrast;
   $("#range-gain").checked = settings.rangeGain;
   $("#colour-map").value = settings.colourMap;
+  $("#propagate-count").value = String(settings.propagateCount);
   window.addEventListener("popstate", (ev) => { if (ev.state?.id) pair.show(ev.state.id, { push: false }); });
   window.addEventListener("pagehide", () => settings.save());
   window.addEventListener("beforeunload", (ev) => {
@@ -165,6 +174,8 @@ window.knotsReview.api = { go: (d) => pair.go(d), showPair: (id, o) => pair.show
   sonarFrame: () => page.panes.sonar.image,
   redraw: () => page.draw.drawNow(),
   pending: () => pair.pendingSaves(),
+  /** Proposals from a followed box: those on the pair on screen, and how many pairs hold some. */
+  proposals: () => page.propagate.list(), proposalPairs: () => page.propagate.pending(),
   settle: () => pair.settle() };
 
 pair.show(DATA.pair_id, { push: false }).then(() => {
