@@ -16,25 +16,27 @@ const FIELDS = ["x0", "y0", "x1", "y1"];
 export function createPropagate(page) {
   const byPair = new Map();   // pair id -> [{ track, cls, x0, y0, x1, y1, score }]
   let tracks = 0;
+  const fromProposals = new Set();   // store keys of boxes accepted from proposals
 
   const here = () => byPair.get(page.pair.detail?.id) || [];
   const set = (pairId, list) => { if (list.length) byPair.set(pairId, list); else byPair.delete(pairId); };
 
-  /** Ask for proposals for the selected sonar box over the next `settings.propagateCount` pairs. */
-  async function propose() {
-    const { pair, settings } = page;
-    const store = pair.store, d = pair.detail;
-    const key = page.selection.key;
-    const b = key ? store.get(key) : null;
-    if (!b || b.modality !== "sonar") { status("select the corrected sonar box first, then press t"); return; }
-    if (page.data.can_edit === false) { pair.sayReadOnly(); return; }
+  // Requests under way, for tests and benchmarks to wait on.
+  let busy = 0;
+  const tracked = (fn) => async (...args) => {
+    busy++;
+    try { return await fn(...args); } finally { busy--; }
+  };
+
+  /** Follow one saved sonar box of the pair on screen; returns how many pairs got a proposal, or null. */
+  async function follow(store, d, key) {
     await store.settle();
     const saved = store.get(key);
-    if (!saved?.id) { status("the box is not saved yet; try again in a moment", "error"); return; }
+    if (!saved?.id) { status("the box is not saved yet; try again in a moment", "error"); return null; }
     let res;
     try {
-      res = await api.post(`/api/pairs/${d.id}/boxes/${saved.id}/propagate?count=${settings.propagateCount}`);
-    } catch (err) { status(`could not propose the box in the next pairs: ${err.message}`, "error"); return; }
+      res = await api.post(`/api/pairs/${d.id}/boxes/${saved.id}/propagate?count=${page.settings.propagateCount}`);
+    } catch (err) { status(`could not propose the box in the next pairs: ${err.message}`, "error"); return null; }
     const track = ++tracks;
     // The same object followed before (its old proposals overlap the new ones): its later proposals go.
     const replaced = new Set();
@@ -47,11 +49,38 @@ export function createPropagate(page) {
       list.push({ track, cls: p.cls, score: p.score, ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) });
       byPair.set(p.pair_id, list);
     }
-    const n = res.proposals.length;
-    const why = res.stopped ? ` (stopped: ${res.stopped})` : "";
-    status(`proposed the ${b.cls} box in ${n} next pair${n === 1 ? "" : "s"}${why}; n to walk, y accepts, Shift+Y accepts all`);
-    window.knotsReview.proposed = (window.knotsReview.proposed || 0) + 1;
     page.draw.drawAll();
+    return { n: res.proposals.length, stopped: res.stopped };
+  }
+
+  /** Ask for proposals for the selected sonar box over the next `settings.propagateCount` pairs. */
+  async function propose() {
+    const { pair } = page;
+    const key = page.selection.key;
+    const b = key ? pair.store.get(key) : null;
+    if (!b || b.modality !== "sonar") { status("select the corrected sonar box first, then press t (or Shift+T for all)"); return; }
+    if (page.data.can_edit === false) { pair.sayReadOnly(); return; }
+    const res = await follow(pair.store, pair.detail, key);
+    if (!res) return;
+    const why = res.stopped ? ` (stopped: ${res.stopped})` : "";
+    status(`proposed the ${b.cls} box in ${res.n} next pair${res.n === 1 ? "" : "s"}${why}; n to walk, y accepts, Shift+Y accepts all`);
+  }
+
+  /** The same for every manual sonar box of the pair but those accepted from proposals here. */
+  async function proposeAll() {
+    const { pair } = page;
+    if (page.data.can_edit === false) { pair.sayReadOnly(); return; }
+    const store = pair.store, d = pair.detail;
+    const keys = store.list().filter((b) => b.modality === "sonar" && b.source === "manual" && !fromProposals.has(b.key))
+      .map((b) => b.key);
+    if (!keys.length) { status("no corrected sonar box on this pair to propose"); return; }
+    let pairs = 0;
+    for (const key of keys) {
+      const res = await follow(store, d, key);
+      if (!res) return;
+      pairs = Math.max(pairs, res.n);
+    }
+    status(`proposed ${keys.length} box${keys.length === 1 ? "" : "es"} over up to ${pairs} next pairs; y accepts, Shift+Y accepts all`);
   }
 
   /** Accept the proposals on this pair as manual boxes (through the store: undoable); returns how many. */
@@ -62,7 +91,10 @@ export function createPropagate(page) {
     const store = page.pair.store;
     let key = null;
     byPair.delete(page.pair.detail.id);
-    for (const p of list) key = store.create({ modality: "sonar", cls: p.cls, x0: p.x0, y0: p.y0, x1: p.x1, y1: p.y1 });
+    for (const p of list) {
+      key = store.create({ modality: "sonar", cls: p.cls, x0: p.x0, y0: p.y0, x1: p.x1, y1: p.y1 });
+      fromProposals.add(key);
+    }
     page.edit.select(key);
     status(`accepted ${list.length} proposed box${list.length === 1 ? "" : "es"}`);
     return list.length;
@@ -112,9 +144,11 @@ export function createPropagate(page) {
     if (n) status(`${n} proposed box${n === 1 ? "" : "es"} here (dashed): y accepts, Shift+Y accepts all remaining, x drops`);
   }
 
-  /** What tests read: this pair's proposals, and how many pairs still hold some. */
+  /** What tests read: this pair's proposals, every pair's (by pair id), how many pairs hold some. */
   const list = () => here().map((p) => ({ ...p }));
+  const all = () => Object.fromEntries([...byPair].map(([id, l]) => [id, l.map((p) => ({ ...p }))]));
   const pending = () => byPair.size;
 
-  return { propose, acceptHere, acceptAll, dismissHere, supersede, draw, onShow, list, pending };
+  return { propose: tracked(propose), proposeAll: tracked(proposeAll), acceptHere, acceptAll: tracked(acceptAll), dismissHere, supersede, draw, onShow,
+    list, all, pending, busy: () => busy };
 }

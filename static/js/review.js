@@ -176,6 +176,7 @@ window.knotsReview.api = { go: (d) => pair.go(d), showPair: (id, o) => pair.show
   pending: () => pair.pendingSaves(),
   /** Proposals from a followed box: those on the pair on screen, and how many pairs hold some. */
   proposals: () => page.propagate.list(), proposalPairs: () => page.propagate.pending(),
+  allProposals: () => page.propagate.all(), proposing: () => page.propagate.busy(),
   settle: () => pair.settle() };
 
 pair.show(DATA.pair_id, { push: false }).then(() => {
