@@ -8,9 +8,11 @@ window, every truth sonar box must end up with a manual box at IOU >= 0.7, by th
 
 - without propagation: draw each missing box (one drag), with a class key where the class differs;
 - with propagation: the same, plus `Shift+T` once on a pair where boxes were drawn (each is
-  proposed over the next `--count` pairs); on a pair with proposals, a proposal at IOU >= 0.7 is taken instead of a drawing, with `y`
-  for the pair, or `Shift+Y` once when every pending proposal is right; a wrong proposal is
-  superseded by the box drawn over it, or dropped with `x` when it lies on no object.
+  proposed over the next `--count` pairs); on a pair with proposals, a proposal at IOU >= 0.7 is
+  taken instead of a drawing, with `y` for the pair, or `Shift+Y` once when every pending proposal
+  is right (on this pair and the later ones: it leaves earlier pairs alone); a wrong proposal is
+  superseded by the box drawn over it; a pair with a proposal on no object gets all its boxes
+  drawn (`y` would accept that one too), its proposals left unaccepted, so never written.
 
 A drag = 1 action, a key = 1 action. Moving to the next pair (`n`, 49 times) is counted apart, and
 in the total. Accepting an automatic box (`a`) costs what a drawing does, so the survey is not
@@ -64,11 +66,11 @@ def truth_boxes(
 def start(work: Path, bundle: Path) -> tuple[subprocess.Popen[bytes], httpx.Client, str, list[int]]:
     """The real server on a free loopback port, with the bundle uploaded twice (one survey per run)."""
     from tests.accounts import make_user
-    from tests.ui.server import USER, free_port, zip_folder
+    from tests.ui.server import PASSWORD, USER, free_port, zip_folder
 
     data_dir = work / "data"
     data_dir.mkdir(parents=True, exist_ok=True)
-    token = make_user(f"sqlite:///{(data_dir / 'knots.db').resolve()}", USER, "admin", "correct horse battery")
+    token = make_user(f"sqlite:///{(data_dir / 'knots.db').resolve()}", USER, "admin", PASSWORD)
     port = free_port()
     env = {**os.environ, "KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
     log = open(work / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
@@ -107,6 +109,7 @@ class Reviewer:
         self.by_key: dict[str, int] = {}
         self.cls = classes[0]  # the class of new boxes (the page starts with the first)
         self.drawn_ious: list[float] = []
+        self.visited: set[int] = set()
         self.accepted = 0
 
     def key(self, name: str, kind: str = "key") -> None:
@@ -137,6 +140,7 @@ class Reviewer:
                manual_later: dict[int, list[dict[str, Any]]], last: bool) -> None:
         page = self.page
         page.wait_for_function(f"window.knotsReview.shownId === {pair_id}", timeout=60000)
+        self.visited.add(pair_id)
         shown = page.evaluate(f"{R}.boxes()")
         manual = [b for b in shown if b["modality"] == "sonar" and b["source"] == "manual"]
         todo = [t for t in truth if not any(
@@ -153,12 +157,12 @@ class Reviewer:
                     taken.add(best)
                     good.append(p)
             to_draw = [t for k, t in enumerate(todo) if k not in taken]
-            # A wrong proposal on no object the reviewer will box stays unless dropped.
+            # A wrong proposal on no object the reviewer will box would be accepted by `y` too:
+            # then this pair's boxes are all drawn (proposals left unaccepted are never written).
             stray = [p for p in proposals if p not in good and not any(
                 t[0] == p["cls"] and iou(t[1], (p["x0"], p["y0"], p["x1"], p["y1"])) > SAME_OBJECT_IOU
                 for t in to_draw)]
             if stray:
-                self.key("x")
                 good, to_draw = [], todo
         else:
             to_draw = todo
@@ -180,8 +184,8 @@ class Reviewer:
         """Whether every proposal still pending on the later pairs is a right box of an unboxed object."""
         for key, proposals in self.page.evaluate(f"{R}.allProposals()").items():
             pid = int(key)
-            if pid == pair_id:
-                continue
+            if pid == pair_id or (pid in later and pid in self.visited):
+                continue  # Shift+Y writes this pair's and the later pairs' proposals only
             if pid not in later:
                 return False  # beyond the window
             objects = [t for t in later[pid] if not any(

@@ -42,7 +42,7 @@ export function keyTable(page) {
     { keys: ["t"], show: "t / Shift+T", does: "propose the selected (corrected) sonar box in the next pairs, following its object / every box corrected here (how many: Display menu)",
       run: () => { page.propagate.propose(); } },
     { keys: ["T"], show: null, run: () => { page.propagate.proposeAll(); } },
-    { keys: ["y"], show: "y / Shift+Y", does: "accept the proposed (dashed) boxes on this pair / on every pair at once",
+    { keys: ["y"], show: "y / Shift+Y", does: "accept the proposed (dashed) boxes on this pair / on this pair and every later one at once",
       run: () => { page.propagate.acceptHere(); } },
     { keys: ["Y"], show: null, run: () => { page.propagate.acceptAll(); } },
     { keys: ["x"], show: "x", does: "drop the proposed boxes on this pair", run: () => page.propagate.dismissHere() },

@@ -46,7 +46,7 @@ export function createPropagate(page) {
     for (const [pairId, list] of [...byPair]) set(pairId, list.filter((q) => !replaced.has(q.track)));
     for (const p of res.proposals) {
       const list = byPair.get(p.pair_id) || [];
-      list.push({ track, cls: p.cls, score: p.score, ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) });
+      list.push({ track, index: p.index, cls: p.cls, score: p.score, ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) });
       byPair.set(p.pair_id, list);
     }
     page.draw.drawAll();
@@ -100,12 +100,13 @@ export function createPropagate(page) {
     return list.length;
   }
 
-  /** Accept this pair's proposals and every remaining one on the following pairs, in one request. */
+  /** Accept this pair's proposals and every one on the pairs after it, in one request (those left
+   * behind on earlier pairs are not written). */
   async function acceptAll() {
     if (page.data.can_edit === false) { page.pair.sayReadOnly(); return; }
-    const current = page.pair.detail.id;
+    const { id: current, index } = page.pair.detail;
     const n = here().length ? acceptHere() : 0;
-    const rest = [...byPair].filter(([pairId]) => pairId !== current);
+    const rest = [...byPair].filter(([pairId, list]) => pairId !== current && list[0].index > index);
     const boxes = rest.flatMap(([pairId, list]) => list.map((p) => ({ pair_id: pairId, modality: "sonar", cls: p.cls,
       ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) })));
     if (!boxes.length) { if (!n) status("no proposal left to accept"); return; }
