@@ -8,8 +8,9 @@ so that speckle, which is new in every ping, does not take part. The patch is ta
 each frame where it was found (blended with the reviewer's, ``keep_first``), so the track follows
 the object as its echo changes; the match is then pulled ``recentre`` of the way to where the
 echo's centroid puts the box (as the reviewer placed it about the echo), which stops the small
-errors of the correlation adding up over the pings. The box keeps the corrected box's size. A
-match under ``min_score`` ends the track, and says so.
+errors of the correlation adding up over the pings. The box keeps the corrected box's size
+(scaling it with the echo's measured extent shortened the runs of right proposals). A match under
+``min_score`` ends the track, and says so.
 
 On simulated surveys (512 x 1500 frames) 81 % of the proposals one ping on are at IOU >= 0.7
 against the truth, 50 % over ten pings; recentring lengthened the run of right proposals from 3.1
