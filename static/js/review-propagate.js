@@ -1,7 +1,8 @@
 // Corrections carried to the next pings: the selected sonar box is followed through the next pairs
 // of the survey (POST /api/pairs/{id}/boxes/{box_id}/propagate) and proposed there, drawn dashed.
 // Nothing is written until the reviewer accepts: this pair's proposals through the box store (one
-// undo step each), or every remaining one at once (POST /api/boxes, one transaction).
+// undo step each), or those and every one on the later pairs at once (POST /api/boxes, one
+// transaction).
 
 import { api } from "./api.js";
 import { iou } from "./geometry.js";
@@ -14,7 +15,7 @@ const SAME_OBJECT_IOU = 0.3;
 const FIELDS = ["x0", "y0", "x1", "y1"];
 
 export function createPropagate(page) {
-  const byPair = new Map();   // pair id -> [{ track, cls, x0, y0, x1, y1, score }]
+  const byPair = new Map();   // pair id -> [{ track, index, cls, x0, y0, x1, y1, score }]
   let tracks = 0;
   const fromProposals = new Set();   // store keys of boxes accepted from proposals
 
@@ -28,7 +29,7 @@ export function createPropagate(page) {
     try { return await fn(...args); } finally { busy--; }
   };
 
-  /** Follow one saved sonar box of the pair on screen; returns how many pairs got a proposal, or null. */
+  /** Follow one saved sonar box of the pair on screen: { n: pairs proposed, stopped: why }, or null. */
   async function follow(store, d, key) {
     await store.settle();
     const saved = store.get(key);
