@@ -9,13 +9,13 @@ from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.core.follow import follow_box
+from app.image_store import ImageStore
 from app.models import Modality, Pair, SonarFrame, Survey
 from app.services.autolabel import read_grey
 from app.services.boxes import get_box
 from app.services.errors import found
 from app.services.pairs import get_pair
 from app.services.surveys import survey_geometry
-from app.image_store import ImageStore
 
 MAX_PROPAGATE = 50
 
