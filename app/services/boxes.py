@@ -508,7 +508,7 @@ def create_sonar_boxes(
             )
         try:
             values = _checked_coords(
-                data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}),
+                {"label": data.cls} | data.model_dump(include={"x0", "y0", "x1", "y1"}),
                 modality=Modality.sonar, survey=survey, classes=classes,
             )
         except InputError as exc:
@@ -519,7 +519,7 @@ def create_sonar_boxes(
             survey_id=survey.id,
             modality=Modality.sonar,
             source=BoxSource.manual,
-            box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["cls"]),
+            box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["label"]),
             geometry=survey_geometry(survey),
             user_id=user_id,
         ))
