@@ -13,9 +13,11 @@ KEEP_HEADLESS_OPENCV = if $(BIN)/pip show -q opencv-python 2>/dev/null; then \
 
 .PHONY: install ml demo test bench lint clean browser
 
+# uv (from PyPI) installs the serving set in about 20 s where pip takes about 3 minutes on a fresh
+# machine; pip does it where uv cannot. Training (`make ml`) stays with pip: its torch comes from disk.
 $(SERVE_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv --system-site-packages $(VENV)
-	$(BIN)/pip install -q -e .
+	($(BIN)/pip install -q uv && $(BIN)/uv pip install -q --python $(BIN)/python -e .) || $(BIN)/pip install -q -e .
 	touch $(SERVE_STAMP)
 
 $(ML_STAMP): pyproject.toml
