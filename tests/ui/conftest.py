@@ -13,7 +13,7 @@ from tests.ui.server import CHROMIUM, CHROMIUM_ARGS, Server, sign_in, start_serv
 
 @pytest.fixture(scope="session")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    srv = start_server(tmp_path_factory.mktemp("ui"), pairs=12, seed=3)
+    srv = start_server(tmp_path_factory.mktemp("ui"), pairs=16, seed=3)
     yield srv
     srv.stop()
 
