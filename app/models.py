@@ -6,7 +6,8 @@ from datetime import UTC, datetime
 from enum import StrEnum
 from typing import Any
 
-from pydantic import BaseModel
+import pydantic
+from pydantic import BaseModel, ValidationInfo, field_validator, model_validator
 from sqlalchemy import JSON, Column, Index, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
@@ -345,7 +346,7 @@ class Box(BoxBase, table=True):
     id: int | None = Field(default=None, primary_key=True)
     pair_id: int = Field(foreign_key="pair.id", ondelete="CASCADE")
     survey_id: int = Field(foreign_key="survey.id", ondelete="CASCADE")
-    # The class name (the API calls it `cls`; a SQLModel field cannot be named so).
+    # The class name (requests may still send it as the deprecated `cls`).
     label: str
     source: BoxSource
     score: float | None = None
@@ -367,9 +368,44 @@ class Box(BoxBase, table=True):
     bearing_deg_hi: float | None = None
 
 
-class BoxCreate(BaseModel):
+CLS_ALIAS = "Deprecated alias of `label`, still accepted; send `label`."
+
+
+def label_of(label: str | None, cls: str | None) -> str | None:
+    """The class a request names as `label` or as the deprecated `cls`; given both, they must agree."""
+    if label is not None and cls is not None and label != cls:
+        raise ValueError(
+            f"cls {cls!r} differs from label {label!r}; send label alone (cls is its deprecated alias)"
+        )
+    return label if label is not None else cls
+
+
+def cls_field() -> Any:
+    """The optional `cls` of a request, marked deprecated in the OpenAPI schema."""
+    return pydantic.Field(default=None, description=CLS_ALIAS, json_schema_extra={"deprecated": True})
+
+
+class ClsAlias(BaseModel):
+    """Reads the deprecated `cls` of a request as `label`; a subclass declares `label`, then `cls`."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _cls_as_label(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("label") is None and isinstance(data.get("cls"), str):
+            return {**data, "label": data["cls"]}
+        return data
+
+    @field_validator("cls", check_fields=False)
+    @classmethod
+    def _cls_agrees(cls, value: str | None, info: ValidationInfo) -> str | None:
+        label_of(info.data.get("label"), value)
+        return value
+
+
+class BoxCreate(ClsAlias):
     modality: Modality
-    cls: str
+    label: str
+    cls: str | None = cls_field()
     x0: float
     y0: float
     x1: float
@@ -378,9 +414,10 @@ class BoxCreate(BaseModel):
     score: float | None = None
 
 
-class BoxUpdate(BaseModel):
+class BoxUpdate(ClsAlias):
     version: int
-    cls: str | None = None
+    label: str | None = None
+    cls: str | None = cls_field()
     x0: float | None = None
     y0: float | None = None
     x1: float | None = None
@@ -389,7 +426,7 @@ class BoxUpdate(BaseModel):
 
 class BoxPublic(BaseModel):
     modality: Modality
-    # `label` is the name used everywhere else (tables, core, exports); `cls` stays for existing clients.
+    # `label` is the class's name; `cls` repeats it, deprecated, for clients written before.
     cls: str
     label: str
     x0: float

@@ -43,7 +43,7 @@ def reviewer(
         start = time.perf_counter()
         made = client.post(
             f"/api/pairs/{pair_id}/boxes",
-            json={"modality": "sonar", "cls": "pot", "x0": 4, "y0": 10, "x1": 12, "y1": 40},
+            json={"modality": "sonar", "label": "pot", "x0": 4, "y0": 10, "x1": 12, "y1": 40},
         )
         latencies_ms.append((time.perf_counter() - start) * 1000)
         if made.status_code != 201:

@@ -107,7 +107,7 @@ class Reviewer:
         self.page, self.client, self.classes, self.propagate = page, client, classes, propagate
         self.actions = {"drag": 0, "key": 0, "next": 0}
         self.by_key: dict[str, int] = {}
-        self.cls = classes[0]  # the class of new boxes (the page starts with the first)
+        self.label = classes[0]  # the class of new boxes (the page starts with the first)
         self.drawn_ious: list[float] = []
         self.visited: set[int] = set()
         self.accepted = 0
@@ -120,7 +120,7 @@ class Reviewer:
     def wait_quiet(self) -> None:
         self.page.wait_for_function(f"{R}.proposing() === 0", timeout=60000)
 
-    def draw(self, cls: str, box: Xyxy) -> None:
+    def draw(self, label: str, box: Xyxy) -> None:
         x0, y0 = self.page.evaluate(f"{R}.pagePoint('sonar', {box[0]}, {box[1]})")
         x1, y1 = self.page.evaluate(f"{R}.pagePoint('sonar', {box[2]}, {box[3]})")
         self.page.mouse.move(x0, y0)
@@ -130,9 +130,9 @@ class Reviewer:
         self.page.mouse.up()
         self.page.keyboard.up("Shift")
         self.actions["drag"] += 1
-        if cls != self.cls:
-            self.key(str(self.classes.index(cls) + 1))  # the drawn box is selected: this sets its class
-            self.cls = cls
+        if label != self.label:
+            self.key(str(self.classes.index(label) + 1))  # the drawn box is selected: this sets its class
+            self.label = label
         drawn = self.page.evaluate(f"{R}.selected()")
         self.drawn_ious.append(iou(box, (drawn["x0"], drawn["y0"], drawn["x1"], drawn["y1"])))
 
@@ -144,14 +144,15 @@ class Reviewer:
         shown = page.evaluate(f"{R}.boxes()")
         manual = [b for b in shown if b["modality"] == "sonar" and b["source"] == "manual"]
         todo = [t for t in truth if not any(
-            m["cls"] == t[0] and iou(t[1], (m["x0"], m["y0"], m["x1"], m["y1"])) >= GOOD_IOU for m in manual)]
+            m["label"] == t[0] and iou(t[1], (m["x0"], m["y0"], m["x1"], m["y1"])) >= GOOD_IOU
+            for m in manual)]
         good: list[dict[str, Any]] = []
         if self.propagate:
             proposals = page.evaluate(f"{R}.proposals()")
             taken: set[int] = set()
             for p in sorted(proposals, key=lambda q: -q["score"]):
                 box = (p["x0"], p["y0"], p["x1"], p["y1"])
-                best = max((k for k in range(len(todo)) if k not in taken and todo[k][0] == p["cls"]),
+                best = max((k for k in range(len(todo)) if k not in taken and todo[k][0] == p["label"]),
                            key=lambda k: iou(todo[k][1], box), default=None)
                 if best is not None and iou(todo[best][1], box) >= GOOD_IOU:
                     taken.add(best)
@@ -160,14 +161,14 @@ class Reviewer:
             # A wrong proposal on no object the reviewer will box would be accepted by `y` too:
             # then this pair's boxes are all drawn (proposals left unaccepted are never written).
             stray = [p for p in proposals if p not in good and not any(
-                t[0] == p["cls"] and iou(t[1], (p["x0"], p["y0"], p["x1"], p["y1"])) > SAME_OBJECT_IOU
+                t[0] == p["label"] and iou(t[1], (p["x0"], p["y0"], p["x1"], p["y1"])) > SAME_OBJECT_IOU
                 for t in to_draw)]
             if stray:
                 good, to_draw = [], todo
         else:
             to_draw = todo
-        for cls, box in sorted(to_draw, key=lambda t: t[0] != self.cls):
-            self.draw(cls, box)
+        for label, box in sorted(to_draw, key=lambda t: t[0] != self.label):
+            self.draw(label, box)
         if self.propagate and to_draw and not last:
             self.key("T")  # every box drawn here, followed to the next pairs
             self.wait_quiet()
@@ -189,12 +190,12 @@ class Reviewer:
             if pid not in later:
                 return False  # beyond the window
             objects = [t for t in later[pid] if not any(
-                m["cls"] == t[0] and iou(t[1], (m["x0"], m["y0"], m["x1"], m["y1"])) >= GOOD_IOU
+                m["label"] == t[0] and iou(t[1], (m["x0"], m["y0"], m["x1"], m["y1"])) >= GOOD_IOU
                 for m in manual_later.get(pid, []))]
             used: set[int] = set()
             for p in proposals:
                 box = (p["x0"], p["y0"], p["x1"], p["y1"])
-                match = [k for k, t in enumerate(objects) if k not in used and t[0] == p["cls"]
+                match = [k for k, t in enumerate(objects) if k not in used and t[0] == p["label"]
                          and iou(t[1], box) >= GOOD_IOU]
                 if not match:
                     return False
@@ -210,7 +211,7 @@ def coverage(
     for pid, objects in zip(ids, truth, strict=True):
         manual = [b for b in client.get(f"/api/pairs/{pid}").json()["boxes"]
                   if b["source"] == "manual" and b["modality"] == "sonar"]
-        boxes = [(b["cls"], (b["x0"], b["y0"], b["x1"], b["y1"])) for b in manual]
+        boxes = [(b["label"], (b["x0"], b["y0"], b["x1"], b["y1"])) for b in manual]
         total += len(objects)
         covered += sum(any(c == t[0] and iou(t[1], m) >= GOOD_IOU for c, m in boxes) for t in objects)
         extra += sum(not any(c == t[0] and iou(t[1], m) > SAME_OBJECT_IOU for t in objects) for c, m in boxes)

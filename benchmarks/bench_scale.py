@@ -264,9 +264,9 @@ def _serve_and_measure(
             {"status": "unreviewed"},
             {"has_manual": "true"},
             {"iou_below": 0.5},
-            {"cls": "pot"},
+            {"label": "pot"},
             {"disagree": "true"},
-            {"status": "reviewed", "cls": "pan"},
+            {"status": "reviewed", "label": "pan"},
         ]
         with httpx.Client(base_url=base, timeout=60) as probe:
             url = f"/api/surveys/{survey_id}/pairs"

@@ -262,7 +262,7 @@ def bench_latency(
             {"status": "unreviewed"},
             {"has_manual": "true"},
             {"iou_below": 0.5},
-            {"cls": "pot"},
+            {"label": "pot"},
             {"disagree": "true"},
             {"t_from": 1500, "t_to": 2500},
         ]

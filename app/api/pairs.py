@@ -7,7 +7,8 @@ from typing import Any
 from fastapi import APIRouter, Query, Response, status
 from pydantic import BaseModel, Field
 
-from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
+from app.core.errors import InputError
+from app.models import CLS_ALIAS, BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate, label_of
 from app.services.autolabel import retransfer_pair
 from app.services.boxes import create_box
 from app.services.pairs import (
@@ -39,7 +40,8 @@ async def read_pairs(
     survey_id: int,
     session: SessionDep,
     status: ReviewStatus | None = None,
-    cls: str | None = None,
+    label: str | None = Query(default=None, description="only pairs with a sonar box of this class"),
+    cls: str | None = Query(default=None, description=CLS_ALIAS, deprecated=True),
     has_auto: bool | None = None,
     has_manual: bool | None = None,
     iou_below: float | None = Query(default=None, ge=0, le=1),
@@ -56,9 +58,13 @@ async def read_pairs(
 ) -> Response:
     """One keyset page of the pairs matching the filters. `count` is the number of matches, counted up
     to 10 000: past that `count` is 10 000 and `count_capped` true (the list shows "10,000+")."""
+    try:
+        label = label_of(label, cls)
+    except ValueError as exc:
+        raise InputError(str(exc), field="cls") from None
     filters = PairFilters(
         status=status,
-        cls=cls,
+        label=label,
         has_auto=has_auto,
         has_manual=has_manual,
         iou_below=iou_below,

@@ -99,6 +99,11 @@ def snapshot(box: Box) -> dict[str, Any]:
     return box_public(box).model_dump(mode="json")
 
 
+def state_label(state: Mapping[str, Any]) -> str:
+    """The class of a revision's box; revisions written before `label` was sent name it `cls` alone."""
+    return str(state.get("label") or state["cls"])
+
+
 def box_row(
     *,
     pair_id: int,
@@ -407,7 +412,7 @@ def _checked_coords(
 ) -> dict[str, Any]:
     if values["label"] not in classes:
         raise InputError(
-            f"unknown class {values['label']!r}; this survey has {', '.join(classes)}", field="cls"
+            f"unknown class {values['label']!r}; this survey has {', '.join(classes)}", field="label"
         )
     width, height = (
         (survey.sonar_width, survey.sonar_height)
@@ -455,7 +460,7 @@ def create_box(*, session: Session, pair: Pair, data: BoxCreate, user_id: int | 
             field="source",
         )
     values = _checked_coords(
-        {"label": data.cls} | data.model_dump(include={"x0", "y0", "x1", "y1"}),
+        data.model_dump(include={"label", "x0", "y0", "x1", "y1"}),
         modality=data.modality,
         survey=survey,
         classes=survey_classes(session=session, survey_id=survey.id),
@@ -508,7 +513,7 @@ def create_sonar_boxes(
             )
         try:
             values = _checked_coords(
-                data.model_dump(include={"cls", "x0", "y0", "x1", "y1"}),
+                data.model_dump(include={"label", "x0", "y0", "x1", "y1"}),
                 modality=Modality.sonar, survey=survey, classes=classes,
             )
         except InputError as exc:
@@ -519,7 +524,7 @@ def create_sonar_boxes(
             survey_id=survey.id,
             modality=Modality.sonar,
             source=BoxSource.manual,
-            box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["cls"]),
+            box=core_boxes.Box(values["x0"], values["y0"], values["x1"], values["y1"], values["label"]),
             geometry=survey_geometry(survey),
             user_id=user_id,
         ))
@@ -556,10 +561,8 @@ def update_box(
         )
     survey = _survey_sizes(session, box.survey_id)
     assert survey.id is not None, "a stored survey has an id"
-    changes = data.model_dump(exclude_unset=True, exclude={"version"})
+    changes = data.model_dump(exclude_unset=True, exclude={"version", "cls"})
     changes = {k: v for k, v in changes.items() if v is not None}
-    if "cls" in changes:  # the API's name for it
-        changes["label"] = changes.pop("cls")
     merged = {"label": box.label, "x0": box.x0, "y0": box.y0, "x1": box.x1, "y1": box.y1} | changes
     values = _checked_coords(
         merged,
@@ -665,7 +668,7 @@ def restore_deleted_box(
         modality=modality,
         source=BoxSource(state["source"]),
         box=core_boxes.Box(
-            state["x0"], state["y0"], state["x1"], state["y1"], state["cls"], state.get("score")
+            state["x0"], state["y0"], state["x1"], state["y1"], state_label(state), state.get("score")
         ),
         geometry=_geometry_for(survey, modality),
         user_id=user_id,

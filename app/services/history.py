@@ -9,7 +9,7 @@ from sqlmodel import Session, col
 
 from app.core.errors import InputError
 from app.models import Box, BoxRevision, BoxSource, BoxUpdate, Modality, Pair, User
-from app.services.boxes import restore_deleted_box, update_box
+from app.services.boxes import restore_deleted_box, state_label, update_box
 from app.services.errors import ConflictError, NotFoundError, found
 
 RESTORABLE_SOURCES = {BoxSource.manual.value, BoxSource.imported.value, BoxSource.optical_detection.value}
@@ -83,7 +83,12 @@ def restore_revision(*, session: Session, revision_id: int, version: int | None,
                 f"box {box_id} exists: send its current version to restore over it", field="version"
             )
         data = BoxUpdate(
-            version=version, cls=state["cls"], x0=state["x0"], y0=state["y0"], x1=state["x1"], y1=state["y1"]
+            version=version,
+            label=state_label(state),
+            x0=state["x0"],
+            y0=state["y0"],
+            x1=state["x1"],
+            y1=state["y1"],
         )
         return update_box(session=session, box_id=box_id, data=data, user_id=user_id, action="restore")
     if version is not None and version != 0:

@@ -26,6 +26,7 @@ from app.models import (
     Survey,
     TransferOutcome,
     User,
+    label_of,
     utcnow,
 )
 from app.services.autolabel import retransfer_if_optical
@@ -42,7 +43,7 @@ class PairFilters:
     """The list filters of GET /api/surveys/{id}/pairs (and of jobs over a filtered set of pairs)."""
 
     status: ReviewStatus | None = None
-    cls: str | None = None
+    label: str | None = None
     has_auto: bool | None = None
     has_manual: bool | None = None
     iou_below: float | None = None
@@ -53,6 +54,11 @@ class PairFilters:
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> PairFilters:
         data = dict(data or {})
+        if "cls" in data:  # the deprecated name, in requests and in jobs stored before `label`
+            try:
+                data["label"] = label_of(data.get("label"), data.pop("cls"))
+            except ValueError as exc:
+                raise InputError(f"filters: {exc}", field="filters") from None
         known = set(cls.__dataclass_fields__)
         unknown = sorted(set(data) - known)
         if unknown:
@@ -74,8 +80,8 @@ class PairFilters:
         where: list[Any] = [Pair.survey_id == survey_id]
         if self.status is not None:
             where.append(Pair.status == self.status)
-        if self.cls is not None:
-            where.append(col(Pair.sonar_classes).contains(f",{self.cls},", autoescape=True))
+        if self.label is not None:
+            where.append(col(Pair.sonar_classes).contains(f",{self.label},", autoescape=True))
         if self.has_auto is not None:
             where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
         if self.has_manual is not None:
@@ -344,6 +350,7 @@ def pair_detail(*, session: Session, pair_id: int) -> dict[str, Any]:
             "manual_id": manual[m.ref_index].id if m.ref_index is not None else None,
             "iou": round(m.iou, 4),
             "cls": m.label,
+            "label": m.label,
         }
         for m in sonar_matches(auto, manual)
     ]

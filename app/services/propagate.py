@@ -62,6 +62,7 @@ def propose_next(
             "index": rows[p.frame][1],
             "modality": Modality.sonar.value,
             "cls": box.label,
+            "label": box.label,
             "x0": round(p.box[0], 2),
             "y0": round(p.box[1], 2),
             "x1": round(p.box[2], 2),

@@ -20,7 +20,10 @@ from app.web.deps import SessionDep
 ROOT = Path(__file__).resolve().parents[2]
 STATIC_DIR = ROOT / "static"
 TEMPLATES_DIR = ROOT / "templates"
-FILTER_KEYS = ("status", "cls", "iou_below", "has_auto", "has_manual", "disagree", "t_from", "t_to", "order")
+# `cls` is the deprecated name of `label`, kept so links made before still filter.
+FILTER_KEYS = (
+    "status", "label", "cls", "iou_below", "has_auto", "has_manual", "disagree", "t_from", "t_to", "order"
+)
 
 router = APIRouter(include_in_schema=False)
 templates = Jinja2Templates(directory=str(TEMPLATES_DIR))

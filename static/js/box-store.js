@@ -6,7 +6,7 @@
 // fast key-repeat nudges collapse into few PATCHes and nothing is sent out of order.
 
 const GEOMETRY = ["x0", "y0", "x1", "y1"];
-const FIELDS = [...GEOMETRY, "cls"];
+const FIELDS = [...GEOMETRY, "label"];
 
 export function sameFields(a, b) {
   if (!a || !b) return a === b;
@@ -168,7 +168,7 @@ export class BoxStore {
   manualCopy(key, fields = {}, { accept = false } = {}) {
     const b = this.boxes.get(key);
     if (!b) return null;
-    const copy = { modality: "sonar", cls: b.cls, ...pickGeometry(b), ...fields };
+    const copy = { modality: "sonar", label: b.label, ...pickGeometry(b), ...fields };
     return this.create(copy, { acceptFrom: accept ? b.id : null });
   }
 

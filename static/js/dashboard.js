@@ -150,8 +150,8 @@ function csv(d) {
   const lines = [head.join(",")];
   const runs = [["stored", d.table], ...Object.entries(d.runs || {}).map(([n, r]) => [n, r.table])];
   for (const [name, table] of runs) {
-    for (const [cls, r] of Object.entries(table)) {
-      lines.push([name, cls, ...COLUMNS.map(([k]) => r[k]), r.mean_iou_se, r.mean_iou_overlap_se].join(","));
+    for (const [label, r] of Object.entries(table)) {
+      lines.push([name, label, ...COLUMNS.map(([k]) => r[k]), r.mean_iou_se, r.mean_iou_overlap_se].join(","));
     }
   }
   return lines.join("\n") + "\n";

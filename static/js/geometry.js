@@ -119,7 +119,7 @@ export function matchBoxes(autoBoxes, manualBoxes) {
   const pairs = [];
   for (const a of autoBoxes) {
     for (const m of manualBoxes) {
-      if (a.cls !== m.cls) continue;
+      if (a.label !== m.label) continue;
       const v = iou(a, m);
       if (v > 0) pairs.push([v, a, m]);
     }

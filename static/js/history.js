@@ -7,7 +7,7 @@ function describe(entry) {
   const state = entry.after || entry.before || {};
   if (entry.action === "review") return `review: ${entry.before?.status ?? "?"} → ${entry.after?.status ?? "?"}`;
   const coords = state.x0 != null ? ` (${[state.x0, state.y0, state.x1, state.y1].map((v) => Math.round(v)).join(", ")})` : "";
-  return `${entry.action} ${state.modality ?? ""} ${state.cls ?? ""} box ${entry.box_id}${coords}`;
+  return `${entry.action} ${state.modality ?? ""} ${state.label ?? state.cls ?? ""} box ${entry.box_id}${coords}`;
 }
 
 /**

@@ -116,7 +116,7 @@ export function metricsTable(metrics, caption) {
   const rows = Object.entries(metrics || {});
   return el("table", { class: "metrics" }, el("caption", { text: caption }),
     el("thead", {}, el("tr", {}, ...["class", "images", "instances", "precision", "recall", "mAP50"].map((h) => el("th", { scope: "col", text: h })))),
-    el("tbody", {}, ...rows.map(([cls, m]) => el("tr", {}, el("th", { scope: "row", text: cls }),
+    el("tbody", {}, ...rows.map(([label, m]) => el("tr", {}, el("th", { scope: "row", text: label }),
       el("td", { text: m.images ?? "" }), el("td", { text: m.instances ?? "" }), el("td", { text: num(m.precision) }),
       el("td", { text: num(m.recall) }), el("td", { text: num(m.map50) })))));
 }

@@ -149,7 +149,7 @@ export function createDrawing(page) {
     for (const b of boxesOf("sonar")) {
       const selected = selKey === b.key;
       const colour = PALETTE[b.source] || "#ccc";
-      let text = b.cls;
+      let text = b.label;
       if (b.source === "manual" && iouOf.has(b.key)) text += ` IOU ${iouOf.get(b.key).toFixed(2)}`;
       else if (extraAuto.has(b.key)) text += " extra";
       else if (missedManual.has(b.key)) text += " missed by auto";
@@ -169,7 +169,7 @@ export function createDrawing(page) {
       const selected = selKey === b.key;
       const miss = missed.get(b.id);
       drawBox(ctx, pane, b, { colour: miss ? PALETTE.miss : PALETTE.optical_detection, dashed: false, selected,
-        edge: selected ? edge : null, text: miss ? `${b.cls} — no sonar box: ${miss}` : b.cls });
+        edge: selected ? edge : null, text: miss ? `${b.label} — no sonar box: ${miss}` : b.label });
     }
     drawDragged(ctx, pane, PALETTE.optical_detection);
   }

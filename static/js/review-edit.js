@@ -88,7 +88,7 @@ export function createEdit(page) {
       if (!b) { status("no automatic box left to accept"); return; }
     }
     select(store().manualCopy(b.key, {}, { accept: true }));
-    status(`accepted the ${b.cls} box as manual`);
+    status(`accepted the ${b.label} box as manual`);
   }
 
   function acceptAll() {
@@ -103,17 +103,17 @@ export function createEdit(page) {
     const b = store().get(key);
     store().remove(key);
     select(null);
-    status(`deleted the ${b.source} ${b.cls} box (Ctrl+Z brings it back)`);
+    status(`deleted the ${b.source} ${b.label} box (Ctrl+Z brings it back)`);
   }
 
-  function setClass(cls) {
-    if (!page.classes.includes(cls)) return;
+  function setClass(label) {
+    if (!page.classes.includes(label)) return;
     const b = sel.key && store().get(sel.key);
-    sel.cls = cls;
-    if (!b) { status(`new boxes: ${cls}`); page.draw.drawAll(); return; }
-    const nk = store().edit(b.key, { cls });
+    sel.label = label;
+    if (!b) { status(`new boxes: ${label}`); page.draw.drawAll(); return; }
+    const nk = store().edit(b.key, { label });
     if (nk !== b.key) select(nk);
-    status(`class: ${cls}`);
+    status(`class: ${label}`);
   }
 
   function newBoxAtCentre() {
@@ -123,7 +123,7 @@ export function createEdit(page) {
     const [w, h] = imageSize(mod);
     const size = Math.max(4, Math.round(Math.min(w, h) / 20));
     const box = clampBox({ x0: Math.round(cx - size / 2), y0: Math.round(cy - size / 2), x1: Math.round(cx + size / 2), y1: Math.round(cy + size / 2) }, w, h);
-    select(store().create({ modality: mod, cls: sel.cls, x0: box.x0, y0: box.y0, x1: box.x1, y1: box.y1 }));
+    select(store().create({ modality: mod, label: sel.label, x0: box.x0, y0: box.y0, x1: box.x1, y1: box.y1 }));
   }
 
   function fixSelection(key) {

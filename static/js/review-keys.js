@@ -48,7 +48,7 @@ export function keyTable(page) {
     { keys: ["x"], show: "x", does: "drop the proposed boxes on this pair", run: () => page.propagate.dismissHere() },
     { keys: ["Delete", "Backspace"], show: "Delete / Backspace", does: "delete the selected box", run: () => edit.deleteSelected() },
     { keys: ["1", "2", "3", "4", "5", "6", "7", "8", "9"], show: "1 – 9", does: "class of the selected box (or of new boxes)",
-      run: (ev) => { const cls = page.classes[Number(ev.key) - 1]; if (cls) edit.setClass(cls); } },
+      run: (ev) => { const label = page.classes[Number(ev.key) - 1]; if (label) edit.setClass(label); } },
     { keys: ["c", "Insert"], show: "c / Insert", does: "new box in the middle of the view", run: () => edit.newBoxAtCentre() },
     { keys: arrows, show: "← → ↑ ↓", does: "move the selected box by one stored pixel; Shift: ten; with no box selected they pan",
       run: (ev) => arrow(ev, false) },

@@ -128,7 +128,7 @@ export function createPointer(page) {
       c.style.cursor = "crosshair";
       const store = page.pair.store;
       if (drag.kind === "draw" && drag.box && drag.box.x1 - drag.box.x0 >= 2 && drag.box.y1 - drag.box.y0 >= 2) {
-        edit.select(store.create({ modality: modalityOf(name), cls: sel.cls, ...geometryOf(drag.box) }));
+        edit.select(store.create({ modality: modalityOf(name), label: sel.label, ...geometryOf(drag.box) }));
       } else if ((drag.kind === "move" || drag.kind === "resize") && drag.moved && drag.preview) {
         store.endPreview(drag.key);
         edit.select(edit.editGeometry(drag.key, geometryOf(drag.preview)), sel.edge);

@@ -15,7 +15,7 @@ const SAME_OBJECT_IOU = 0.3;
 const FIELDS = ["x0", "y0", "x1", "y1"];
 
 export function createPropagate(page) {
-  const byPair = new Map();   // pair id -> [{ track, index, cls, x0, y0, x1, y1, score }]
+  const byPair = new Map();   // pair id -> [{ track, index, label, x0, y0, x1, y1, score }]
   let tracks = 0;
   const fromProposals = new Set();   // store keys of boxes accepted from proposals
 
@@ -42,12 +42,12 @@ export function createPropagate(page) {
     // The same object followed before (its old proposals overlap the new ones): its later proposals go.
     const replaced = new Set();
     for (const p of res.proposals) {
-      for (const q of byPair.get(p.pair_id) || []) if (q.cls === p.cls && iou(q, p) > SAME_OBJECT_IOU) replaced.add(q.track);
+      for (const q of byPair.get(p.pair_id) || []) if (q.label === p.label && iou(q, p) > SAME_OBJECT_IOU) replaced.add(q.track);
     }
     for (const [pairId, list] of [...byPair]) set(pairId, list.filter((q) => !replaced.has(q.track)));
     for (const p of res.proposals) {
       const list = byPair.get(p.pair_id) || [];
-      list.push({ track, index: p.index, cls: p.cls, score: p.score, ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) });
+      list.push({ track, index: p.index, label: p.label, score: p.score, ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) });
       byPair.set(p.pair_id, list);
     }
     page.draw.drawAll();
@@ -64,7 +64,7 @@ export function createPropagate(page) {
     const res = await follow(pair.store, pair.detail, key);
     if (!res) return;
     const why = res.stopped ? ` (stopped: ${res.stopped})` : "";
-    status(`proposed the ${b.cls} box in ${res.n} next pair${res.n === 1 ? "" : "s"}${why}; n to walk, y accepts, Shift+Y accepts all`);
+    status(`proposed the ${b.label} box in ${res.n} next pair${res.n === 1 ? "" : "s"}${why}; n to walk, y accepts, Shift+Y accepts all`);
   }
 
   /** The same for every manual sonar box of the pair but those accepted from proposals here. */
@@ -93,7 +93,7 @@ export function createPropagate(page) {
     let key = null;
     byPair.delete(page.pair.detail.id);
     for (const p of list) {
-      key = store.create({ modality: "sonar", cls: p.cls, x0: p.x0, y0: p.y0, x1: p.x1, y1: p.y1 });
+      key = store.create({ modality: "sonar", label: p.label, x0: p.x0, y0: p.y0, x1: p.x1, y1: p.y1 });
       fromProposals.add(key);
     }
     page.edit.select(key);
@@ -108,7 +108,7 @@ export function createPropagate(page) {
     const { id: current, index } = page.pair.detail;
     const n = here().length ? acceptHere() : 0;
     const rest = [...byPair].filter(([pairId, list]) => pairId !== current && list[0].index > index);
-    const boxes = rest.flatMap(([pairId, list]) => list.map((p) => ({ pair_id: pairId, modality: "sonar", cls: p.cls,
+    const boxes = rest.flatMap(([pairId, list]) => list.map((p) => ({ pair_id: pairId, modality: "sonar", label: p.label,
       ...Object.fromEntries(FIELDS.map((f) => [f, p[f]])) })));
     if (!boxes.length) { if (!n) status("no proposal left to accept"); return; }
     try {
@@ -131,13 +131,13 @@ export function createPropagate(page) {
     const list = byPair.get(store.pairId);
     if (!list) return;
     const manual = store.list().filter((b) => b.modality === "sonar" && b.source === "manual");
-    set(store.pairId, list.filter((p) => !manual.some((m) => m.cls === p.cls && iou(m, p) > SAME_OBJECT_IOU)));
+    set(store.pairId, list.filter((p) => !manual.some((m) => m.label === p.label && iou(m, p) > SAME_OBJECT_IOU)));
   }
 
   function draw(ctx, pane) {
     for (const p of here()) {
       drawBox(ctx, pane, p, { colour: PROPOSAL_COLOUR, dashed: true, selected: false,
-        text: `${p.cls} proposed ${(p.score * 100).toFixed(0)}% (y)`, below: true });
+        text: `${p.label} proposed ${(p.score * 100).toFixed(0)}% (y)`, below: true });
     }
   }
 

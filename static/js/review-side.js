@@ -21,7 +21,7 @@ export function announce(text) { $("#sr-live").textContent = text; }
 
 function boxText(b) {
   if (!b) return "deleted";
-  return `${b.source} ${b.cls}\nx ${fmt(b.x0)}–${fmt(b.x1)}, y ${fmt(b.y0)}–${fmt(b.y1)}\nversion ${b.version ?? "–"}${b.user ? `, by ${b.user}` : ""}${b.updated_at ? `\n${b.updated_at}` : ""}`;
+  return `${b.source} ${b.label}\nx ${fmt(b.x0)}–${fmt(b.x1)}, y ${fmt(b.y0)}–${fmt(b.y1)}\nversion ${b.version ?? "–"}${b.user ? `, by ${b.user}` : ""}${b.updated_at ? `\n${b.updated_at}` : ""}`;
 }
 
 export function createSide(page) {
@@ -34,7 +34,7 @@ export function createSide(page) {
   function describe(b) {
     if (!b) return "";
     const geo = page.pair.geo;
-    let s = `${b.source} ${b.cls}: x ${fmt(b.x0)}–${fmt(b.x1)}, y ${fmt(b.y0)}–${fmt(b.y1)}`;
+    let s = `${b.source} ${b.label}: x ${fmt(b.x0)}–${fmt(b.x1)}, y ${fmt(b.y0)}–${fmt(b.y1)}`;
     if (b.modality === "sonar" && geo) {
       s += ` (range ${fmt(geo.rangeAt(b.y0), 2)}–${fmt(geo.rangeAt(b.y1), 2)} m,`
         + ` bearing ${fmt(geo.bearingAt(b.x0), 1)}–${fmt(geo.bearingAt(b.x1), 1)}°)`;
@@ -52,13 +52,13 @@ export function createSide(page) {
   function render() {
     const { detail: d, store } = page.pair;
     if (!d) return;
-    const { key: selKey, edge, cls } = page.selection;
+    const { key: selKey, edge, label } = page.selection;
     const sel = selKey ? store.get(selKey) : null;
     $("#sel-readout").textContent = sel ? `${describe(sel)} — moving: ${edgeName(edge, sel.modality)}` : "No box selected. Drag on an image to draw one, or press Tab.";
-    const clsSel = $("#sel-class");
-    clsSel.disabled = !sel;
-    const want = sel ? sel.cls : cls;
-    if (clsSel.value !== want) clsSel.value = want;
+    const labelSel = $("#sel-class");
+    labelSel.disabled = !sel;
+    const want = sel ? sel.label : label;
+    if (labelSel.value !== want) labelSel.value = want;
     for (const f of ["x0", "y0", "x1", "y1"]) {
       const inp = $(`#sel-${f}`);
       inp.disabled = !sel;
@@ -74,7 +74,7 @@ export function createSide(page) {
       tr.dataset.key = b.key;
       const flag = unmatchedAuto.includes(b) ? "no manual" : unmatchedManual.includes(b) ? "no auto" : "";
       const src = b.modality === "optical" ? "optical" : b.confidence != null ? `${b.source} ${fmt(b.confidence, 2)}` : b.source;
-      const cells = [src, b.cls, iouOf.has(b.key) ? iouOf.get(b.key).toFixed(2) : flag,
+      const cells = [src, b.label, iouOf.has(b.key) ? iouOf.get(b.key).toFixed(2) : flag,
         `${fmt(b.x0)},${fmt(b.y0)}–${fmt(b.x1)},${fmt(b.y1)}`, SAVED[store.boxState(b.key)]];
       for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.append(td); }
       tr.addEventListener("click", () => { page.edit.select(b.key); page.panes[b.modality === "optical" ? "optical" : "sonar"].canvas.focus(); });
@@ -92,7 +92,7 @@ export function createSide(page) {
     $("#pair-meta").textContent = `t = ${fmt(d.timestamp_s, 3)} s, optical gap ${fmt((d.gap_s ?? 0) * 1000, 1)} ms`;
     const misses = d.misses || [];
     const optical = new Map(store.list().filter((b) => b.modality === "optical").map((b) => [b.id, b]));
-    $("#miss-list").textContent = misses.length ? misses.map((m) => `${optical.get(m.optical_box_id)?.cls ?? "optical box"} (#${m.optical_box_id}): ${m.reason}`).join("; ") : "none";
+    $("#miss-list").textContent = misses.length ? misses.map((m) => `${optical.get(m.optical_box_id)?.label ?? "optical box"} (#${m.optical_box_id}): ${m.reason}`).join("; ") : "none";
   }
 
   // ---- conflicts: the reviewer's version and the server's side by side ------------------------

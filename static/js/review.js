@@ -33,7 +33,7 @@ const page = {
   display: new SonarDisplay(),
 };
 page.panes.sonar.keepView = page.panes.optical.keepView = true;
-page.selection = { key: null, edge: null, active: "sonar", cls: page.classes[0] || "object" };
+page.selection = { key: null, edge: null, active: "sonar", label: page.classes[0] || "object" };
 page.pair = new PairView(page);
 page.side = createSide(page);
 page.draw = createDrawing(page);
@@ -165,7 +165,7 @@ for (const [name, get] of Object.entries({
 window.knotsReview.state = state;
 window.knotsReview.api = { go: (d) => pair.go(d), showPair: (id, o) => pair.show(id, o), select: edit.select,
   setView: (v) => pair.setView(v), setStage: (s) => pair.setStage(s), serverTimings, pagePoint, history: historyPanel,
-  boxes: () => pair.store.list().map(({ key, id, modality, source, cls, x0, y0, x1, y1, version }) => ({ key, id, modality, source, cls, x0, y0, x1, y1, version })),
+  boxes: () => pair.store.list().map(({ key, id, modality, source, label, x0, y0, x1, y1, version }) => ({ key, id, modality, source, label, x0, y0, x1, y1, version })),
   selected: () => (page.selection.key ? pair.store.get(page.selection.key) : null), edge: () => page.selection.edge,
   /** The sonar frame on screen: its URL and the contrast window used for it. */
   shownSonar: () => { const img = page.panes.sonar.image; return img ? { src: img.dataset?.src ?? img.src, window: img.window ?? null } : null; },

@@ -13,7 +13,7 @@ let query = null;
 export function apiQuery(form) {
   const f = new FormData(form);
   const q = new URLSearchParams();
-  for (const k of ["status", "cls", "iou_below", "order"]) if (f.get(k)) q.set(k, f.get(k));
+  for (const k of ["status", "label", "iou_below", "order"]) if (f.get(k)) q.set(k, f.get(k));
   if (f.get("auto_no_manual")) { q.set("has_auto", "true"); q.set("has_manual", "false"); }
   if (f.get("manual_no_auto")) { q.set("has_manual", "true"); q.set("has_auto", "false"); }
   if (f.get("disagree")) q.set("disagree", "true");

@@ -14,7 +14,7 @@ def _first_pair(client: TestClient, survey: dict) -> dict:  # type: ignore[type-
 
 
 def _new_box(client: TestClient, pair_id: int, **overrides: object) -> dict:  # type: ignore[type-arg]
-    body = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40} | overrides
+    body = {"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40} | overrides
     response = client.post(f"/api/pairs/{pair_id}/boxes", json=body)
     assert response.status_code == 201, response.text
     return response.json()
@@ -40,13 +40,13 @@ def test_stale_update_is_409_with_current_and_overwrites_nothing(client: TestCli
     box = _new_box(client, pair["id"])
     first = client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "y1": 50})
     assert first.status_code == 200
-    stale = client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "y1": 60, "cls": "pan"})
+    stale = client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "y1": 60, "label": "pan"})
     assert stale.status_code == 409
     body = stale.json()
     assert "changed by someone else" in body["detail"]
     assert body["current"]["version"] == 2 and body["current"]["y1"] == 50
     now = client.get(f"/api/boxes/{box['id']}").json()
-    assert now["y1"] == 50 and now["cls"] == "pot" and now["version"] == 2
+    assert now["y1"] == 50 and now["label"] == "pot" and now["version"] == 2
     assert client.delete(f"/api/boxes/{box['id']}", params={"version": 1}).status_code == 409
     assert client.get(f"/api/boxes/{box['id']}").status_code == 200
 
@@ -56,21 +56,48 @@ def test_bad_boxes_are_422_naming_the_field(client: TestClient, survey: dict) ->
     pid = pair["id"]
     reversed_box = client.post(
         f"/api/pairs/{pid}/boxes",
-        json={"modality": "sonar", "cls": "pot", "x0": 20, "y0": 20, "x1": 10, "y1": 40},
+        json={"modality": "sonar", "label": "pot", "x0": 20, "y0": 20, "x1": 10, "y1": 40},
     )
     assert reversed_box.status_code == 422 and "x0 < x1" in str(reversed_box.json()["detail"])
     unknown = client.post(
         f"/api/pairs/{pid}/boxes",
-        json={"modality": "sonar", "cls": "whale", "x0": 1, "y0": 1, "x1": 5, "y1": 5},
+        json={"modality": "sonar", "label": "whale", "x0": 1, "y0": 1, "x1": 5, "y1": 5},
     )
     assert unknown.status_code == 422 and "whale" in unknown.json()["detail"]
     outside = client.post(
         f"/api/pairs/{pid}/boxes",
-        json={"modality": "sonar", "cls": "pot", "x0": 100, "y0": 1, "x1": 120, "y1": 5},
+        json={"modality": "sonar", "label": "pot", "x0": 100, "y0": 1, "x1": 120, "y1": 5},
     )
     assert outside.status_code == 422 and "outside" in outside.json()["detail"]
     clipped = _new_box(client, pid, x0=-5, x1=10)
     assert clipped["x0"] == 0
+
+
+def test_cls_still_names_the_class_and_a_differing_label_is_422(client: TestClient, survey: dict) -> None:
+    """`cls`, the deprecated name of `label`, still creates and edits boxes; sent with a different
+    `label` it is refused, naming the field."""
+    pid = _first_pair(client, survey)["id"]
+    geometry = {"modality": "sonar", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
+    clash = {"label": "pot", "cls": "pan"}
+    old = client.post(f"/api/pairs/{pid}/boxes", json=geometry | {"cls": "pan"})
+    assert old.status_code == 201 and (old.json()["label"], old.json()["cls"]) == ("pan", "pan")
+    renamed = client.patch(f"/api/boxes/{old.json()['id']}", json={"version": 1, "cls": "pot"})
+    assert renamed.status_code == 200 and renamed.json()["label"] == "pot"
+    same = client.patch(f"/api/boxes/{old.json()['id']}", json={"version": 2, "label": "pan", "cls": "pan"})
+    assert same.status_code == 200 and same.json()["label"] == "pan"
+    clashes = [
+        client.post(f"/api/pairs/{pid}/boxes", json=geometry | clash),
+        client.patch(f"/api/boxes/{old.json()['id']}", json={"version": 3} | clash),
+        client.post("/api/boxes", json={"boxes": [geometry | {"pair_id": pid} | clash]}),
+    ]
+    for refused in clashes:
+        assert refused.status_code == 422, refused.text
+        [error] = refused.json()["detail"]
+        assert error["loc"][-1] == "cls" and "label" in error["msg"]
+    assert client.get(f"/api/boxes/{old.json()['id']}").json()["version"] == 3
+    unknown = client.post(f"/api/pairs/{pid}/boxes", json=geometry | {"label": "whale"})
+    assert unknown.status_code == 422
+    assert unknown.json()["detail"].startswith("[label]: unknown class 'whale'")
 
 
 def test_accept_copies_auto_box_to_manual(client: TestClient, survey: dict) -> None:
@@ -84,7 +111,9 @@ def test_accept_copies_auto_box_to_manual(client: TestClient, survey: dict) -> N
     assert manual["source"] == "manual" and (manual["x0"], manual["y1"]) == (auto["x0"], auto["y1"])
     after = client.get(f"/api/pairs/{pair['id']}").json()
     assert after["n_manual"] == 1 and after["min_iou"] == 1.0
-    assert after["matches"] == [{"auto_id": auto["id"], "manual_id": manual["id"], "iou": 1.0, "cls": "pot"}]
+    assert after["matches"] == [
+        {"auto_id": auto["id"], "manual_id": manual["id"], "iou": 1.0, "cls": "pot", "label": "pot"}
+    ]
 
 
 def test_optical_edit_reruns_transfer(client: TestClient, survey: dict) -> None:
@@ -102,5 +131,5 @@ def test_optical_edit_reruns_transfer(client: TestClient, survey: dict) -> None:
     back = client.patch(f"/api/boxes/{optical['id']}", json={"version": 2, "x0": 88, "x1": 104}).json()
     auto = [b for b in back["retransfer"]["boxes"] if b["source"] == "auto"]
     assert len(auto) == 1 and auto[0]["optical_box_id"] == optical["id"]
-    drawn = _new_box(client, pair["id"], modality="optical", cls="pan", x0=20, y0=20, x1=40, y1=40)
+    drawn = _new_box(client, pair["id"], modality="optical", label="pan", x0=20, y0=20, x1=40, y1=40)
     assert len(drawn["retransfer"]["azimuth_bands"]) == 2

@@ -18,7 +18,7 @@ def _auto_label(client: TestClient, survey_id: int) -> list[dict]:  # type: igno
 
 def _boxes(detail: dict, source: str) -> list[Box]:  # type: ignore[type-arg]
     return [
-        Box(b["x0"], b["y0"], b["x1"], b["y1"], b["cls"], b["score"])
+        Box(b["x0"], b["y0"], b["x1"], b["y1"], b["label"], b["score"])
         for b in detail["boxes"]
         if b["modality"] == "sonar" and b["source"] == source
     ]

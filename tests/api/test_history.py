@@ -47,18 +47,18 @@ def test_restore_a_manual_box_an_import_replaced(client: TestClient, survey: dic
     back = client.post(f"/api/revisions/{removed['id']}/restore", json={})
     assert back.status_code == 200, back.text
     assert removed["restorable"] and removed["before"]["modality"] == "sonar"
-    assert imported["after"]["modality"] == "sonar" and imported["after"]["cls"] == "pan"
-    assert (back.json()["id"], back.json()["cls"], back.json()["modality"]) == (drawn["id"], "pot", "sonar")
+    assert imported["after"]["modality"] == "sonar" and imported["after"]["label"] == "pan"
+    assert (back.json()["id"], back.json()["label"], back.json()["modality"]) == (drawn["id"], "pot", "sonar")
     assert back.json()["range_m"] == drawn["range_m"]
     after = client.get(f"/api/pairs/{pair['id']}").json()
-    assert sorted(b["cls"] for b in after["boxes"] if b["source"] == "manual") == ["pan", "pot"]
+    assert sorted(b["label"] for b in after["boxes"] if b["source"] == "manual") == ["pan", "pot"]
     assert after["n_manual"] == 2
     # The imported box is restorable too: delete it, then bring it back from its import entry.
-    pan = next(b for b in after["boxes"] if b["source"] == "manual" and b["cls"] == "pan")
+    pan = next(b for b in after["boxes"] if b["source"] == "manual" and b["label"] == "pan")
     assert client.delete(f"/api/boxes/{pan['id']}", params={"version": pan["version"]}).status_code == 204
     again = client.post(f"/api/revisions/{imported['id']}/restore", json={})
     assert again.status_code == 200, again.text
-    assert (again.json()["id"], again.json()["cls"]) == (pan["id"], "pan")
+    assert (again.json()["id"], again.json()["label"]) == (pan["id"], "pan")
 
 
 def test_an_import_never_gives_its_boxes_the_ids_of_boxes_it_replaced(
@@ -68,17 +68,17 @@ def test_an_import_never_gives_its_boxes_the_ids_of_boxes_it_replaced(
     # The newest box of the survey: the id SQLite would hand out again once it is deleted.
     drawn = client.post(
         f"/api/pairs/{first['id']}/boxes",
-        json={"modality": "sonar", "cls": "person", "x0": 2, "y0": 150, "x1": 9, "y1": 160},
+        json={"modality": "sonar", "label": "person", "x0": 2, "y0": 150, "x1": 9, "y1": 160},
     ).json()
     _import_manual(client, survey["id"], _yolo_zip("s_0000", class_id=2))
     boxes = client.get(f"/api/pairs/{first['id']}").json()["boxes"]
-    imported = next(b for b in boxes if b["source"] == "manual" and b["cls"] == "pan")
+    imported = next(b for b in boxes if b["source"] == "manual" and b["label"] == "pan")
     assert imported["id"] > drawn["id"]
     history = client.get(f"/api/pairs/{first['id']}/history").json()["data"]
     removed = next(h for h in history if h["box_id"] == drawn["id"] and h["action"] == "delete")
     back = client.post(f"/api/revisions/{removed['id']}/restore", json={})
     assert back.status_code == 200, back.text
-    kept = {b["id"]: b["cls"] for b in client.get(f"/api/pairs/{first['id']}").json()["boxes"]}
+    kept = {b["id"]: b["label"] for b in client.get(f"/api/pairs/{first['id']}").json()["boxes"]}
     assert kept[drawn["id"]] == "person" and kept[imported["id"]] == "pan"
 
 
@@ -126,3 +126,4 @@ def test_history_from_before_the_one_snapshot_shape_reads_and_restores(
     back = client.post(f"/api/revisions/{imported['id']}/restore", json={"version": drawn["version"]})
     assert back.status_code == 200, back.text
     assert (back.json()["id"], back.json()["x0"], back.json()["modality"]) == (drawn["id"], 30.0, "sonar")
+    assert back.json()["label"] == "pot"  # the old revision named its class `cls` alone

@@ -64,7 +64,7 @@ def test_thumbnail_changes_when_boxes_change(client: TestClient, pair_id: int) -
     assert _decode(before.content).shape[1] == 256
     client.post(
         f"/api/pairs/{pair_id}/boxes",
-        json={"modality": "sonar", "cls": "pan", "x0": 2, "y0": 150, "x1": 20, "y1": 190},
+        json={"modality": "sonar", "label": "pan", "x0": 2, "y0": 150, "x1": 20, "y1": 190},
     )
     after = client.get(f"/api/pairs/{pair_id}/thumb", headers={"If-None-Match": before.headers["etag"]})
     assert after.status_code == 200 and after.headers["etag"] != before.headers["etag"]

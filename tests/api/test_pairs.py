@@ -58,8 +58,11 @@ def test_filters_by_manual_status_class_and_time(client: TestClient, survey: dic
     sid = survey["id"]
     assert _pairs(client, sid, has_manual="true")["count"] == 3
     assert _pairs(client, sid, has_manual="false")["count"] == 3
-    assert _pairs(client, sid, cls="pot")["count"] == 3
-    assert _pairs(client, sid, cls="person")["count"] == 0
+    assert _pairs(client, sid, label="pot")["count"] == 3
+    assert _pairs(client, sid, label="person")["count"] == 0
+    assert _pairs(client, sid, cls="pot")["count"] == 3  # the deprecated name of the filter
+    clash = client.get(f"/api/surveys/{sid}/pairs", params={"label": "pot", "cls": "person"})
+    assert clash.status_code == 422 and "cls" in clash.json()["detail"] and "label" in clash.json()["detail"]
     assert _pairs(client, sid, t_from=100.15, t_to=100.35)["count"] == 2
     # Manual boxes without automatic ones: IOU 0, a disagreement.
     assert _pairs(client, sid, iou_below=0.5)["count"] == 3
@@ -88,7 +91,9 @@ def test_detail_has_frames_geometry_boxes_and_review(client: TestClient, survey:
     assert sources == [("optical", "imported"), ("sonar", "manual")]
     manual = next(b for b in detail["boxes"] if b["source"] == "manual")
     assert manual["range_m"][0] < manual["range_m"][1] and manual["bearing_deg"][0] < manual["bearing_deg"][1]
-    assert detail["matches"] == [{"auto_id": None, "manual_id": manual["id"], "iou": 0.0, "cls": "pot"}]
+    assert detail["matches"] == [
+        {"auto_id": None, "manual_id": manual["id"], "iou": 0.0, "cls": "pot", "label": "pot"}
+    ]
     assert detail["review"] == {
         "status": "unreviewed",
         "reviewer": None,
@@ -114,7 +119,7 @@ def test_retransfer_writes_auto_boxes_matching_manual(client: TestClient, survey
     pair_id = _pairs(client, survey["id"])["data"][0]["id"]
     detail = client.post(f"/api/pairs/{pair_id}/retransfer", json={"preset": "default"}).json()
     auto = [b for b in detail["boxes"] if b["source"] == "auto"]
-    assert len(auto) == 1 and auto[0]["cls"] == "pot"
+    assert len(auto) == 1 and auto[0]["label"] == "pot"
     assert detail["matches"][0]["iou"] > 0.5  # the engine finds the planted object
     assert (
         detail["azimuth_bands"][0]["col0"] < auto[0]["x1"]

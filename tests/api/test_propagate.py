@@ -16,7 +16,7 @@ def _pairs(client: TestClient, survey: dict) -> list[dict]:  # type: ignore[type
 
 def _corrected_box(client: TestClient, pair_id: int) -> dict:  # type: ignore[type-arg]
     (c0, c1), (r0, r1) = OBJECT_COLS, OBJECT_ROWS
-    body = {"modality": "sonar", "cls": "pot", "x0": c0, "y0": r0, "x1": c1, "y1": r1}
+    body = {"modality": "sonar", "label": "pot", "x0": c0, "y0": r0, "x1": c1, "y1": r1}
     response = client.post(f"/api/pairs/{pair_id}/boxes", json=body)
     assert response.status_code == 201, response.text
     return response.json()  # type: ignore[no-any-return]
@@ -44,7 +44,7 @@ def test_proposals_follow_the_box_to_the_next_pairs_and_write_nothing(
     for p in proposals:
         # The tiny survey's pot stands still: the same box, a clear match.
         assert abs(p["x0"] - box["x0"]) <= 1 and abs(p["y0"] - box["y0"]) <= 1
-        assert p["x1"] - p["x0"] == box["x1"] - box["x0"] and p["cls"] == "pot"
+        assert p["x1"] - p["x0"] == box["x1"] - box["x0"] and p["label"] == "pot"
         assert p["score"] > 0.5
     assert body["stopped"] is None
 
@@ -66,7 +66,7 @@ def test_accepting_all_proposals_writes_them_in_one_request(
     proposals = client.post(
         f"/api/pairs/{pairs[0]['id']}/boxes/{box['id']}/propagate", params={"count": 4}
     ).json()["proposals"]
-    keys = ("pair_id", "modality", "cls", "x0", "y0", "x1", "y1")
+    keys = ("pair_id", "modality", "label", "x0", "y0", "x1", "y1")
     response = client.post("/api/boxes", json={"boxes": [{k: p[k] for k in keys} for p in proposals]})
     assert response.status_code == 201, response.text
     assert response.json()["count"] == 4
@@ -82,8 +82,9 @@ def test_accepting_all_proposals_writes_them_in_one_request(
 
 def test_a_bad_box_in_a_batch_writes_none(client: TestClient, survey: dict, session: Session) -> None:  # type: ignore[type-arg]
     pairs = _pairs(client, survey)
-    good = {"pair_id": pairs[1]["id"], "modality": "sonar", "cls": "pot", "x0": 1, "y0": 1, "x1": 5, "y1": 5}
-    bad = good | {"pair_id": pairs[2]["id"], "cls": "whale"}
+    good = {"pair_id": pairs[1]["id"], "modality": "sonar", "label": "pot", "x0": 1, "y0": 1, "x1": 5,
+            "y1": 5}
+    bad = good | {"pair_id": pairs[2]["id"], "label": "whale"}
     before = _counts(session)
     response = client.post("/api/boxes", json={"boxes": [good, bad]})
     assert response.status_code == 422
@@ -119,6 +120,6 @@ def test_viewers_may_not_ask_for_or_accept_proposals(
     url = f"/api/pairs/{pairs[0]['id']}/boxes/{box['id']}/propagate"
     assert client.post(url, headers=viewer).status_code == 403
     assert client.post(url, headers=reviewer).status_code == 200
-    one = {"pair_id": pairs[1]["id"], "modality": "sonar", "cls": "pot", "x0": 1, "y0": 1, "x1": 5, "y1": 5}
+    one = {"pair_id": pairs[1]["id"], "modality": "sonar", "label": "pot", "x0": 1, "y0": 1, "x1": 5, "y1": 5}
     assert client.post("/api/boxes", json={"boxes": [one]}, headers=viewer).status_code == 403
     assert client.post("/api/boxes", json={"boxes": [one]}, headers=reviewer).status_code == 201

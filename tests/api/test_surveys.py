@@ -198,7 +198,7 @@ def test_a_new_survey_that_reuses_a_deleted_id_gets_its_own_sonar_grid(
 ) -> None:
     import json
 
-    box = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 100, "x1": 20, "y1": 108}
+    box = {"modality": "sonar", "label": "pot", "x0": 10, "y0": 100, "x1": 20, "y1": 108}
 
     def first_pair_range_m(survey_id: int) -> tuple[float, list[float]]:
         pair_id = client.get(f"/api/surveys/{survey_id}/pairs").json()["data"][0]["id"]

@@ -39,7 +39,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:  # type: i
         pair_id = api.get(f"/api/surveys/{survey.id}/pairs").json()["data"][0]["id"]
         box = api.post(
             f"/api/pairs/{pair_id}/boxes",
-            json={"modality": "sonar", "cls": "pot", "x0": 4, "y0": 10, "x1": 12, "y1": 40},
+            json={"modality": "sonar", "label": "pot", "x0": 4, "y0": 10, "x1": 12, "y1": 40},
         ).json()
         api.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x1": 20})
         yield {"base": base, "pair_id": pair_id, "box_id": box["id"], "api": api}

@@ -52,7 +52,7 @@ def test_cookie_is_secure_over_tls(app, tokens: dict[str, str]) -> None:  # type
 def test_state_changing_cookie_request_needs_csrf_token(anon: TestClient, survey: dict) -> None:  # type: ignore[type-arg]
     csrf = sign_in(anon, "reviewer-user").json()["csrf_token"]
     pair_id = anon.get(f"/api/surveys/{survey['id']}/pairs").json()["data"][0]["id"]
-    body = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
+    body = {"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
     refused = anon.post(f"/api/pairs/{pair_id}/boxes", json=body)
     assert refused.status_code == 403 and "CSRF" in refused.json()["detail"]
     forged = anon.post(f"/api/pairs/{pair_id}/boxes", json=body, headers={"X-CSRF-Token": "guess"})

@@ -131,7 +131,7 @@ def test_viewer_cannot_edit_boxes_reviewer_can(
     pair_id = anon.get(f"/api/surveys/{survey['id']}/pairs", headers=bearer(tokens["viewer"])).json()["data"][
         0
     ]["id"]
-    body = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
+    body = {"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
     refused = anon.post(f"/api/pairs/{pair_id}/boxes", json=body, headers=bearer(tokens["viewer"]))
     assert refused.status_code == 403
     made = anon.post(f"/api/pairs/{pair_id}/boxes", json=body, headers=bearer(tokens["reviewer"]))

@@ -84,6 +84,11 @@ def test_bad_job_parameters_are_422_naming_the_field(client: TestClient, survey:
         ),
         ({"kind": "autolabel", "survey_id": survey["id"], "params": {"colour": "red"}}, "colour"),
         ({"kind": "detect", "survey_id": survey["id"], "params": {"model_id": 42}}, "model_id"),
+        (
+            {"kind": "autolabel", "survey_id": survey["id"],
+             "params": {"filters": {"label": "pot", "cls": "pan"}}},
+            "cls",
+        ),
     ]
     for body, word in cases:
         response = client.post("/api/jobs", json=body)

@@ -13,7 +13,7 @@ def _written(detail: dict[str, Any]) -> dict[str, Any]:
     """What the transfer wrote for a pair, without row ids (a rewrite makes new ones)."""
     auto = [b for b in detail["boxes"] if b["source"] == "auto"]
     coords = {
-        b["id"]: (b["cls"], b["x0"], b["y0"], b["x1"], b["y1"], round(b["score"] or 0, 6)) for b in auto
+        b["id"]: (b["label"], b["x0"], b["y0"], b["x1"], b["y1"], round(b["score"] or 0, 6)) for b in auto
     }
     return {
         "auto": sorted(coords.values()),
@@ -21,7 +21,7 @@ def _written(detail: dict[str, Any]) -> dict[str, Any]:
             (a["class"], a["col0"], a["col1"], coords.get(a["sonar_box_id"], ()))
             for a in detail["azimuth_bands"]
         ),
-        "misses": sorted((m["cls"], m["reason"]) for m in detail["misses"]),
+        "misses": sorted((m["label"], m["reason"]) for m in detail["misses"]),
         "stats": (detail["n_auto"], detail["n_manual"], detail["min_iou"], detail["classes"]),
     }
 

@@ -59,7 +59,7 @@ def test_backup_while_serving_then_restore(tmp_path: Path) -> None:
             while not stop.is_set():
                 made = api.post(
                     f"/api/pairs/{pair_id}/boxes",
-                    json={"modality": "sonar", "cls": "pot", "x0": 1, "y0": 2, "x1": 9, "y1": 20},
+                    json={"modality": "sonar", "label": "pot", "x0": 1, "y0": 2, "x1": 9, "y1": 20},
                 )
                 if made.status_code == 201:
                     saved.append(made.json()["id"])

@@ -37,7 +37,7 @@ def test_two_clients_racing_on_one_box(client: TestClient, survey: dict, setting
     for attempt in range(5):
         box = client.post(
             f"/api/pairs/{pair_id}/boxes",
-            json={"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
+            json={"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
         ).json()
         responses = _race(
             [client, other],
@@ -74,9 +74,9 @@ def test_stale_delete_keeps_the_box(client: TestClient, survey: dict) -> None:  
     pair_id = _pair_id(client, survey)
     box = client.post(
         f"/api/pairs/{pair_id}/boxes",
-        json={"modality": "sonar", "cls": "pan", "x0": 5, "y0": 5, "x1": 15, "y1": 30},
+        json={"modality": "sonar", "label": "pan", "x0": 5, "y0": 5, "x1": 15, "y1": 30},
     ).json()
-    assert client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "cls": "pot"}).status_code == 200
+    assert client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "label": "pot"}).status_code == 200
     stale = client.delete(f"/api/boxes/{box['id']}", params={"version": 1})
-    assert stale.status_code == 409 and stale.json()["current"]["cls"] == "pot"
+    assert stale.status_code == 409 and stale.json()["current"]["label"] == "pot"
     assert client.get(f"/api/boxes/{box['id']}").status_code == 200

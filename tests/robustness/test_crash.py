@@ -40,7 +40,7 @@ class Saver(threading.Thread):
             while not self.stop.is_set():
                 made = self.client.post(
                     f"/api/pairs/{self.pair_id}/boxes",
-                    json={"modality": "sonar", "cls": "pot", "x0": 1, "y0": 2, "x1": 9, "y1": 20},
+                    json={"modality": "sonar", "label": "pot", "x0": 1, "y0": 2, "x1": 9, "y1": 20},
                 )
                 made.raise_for_status()
                 box = made.json()

@@ -14,7 +14,7 @@ def test_history_lists_every_change_with_user_and_states(client: TestClient, sur
     pair = _pair(client, survey)
     box = client.post(
         f"/api/pairs/{pair['id']}/boxes",
-        json={"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
+        json={"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
     ).json()
     client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x1": 25})
     client.delete(f"/api/boxes/{box['id']}", params={"version": 2})
@@ -36,16 +36,16 @@ def test_restore_an_earlier_version_and_a_deleted_box(client: TestClient, survey
     pair = _pair(client, survey)
     box = client.post(
         f"/api/pairs/{pair['id']}/boxes",
-        json={"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
+        json={"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40},
     ).json()
-    client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x1": 30, "cls": "pan"})
+    client.patch(f"/api/boxes/{box['id']}", json={"version": 1, "x1": 30, "label": "pan"})
     history = client.get(f"/api/pairs/{pair['id']}/history").json()["data"]
     created = next(h for h in history if h["box_id"] == box["id"] and h["action"] == "create")
     stale = client.post(f"/api/revisions/{created['id']}/restore", json={"version": 1})
     assert stale.status_code == 409 and stale.json()["current"]["x1"] == 30
     restored = client.post(f"/api/revisions/{created['id']}/restore", json={"version": 2})
     assert restored.status_code == 200, restored.text
-    assert (restored.json()["x1"], restored.json()["cls"], restored.json()["version"]) == (20, "pot", 3)
+    assert (restored.json()["x1"], restored.json()["label"], restored.json()["version"]) == (20, "pot", 3)
     assert client.delete(f"/api/boxes/{box['id']}", params={"version": 3}).status_code == 204
     deleted = client.get(f"/api/pairs/{pair['id']}/history").json()["data"][0]
     assert deleted["action"] == "delete" and deleted["restorable"]

@@ -46,7 +46,7 @@ def test_rerunning_autolabel_keeps_manual_boxes(job_client: TestClient, bundle_z
     job_client.patch(f"/api/boxes/{accepted['id']}", json={"version": 1, "y1": accepted["y1"] + 3})
     drawn = job_client.post(
         f"/api/pairs/{pair_id}/boxes",
-        json={"modality": "sonar", "cls": "pan", "x0": 2, "y0": 3, "x1": 9, "y1": 30},
+        json={"modality": "sonar", "label": "pan", "x0": 2, "y0": 3, "x1": 9, "y1": 30},
     ).json()
     before = _manual(session, survey["id"])
     revisions_before = len(session.exec(select(BoxRevision)).all())

@@ -141,7 +141,7 @@ def _params(model: type[BaseModel]) -> st.SearchStrategy[dict[str, Any]]:
         )
         fields["params"] = st.one_of(st.none(), overrides, JSON)
     if model is FilterParams:
-        fields["cls"] = st.one_of(st.sampled_from(CLASSES), st.text(max_size=6), JSON)
+        fields["label"] = st.one_of(st.sampled_from(CLASSES), st.text(max_size=6), JSON)
     known = st.fixed_dictionaries({}, optional=fields)
     unknown = st.dictionaries(st.text(max_size=6), JSON, max_size=1)
     return st.one_of(known, st.builds(lambda a, b: {**b, **a}, known, unknown))

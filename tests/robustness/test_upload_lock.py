@@ -20,7 +20,7 @@ CHUNK = b"\0" * (64 * 1024)
 N_CHUNKS = 120  # 7.5 MiB,
 CHUNK_PAUSE_S = 0.02  # over about 2.5 s: a slow link
 SAVE_LIMIT_S = 0.100
-BOX = {"modality": "sonar", "cls": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
+BOX = {"modality": "sonar", "label": "pot", "x0": 10, "y0": 20, "x1": 20, "y1": 40}
 
 
 async def slow_body() -> AsyncIterator[bytes]:

@@ -26,7 +26,7 @@ FILTERS: list[dict[str, Any]] = [
     {"status": "unreviewed"},
     {"status": "reviewed", "has_manual": True},
     {"status": "skipped"},
-    {"cls": "pot"},
+    {"label": "pot"},
     {"has_auto": True},
     {"iou_below": 0.5},
     {"disagree": True},

@@ -39,7 +39,7 @@ def main() -> None:
             f"/api/pairs/{best['id']}/boxes",
             json={
                 "modality": "sonar",
-                "cls": box["cls"],
+                "label": box["label"],
                 "x0": box["x0"] + dx,
                 "y0": box["y0"] - dy,
                 "x1": box["x1"] + dx,

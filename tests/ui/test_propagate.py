@@ -71,7 +71,7 @@ def test_proposals_are_drawn_on_the_next_pairs_and_saved_only_when_accepted(
     page.keyboard.press("n")
     page.wait_for_function(f"window.knotsReview.shownId === {ids[1]}", timeout=15000)
     proposals = page.evaluate(f"{R}.proposals()")
-    assert len(proposals) == 1 and proposals[0]["cls"] == corrected["cls"]
+    assert len(proposals) == 1 and proposals[0]["label"] == corrected["label"]
     proposal = proposals[0]
     page.evaluate(f"{R}.redraw()")
     assert shows_colour(page, proposal, CYAN)

@@ -167,12 +167,12 @@ def test_accept_auto_box_and_class_by_number(page: Any, server: Server) -> None:
     settle(page)
     manual = db_boxes(server, pid)
     assert len(manual) == 1
-    assert any(xyxy(manual[0]) == xyxy(a) and manual[0]["cls"] == a["cls"] for a in auto)
+    assert any(xyxy(manual[0]) == xyxy(a) and manual[0]["label"] == a["label"] for a in auto)
     assert "1.00" in page.inner_text("#box-rows")  # the matched pair's IOU
     page.keyboard.press("1")  # class 1 of the survey
     settle(page)
     classes = server.client.get(f"/api/surveys/{server.survey_id}").json()["classes"]
-    assert db_boxes(server, pid)[0]["cls"] == classes[0]
+    assert db_boxes(server, pid)[0]["label"] == classes[0]
     page.keyboard.press("Delete")
     settle(page)
     assert db_boxes(server, pid) == []
@@ -294,7 +294,7 @@ def test_keyboard_only_box_and_class(page: Any, server: Server) -> None:
     assert len(boxes) == before + 1
     classes = server.client.get(f"/api/surveys/{server.survey_id}").json()["classes"]
     new = [b for b in boxes if b["id"] == selected(page)["id"]][0]
-    assert new["cls"] == classes[2]
+    assert new["label"] == classes[2]
     x0, y0, x1, y1 = xyxy(new)
     assert x1 - x0 >= 1 and y1 - y0 >= 2
     # On a toolbar button Enter presses that button only (it does not also mark the pair reviewed),

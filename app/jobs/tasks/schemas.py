@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal, TypeVar, get_args
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from app.core.errors import InputError, Problem
+from app.models import CLS_ALIAS, ClsAlias
 
 M = TypeVar("M", bound=BaseModel)
 Boxes = Literal["auto", "manual", "reviewed_else_auto"]
@@ -34,11 +35,12 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
-class FilterParams(Strict):
+class FilterParams(Strict, ClsAlias):
     """The pair-list filters (GET /api/surveys/{id}/pairs) a job runs over."""
 
     status: Literal["unreviewed", "reviewed", "skipped"] | None = None
-    cls: str | None = Field(default=None, max_length=200)
+    label: str | None = Field(default=None, max_length=200)
+    cls: str | None = Field(default=None, max_length=200, description=CLS_ALIAS)
     has_auto: bool | None = None
     has_manual: bool | None = None
     iou_below: float | None = Field(default=None, allow_inf_nan=False)
@@ -188,4 +190,4 @@ def _short(value: Any) -> str:
 
 def filters_dict(filters: FilterParams | None) -> dict[str, Any] | None:
     """The filters as the job row stores them (only those given), for PairFilters.from_dict."""
-    return filters.model_dump(exclude_none=True) if filters is not None else None
+    return filters.model_dump(exclude_none=True, exclude={"cls"}) if filters is not None else None

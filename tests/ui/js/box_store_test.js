@@ -12,7 +12,7 @@ class FakeServer {
   reset() {
     this.boxes = new Map(); this.nextId = 100; this.requests = []; this.held = null; this.revisions = new Map();
   }
-  add(box) { const b = { version: 1, source: "manual", modality: "sonar", cls: "pot", ...box }; this.boxes.set(b.id, b); return { ...b }; }
+  add(box) { const b = { version: 1, source: "manual", modality: "sonar", label: "pot", ...box }; this.boxes.set(b.id, b); return { ...b }; }
   /** Hold every answer until release() (the request is recorded at once). */
   hold() { this.held = []; }
   release() { const h = this.held || []; this.held = null; for (const go of h) go(); }
@@ -106,13 +106,13 @@ test("a new box is posted once; the save state counts it until the answer", asyn
   const { store } = newStore();
   store.load(7, []);
   server.hold();
-  const key = store.create({ modality: "sonar", cls: "pot", x0: 1, y0: 2, x1: 11, y1: 12 });
+  const key = store.create({ modality: "sonar", label: "pot", x0: 1, y0: 2, x1: 11, y1: 12 });
   eq(store.boxState(key), "saving");
   eq(store.saveState(), { pending: 1, text: "saving 1…" });
   server.release();
   await store.settle();
   eq(server.requests.map((r) => `${r.method} ${r.path}`), ["POST /api/pairs/7/boxes"]);
-  eq(server.requests[0].body, { modality: "sonar", source: "manual", x0: 1, y0: 2, x1: 11, y1: 12, cls: "pot" });
+  eq(server.requests[0].body, { modality: "sonar", source: "manual", x0: 1, y0: 2, x1: 11, y1: 12, label: "pot" });
   eq(store.get(key).id, 100, "server id");
   eq(store.boxState(key), "saved");
   eq(store.saveState().pending, 0);
@@ -150,7 +150,7 @@ test("editing an automatic sonar box makes a manual copy and leaves the automati
   eq(server.requests.map((r) => `${r.method} ${r.path}`), ["POST /api/pairs/7/boxes"]);
   eq(geom(server.requests[0].body), [50, 60, 75, 80]);
   // A manual box is edited in place.
-  eq(store.edit(copy, { cls: "pan" }), copy);
+  eq(store.edit(copy, { label: "pan" }), copy);
   await store.settle();
   eq(server.requests[1].method, "PATCH");
 });
@@ -230,7 +230,7 @@ test("restoring a revision goes through the store: the box changes in place", as
   const key = store.keyOfId(1);
   store.update(key, { x1: 30 });
   await store.settle();
-  server.revisions.set(9, { id: 1, source: "manual", modality: "sonar", cls: "pot", x0: 10, y0: 10, x1: 20, y1: 20 });
+  server.revisions.set(9, { id: 1, source: "manual", modality: "sonar", label: "pot", x0: 10, y0: 10, x1: 20, y1: 20 });
   const got = await store.restoreRevision(9, 1, server.boxes.get(1).version);
   eq(got, key, "same key");
   eq(geom(store.get(key)), [10, 10, 20, 20]);
@@ -244,7 +244,7 @@ test("restoring a revision goes through the store: the box changes in place", as
   // An undeleted box that the page no longer lists comes back too.
   store.remove(key);
   await store.settle();
-  server.revisions.set(10, { id: 1, source: "manual", modality: "sonar", cls: "pot", x0: 1, y0: 1, x1: 5, y1: 5 });
+  server.revisions.set(10, { id: 1, source: "manual", modality: "sonar", label: "pot", x0: 1, y0: 1, x1: 5, y1: 5 });
   const back = await store.restoreRevision(10, 1, null);
   eq(store.list().map(geom), [[1, 1, 5, 5]]);
   ok(back, "a key");
@@ -254,7 +254,7 @@ test("a read-only store records nothing and says so", async () => {
   const { store, calls } = newStore();
   store.load(7, []);
   store.readOnly = true;
-  store.create({ modality: "sonar", cls: "pot", x0: 1, y0: 1, x1: 5, y1: 5 });
+  store.create({ modality: "sonar", label: "pot", x0: 1, y0: 1, x1: 5, y1: 5 });
   await store.settle();
   eq(store.list().length, 0);
   eq(calls.readOnly, 1);
