@@ -272,14 +272,18 @@ def read_json(path: Path) -> Any:
         raise InputError("file not found", file=str(path.name)) from None
     except UnicodeDecodeError:
         raise InputError("not UTF-8 text", file=str(path.name)) from None
+    return parse_json(text, file=path.name)
+
+
+def parse_json(text: str, *, file: str) -> Any:
+    """Parse JSON text; a malformed one raises an InputError naming `file` and the line."""
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(
-            f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
-        ) from None
+        message = f"malformed JSON: {exc.msg} (column {exc.colno})"
+        raise InputError(message, file=file, line=exc.lineno) from None
     except RecursionError:
-        raise InputError(JSON_TOO_DEEP, file=path.name) from None
+        raise InputError(JSON_TOO_DEEP, file=file) from None
 
 @dataclass(frozen=True)
 class FanLayout:

@@ -10,7 +10,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session, col
 
 from app.core.errors import InputError
-from app.models import Job, JobChunk, JobStatus, utcnow
+from app.models import Job, JobChunk, JobStatus, Survey, utcnow
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,21 @@ def chunk_may_run(session: Session, job_id: int) -> bool:
         select(col(Job.status), col(Job.cancel_requested)).where(col(Job.id) == job_id)
     ).first()
     return row is not None and row[0] == JobStatus.running and not row[1]
+
+
+def ensure_may_run(session: Session, job_id: int) -> None:
+    """Raise ChunkSkipped once the job has stopped running or is asked to cancel."""
+    if not chunk_may_run(session, job_id):
+        raise ChunkSkipped("job no longer running")
+
+
+def running_job_and_survey(session: Session, spec: ChunkSpec) -> tuple[Job, Survey]:
+    """The chunk's job and the survey of its context, once `ensure_may_run` lets the chunk run."""
+    ensure_may_run(session, spec.job_id)
+    job = session.get(Job, spec.job_id)
+    survey = session.get(Survey, spec.context["survey_id"])
+    assert job is not None and survey is not None and survey.id is not None
+    return job, survey
 
 
 def claim_chunk(session: Session, spec: ChunkSpec) -> None:

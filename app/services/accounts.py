@@ -344,24 +344,28 @@ def _aware(moment: datetime) -> datetime:
     return moment if moment.tzinfo else moment.replace(tzinfo=UTC)
 
 
+def _holder_of(
+    session: Session, table: type[ApiToken] | type[AuthSession], token: str, *columns: Any
+) -> tuple[Any, ...] | None:
+    """`columns` of the credential `token` hashes to, then its user's id, name and role; None for an
+    unknown credential or a deactivated user."""
+    # Plain columns, not ORM objects: every request comes through here.
+    row = session.execute(
+        select(*columns, col(User.id), col(User.name), col(User.role), col(User.active))
+        .join(User, col(User.id) == col(table.user_id))
+        .where(col(table.token_hash) == digest(token))
+    ).first()
+    if row is None or not row[-1]:
+        return None
+    return tuple(row[:-1])
+
+
 def principal_of_token(session: Session, token: str) -> Principal | None:
     """The active user an API token belongs to, or None for an unknown or revoked one."""
-    # Plain columns, not ORM objects: every API request comes through here.
-    row = session.execute(
-        select(
-            col(ApiToken.id),
-            col(ApiToken.last_used_at),
-            col(User.id),
-            col(User.name),
-            col(User.role),
-            col(User.active),
-        )
-        .join(User, col(User.id) == col(ApiToken.user_id))
-        .where(col(ApiToken.token_hash) == digest(token))
-    ).first()
-    if row is None or not row[5]:
+    holder = _holder_of(session, ApiToken, token, col(ApiToken.id), col(ApiToken.last_used_at))
+    if holder is None:
         return None
-    token_id, last_used_at, user_id, name, role, _ = row
+    token_id, last_used_at, user_id, name, role = holder
     now = utcnow()
     if last_used_at is None or (now - _aware(last_used_at)).total_seconds() > TOKEN_TOUCH_S:
         # Off the request path: the write may wait for the write lock, the answer must not.
@@ -390,19 +394,8 @@ def _touch_token(token_id: int, now: datetime) -> None:
 
 def principal_of_session(session: Session, token: str) -> Principal | None:
     """The active user of an unexpired browser session, with its CSRF token, or None."""
-    row = session.execute(
-        select(
-            col(AuthSession.expires_at),
-            col(AuthSession.csrf_token),
-            col(User.id),
-            col(User.name),
-            col(User.role),
-            col(User.active),
-        )
-        .join(User, col(User.id) == col(AuthSession.user_id))
-        .where(col(AuthSession.token_hash) == digest(token))
-    ).first()
-    if row is None or not row[5] or _aware(row[0]) < utcnow():
+    holder = _holder_of(session, AuthSession, token, col(AuthSession.expires_at), col(AuthSession.csrf_token))
+    if holder is None or _aware(holder[0]) < utcnow():
         return None
-    _, csrf_token, user_id, name, role, _ = row
+    _, csrf_token, user_id, name, role = holder
     return Principal(user_id, name, Role(role), "session", csrf_token)

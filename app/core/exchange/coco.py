@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from app.core.boxes import Box
-from app.core.errors import JSON_TOO_DEEP, InputError
+from app.core.errors import InputError
 from app.core.exchange.items import (
     ExportItem,
     ExportReport,
@@ -22,8 +22,10 @@ from app.core.exchange.items import (
     check_classes,
     check_unique_stems,
     clip_to_image,
+    exportable,
     stem_of,
 )
+from app.core.geometry import parse_json
 
 
 def category_ids(classes: Sequence[str]) -> dict[str, int]:
@@ -50,25 +52,18 @@ def coco_document(
                 "timestamp_s": item.timestamp_s,
             }
         )
-        for b in item.boxes:
-            if b.label not in cats:
-                dropped.append((item.stem, f"class {b.label!r} is not one of {names}"))
-                continue
-            c = clip_to_image(b, item.width, item.height)
-            if c is None:
-                dropped.append((item.stem, f"box {b.xyxy} lies outside the image"))
-                continue
+        for _, c in exportable(item.boxes, names, item.width, item.height, stem=item.stem, dropped=dropped):
             ann = {
                 "id": len(annotations) + 1,
                 "image_id": image_id,
-                "category_id": cats[b.label],
+                "category_id": cats[c.label],
                 "bbox": [c.x0, c.y0, c.width, c.height],
                 "area": c.area,
                 "iscrowd": 0,
                 "segmentation": [],
             }
-            if b.score is not None:
-                ann["score"] = float(b.score)
+            if c.score is not None:
+                ann["score"] = float(c.score)
             annotations.append(ann)
     return {
         "info": {"description": "KnOTS Studio export", "version": "1.0"},
@@ -150,17 +145,12 @@ def import_coco(path: Path, frames: Mapping[str, tuple[int, int]], classes: Sequ
     names = check_classes(classes)
     path = Path(path)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError("file not found", file=str(path)) from None
     except UnicodeDecodeError:
         raise InputError("not UTF-8 text", file=path.name) from None
-    except json.JSONDecodeError as exc:
-        raise InputError(
-            f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
-        ) from None
-    except RecursionError:
-        raise InputError(JSON_TOO_DEEP, file=path.name) from None
+    doc = parse_json(text, file=path.name)
     if not isinstance(doc, dict) or not isinstance(doc.get("images"), list):
         raise InputError("not a COCO detection file: no 'images' list", file=path.name, field="images")
     if not isinstance(doc.get("annotations", []), list) or not isinstance(doc.get("categories", []), list):

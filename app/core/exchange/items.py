@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -128,6 +128,23 @@ def clip_to_image(box: Box, width: float, height: float) -> Box | None:
     if not (x1 - x0 > 0 and y1 - y0 > 0):
         return None
     return Box(x0, y0, x1, y1, box.label, box.score)
+
+
+def exportable(
+    boxes: Iterable[Box], names: Sequence[str], width: float, height: float, *, stem: str,
+    dropped: list[tuple[str, str]],
+) -> Iterator[tuple[int, Box]]:
+    """Each box an export writes, with its index in `boxes`, clipped to the image; a box of another
+    class or wholly outside the image is noted in `dropped` instead."""
+    for index, box in enumerate(boxes):
+        if box.label not in names:
+            dropped.append((stem, f"class {box.label!r} is not one of {list(names)}"))
+            continue
+        clipped = clip_to_image(box, width, height)
+        if clipped is None:
+            dropped.append((stem, f"box {box.xyxy} lies outside the image"))
+            continue
+        yield index, clipped
 
 
 def stem_of(name: str) -> str:

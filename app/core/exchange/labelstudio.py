@@ -23,7 +23,7 @@ from urllib.parse import parse_qs, unquote, urlparse
 from xml.sax.saxutils import quoteattr
 
 from app.core.boxes import Box
-from app.core.errors import JSON_TOO_DEEP, InputError
+from app.core.errors import InputError
 from app.core.exchange.items import (
     ExportItem,
     ExportReport,
@@ -32,8 +32,10 @@ from app.core.exchange.items import (
     check_classes,
     check_unique_stems,
     clip_to_image,
+    exportable,
     stem_of,
 )
+from app.core.geometry import parse_json
 
 COLOURS = ["#2ca02c", "#1f77b4", "#ff7f0e", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf"]
 FROM_NAME = "label"
@@ -130,17 +132,8 @@ def _region(box: Box, width: int, height: int, region_id: str) -> dict[str, Any]
 def _regions(
     boxes: Sequence[Box], item: ExportItem, prefix: str, names: Sequence[str], dropped: list[tuple[str, str]]
 ) -> list[dict[str, Any]]:
-    out = []
-    for k, b in enumerate(boxes):
-        if b.label not in names:
-            dropped.append((item.stem, f"class {b.label!r} is not one of {list(names)}"))
-            continue
-        clipped = clip_to_image(b, item.width, item.height)
-        if clipped is None:
-            dropped.append((item.stem, f"box {b.xyxy} lies outside the image"))
-            continue
-        out.append(_region(clipped, item.width, item.height, f"{prefix}{k}"))
-    return out
+    kept = exportable(boxes, names, item.width, item.height, stem=item.stem, dropped=dropped)
+    return [_region(clipped, item.width, item.height, f"{prefix}{k}") for k, clipped in kept]
 
 
 def labelstudio_tasks(
@@ -333,14 +326,7 @@ def _load_tasks(path: Path) -> list[Any]:
         raise InputError("file not found", file=str(path)) from None
     except (UnicodeDecodeError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise InputError(f"cannot read: {exc}", file=path.name) from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(
-            f"malformed JSON: {exc.msg} (column {exc.colno})", file=path.name, line=exc.lineno
-        ) from None
-    except RecursionError:
-        raise InputError(JSON_TOO_DEEP, file=path.name) from None
+    data = parse_json(text, file=path.name)
     if isinstance(data, dict):
         data = [data]
     if not isinstance(data, list):

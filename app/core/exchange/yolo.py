@@ -32,7 +32,7 @@ from app.core.exchange.items import (
     Progress,
     check_classes,
     check_unique_stems,
-    clip_to_image,
+    exportable,
     stem_of,
 )
 from app.core.exchange.split import split_by_time
@@ -218,17 +218,14 @@ class YoloWriter:
             cv2.imwrite(str(self.root / "images" / split / f"{item.stem}.png"), fan)
             report.rendered += 1
             boxes = [Box(*polar_box_to_fan(b.xyxy, g, self.px_per_m), b.label, b.score) for b in item.boxes]
-        kept: list[Box] = []
-        for b in boxes:
-            if b.label not in self.class_index:
-                report.dropped_boxes.append((item.stem, f"class {b.label!r} is not one of {self.names}"))
-                continue
-            clipped = clip_to_image(b, width, height)
-            if clipped is None:
-                report.dropped_boxes.append((item.stem, f"box {b.xyxy} lies outside the image"))
-                continue
-            kept.append(clipped)
-            report.boxes_per_class[b.label] += 1
+        kept = [
+            clipped
+            for _, clipped in exportable(
+                boxes, self.names, width, height, stem=item.stem, dropped=report.dropped_boxes
+            )
+        ]
+        for clipped in kept:
+            report.boxes_per_class[clipped.label] += 1
         text = yolo_label_text(kept, width, height, self.class_index)
         (self.root / "labels" / split / f"{item.stem}.txt").write_text(text)
         report.n_boxes += len(kept)

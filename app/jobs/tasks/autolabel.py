@@ -13,7 +13,7 @@ from app.core.optics import CameraModel
 from app.core.params import TransferParams
 from app.db import engine_for
 from app.image_store import ImageStore
-from app.jobs.base import ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk, record_progress
+from app.jobs.base import ChunkSpec, check_survey_and_params, claim_chunk, ensure_may_run, record_progress
 from app.jobs.tasks.schemas import AutolabelParams, filters_dict, parse_params
 from app.models import Box, BoxSource, Job, Pair, SonarFrame, Survey, TransferOutcome
 from app.services.autolabel import (
@@ -96,10 +96,7 @@ class AutolabelTask:
         params = TransferParams.from_dict(ctx["params"])
         store = ImageStore(Path(spec.data_dir) / "store")
         with Session(read_engine) as session:
-            if not chunk_may_run(session, spec.job_id):
-                from app.jobs.base import ChunkSkipped
-
-                raise ChunkSkipped("job no longer running")
+            ensure_may_run(session, spec.job_id)
             frames = dict(
                 session.execute(
                     select(col(Pair.id), col(SonarFrame.sha256) + "|" + col(SonarFrame.ext))

@@ -17,11 +17,10 @@ from app.core.optics import CameraModel
 from app.db import engine_for
 from app.image_store import ImageStore
 from app.jobs.base import (
-    ChunkSkipped,
     ChunkSpec,
     check_survey_and_params,
-    chunk_may_run,
     claim_chunk,
+    ensure_may_run,
     record_progress,
 )
 from app.jobs.tasks.schemas import DetectParams, filters_dict, parse_params
@@ -102,8 +101,7 @@ class DetectTask:
         detector = _detector(str(model_path), tuple(ctx["classes"]), tuple(sorted(ctx["mapping"].items())))
         camera = CameraModel.from_json(ctx["camera"])
         with Session(engine_for(spec.db_url)) as session:
-            if not chunk_may_run(session, spec.job_id):
-                raise ChunkSkipped("job no longer running")
+            ensure_may_run(session, spec.job_id)
             frames = session.execute(
                 select(col(Pair.id), col(OpticalFrame.sha256), col(OpticalFrame.ext))
                 .join(OpticalFrame, col(OpticalFrame.id) == Pair.optical_frame_id)

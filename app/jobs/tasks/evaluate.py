@@ -27,12 +27,11 @@ from app.core.metrics import detection_metrics
 from app.db import engine_for
 from app.image_store import ImageStore
 from app.jobs.base import (
-    ChunkSkipped,
     ChunkSpec,
     check_survey_and_params,
-    chunk_may_run,
     claim_chunk,
     record_progress,
+    running_job_and_survey,
 )
 from app.jobs.tasks.schemas import EvaluateParams, filters_dict, parse_params
 from app.models import Box, BoxSource, DetectionModel, Job, Modality, Survey, utcnow
@@ -114,11 +113,7 @@ class EvaluateTask:
             model_path = data_dir / "models" / model_path
         detector = _detector(str(model_path), tuple(ctx["classes"]), tuple(sorted(ctx["mapping"].items())))
         with Session(engine_for(spec.db_url)) as session:
-            if not chunk_may_run(session, spec.job_id):
-                raise ChunkSkipped("job no longer running")
-            job = session.get(Job, spec.job_id)
-            survey = session.get(Survey, ctx["survey_id"])
-            assert job is not None and survey is not None
+            job, survey = running_job_and_survey(session, spec)
             p = dict(job.params)
             rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=spec.item_ids)  # type: ignore[arg-type]
             items = export_items(session=session, survey=survey, rows=rows, choice=p["against"])

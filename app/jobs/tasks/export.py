@@ -36,12 +36,11 @@ from app.core.exchange.yolo import IMAGE_SUFFIXES, YoloWriter, plan_yolo_split
 from app.db import engine_for
 from app.image_store import ImageStore
 from app.jobs.base import (
-    ChunkSkipped,
     ChunkSpec,
     check_survey_and_params,
-    chunk_may_run,
     claim_chunk,
     record_progress,
+    running_job_and_survey,
 )
 from app.jobs.tasks.schemas import ExportParams, filters_dict, parse_params
 from app.models import Job, JobKind, JobStatus, Survey, utcnow
@@ -229,11 +228,7 @@ class ExportTask:
         store = ImageStore(data_dir / "store")
         staging = _staging(data_dir, spec.job_id)
         with Session(engine_for(spec.db_url)) as session:
-            if not chunk_may_run(session, spec.job_id):
-                raise ChunkSkipped("job no longer running")
-            job = session.get(Job, spec.job_id)
-            survey = session.get(Survey, ctx["survey_id"])
-            assert job is not None and survey is not None and survey.id is not None
+            job, survey = running_job_and_survey(session, spec)
             p = job.params
             stems = (
                 {int(k): v for k, v in ctx["stems"].items()},
@@ -242,7 +237,7 @@ class ExportTask:
             rows = pair_rows(
                 session=session,
                 store=store,
-                survey_id=survey.id,
+                survey_id=survey.id,  # type: ignore[arg-type]
                 pair_ids=spec.item_ids,
                 stems=stems,
             )

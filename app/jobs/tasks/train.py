@@ -26,7 +26,13 @@ from app.core.geometry import polar_box_to_fan, polar_to_fan
 from app.core.metrics import detection_metrics
 from app.db import engine_for
 from app.image_store import ImageStore, sha256_file
-from app.jobs.base import ChunkSkipped, ChunkSpec, check_survey_and_params, chunk_may_run, claim_chunk
+from app.jobs.base import (
+    ChunkSkipped,
+    ChunkSpec,
+    check_survey_and_params,
+    claim_chunk,
+    running_job_and_survey,
+)
 from app.jobs.tasks.schemas import TrainParams, filters_dict, parse_params
 from app.ml import require_ml
 from app.models import DetectionModel, Job, Survey
@@ -93,11 +99,7 @@ class TrainTask:
         store = ImageStore(data_dir / "store")
         engine = engine_for(spec.db_url)
         with Session(engine) as session:
-            if not chunk_may_run(session, spec.job_id):
-                raise ChunkSkipped("job no longer running")
-            job = session.get(Job, spec.job_id)
-            survey = session.get(Survey, ctx["survey_id"])
-            assert job is not None and survey is not None
+            job, survey = running_job_and_survey(session, spec)
             p = dict(job.params)
             classes = survey_classes(session=session, survey_id=survey.id)  # type: ignore[arg-type]
             all_rows = pair_rows(session=session, store=store, survey_id=survey.id, pair_ids=ctx["pair_ids"])  # type: ignore[arg-type]
@@ -211,9 +213,9 @@ class TrainTask:
             session.add(model)
             session.flush()
             outcome["model_id"] = model.id
-            job = session.get(Job, spec.job_id)
-            assert job is not None
-            views = dict((job.result or {}).get("views") or {})
+            stored = session.get(Job, spec.job_id)
+            assert stored is not None
+            views = dict((stored.result or {}).get("views") or {})
             views[view] = outcome
             session.execute(
                 update(Job)
