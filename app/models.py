@@ -7,7 +7,7 @@ from enum import StrEnum
 from typing import Any
 
 from pydantic import BaseModel
-from sqlalchemy import JSON, Column, Index, UniqueConstraint
+from sqlalchemy import JSON, Column, Index, UniqueConstraint, text
 from sqlmodel import Field, SQLModel
 
 # Set before the first table so every constraint gets a stable name (Alembic batch mode needs it).
@@ -240,6 +240,13 @@ class SonarFrame(FrameBase, table=True):
 # ---- pairs -------------------------------------------------------------------------------------
 
 
+PAIR_STATUS_INDEX = ("survey_id", "status", "index", "id", "n_auto", "n_manual", "n_agree", "min_iou",
+                     "sonar_classes", "confidence")
+PAIR_MANUAL_INDEX = ("survey_id", "index", "id", "status", "n_auto", "n_manual", "n_agree", "min_iou",
+                     "sonar_classes", "confidence")
+PAIR_MANUAL_WHERE = "n_manual > 0"
+
+
 class Pair(SQLModel, table=True):
     """A sonar frame with its nearest optical frame; `index` is its place in time order."""
 
@@ -252,6 +259,14 @@ class Pair(SQLModel, table=True):
         # The same columns in confidence order (order=confidence): least certain pairs first.
         Index("ix_pair_confidence", "survey_id", "confidence", "id", "index", "status", "n_auto",
               "n_manual", "n_agree", "min_iou", "sonar_classes"),
+        # A status filter (and the dashboard's reviewed pairs) is one range of this index, in time order,
+        # however few pairs of a large survey have that status.
+        Index("ix_pair_status", *PAIR_STATUS_INDEX),
+        # The pairs with manual boxes only (has_manual, disagree, iou_below, the dashboard's reference
+        # pairs): a few thousand entries where ix_pair_filters would read the whole survey. A query uses
+        # it only with the literal term `n_manual > 0` (SQLite matches the predicate as written).
+        Index("ix_pair_manual", *PAIR_MANUAL_INDEX, sqlite_where=text(PAIR_MANUAL_WHERE),
+              postgresql_where=text(PAIR_MANUAL_WHERE)),
     )
     id: int | None = Field(default=None, primary_key=True)
     survey_id: int = Field(foreign_key="survey.id", ondelete="CASCADE")
@@ -328,6 +343,9 @@ class ParamSet(SQLModel, table=True):
     created_at: datetime = Field(default_factory=utcnow)
 
 
+BOX_PAIR_INDEX = ("pair_id", "modality", "source", "id", "x0", "y0", "x1", "y1", "label")
+
+
 class BoxBase(SQLModel):
     modality: Modality
     x0: float
@@ -338,7 +356,9 @@ class BoxBase(SQLModel):
 
 class Box(BoxBase, table=True):
     __table_args__ = (
-        Index("ix_box_pair_source", "pair_id", "modality", "source"),
+        # With the coordinates and label: the dashboard reads the sonar boxes of 20 000 reference pairs from
+        # the index alone (fetching each box's row instead took PostgreSQL a scan of every box).
+        Index("ix_box_pair_source_coords", *BOX_PAIR_INDEX),
         Index("ix_box_survey_source", "survey_id", "modality", "source"),
         Index("ix_box_pair_label", "pair_id", "label"),
     )

@@ -3,6 +3,8 @@
   bench_scale.py workers [--pairs 600] [--repeats 2]   auto-label pairs/s with 1 and 2 `knots worker`s
   bench_scale.py survey [--pairs 1000000]              pair list / detail latency and the dashboard on a
                                                        survey of that many rows generated in PostgreSQL
+  bench_scale.py survey --reuse URL                    the same on a database a `--keep` run left (its
+                                                       largest survey; migrated to head first)
   bench_scale.py ingest [--pairs 10000]                ingest of a bundle of that many pairs into PostgreSQL
 
 Each run creates its own database `knots_bench_<pid>_<random>` on --postgres (dropped at the end) and its
@@ -56,12 +58,12 @@ def simulated(path: Path, pairs: int, **config: object) -> Path:
 
 
 class Database:
-    """A PostgreSQL database of this run's own."""
+    """A PostgreSQL database of this run's own, or the one at `reuse` (kept)."""
 
-    def __init__(self, keep: bool = False) -> None:
+    def __init__(self, keep: bool = False, reuse: str | None = None) -> None:
         self.name = f"knots_bench_{os.getpid()}_{secrets.token_hex(3)}"
-        self.keep = keep
-        self.url = servers.create_database(self.name)
+        self.keep = keep or reuse is not None
+        self.url = reuse or servers.create_database(self.name)
         upgrade_head(self.url)
 
     def __enter__(self) -> Database:
@@ -187,22 +189,31 @@ def bench_survey(args: argparse.Namespace) -> None:
     from tests.scale.rows import generate_survey
 
     bundle = simulated(Path(tempfile.gettempdir()) / "knots-bench-bundle-20", 20)
-    with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+    with Database(args.keep, args.reuse) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
         settings = Settings(data_dir=Path(tmp) / "data", database_url=db.url)
         settings.ensure_dirs()
-        template_id, _, _ = ingest(settings, bundle)
-        start_s = time.perf_counter()
-        with engine_for(db.url, immediate=True).begin() as connection:
-            survey_id = generate_survey(
-                connection,
-                template_survey_id=template_id,
-                n_pairs=args.pairs,
-                reference_every=max(1, args.pairs // args.reference_pairs),
-                name=f"{args.pairs} pairs",
-            )
-        generate_s = time.perf_counter() - start_s
+        if args.reuse:
+            # The generated survey is the largest; the list, detail and dashboard read no image files.
+            with engine_for(db.url).connect() as connection:
+                survey_id, args.pairs = connection.execute(
+                    text("SELECT survey_id, count(*) FROM pair GROUP BY survey_id ORDER BY 2 DESC LIMIT 1")
+                ).one()
+            print(f"reusing survey {survey_id} of {args.pairs} pairs in {db.url}", flush=True)
+        else:
+            template_id, _, _ = ingest(settings, bundle)
+            start_s = time.perf_counter()
+            with engine_for(db.url, immediate=True).begin() as connection:
+                survey_id = generate_survey(
+                    connection,
+                    template_survey_id=template_id,
+                    n_pairs=args.pairs,
+                    reference_every=max(1, args.pairs // args.reference_pairs),
+                    name=f"{args.pairs} pairs",
+                )
+            generate_s = time.perf_counter() - start_s
         with engine_for(db.url).connect() as connection:
-            connection.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql("VACUUM ANALYZE")
+            if not args.reuse:
+                connection.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql("VACUUM ANALYZE")
             counts = connection.execute(
                 text(
                     "SELECT (SELECT count(*) FROM pair), (SELECT count(*) FROM box), "
@@ -210,13 +221,14 @@ def bench_survey(args: argparse.Namespace) -> None:
                 ),
                 {"s": survey_id},
             ).one()
-        analyse_s = time.perf_counter() - start_s - generate_s
-        print(
-            f"generated {counts[0]} pairs, {counts[1]} boxes ({counts[2]} reference pairs) "
-            f"in {generate_s:.0f} s "
-            f"(+ VACUUM ANALYZE {analyse_s:.0f} s)",
-            flush=True,
-        )
+        if not args.reuse:
+            analyse_s = time.perf_counter() - start_s - generate_s
+            print(
+                f"generated {counts[0]} pairs, {counts[1]} boxes ({counts[2]} reference pairs) "
+                f"in {generate_s:.0f} s "
+                f"(+ VACUUM ANALYZE {analyse_s:.0f} s)",
+                flush=True,
+            )
         latency, dashboard_ms = _serve_and_measure(settings, survey_id, args)
     print(f"survey of {args.pairs} pairs on PostgreSQL, {args.clients} clients for {args.duration_s:.0f} s:")
     for kind, values in latency.items():
@@ -434,6 +446,7 @@ def main() -> None:
     )
     parser.add_argument("--redis", default=servers.REDIS_URL)
     parser.add_argument("--keep", action="store_true", help="keep the database (prints its URL)")
+    parser.add_argument("--reuse", metavar="URL", help="survey: measure the database a --keep run left")
     args = parser.parse_args()
     servers.POSTGRES_URL = args.postgres
     servers.check_servers()

@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, Query, Response, status
 from pydantic import BaseModel, Field
 
-from app.api.responses import FastJSONResponse
+from app.api.responses import FastJSONResponse, run_read
 from app.deps import ActorNamesDep, ImageStoreDep, SessionDep, UserIdDep, WriteSessionDep
 from app.models import BoxCreate, PairsPublic, ReviewPublic, ReviewStatus, ReviewUpdate
 from app.services.autolabel import retransfer_pair
@@ -65,20 +65,25 @@ async def read_pairs(
         t_from=t_from,
         t_to=t_to,
     )
-    data, next_cursor, total = list_pairs(
-        session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor, order=order
-    )
-    count, capped = count_shown(total)
-    # Rows come straight from the database as JSON-ready dicts: encode once, without validating them.
-    return FastJSONResponse(
-        {"data": data, "next_cursor": next_cursor, "count": count, "count_capped": capped}
-    )
+
+    def work() -> Response:
+        data, next_cursor, total = list_pairs(
+            session=session, survey_id=survey_id, filters=filters, limit=limit, cursor=cursor, order=order
+        )
+        count, capped = count_shown(total)
+        # Rows come straight from the database as JSON-ready dicts: encode once, without validating them.
+        return FastJSONResponse(
+            {"data": data, "next_cursor": next_cursor, "count": count, "count_capped": capped}
+        )
+
+    return await run_read(session, work)
 
 
 @router.get("/api/pairs/{pair_id}")
 async def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
     """PairDetail: both frames, every box, IOU matches, misses and azimuth bands, review state."""
-    return FastJSONResponse(pair_detail(session=session, pair_id=pair_id))  # type: ignore[return-value]
+    response = await run_read(session, lambda: FastJSONResponse(pair_detail(session=session, pair_id=pair_id)))
+    return response  # type: ignore[return-value]
 
 
 @router.put("/api/pairs/{pair_id}/review", response_model=ReviewPublic)

@@ -13,8 +13,7 @@ from dataclasses import asdict, astuple, dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Integer, any_, bindparam, func, or_, select
-from sqlalchemy.dialects.postgresql import ARRAY
+from sqlalchemy import func, select, union
 from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
@@ -31,13 +30,13 @@ from app.services.autolabel import (
     resolve_params,
 )
 from app.services.confidence import BAD_IOU, PairCheck, review_curve
+from app.services.pairs import HAS_MANUAL
 from app.services.surveys import get_survey, survey_classes, survey_geometry
 from app.store import ImageStore
 
 HIST_BINS = 10
 MAX_COMPARE_PAIRS = 2000
 PRESETS = ("paper", "default")
-
 
 
 @dataclass(frozen=True)
@@ -160,14 +159,14 @@ def survey_dashboard(
 ) -> SurveyDashboard:
     survey = get_survey(session=session, survey_id=survey_id)
     classes = survey_classes(session=session, survey_id=survey_id)
-    pair_ids = _reference_pairs(session, survey_id)
+    pair_ids, confidences = _reference_pairs(session, survey_id)
     if compare and len(pair_ids) > MAX_COMPARE_PAIRS:
         raise InputError(
             f"comparing presets re-runs the transfer; {len(pair_ids)} reference pairs is more "
             f"than {MAX_COMPARE_PAIRS}",
             field="compare",
         )
-    manual, auto = _sonar_boxes(session, pair_ids)
+    manual, auto = _sonar_boxes(session, survey_id, pair_ids)
     geometry = _geometry(survey)
 
     def run(automatic: FrameBoxes, matching: FrameMatching | None = None) -> Run:
@@ -182,7 +181,7 @@ def survey_dashboard(
         n_reference_pairs=len(pair_ids),
         progress=_progress(session, survey_id),
         stored=run(auto, stored_matching),
-        checks=_pair_checks(session, pair_ids, auto, stored_matching),
+        checks=_pair_checks(pair_ids, confidences, auto, stored_matching),
         runs={name: run(_rerun(session, survey, pair_ids, name, store)) for name in compare},
     )
 
@@ -191,6 +190,7 @@ def all_dashboards(*, session: Session, compare: Sequence[str], store: ImageStor
     ids = list(session.execute(select(col(Survey.id)).order_by(col(Survey.id))).scalars())
     per = [survey_dashboard(session=session, survey_id=sid, compare=compare, store=store) for sid in ids]
     classes = list(dict.fromkeys(c for d in per for c in d.classes))
+
     def together(runs: list[Run]) -> IouSummary:
         auto = FrameBoxes.concat([r.auto for r in runs])
         return summarise(auto, FrameBoxes.concat([r.manual for r in runs]), classes, None)
@@ -202,9 +202,7 @@ def all_dashboards(*, session: Session, compare: Sequence[str], store: ImageStor
         progress=sum((d.progress for d in per), Progress()),
         # Ranges need each survey's own sonar grid: the points of every survey together.
         summary=replace(summary, iou_vs_range=[p for d in per for p in d.stored.summary.iou_vs_range]),
-        runs={
-            name: together([d.runs[name] for d in per]) for name in compare
-        },
+        runs={name: together([d.runs[name] for d in per]) for name in compare},
         surveys=per,
     )
 
@@ -241,63 +239,66 @@ def summarise(
     return IouSummary(table, Histogram(edges, counts), points, int(matching.false_positives.size))
 
 
-def _reference_pairs(session: Session, survey_id: int) -> list[int]:
-    """The reference pairs in time order: reviewed, or with manual sonar boxes."""
-    has_manual = select(col(Box.pair_id)).where(
-        col(Box.survey_id) == survey_id,
-        col(Box.modality) == Modality.sonar,
-        col(Box.source) == BoxSource.manual,
+def _reference_select(survey_id: int) -> Any:
+    """The reference pairs' (id, index, confidence): reviewed, or with manual sonar boxes (`n_manual`
+    counts them). Two index ranges, ix_pair_status and ix_pair_manual, not a pass over the survey."""
+    columns = (col(Pair.id), col(Pair.index), col(Pair.confidence))
+    reviewed = select(*columns).where(
+        col(Pair.survey_id) == survey_id, col(Pair.status) == ReviewStatus.reviewed
     )
+    with_manual = select(*columns).where(col(Pair.survey_id) == survey_id, HAS_MANUAL)
+    return union(reviewed, with_manual).subquery("reference")
+
+
+def _reference_pairs(session: Session, survey_id: int) -> tuple[list[int], list[float | None]]:
+    """The reference pairs in time order, and their confidences."""
+    reference = _reference_select(survey_id)
+    rows = session.execute(select(reference.c.id, reference.c.confidence).order_by(reference.c.index)).all()
+    return [r[0] for r in rows], [r[1] for r in rows]
+
+
+def _sonar_boxes(session: Session, survey_id: int, pair_ids: Sequence[int]) -> tuple[FrameBoxes, FrameBoxes]:
+    """The manual and the automatic sonar boxes of the reference pairs (frame i: pair_ids[i]), read as plain
+    columns in one join (from ix_box_pair_source_coords alone: no box rows, no ORM objects) and grouped by
+    pair with numpy."""
+    reference = _reference_select(survey_id)
     query = (
-        select(col(Pair.id))
-        .where(
-            col(Pair.survey_id) == survey_id,
-            or_(col(Pair.status) == ReviewStatus.reviewed, col(Pair.id).in_(has_manual)),
+        select(
+            col(Box.pair_id),
+            col(Box.id),
+            col(Box.source) == BoxSource.manual,
+            col(Box.x0),
+            col(Box.y0),
+            col(Box.x1),
+            col(Box.y1),
+            col(Box.label),
         )
-        .order_by(col(Pair.index))
+        .join(reference, reference.c.id == col(Box.pair_id))
+        .where(col(Box.modality) == Modality.sonar, col(Box.source).in_([BoxSource.manual, BoxSource.auto]))
     )
-    return list(session.execute(query).scalars())
-
-
-def _sonar_boxes(session: Session, pair_ids: Sequence[int]) -> tuple[FrameBoxes, FrameBoxes]:
-    """The manual and the automatic sonar boxes of the pairs (frame i: pair_ids[i]), read as plain
-    columns (no ORM objects) and grouped by pair with numpy."""
-    columns = (col(Box.pair_id), col(Box.source), col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1),
-               col(Box.label))
-    sonar = (col(Box.modality) == Modality.sonar, col(Box.source).in_([BoxSource.manual, BoxSource.auto]))
-    order = (col(Box.pair_id), col(Box.id))
-    rows: list[Any] = []
-    if session.get_bind().dialect.name == "postgresql":
-        # The ids as one array parameter: 20 000 bound values cost more to send than the rows they find,
-        # and the reference pairs' own query as a subquery misleads the planner into a scan of every box.
-        ids_param = bindparam("pair_ids", list(pair_ids), type_=ARRAY(Integer))
-        query = select(*columns).where(col(Box.pair_id) == any_(ids_param), *sonar).order_by(*order)
-        rows = list(session.execute(query))
-    else:
-        for start in range(0, len(pair_ids), 5000):
-            chunk = pair_ids[start : start + 5000]
-            query = select(*columns).where(col(Box.pair_id).in_(chunk), *sonar).order_by(*order)
-            rows += session.execute(query)
+    rows = session.execute(query).all()
+    columns = list(zip(*rows, strict=True)) if rows else [()] * 8
+    box_pair = np.array(columns[0], dtype=np.int64)
+    box_id = np.array(columns[1], dtype=np.int64)
+    is_manual = np.array(columns[2], dtype=bool)
+    xyxy = np.column_stack([np.array(c, dtype=np.float64) for c in columns[3:7]]).reshape(-1, 4)
+    label = np.array(columns[7], dtype=str)
     ids = np.asarray(pair_ids, dtype=np.int64)
     by_id = np.argsort(ids)
-    box_pair = np.array([r[0] for r in rows], dtype=np.int64)
     at = np.minimum(np.searchsorted(ids[by_id], box_pair), max(ids.size - 1, 0))
     known = ids[by_id][at] == box_pair if ids.size else np.zeros(box_pair.size, bool)
     frame = by_id[at] if ids.size else np.zeros(0, np.int64)
-    is_manual = np.array([r[1] == BoxSource.manual for r in rows], dtype=bool)
-    xyxy = np.array([r[2:6] for r in rows], dtype=np.float64).reshape(-1, 4)
-    label = np.array([r[6] for r in rows], dtype=str)
 
     def side(mask: np.ndarray) -> FrameBoxes:
         keep = np.flatnonzero(mask & known)
-        keep = keep[np.argsort(frame[keep], kind="stable")]  # pair order, box id order within a pair
+        keep = keep[np.lexsort((box_id[keep], frame[keep]))]  # pair order, box id order within a pair
         return FrameBoxes(frame[keep], xyxy[keep], label[keep], len(pair_ids))
 
     return side(is_manual), side(~is_manual)
 
 
 def _pair_checks(
-    session: Session, pair_ids: Sequence[int], auto: FrameBoxes, matching: FrameMatching
+    pair_ids: Sequence[int], confidences: Sequence[float | None], auto: FrameBoxes, matching: FrameMatching
 ) -> list[PairCheck]:
     """The reference pairs with their confidence and how many of their automatic boxes are bad
     (IOU below 0.5 against the manual boxes, or matching none), for the confidence curve."""
@@ -305,14 +306,7 @@ def _pair_checks(
     low = matching.auto[(matching.auto >= 0) & (matching.iou < BAD_IOU)]
     bad = np.concatenate([low, matching.false_positives]).astype(np.int64)
     n_bad = np.bincount(auto.frame[bad], minlength=len(pair_ids))
-    confidence: dict[int, float | None] = {}
-    for start in range(0, len(pair_ids), 5000):
-        chunk = list(pair_ids[start : start + 5000])
-        query = select(col(Pair.id), col(Pair.confidence)).where(col(Pair.id).in_(chunk))
-        confidence.update({pid: value for pid, value in session.execute(query) if pid is not None})
-    return [
-        PairCheck(pid, confidence.get(pid), int(n_auto[i]), int(n_bad[i])) for i, pid in enumerate(pair_ids)
-    ]
+    return [PairCheck(pid, confidences[i], int(n_auto[i]), int(n_bad[i])) for i, pid in enumerate(pair_ids)]
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
@@ -323,18 +317,22 @@ def _geometry(survey: Survey) -> SonarGeometry | None:
 
 
 def _progress(session: Session, survey_id: int) -> Progress:
+    """The review counts from index entries only: a survey's pairs are numbered 0..n-1 in time order
+    (`index`, which the list's neighbours rely on too), so n is the last index + 1, and the reviewed and
+    skipped pairs are two ranges of ix_pair_status. Counting every pair took 0.15-0.4 s at 1M pairs."""
+    last = session.execute(select(func.max(col(Pair.index))).where(col(Pair.survey_id) == survey_id)).scalar()
     rows = session.execute(
         select(col(Pair.status), func.count())
-        .where(col(Pair.survey_id) == survey_id)
+        .where(
+            col(Pair.survey_id) == survey_id,
+            col(Pair.status).in_([ReviewStatus.reviewed, ReviewStatus.skipped]),
+        )
         .group_by(col(Pair.status))
     ).all()
     counts = {str(getattr(s, "value", s)): int(n) for s, n in rows}
-    return Progress(
-        pairs=sum(counts.values()),
-        reviewed=counts.get("reviewed", 0),
-        skipped=counts.get("skipped", 0),
-        unreviewed=counts.get("unreviewed", 0),
-    )
+    pairs = 0 if last is None else int(last) + 1
+    reviewed, skipped = counts.get("reviewed", 0), counts.get("skipped", 0)
+    return Progress(pairs=pairs, reviewed=reviewed, skipped=skipped, unreviewed=pairs - reviewed - skipped)
 
 
 def _rerun(

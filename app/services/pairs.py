@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal, cast
 
-from sqlalchemy import and_, func, or_, select, update
+from sqlalchemy import and_, func, literal_column, or_, select, update
 from sqlalchemy.orm import InstrumentedAttribute
 from sqlmodel import Session, col
 
@@ -34,6 +34,9 @@ from app.services.surveys import survey_geometry, survey_key
 from app.store import ImageStore
 
 MAX_LIMIT = 1000
+# `n_manual > 0` as written in ix_pair_manual's predicate, the constant inline: SQLite uses a partial index
+# only for a query term that matches its predicate, and neither engine proves it from a bound parameter.
+HAS_MANUAL = col(Pair.n_manual) > literal_column("0")
 COUNT_CAP = 10_000  # the list counts its matches up to this many, then answers "more than COUNT_CAP"
 
 
@@ -79,16 +82,14 @@ class PairFilters:
         if self.has_auto is not None:
             where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
         if self.has_manual is not None:
-            where.append(Pair.n_manual > 0 if self.has_manual else Pair.n_manual == 0)
+            where.append(HAS_MANUAL if self.has_manual else Pair.n_manual == 0)
         if self.iou_below is not None:
-            where.append(col(Pair.min_iou) < self.iou_below)
+            # A pair has a min_iou only with manual boxes: the term adds no condition but the index.
+            where += [col(Pair.min_iou) < self.iou_below, HAS_MANUAL]
         if self.disagree is not None:
             # Disagreement: manual boxes exist and not every box on both sides matches at IOU >= 0.5.
-            differs = and_(
-                col(Pair.n_manual) > 0,
-                or_(col(Pair.n_agree) < Pair.n_auto, col(Pair.n_agree) < Pair.n_manual),
-            )
-            where.append(differs if self.disagree else ~differs)
+            differs = or_(col(Pair.n_agree) < Pair.n_auto, col(Pair.n_agree) < Pair.n_manual)
+            where += [HAS_MANUAL, differs] if self.disagree else [~and_(col(Pair.n_manual) > 0, differs)]
         if session is not None and (self.t_from is not None or self.t_to is not None):
             # Pairs are indexed in time order, so a time range is an index range: its ends are the first
             # entries of the timestamp index (survey_id, timestamp_s, index) at or after t_from and at or

@@ -5,6 +5,7 @@ order, every filter, the count and the neighbours. Checked with each engine's EX
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -15,8 +16,10 @@ from sqlmodel import Session
 from app.config import Settings
 from app.db import engine_for, write_session
 from app.migrate import upgrade_head
+from app.services.dashboard import survey_dashboard
 from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, PairOrder, list_pairs
+from app.store import ImageStore
 from tests.bundles import make_bundle
 from tests.scale.rows import generate_survey
 
@@ -102,9 +105,12 @@ def _plan_text(engine: Engine, statement: str, parameters: Any) -> str:
     return "\n".join(str(row[-1]) for row in rows)
 
 
-def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -> list[str]:
-    """Sequential scans of `pair` in the plan; on SQLite also a sort of the page (the index gives its order;
-    PostgreSQL rightly sorts the few rows of a selective filter read through a bitmap scan)."""
+def _sequential_scans_of_pair(
+    engine: Engine, statement: str, parameters: Any, tables: tuple[str, ...] = ("pair",), sorts: bool = True
+) -> list[str]:
+    """Sequential scans of `pair` (or of `tables`) in the plan; on SQLite also a sort of the page (the
+    index gives its order; PostgreSQL rightly sorts the few rows of a selective filter read through a
+    bitmap scan)."""
     with engine.connect() as connection:
         if engine.dialect.name == "postgresql":
             plan = connection.exec_driver_sql(f"EXPLAIN (FORMAT JSON) {statement}", parameters).scalar_one()
@@ -117,13 +123,14 @@ def _sequential_scans_of_pair(engine: Engine, statement: str, parameters: Any) -
             return [
                 n["Node Type"]
                 for n in nodes
-                if n["Node Type"] == "Seq Scan" and n["Relation Name"] == "pair"
+                if n["Node Type"] == "Seq Scan" and n["Relation Name"] in tables
             ]
         rows = connection.exec_driver_sql(f"EXPLAIN QUERY PLAN {statement}", parameters).all()
         return [
             r[3]
             for r in rows
-            if (r[3].startswith("SCAN pair") and "INDEX" not in r[3]) or "TEMP B-TREE FOR ORDER BY" in r[3]
+            if (r[3].split(" ")[:2] in [["SCAN", t] for t in tables] and "INDEX" not in r[3])
+            or (sorts and "TEMP B-TREE FOR ORDER BY" in r[3])
         ]
 
 
@@ -162,6 +169,67 @@ def test_pair_list_pages_read_pairs_through_indexes(
         )
     scans = {
         statement: _sequential_scans_of_pair(engine, statement, parameters)
+        for statement, parameters in statements
+    }
+    assert {s: found for s, found in scans.items() if found} == {}
+
+
+@pytest.mark.parametrize(
+    ("filters", "index"),
+    [
+        ({"status": "reviewed"}, "ix_pair_status"),
+        ({"status": "skipped"}, "ix_pair_status"),
+        ({"has_manual": True}, "ix_pair_manual"),
+        ({"disagree": True}, "ix_pair_manual"),
+        ({"iou_below": 0.5}, "ix_pair_manual"),
+    ],
+    ids=lambda v: ",".join(v) if isinstance(v, dict) else v,
+)
+def test_rare_filters_count_and_page_through_their_own_index(
+    database: tuple[str, int], filters: dict[str, Any], index: str
+) -> None:
+    """A filter that few pairs of the survey match reads only those pairs' entries (a status range, or the
+    partial index of the pairs with manual boxes), not every entry of the survey in ix_pair_filters."""
+    url, survey_id = database
+    engine = engine_for(url)
+    with Session(engine) as session:
+        statements = _pair_statements(
+            engine,
+            lambda: list_pairs(
+                session=session, survey_id=survey_id, filters=PairFilters.from_dict(filters), limit=50
+            ),
+        )
+    count = [(st, params) for st, params in statements if "count(" in st]
+    page = [
+        (st, params) for st, params in statements if "LIMIT" in st and "ORDER BY" in st and "count(" not in st
+    ]
+    assert count and page
+    for statement, parameters in count + page:
+        assert index in _plan_text(engine, statement, parameters), statement
+
+
+def test_dashboard_reads_reference_pairs_boxes_and_progress_through_indexes(
+    database: tuple[str, int], tmp_path: Path
+) -> None:
+    """The dashboard reads its reference pairs (two index ranges), their boxes (ix_box_pair_source_coords)
+    and the review counts without a pass over every pair or every box of the database."""
+    url, survey_id = database
+    engine = engine_for(url)
+    with Session(engine) as session:
+        dashboard: dict[str, Any] = {}
+
+        def build() -> None:
+            dashboard["json"] = survey_dashboard(
+                session=session, survey_id=survey_id, compare=[], store=ImageStore(tmp_path)
+            ).as_json()
+
+        statements = _pair_statements(engine, build)
+    assert dashboard["json"]["n_reference_pairs"] == PAIRS_PER_SURVEY // 25
+    assert dashboard["json"]["progress"]["pairs"] == PAIRS_PER_SURVEY
+    box_reads = [(st, params) for st, params in statements if "FROM box" in st]
+    assert box_reads and all("ix_box_pair_source_coords" in _plan_text(engine, *read) for read in box_reads)
+    scans = {
+        statement: _sequential_scans_of_pair(engine, statement, parameters, ("pair", "box"), sorts=False)
         for statement, parameters in statements
     }
     assert {s: found for s, found in scans.items() if found} == {}
