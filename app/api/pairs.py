@@ -82,7 +82,9 @@ async def read_pairs(
 @router.get("/api/pairs/{pair_id}")
 async def read_pair(pair_id: int, session: SessionDep) -> dict[str, Any]:
     """PairDetail: both frames, every box, IOU matches, misses and azimuth bands, review state."""
-    response = await run_read(session, lambda: FastJSONResponse(pair_detail(session=session, pair_id=pair_id)))
+    response = await run_read(
+        session, lambda: FastJSONResponse(pair_detail(session=session, pair_id=pair_id))
+    )
     return response  # type: ignore[return-value]
 
 
