@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from datetime import UTC
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,6 +101,45 @@ def _wait_workers(queue: str, n: int, redis_url: str) -> None:
     raise SystemExit(f"{n} workers did not register on {queue}")
 
 
+def _chunk_timeline(settings: Settings, job_id: int, n_chunks: int, start_wall: float) -> str:
+    """Where a run's time went, from the queue entries' start and end times: the wait for the first chunk,
+    each worker's busy time and the gaps between its chunks, and the wait after the last one."""
+    import redis
+    from rq.job import Job as RQJob
+    from rq.serializers import JSONSerializer
+
+    assert settings.queue_url
+    connection = redis.Redis.from_url(settings.queue_url)
+    ids = [f"{settings.queue_name}-{job_id}-{chunk}-0" for chunk in range(n_chunks)]
+    entries = [e for e in RQJob.fetch_many(ids, connection=connection, serializer=JSONSerializer) if e]
+    with Session(engine_for(settings.db_url)) as session:
+        job = session.get(Job, job_id)
+        assert job is not None and job.finished_at is not None
+        finished = job.finished_at.timestamp()
+    by_worker: dict[str, list[tuple[float, ...]]] = {}
+    for entry in entries:
+        if entry.started_at and entry.ended_at:
+            # RQ keeps naive UTC times.
+            times = (entry.started_at, entry.ended_at)
+            span = tuple(t.replace(tzinfo=t.tzinfo or UTC).timestamp() for t in times)
+            by_worker.setdefault(entry.worker_name or "?", []).append(span)
+    if not by_worker:
+        return "no chunk timings (queue entries expired)"
+    spans = sorted(s for v in by_worker.values() for s in v)
+    parts = [f"first chunk after {spans[0][0] - start_wall:.2f} s"]
+    for name, worker_spans in sorted(by_worker.items()):
+        worker_spans.sort()
+        busy = sum(end - begin for begin, end in worker_spans)
+        gaps = [b[0] - a[1] for a, b in zip(worker_spans, worker_spans[1:], strict=False)]
+        mean_ms, gap_ms = busy / len(worker_spans) * 1000, 1000 * sum(gaps) / max(1, len(gaps))
+        parts.append(
+            f"{name.rsplit('-', 1)[-1]}: {len(worker_spans)} chunks of {mean_ms:.0f} ms, "
+            f"gaps {gap_ms:.0f} ms, last end {worker_spans[-1][1] - start_wall:.2f} s"
+        )
+    parts.append(f"job finished {finished - max(e for _, e in spans):.2f} s after the last chunk")
+    return "; ".join(parts)
+
+
 def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
     from app.jobs.rq_executor import RQExecutor
 
@@ -109,7 +149,7 @@ def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
         session.commit()
         job_id = job.id
     executor = RQExecutor(settings)
-    start_s = time.perf_counter()
+    start_s, start_wall = time.perf_counter(), time.time()
     executor.start()
     executor.submit(job_id)  # type: ignore[arg-type]
     try:
@@ -122,9 +162,12 @@ def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
             time.sleep(0.05)
     finally:
         executor.shutdown()
+    elapsed_s = time.perf_counter() - start_s
     if row.status != "done":
         raise SystemExit(f"the auto-label job ended {row.status}: {row.error}")
-    return time.perf_counter() - start_s, row.total
+    n_chunks = -(-row.total // settings.chunk_pairs)
+    print(f"    {_chunk_timeline(settings, job_id, n_chunks, start_wall)}", file=sys.stderr, flush=True)  # type: ignore[arg-type]
+    return elapsed_s, row.total
 
 
 def _cpu_s(pid: int) -> float:
