@@ -106,3 +106,35 @@ def test_confidence_curve_meets_the_bad_box_first_when_it_is_least_confident(
     assert first["points"] == [[0.0, 0.0], [0.3333, 1.0], [0.6667, 1.0], [1.0, 1.0]]
     assert [a["random_share"] for a in first["at"] if a["pairs_share"] == 0.5] == [0.6667]  # 2 of 3 pairs
     assert client.get("/api/dashboard").json()["all"]["confidence_curve"]["points"] == first["points"]
+
+
+def test_progress_and_reference_pairs_follow_reviews_and_manual_boxes(
+    client: TestClient, survey: dict
+) -> None:
+    details = _auto_label(client, survey["id"])
+    before = client.get(f"/api/surveys/{survey['id']}/dashboard").json()
+    assert before["progress"] == {
+        "pairs": len(details),
+        "reviewed": 0,
+        "skipped": 0,
+        "unreviewed": len(details),
+    }
+    bare = [d for d in details if not _boxes(d, "manual")]
+    skipped, drawn = bare[0], bare[1]
+    put = client.put(
+        f"/api/pairs/{skipped['id']}/review",
+        json={"status": "skipped", "no_object": False, "version": skipped["review"]["version"]},
+    )
+    assert put.status_code == 200, put.text
+    # A manual sonar box makes its pair a reference pair, reviewed or not.
+    box = {"modality": "sonar", "cls": survey["classes"][0], "x0": 10, "y0": 10, "x1": 30, "y1": 40}
+    assert client.post(f"/api/pairs/{drawn['id']}/boxes", json=box).status_code == 201
+    after = client.get(f"/api/surveys/{survey['id']}/dashboard").json()
+    assert after["progress"] == {
+        "pairs": len(details),
+        "reviewed": 0,
+        "skipped": 1,
+        "unreviewed": len(details) - 1,
+    }
+    assert after["n_reference_pairs"] == before["n_reference_pairs"] + 1
+    assert after["table"]["all"]["n"] == before["table"]["all"]["n"] + 1
