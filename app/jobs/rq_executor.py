@@ -71,6 +71,12 @@ def make_queue(settings: Settings, connection: Any) -> Any:
     return Queue(settings.queue_name, connection=connection, serializer=JSONSerializer)
 
 
+def done_key(queue_name: str, job_id: int) -> str:
+    """The list a worker pushes a chunk's number to when it has run it: the dispatcher waits on it (at most
+    `POLL_S`) instead of sleeping, so the next step starts as soon as a chunk commits."""
+    return f"{queue_name}:done:{job_id}"
+
+
 def beat_key(queue_name: str, rq_id: str) -> str:
     return f"{queue_name}:beat:{rq_id}"
 
@@ -184,7 +190,9 @@ class RQExecutor(Dispatcher):
                     in_flight[spec.chunk] = self._adopt_or_enqueue(kind, spec, attempts.get(spec.chunk))
                 if not in_flight:
                     break
-                time.sleep(POLL_S)
+                # A worker's push ends the wait early; the states below are read either way.
+                self.redis.blpop([done_key(self.prefix, job_id)], timeout=POLL_S)
+                self.redis.delete(done_key(self.prefix, job_id))
                 chunks = list(in_flight)
                 # Queue states first, rows second: a chunk that finished before we looked has its row.
                 states = self._states([in_flight[chunk][1] for chunk in chunks])
@@ -213,6 +221,7 @@ class RQExecutor(Dispatcher):
                         self._silent_since.pop(rq_id, None)
             return "cancelled" if cancelling else "done"
         finally:
+            self.redis.delete(done_key(self.prefix, job_id))
             if not self._stop.is_set():
                 self.redis.delete(self._attempts_key(job_id))
 
@@ -283,6 +292,12 @@ def run_queued_chunk(kind: str, spec: dict[str, Any], queue_name: str) -> dict[s
             beat.join(timeout=5)
         if current is not None and key is not None:
             current.connection.delete(key)
+            try:
+                done = done_key(queue_name, int(spec["job_id"]))
+                current.connection.rpush(done, int(spec["chunk"]))
+                current.connection.expire(done, RESULT_TTL_S)
+            except Exception:  # a lost signal only makes the dispatcher wait its poll interval
+                log.warning("could not signal the end of %s", current.id)
 
 
 def run_worker(settings: Settings, *, burst: bool = False, name: str | None = None) -> None:
