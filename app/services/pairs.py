@@ -271,15 +271,24 @@ SUMMARY_COLUMNS = cast(
 )
 
 
+NEIGHBOUR_SPAN = 4  # a page's neighbours are one index range while it spans at most 4 pairs per row
+MAX_NEIGHBOUR_PROBES = 400  # past this many rows, one range (SQLite binds at most 999 parameters)
+
+
 def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict[str, Any]]:
     """PairSummary dicts of `SUMMARY_COLUMNS` rows, with each pair's neighbours in time order."""
     if not rows:
         return []
     lo, hi = min(r[1] for r in rows) - 1, max(r[1] for r in rows) + 1
+    if hi - lo <= NEIGHBOUR_SPAN * len(rows) or len(rows) > MAX_NEIGHBOUR_PROBES:
+        near = col(Pair.index).between(lo, hi)
+    else:
+        # A page of a rare filter spreads over the survey (100 reviewed pairs in 50 000): read the
+        # neighbours by index, not every pair in between.
+        near = col(Pair.index).in_(sorted({r[1] + step for r in rows for step in (-1, 1)}))
     by_index = dict(
         session.execute(
-            select(col(Pair.index), col(Pair.id))
-            .where(col(Pair.survey_id) == survey_id, col(Pair.index).between(lo, hi))
+            select(col(Pair.index), col(Pair.id)).where(col(Pair.survey_id) == survey_id, near)
         ).all()
     )
     return [

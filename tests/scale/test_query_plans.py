@@ -9,13 +9,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy import event
+from sqlalchemy import event, select
 from sqlalchemy.engine import Engine
-from sqlmodel import Session
+from sqlmodel import Session, col
 
 from app.config import Settings
 from app.db import engine_for, write_session
 from app.migrate import upgrade_head
+from app.models import Pair
 from app.services.dashboard import survey_dashboard
 from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, PairOrder, list_pairs
@@ -233,3 +234,22 @@ def test_dashboard_reads_reference_pairs_boxes_and_progress_through_indexes(
         for statement, parameters in statements
     }
     assert {s: found for s, found in scans.items() if found} == {}
+
+
+def test_a_spread_out_page_names_each_pairs_neighbours_in_time(database: tuple[str, int]) -> None:
+    """A page of a rare filter spans thousands of pairs; its rows' previous and next pairs are still the
+    pairs just before and after them in time, whichever filter they match."""
+    url, survey_id = database
+    with Session(engine_for(url)) as session:
+        rows, _, _ = list_pairs(
+            session=session, survey_id=survey_id, filters=PairFilters(has_manual=True), limit=50
+        )
+        index_to_id = dict(
+            session.execute(
+                select(col(Pair.index), col(Pair.id)).where(col(Pair.survey_id) == survey_id)
+            ).all()
+        )
+    assert rows[-1]["index"] - rows[0]["index"] > 1000
+    assert [(r["prev_id"], r["next_id"]) for r in rows] == [
+        (index_to_id.get(r["index"] - 1), index_to_id.get(r["index"] + 1)) for r in rows
+    ]
