@@ -8,8 +8,7 @@ pair list's `order=confidence` walks them (ties by pair id, pairs without a conf
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from app.core.boxes import Box
 from app.core.metrics import match_boxes
@@ -18,9 +17,9 @@ BAD_IOU = 0.5
 REVIEW_SHARES = (0.05, 0.10, 0.20, 0.30, 0.50)
 
 
-@dataclass(frozen=True)
-class PairCheck:
-    """One pair as the curve sees it: its id, its confidence and how many automatic boxes are bad."""
+class PairCheck(NamedTuple):
+    """One pair as the curve sees it: its id, its confidence and how many automatic boxes are bad
+    (a tuple: the dashboard makes one per reference pair, 20 000 at a time)."""
 
     pair_id: int
     confidence: float | None

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, astuple, dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from sqlalchemy import func, select, union
@@ -45,8 +45,9 @@ class Histogram:
     counts: dict[str, list[int]]  # per class and "all", one count per bin
 
 
-@dataclass(frozen=True)
-class RangePoint:
+class RangePoint(NamedTuple):
+    """One matched reference box (a tuple: one per matched box, 20 000 and more)."""
+
     cls: str
     iou: float
     range_m: float
@@ -253,7 +254,8 @@ def _reference_select(survey_id: int) -> Any:
 def _reference_pairs(session: Session, survey_id: int) -> tuple[list[int], list[float | None]]:
     """The reference pairs in time order, and their confidences."""
     reference = _reference_select(survey_id)
-    rows = session.execute(select(reference.c.id, reference.c.confidence).order_by(reference.c.index)).all()
+    query = select(reference.c.id, reference.c.confidence).order_by(reference.c.index)
+    rows = session.connection().execute(query).all()  # Core rows: no ORM result processing
     return [r[0] for r in rows], [r[1] for r in rows]
 
 
@@ -276,7 +278,7 @@ def _sonar_boxes(session: Session, survey_id: int, pair_ids: Sequence[int]) -> t
         .join(reference, reference.c.id == col(Box.pair_id))
         .where(col(Box.modality) == Modality.sonar, col(Box.source).in_([BoxSource.manual, BoxSource.auto]))
     )
-    rows = session.execute(query).all()
+    rows = session.connection().execute(query).all()  # Core rows: no ORM result processing
     columns = list(zip(*rows, strict=True)) if rows else [()] * 8
     box_pair = np.array(columns[0], dtype=np.int64)
     box_id = np.array(columns[1], dtype=np.int64)
@@ -306,7 +308,7 @@ def _pair_checks(
     low = matching.auto[(matching.auto >= 0) & (matching.iou < BAD_IOU)]
     bad = np.concatenate([low, matching.false_positives]).astype(np.int64)
     n_bad = np.bincount(auto.frame[bad], minlength=len(pair_ids))
-    return [PairCheck(pid, confidences[i], int(n_auto[i]), int(n_bad[i])) for i, pid in enumerate(pair_ids)]
+    return list(map(PairCheck, pair_ids, confidences, n_auto.tolist(), n_bad.tolist()))
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
