@@ -153,15 +153,18 @@ def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
     executor.start()
     executor.submit(job_id)  # type: ignore[arg-type]
     try:
-        while True:
-            with Session(engine_for(settings.db_url)) as session:
-                row = session.get(Job, job_id)
-                assert row is not None
-                if row.status in FINISHED:
-                    break
-            time.sleep(0.05)
+        # One held connection and one column: the poll must not take CPU from the workers it measures (an ORM
+        # session per poll, 20 a second, cost this process 2-3% of a core).
+        with engine_for(settings.db_url).connect() as connection:
+            status = select(Job.status).where(Job.id == job_id)  # type: ignore[arg-type]
+            while connection.execute(status).scalar_one() not in FINISHED:
+                connection.rollback()  # a fresh snapshot for the next poll
+                time.sleep(0.05)
     finally:
         executor.shutdown()
+    with Session(engine_for(settings.db_url)) as session:
+        row = session.get(Job, job_id)
+        assert row is not None
     elapsed_s = time.perf_counter() - start_s
     if row.status != "done":
         raise SystemExit(f"the auto-label job ended {row.status}: {row.error}")
@@ -197,8 +200,10 @@ def bench_workers(args: argparse.Namespace) -> None:
                     try:
                         _wait_workers(queue, n_workers, args.redis)
                         cpu_before_s = sum(_cpu_s(w.pid) for w in workers)
+                        own_before_s = _cpu_s(os.getpid())
                         elapsed_s, total = _run_autolabel(settings, survey_id)
                         cpu_s = sum(_cpu_s(w.pid) for w in workers) - cpu_before_s
+                        own_s = _cpu_s(os.getpid()) - own_before_s
                     finally:
                         for worker in workers:
                             servers.stop_worker(worker)
@@ -206,7 +211,8 @@ def bench_workers(args: argparse.Namespace) -> None:
                     print(
                         f"  {n_workers} worker(s): {total} pairs in {elapsed_s:.1f} s = "
                         f"{total / elapsed_s:.1f} pairs/s; the workers' CPU time {cpu_s:.1f} s, "
-                        f"{cpu_s / elapsed_s:.2f} cores busy (load {os.getloadavg()[0]:.1f})",
+                        f"{cpu_s / elapsed_s:.2f} cores busy; the dispatcher's (and this poller's) "
+                        f"{own_s:.2f} s (load {os.getloadavg()[0]:.1f})",
                         file=sys.stderr,
                         flush=True,
                     )

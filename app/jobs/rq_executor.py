@@ -39,7 +39,9 @@ CHUNK_FUNCTION = "app.jobs.rq_executor.run_queued_chunk"
 BEAT_S = 1.0
 BEAT_TTL_S = 5
 MAX_ATTEMPTS = 5
-POLL_S = 0.2
+# The dispatcher's longest wait between looks at its chunks: a finished chunk wakes it at once (`done_key`),
+# so this only bounds how late it sees a cancel, a chunk's error or a dead worker.
+POLL_S = 0.5
 # A chunk's own limit in RQ; the heartbeat, not this, tells a dead worker (training chunks run long).
 CHUNK_TIMEOUT_S = 24 * 3600
 RESULT_TTL_S = 3600
