@@ -13,6 +13,7 @@ from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
 from sqlmodel import Session
 
+from app.api.responses import FastJSONResponse
 from app.db import get_engine
 from app.deps import ImageStoreDep
 from app.services.dashboard import all_dashboards, compare_presets, survey_dashboard
@@ -29,13 +30,14 @@ async def read_dashboard(
     """Table I of the stored automatic boxes against the manual ones, with chart data."""
     names = compare_presets(compare)
 
-    def work() -> dict[str, Any]:
+    def work() -> FastJSONResponse:
         with Session(get_engine()) as session:
-            return survey_dashboard(
-                session=session, survey_id=survey_id, compare=names, store=store
-            ).as_json()
+            dashboard = survey_dashboard(session=session, survey_id=survey_id, compare=names, store=store)
+        # 20 000 reference pairs make 1.4 MB of JSON: FastAPI's encoder took 0.3-0.4 s of it, orjson 6 ms.
+        return FastJSONResponse(dashboard.as_json())
 
-    return await run_in_threadpool(work)
+    response = await run_in_threadpool(work)
+    return response  # type: ignore[return-value]
 
 
 @router.get("/api/dashboard")
@@ -43,8 +45,9 @@ async def read_all_dashboards(store: ImageStoreDep, compare: str | None = Query(
     """Every survey's dashboard and the tables over all surveys together."""
     names = compare_presets(compare)
 
-    def work() -> dict[str, Any]:
+    def work() -> FastJSONResponse:
         with Session(get_engine()) as session:
-            return all_dashboards(session=session, compare=names, store=store).as_json()
+            return FastJSONResponse(all_dashboards(session=session, compare=names, store=store).as_json())
 
-    return await run_in_threadpool(work)
+    response = await run_in_threadpool(work)
+    return response  # type: ignore[return-value]
