@@ -173,6 +173,18 @@ def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
     return elapsed_s, row.total
 
 
+def _postgres_cpu_s(database: str) -> float:
+    """CPU seconds of the PostgreSQL backends serving `database` (they show it in their process title)."""
+    total = 0.0
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and f" {database} ".encode() in (proc / "cmdline").read_bytes():
+                total += _cpu_s(int(proc.name))
+        except OSError:
+            continue  # ended meanwhile, or not ours to read
+    return total
+
+
 def _cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process (Linux)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -201,9 +213,12 @@ def bench_workers(args: argparse.Namespace) -> None:
                         _wait_workers(queue, n_workers, args.redis)
                         cpu_before_s = sum(_cpu_s(w.pid) for w in workers)
                         own_before_s = _cpu_s(os.getpid())
+                        pg_before_s = _postgres_cpu_s(db.name)
                         elapsed_s, total = _run_autolabel(settings, survey_id)
                         cpu_s = sum(_cpu_s(w.pid) for w in workers) - cpu_before_s
                         own_s = _cpu_s(os.getpid()) - own_before_s
+                        # Backends that ended during the run are missed; the workers' stay connected.
+                        pg_s = _postgres_cpu_s(db.name) - pg_before_s
                     finally:
                         for worker in workers:
                             servers.stop_worker(worker)
@@ -212,7 +227,7 @@ def bench_workers(args: argparse.Namespace) -> None:
                         f"  {n_workers} worker(s): {total} pairs in {elapsed_s:.1f} s = "
                         f"{total / elapsed_s:.1f} pairs/s; the workers' CPU time {cpu_s:.1f} s, "
                         f"{cpu_s / elapsed_s:.2f} cores busy; the dispatcher's (and this poller's) "
-                        f"{own_s:.2f} s (load {os.getloadavg()[0]:.1f})",
+                        f"{own_s:.2f} s, PostgreSQL's {pg_s:.2f} s (load {os.getloadavg()[0]:.1f})",
                         file=sys.stderr,
                         flush=True,
                     )
