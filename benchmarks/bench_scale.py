@@ -6,6 +6,8 @@
   bench_scale.py survey --reuse URL                    the same on a database a `--keep` run left (its
                                                        largest survey; migrated to head first)
   bench_scale.py ingest [--pairs 10000]                ingest of a bundle of that many pairs into PostgreSQL
+  bench_scale.py chunks [--pairs 300] [--chunk-pairs 10,25,50]
+                                                       an auto-label chunk's phases, run in this process
 
 Each run creates its own database `knots_bench_<pid>_<random>` on --postgres (dropped at the end) and its
 own queue on --redis. Run it with `nice` on a shared machine.
@@ -25,6 +27,7 @@ import tempfile
 import time
 from datetime import UTC
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
@@ -242,6 +245,80 @@ def bench_workers(args: argparse.Namespace) -> None:
     print(f"  2 workers: {min(two):.1f}-{max(two):.1f} pairs/s")
     print(f"  2 workers / 1 worker per round: {', '.join(f'{r:.2f}x' for r in ratios)} (target >= 1.8x)")
     print(f"  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+# --- chunks -------------------------------------------------------------------------------------------
+def bench_chunks(args: argparse.Namespace) -> None:
+    """Where an auto-label chunk's time goes (its fixed cost against its per-pair work), for each chunk
+    size, running `AutolabelTask.run_chunk` here (no queue) on the workers' benchmark bundle."""
+    from sqlalchemy import delete
+
+    from app.jobs.base import ChunkSpec
+    from app.jobs.tasks import autolabel as task_module
+    from app.models import JobChunk, JobStatus
+
+    phases: dict[str, float] = {}
+
+    def timed(name: str, function: Any) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            start_s = time.perf_counter()
+            try:
+                return function(*a, **k)
+            finally:
+                phases[name] = phases.get(name, 0.0) + time.perf_counter() - start_s
+
+        return wrapper
+
+    names = (
+        "chunk_may_run",
+        "optical_boxes_by_pair",
+        "read_grey",
+        "compute_transfer",
+        "claim_chunk",
+        "write_transfers",
+        "record_progress",
+    )
+    for name in names:
+        setattr(task_module, name, timed(name, getattr(task_module, name)))
+    task = task_module.TASK
+    bundle = simulated(Path(tempfile.gettempdir()) / f"knots-bench-bundle-{args.pairs}", args.pairs)
+    with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+        settings = Settings(data_dir=Path(tmp) / "data", database_url=db.url)
+        settings.ensure_dirs()
+        survey_id, _, _ = ingest(settings, bundle)
+        with write_session(db.url) as session:
+            job = Job(
+                kind=JobKind.autolabel,
+                survey_id=survey_id,
+                params={"preset": "default", "params": {}},
+                status=JobStatus.running,
+            )
+            session.add(job)
+            session.commit()
+            plan, context = task.plan(session=session, job=job), task.prepare(session=session, job=job)
+            session.commit()
+            job_id = int(job.id)  # type: ignore[arg-type]
+        print(f"auto-label chunks of {len(plan)} pairs, in this process (ms per chunk):")
+        for size in [int(v) for v in args.chunk_pairs.split(",")]:
+            with write_session(db.url) as session:
+                session.execute(delete(JobChunk))
+                session.commit()
+            phases.clear()
+            start_s = time.perf_counter()
+            chunks = [plan[i : i + size] for i in range(0, len(plan), size)]
+            for index, ids in enumerate(chunks):
+                task.run_chunk(
+                    ChunkSpec(db.url, str(settings.data_dir.resolve()), job_id, index, ids, context)
+                )
+            total_s = time.perf_counter() - start_s
+            per_chunk = {k: 1000 * v / len(chunks) for k, v in phases.items()}
+            other_ms = 1000 * total_s / len(chunks) - sum(per_chunk.values())
+            print(
+                f"  {size} pairs: {len(plan) / total_s:.1f} pairs/s; "
+                + ", ".join(f"{k} {v:.1f}" for k, v in per_chunk.items())
+                + f", the rest {other_ms:.1f} (load {os.getloadavg()[0]:.1f})",
+                flush=True,
+            )
 
 
 # --- survey -------------------------------------------------------------------------------------------
@@ -499,7 +576,7 @@ def bench_ingest(args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("workers", "survey", "ingest"))
+    parser.add_argument("what", choices=("workers", "survey", "ingest", "chunks"))
     parser.add_argument("--pairs", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--reference-pairs", type=int, default=20_000)
@@ -510,6 +587,7 @@ def main() -> None:
     )
     parser.add_argument("--redis", default=servers.REDIS_URL)
     parser.add_argument("--keep", action="store_true", help="keep the database (prints its URL)")
+    parser.add_argument("--chunk-pairs", default="10,25,50", help="chunks: the chunk sizes to time")
     parser.add_argument("--reuse", metavar="URL", help="survey: measure the database a --keep run left")
     args = parser.parse_args()
     servers.POSTGRES_URL = args.postgres
@@ -517,6 +595,9 @@ def main() -> None:
     if args.what == "workers":
         args.pairs = args.pairs or 300
         bench_workers(args)
+    elif args.what == "chunks":
+        args.pairs = args.pairs or 300
+        bench_chunks(args)
     elif args.what == "survey":
         args.pairs = args.pairs or 1_000_000
         bench_survey(args)
