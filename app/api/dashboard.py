@@ -13,10 +13,10 @@ from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
 from sqlmodel import Session
 
-from app.api.responses import FastJSONResponse
 from app.db import get_engine
-from app.deps import ImageStoreDep
 from app.services.dashboard import all_dashboards, compare_presets, survey_dashboard
+from app.web.deps import ImageStoreDep
+from app.web.responses import FastJSONResponse
 
 router = APIRouter(tags=["dashboard"])
 

@@ -15,14 +15,14 @@ from sqlmodel import Session, col
 
 from app.config import Settings
 from app.db import engine_for, write_session
+from app.image_store import ImageStore
 from app.migrate import upgrade_head
 from app.models import Pair
 from app.services.dashboard import survey_dashboard
 from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, PairOrder, list_pairs
-from app.store import ImageStore
-from tests.bundles import make_bundle
 from tests.scale.rows import generate_survey
+from tests.support.bundles import make_bundle
 
 N_SURVEYS, PAIRS_PER_SURVEY = 4, 5_000
 FILTERS: list[dict[str, Any]] = [

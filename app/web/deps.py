@@ -15,12 +15,14 @@ from typing import Annotated, Any
 from fastapi import Depends, Request
 from sqlmodel import Session
 
-from app.auth import PUBLIC, AuthRequiredError, Principal, check_role, needed_role, principal_of
+from app.auth import PUBLIC, check_role, needed_role, principal_of
 from app.config import Settings
 from app.db import get_engine
+from app.image_store import ImageStore
 from app.jobs.runner import Executor
 from app.models import Role
-from app.store import ImageStore
+from app.services.accounts import Principal
+from app.services.errors import AuthRequiredError
 
 
 async def app_settings(request: Request) -> Settings:
