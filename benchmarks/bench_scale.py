@@ -3,7 +3,11 @@
   bench_scale.py workers [--pairs 600] [--repeats 2]   auto-label pairs/s with 1 and 2 `knots worker`s
   bench_scale.py survey [--pairs 1000000]              pair list / detail latency and the dashboard on a
                                                        survey of that many rows generated in PostgreSQL
+  bench_scale.py survey --reuse URL                    the same on a database a `--keep` run left (its
+                                                       largest survey; migrated to head first)
   bench_scale.py ingest [--pairs 10000]                ingest of a bundle of that many pairs into PostgreSQL
+  bench_scale.py chunks [--pairs 300] [--chunk-pairs 10,25,50]
+                                                       an auto-label chunk's phases, run in this process
 
 Each run creates its own database `knots_bench_<pid>_<random>` on --postgres (dropped at the end) and its
 own queue on --redis. Run it with `nice` on a shared machine.
@@ -21,7 +25,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from datetime import UTC
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks")]
@@ -56,12 +62,12 @@ def simulated(path: Path, pairs: int, **config: object) -> Path:
 
 
 class Database:
-    """A PostgreSQL database of this run's own."""
+    """A PostgreSQL database of this run's own, or the one at `reuse` (kept)."""
 
-    def __init__(self, keep: bool = False) -> None:
+    def __init__(self, keep: bool = False, reuse: str | None = None) -> None:
         self.name = f"knots_bench_{os.getpid()}_{secrets.token_hex(3)}"
-        self.keep = keep
-        self.url = servers.create_database(self.name)
+        self.keep = keep or reuse is not None
+        self.url = reuse or servers.create_database(self.name)
         upgrade_head(self.url)
 
     def __enter__(self) -> Database:
@@ -98,6 +104,45 @@ def _wait_workers(queue: str, n: int, redis_url: str) -> None:
     raise SystemExit(f"{n} workers did not register on {queue}")
 
 
+def _chunk_timeline(settings: Settings, job_id: int, n_chunks: int, start_wall: float) -> str:
+    """Where a run's time went, from the queue entries' start and end times: the wait for the first chunk,
+    each worker's busy time and the gaps between its chunks, and the wait after the last one."""
+    import redis
+    from rq.job import Job as RQJob
+    from rq.serializers import JSONSerializer
+
+    assert settings.queue_url
+    connection = redis.Redis.from_url(settings.queue_url)
+    ids = [f"{settings.queue_name}-{job_id}-{chunk}-0" for chunk in range(n_chunks)]
+    entries = [e for e in RQJob.fetch_many(ids, connection=connection, serializer=JSONSerializer) if e]
+    with Session(engine_for(settings.db_url)) as session:
+        job = session.get(Job, job_id)
+        assert job is not None and job.finished_at is not None
+        finished = job.finished_at.timestamp()
+    by_worker: dict[str, list[tuple[float, ...]]] = {}
+    for entry in entries:
+        if entry.started_at and entry.ended_at:
+            # RQ keeps naive UTC times.
+            times = (entry.started_at, entry.ended_at)
+            span = tuple(t.replace(tzinfo=t.tzinfo or UTC).timestamp() for t in times)
+            by_worker.setdefault(entry.worker_name or "?", []).append(span)
+    if not by_worker:
+        return "no chunk timings (queue entries expired)"
+    spans = sorted(s for v in by_worker.values() for s in v)
+    parts = [f"first chunk after {spans[0][0] - start_wall:.2f} s"]
+    for name, worker_spans in sorted(by_worker.items()):
+        worker_spans.sort()
+        busy = sum(end - begin for begin, end in worker_spans)
+        gaps = [b[0] - a[1] for a, b in zip(worker_spans, worker_spans[1:], strict=False)]
+        mean_ms, gap_ms = busy / len(worker_spans) * 1000, 1000 * sum(gaps) / max(1, len(gaps))
+        parts.append(
+            f"{name.rsplit('-', 1)[-1]}: {len(worker_spans)} chunks of {mean_ms:.0f} ms, "
+            f"gaps {gap_ms:.0f} ms, last end {worker_spans[-1][1] - start_wall:.2f} s"
+        )
+    parts.append(f"job finished {finished - max(e for _, e in spans):.2f} s after the last chunk")
+    return "; ".join(parts)
+
+
 def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
     from app.jobs.rq_executor import RQExecutor
 
@@ -107,22 +152,40 @@ def _run_autolabel(settings: Settings, survey_id: int) -> tuple[float, int]:
         session.commit()
         job_id = job.id
     executor = RQExecutor(settings)
-    start_s = time.perf_counter()
+    start_s, start_wall = time.perf_counter(), time.time()
     executor.start()
     executor.submit(job_id)  # type: ignore[arg-type]
     try:
-        while True:
-            with Session(engine_for(settings.db_url)) as session:
-                row = session.get(Job, job_id)
-                assert row is not None
-                if row.status in FINISHED:
-                    break
-            time.sleep(0.05)
+        # One held connection and one column: the poll must not take CPU from the workers it measures (an ORM
+        # session per poll, 20 a second, cost this process 2-3% of a core).
+        with engine_for(settings.db_url).connect() as connection:
+            status = select(Job.status).where(Job.id == job_id)  # type: ignore[arg-type]
+            while connection.execute(status).scalar_one() not in FINISHED:
+                connection.rollback()  # a fresh snapshot for the next poll
+                time.sleep(0.05)
     finally:
         executor.shutdown()
+    with Session(engine_for(settings.db_url)) as session:
+        row = session.get(Job, job_id)
+        assert row is not None
+    elapsed_s = time.perf_counter() - start_s
     if row.status != "done":
         raise SystemExit(f"the auto-label job ended {row.status}: {row.error}")
-    return time.perf_counter() - start_s, row.total
+    n_chunks = -(-row.total // settings.chunk_pairs)
+    print(f"    {_chunk_timeline(settings, job_id, n_chunks, start_wall)}", file=sys.stderr, flush=True)  # type: ignore[arg-type]
+    return elapsed_s, row.total
+
+
+def _postgres_cpu_s(database: str) -> float:
+    """CPU seconds of the PostgreSQL backends serving `database` (they show it in their process title)."""
+    total = 0.0
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and f" {database} ".encode() in (proc / "cmdline").read_bytes():
+                total += _cpu_s(int(proc.name))
+        except OSError:
+            continue  # ended meanwhile, or not ours to read
+    return total
 
 
 def _cpu_s(pid: int) -> float:
@@ -152,8 +215,13 @@ def bench_workers(args: argparse.Namespace) -> None:
                     try:
                         _wait_workers(queue, n_workers, args.redis)
                         cpu_before_s = sum(_cpu_s(w.pid) for w in workers)
+                        own_before_s = _cpu_s(os.getpid())
+                        pg_before_s = _postgres_cpu_s(db.name)
                         elapsed_s, total = _run_autolabel(settings, survey_id)
                         cpu_s = sum(_cpu_s(w.pid) for w in workers) - cpu_before_s
+                        own_s = _cpu_s(os.getpid()) - own_before_s
+                        # Backends that ended during the run are missed; the workers' stay connected.
+                        pg_s = _postgres_cpu_s(db.name) - pg_before_s
                     finally:
                         for worker in workers:
                             servers.stop_worker(worker)
@@ -161,7 +229,8 @@ def bench_workers(args: argparse.Namespace) -> None:
                     print(
                         f"  {n_workers} worker(s): {total} pairs in {elapsed_s:.1f} s = "
                         f"{total / elapsed_s:.1f} pairs/s; the workers' CPU time {cpu_s:.1f} s, "
-                        f"{cpu_s / elapsed_s:.2f} cores busy (load {os.getloadavg()[0]:.1f})",
+                        f"{cpu_s / elapsed_s:.2f} cores busy; the dispatcher's (and this poller's) "
+                        f"{own_s:.2f} s, PostgreSQL's {pg_s:.2f} s (load {os.getloadavg()[0]:.1f})",
                         file=sys.stderr,
                         flush=True,
                     )
@@ -178,6 +247,80 @@ def bench_workers(args: argparse.Namespace) -> None:
     print(f"  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
+# --- chunks -------------------------------------------------------------------------------------------
+def bench_chunks(args: argparse.Namespace) -> None:
+    """Where an auto-label chunk's time goes (its fixed cost against its per-pair work), for each chunk
+    size, running `AutolabelTask.run_chunk` here (no queue) on the workers' benchmark bundle."""
+    from sqlalchemy import delete
+
+    from app.jobs.base import ChunkSpec
+    from app.jobs.tasks import autolabel as task_module
+    from app.models import JobChunk, JobStatus
+
+    phases: dict[str, float] = {}
+
+    def timed(name: str, function: Any) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            start_s = time.perf_counter()
+            try:
+                return function(*a, **k)
+            finally:
+                phases[name] = phases.get(name, 0.0) + time.perf_counter() - start_s
+
+        return wrapper
+
+    names = (
+        "chunk_may_run",
+        "optical_boxes_by_pair",
+        "read_grey",
+        "compute_transfer",
+        "claim_chunk",
+        "write_transfers",
+        "record_progress",
+    )
+    for name in names:
+        setattr(task_module, name, timed(name, getattr(task_module, name)))
+    task = task_module.TASK
+    bundle = simulated(Path(tempfile.gettempdir()) / f"knots-bench-bundle-{args.pairs}", args.pairs)
+    with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+        settings = Settings(data_dir=Path(tmp) / "data", database_url=db.url)
+        settings.ensure_dirs()
+        survey_id, _, _ = ingest(settings, bundle)
+        with write_session(db.url) as session:
+            job = Job(
+                kind=JobKind.autolabel,
+                survey_id=survey_id,
+                params={"preset": "default", "params": {}},
+                status=JobStatus.running,
+            )
+            session.add(job)
+            session.commit()
+            plan, context = task.plan(session=session, job=job), task.prepare(session=session, job=job)
+            session.commit()
+            job_id = int(job.id)  # type: ignore[arg-type]
+        print(f"auto-label chunks of {len(plan)} pairs, in this process (ms per chunk):")
+        for size in [int(v) for v in args.chunk_pairs.split(",")]:
+            with write_session(db.url) as session:
+                session.execute(delete(JobChunk))
+                session.commit()
+            phases.clear()
+            start_s = time.perf_counter()
+            chunks = [plan[i : i + size] for i in range(0, len(plan), size)]
+            for index, ids in enumerate(chunks):
+                task.run_chunk(
+                    ChunkSpec(db.url, str(settings.data_dir.resolve()), job_id, index, ids, context)
+                )
+            total_s = time.perf_counter() - start_s
+            per_chunk = {k: 1000 * v / len(chunks) for k, v in phases.items()}
+            other_ms = 1000 * total_s / len(chunks) - sum(per_chunk.values())
+            print(
+                f"  {size} pairs: {len(plan) / total_s:.1f} pairs/s; "
+                + ", ".join(f"{k} {v:.1f}" for k, v in per_chunk.items())
+                + f", the rest {other_ms:.1f} (load {os.getloadavg()[0]:.1f})",
+                flush=True,
+            )
+
+
 # --- survey -------------------------------------------------------------------------------------------
 def _percentiles(values: list[float]) -> str:
     return f"p50 {np.percentile(values, 50):.1f} ms, p95 {np.percentile(values, 95):.1f} ms, n={len(values)}"
@@ -187,22 +330,31 @@ def bench_survey(args: argparse.Namespace) -> None:
     from tests.scale.rows import generate_survey
 
     bundle = simulated(Path(tempfile.gettempdir()) / "knots-bench-bundle-20", 20)
-    with Database(args.keep) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
+    with Database(args.keep, args.reuse) as db, tempfile.TemporaryDirectory(prefix="knots-bench-") as tmp:
         settings = Settings(data_dir=Path(tmp) / "data", database_url=db.url)
         settings.ensure_dirs()
-        template_id, _, _ = ingest(settings, bundle)
-        start_s = time.perf_counter()
-        with engine_for(db.url, immediate=True).begin() as connection:
-            survey_id = generate_survey(
-                connection,
-                template_survey_id=template_id,
-                n_pairs=args.pairs,
-                reference_every=max(1, args.pairs // args.reference_pairs),
-                name=f"{args.pairs} pairs",
-            )
-        generate_s = time.perf_counter() - start_s
+        if args.reuse:
+            # The generated survey is the largest; the list, detail and dashboard read no image files.
+            with engine_for(db.url).connect() as connection:
+                survey_id, args.pairs = connection.execute(
+                    text("SELECT survey_id, count(*) FROM pair GROUP BY survey_id ORDER BY 2 DESC LIMIT 1")
+                ).one()
+            print(f"reusing survey {survey_id} of {args.pairs} pairs in {db.url}", flush=True)
+        else:
+            template_id, _, _ = ingest(settings, bundle)
+            start_s = time.perf_counter()
+            with engine_for(db.url, immediate=True).begin() as connection:
+                survey_id = generate_survey(
+                    connection,
+                    template_survey_id=template_id,
+                    n_pairs=args.pairs,
+                    reference_every=max(1, args.pairs // args.reference_pairs),
+                    name=f"{args.pairs} pairs",
+                )
+            generate_s = time.perf_counter() - start_s
         with engine_for(db.url).connect() as connection:
-            connection.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql("VACUUM ANALYZE")
+            if not args.reuse:
+                connection.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql("VACUUM ANALYZE")
             counts = connection.execute(
                 text(
                     "SELECT (SELECT count(*) FROM pair), (SELECT count(*) FROM box), "
@@ -210,13 +362,14 @@ def bench_survey(args: argparse.Namespace) -> None:
                 ),
                 {"s": survey_id},
             ).one()
-        analyse_s = time.perf_counter() - start_s - generate_s
-        print(
-            f"generated {counts[0]} pairs, {counts[1]} boxes ({counts[2]} reference pairs) "
-            f"in {generate_s:.0f} s "
-            f"(+ VACUUM ANALYZE {analyse_s:.0f} s)",
-            flush=True,
-        )
+        if not args.reuse:
+            analyse_s = time.perf_counter() - start_s - generate_s
+            print(
+                f"generated {counts[0]} pairs, {counts[1]} boxes ({counts[2]} reference pairs) "
+                f"in {generate_s:.0f} s "
+                f"(+ VACUUM ANALYZE {analyse_s:.0f} s)",
+                flush=True,
+            )
         latency, dashboard_ms = _serve_and_measure(settings, survey_id, args)
     print(f"survey of {args.pairs} pairs on PostgreSQL, {args.clients} clients for {args.duration_s:.0f} s:")
     for kind, values in latency.items():
@@ -423,7 +576,7 @@ def bench_ingest(args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("workers", "survey", "ingest"))
+    parser.add_argument("what", choices=("workers", "survey", "ingest", "chunks"))
     parser.add_argument("--pairs", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--reference-pairs", type=int, default=20_000)
@@ -434,12 +587,17 @@ def main() -> None:
     )
     parser.add_argument("--redis", default=servers.REDIS_URL)
     parser.add_argument("--keep", action="store_true", help="keep the database (prints its URL)")
+    parser.add_argument("--chunk-pairs", default="10,25,50", help="chunks: the chunk sizes to time")
+    parser.add_argument("--reuse", metavar="URL", help="survey: measure the database a --keep run left")
     args = parser.parse_args()
     servers.POSTGRES_URL = args.postgres
     servers.check_servers()
     if args.what == "workers":
         args.pairs = args.pairs or 300
         bench_workers(args)
+    elif args.what == "chunks":
+        args.pairs = args.pairs or 300
+        bench_chunks(args)
     elif args.what == "survey":
         args.pairs = args.pairs or 1_000_000
         bench_survey(args)

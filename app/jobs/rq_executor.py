@@ -39,7 +39,9 @@ CHUNK_FUNCTION = "app.jobs.rq_executor.run_queued_chunk"
 BEAT_S = 1.0
 BEAT_TTL_S = 5
 MAX_ATTEMPTS = 5
-POLL_S = 0.2
+# The dispatcher's longest wait between looks at its chunks: a finished chunk wakes it at once (`done_key`),
+# so this only bounds how late it sees a cancel, a chunk's error or a dead worker.
+POLL_S = 0.5
 # A chunk's own limit in RQ; the heartbeat, not this, tells a dead worker (training chunks run long).
 CHUNK_TIMEOUT_S = 24 * 3600
 RESULT_TTL_S = 3600
@@ -69,6 +71,12 @@ def make_queue(settings: Settings, connection: Any) -> Any:
     from rq.serializers import JSONSerializer
 
     return Queue(settings.queue_name, connection=connection, serializer=JSONSerializer)
+
+
+def done_key(queue_name: str, job_id: int) -> str:
+    """The list a worker pushes a chunk's number to when it has run it: the dispatcher waits on it (at most
+    `POLL_S`) instead of sleeping, so the next step starts as soon as a chunk commits."""
+    return f"{queue_name}:done:{job_id}"
 
 
 def beat_key(queue_name: str, rq_id: str) -> str:
@@ -184,7 +192,9 @@ class RQExecutor(Dispatcher):
                     in_flight[spec.chunk] = self._adopt_or_enqueue(kind, spec, attempts.get(spec.chunk))
                 if not in_flight:
                     break
-                time.sleep(POLL_S)
+                # A worker's push ends the wait early; the states below are read either way.
+                self.redis.blpop([done_key(self.prefix, job_id)], timeout=POLL_S)
+                self.redis.delete(done_key(self.prefix, job_id))
                 chunks = list(in_flight)
                 # Queue states first, rows second: a chunk that finished before we looked has its row.
                 states = self._states([in_flight[chunk][1] for chunk in chunks])
@@ -213,6 +223,7 @@ class RQExecutor(Dispatcher):
                         self._silent_since.pop(rq_id, None)
             return "cancelled" if cancelling else "done"
         finally:
+            self.redis.delete(done_key(self.prefix, job_id))
             if not self._stop.is_set():
                 self.redis.delete(self._attempts_key(job_id))
 
@@ -283,6 +294,12 @@ def run_queued_chunk(kind: str, spec: dict[str, Any], queue_name: str) -> dict[s
             beat.join(timeout=5)
         if current is not None and key is not None:
             current.connection.delete(key)
+            try:
+                done = done_key(queue_name, int(spec["job_id"]))
+                current.connection.rpush(done, int(spec["chunk"]))
+                current.connection.expire(done, RESULT_TTL_S)
+            except Exception:  # a lost signal only makes the dispatcher wait its poll interval
+                log.warning("could not signal the end of %s", current.id)
 
 
 def run_worker(settings: Settings, *, burst: bool = False, name: str | None = None) -> None:

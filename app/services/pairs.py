@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal, cast
 
-from sqlalchemy import and_, func, or_, select, update
+from sqlalchemy import and_, func, literal_column, or_, select, update
 from sqlalchemy.orm import InstrumentedAttribute
 from sqlmodel import Session, col
 
@@ -35,6 +35,9 @@ from app.services.errors import ConflictError, NotFoundError, found
 from app.services.surveys import survey_geometry, survey_key
 
 MAX_LIMIT = 1000
+# `n_manual > 0` as written in ix_pair_manual's predicate, the constant inline: SQLite uses a partial index
+# only for a query term that matches its predicate, and neither engine proves it from a bound parameter.
+HAS_MANUAL = col(Pair.n_manual) > literal_column("0")
 COUNT_CAP = 10_000  # the list counts its matches up to this many, then answers "more than COUNT_CAP"
 
 
@@ -85,16 +88,14 @@ class PairFilters:
         if self.has_auto is not None:
             where.append(Pair.n_auto > 0 if self.has_auto else Pair.n_auto == 0)
         if self.has_manual is not None:
-            where.append(Pair.n_manual > 0 if self.has_manual else Pair.n_manual == 0)
+            where.append(HAS_MANUAL if self.has_manual else Pair.n_manual == 0)
         if self.iou_below is not None:
-            where.append(col(Pair.min_iou) < self.iou_below)
+            # A pair has a min_iou only with manual boxes: the term adds no condition but the index.
+            where += [col(Pair.min_iou) < self.iou_below, HAS_MANUAL]
         if self.disagree is not None:
             # Disagreement: manual boxes exist and not every box on both sides matches at IOU >= 0.5.
-            differs = and_(
-                col(Pair.n_manual) > 0,
-                or_(col(Pair.n_agree) < Pair.n_auto, col(Pair.n_agree) < Pair.n_manual),
-            )
-            where.append(differs if self.disagree else ~differs)
+            differs = or_(col(Pair.n_agree) < Pair.n_auto, col(Pair.n_agree) < Pair.n_manual)
+            where += [HAS_MANUAL, differs] if self.disagree else [~and_(col(Pair.n_manual) > 0, differs)]
         if session is not None and (self.t_from is not None or self.t_to is not None):
             # Pairs are indexed in time order, so a time range is an index range: its ends are the first
             # entries of the timestamp index (survey_id, timestamp_s, index) at or after t_from and at or
@@ -276,15 +277,24 @@ SUMMARY_COLUMNS = cast(
 )
 
 
+NEIGHBOUR_SPAN = 4  # a page's neighbours are one index range while it spans at most 4 pairs per row
+MAX_NEIGHBOUR_PROBES = 400  # past this many rows, one range (SQLite binds at most 999 parameters)
+
+
 def summarise(*, session: Session, survey_id: int, rows: list[Any]) -> list[dict[str, Any]]:
     """PairSummary dicts of `SUMMARY_COLUMNS` rows, with each pair's neighbours in time order."""
     if not rows:
         return []
     lo, hi = min(r[1] for r in rows) - 1, max(r[1] for r in rows) + 1
+    if hi - lo <= NEIGHBOUR_SPAN * len(rows) or len(rows) > MAX_NEIGHBOUR_PROBES:
+        near = col(Pair.index).between(lo, hi)
+    else:
+        # A page of a rare filter spreads over the survey (100 reviewed pairs in 50 000): read the
+        # neighbours by index, not every pair in between.
+        near = col(Pair.index).in_(sorted({r[1] + step for r in rows for step in (-1, 1)}))
     by_index = dict(
         session.execute(
-            select(col(Pair.index), col(Pair.id))
-            .where(col(Pair.survey_id) == survey_id, col(Pair.index).between(lo, hi))
+            select(col(Pair.index), col(Pair.id)).where(col(Pair.survey_id) == survey_id, near)
         ).all()
     )
     return [

@@ -1,4 +1,5 @@
-"""How the app answers: orjson for the busiest reads, and every error mapped to HTTP in one place.
+"""How the app answers: orjson for the busiest reads (and where they run, `run_read`), and every error
+mapped to HTTP in one place.
 
 Routes that return pydantic models keep FastAPI's own serialisation; the pair list and pair detail
 build JSON-ready dicts straight from database rows and answer them with `FastJSONResponse`.
@@ -8,12 +9,15 @@ or an error page instead.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 from urllib.parse import quote
 
 import orjson
 from fastapi import FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, RedirectResponse, Response
+from sqlmodel import Session
 
 from app.core.errors import InputError, KnotsError
 from app.services.errors import (
@@ -32,6 +36,22 @@ class FastJSONResponse(JSONResponse):
 
     def render(self, content: Any) -> bytes:
         return orjson.dumps(content, option=orjson.OPT_NON_STR_KEYS)
+
+
+T = TypeVar("T")
+
+
+async def run_read(session: Session, work: Callable[[], T]) -> T:
+    """Run an async route's database read in the event loop on SQLite, in the thread pool on PostgreSQL.
+
+    A SQLite read is a library call of a few milliseconds that never waits for a lock (WAL), so it runs
+    in the loop without thread hand-offs. A PostgreSQL query waits for the server's answer: in the loop
+    that wait would stall every other request of the web process (a pair detail queued behind a
+    200 ms count), so it waits in a thread while the loop serves the others.
+    """
+    if session.get_bind().dialect.name == "sqlite":
+        return work()
+    return await run_in_threadpool(work)
 
 
 def error_response(exc: KnotsError) -> JSONResponse:
