@@ -741,6 +741,34 @@ def convert_fan_images(
     earlier fan-image conversion wrote, which is then replaced.
     """
     out = Path(out)
+    _check_target(out, force)
+    classes, kept = _checked_classes(dataset)
+    frames = select_frames(dataset.images_dir, dataset.frames)
+    if not (math.isfinite(dataset.fps) and dataset.fps > 0):
+        raise InputError(f"must be a positive number, got {dataset.fps}", field="fps")
+    boxes = _BoxSource.open(dataset, classes)
+    if dataset.masks_dir is not None and not dataset.masks_dir.is_dir():
+        raise InputError("not a folder of masks", file=str(dataset.masks_dir), field="masks")
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.converting-", dir=out.parent))
+    run = _Conversion(dataset, classes, kept, boxes, staging, png_compression)
+    try:
+        (staging / "sonar").mkdir()
+        (staging / "truth" / "sonar").mkdir(parents=True)
+        for done, (number, path) in enumerate(frames, start=1):
+            run.frame(number, path)
+            if progress is not None:
+                progress("fan images", done, len(frames))
+        sensor = run.finish()
+        _move_into_place(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return sensor
+
+
+def _check_target(out: Path, force: bool) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         if not force:
             raise InputError(
@@ -752,6 +780,10 @@ def convert_fan_images(
                 "is not a bundle written by a fan-image conversion; --force replaces only those",
                 file=str(out),
             )
+
+
+def _checked_classes(dataset: FanDataset) -> tuple[list[str], list[str]]:
+    """The classes in mask-value order, and those kept (not ``--ignore-class``)."""
     classes = list(dataset.classes)
     if not classes or len(set(classes)) != len(classes) or not all(c.strip() for c in classes):
         raise InputError(
@@ -765,22 +797,29 @@ def convert_fan_images(
     kept = [c for c in classes if c not in dataset.ignore]
     if not kept:
         raise InputError("every class is left out", field="ignore_class")
-    values = {name: index + 1 for index, name in enumerate(classes)}
-    frames = select_frames(dataset.images_dir, dataset.frames)
-    if not (math.isfinite(dataset.fps) and dataset.fps > 0):
-        raise InputError(f"must be a positive number, got {dataset.fps}", field="fps")
+    return classes, kept
 
-    box_format = dataset.box_format
-    coco: dict[str, list[FanBox]] = {}
-    coco_sizes: dict[str, tuple[int, int]] = {}
-    if dataset.boxes is not None:
-        box_format = box_format or detect_box_format(dataset.boxes)
+
+class _BoxSource:
+    """The data set's fan boxes, per image: VOC XML or YOLO files beside each image, or one COCO file."""
+
+    def __init__(self, folder: Path | None, box_format: str | None, classes: list[str]) -> None:
+        self.folder, self.format, self.classes = folder, box_format, classes
+        self.coco: dict[str, list[FanBox]] = {}
+        self.coco_sizes: dict[str, tuple[int, int]] = {}
+
+    @classmethod
+    def open(cls, dataset: FanDataset, classes: list[str]) -> _BoxSource:
+        if dataset.boxes is None:
+            return cls(None, dataset.box_format, classes)
+        box_format = dataset.box_format or detect_box_format(dataset.boxes)
         if box_format not in BOX_FORMATS:
             raise InputError(
                 f"unknown box format {box_format!r}; use {', '.join(BOX_FORMATS)}", field="box_format"
             )
+        source = cls(dataset.boxes, box_format, classes)
         if box_format == "coco":
-            coco, coco_sizes, names = read_coco(dataset.boxes, dataset.boxes.name)
+            source.coco, source.coco_sizes, names = read_coco(dataset.boxes, dataset.boxes.name)
             strangers = [n for n in names if n not in classes]
             if strangers:
                 raise InputError(
@@ -789,145 +828,172 @@ def convert_fan_images(
                     file=dataset.boxes.name,
                     field="categories",
                 )
-    if dataset.masks_dir is not None and not dataset.masks_dir.is_dir():
-        raise InputError("not a folder of masks", file=str(dataset.masks_dir), field="masks")
+        return source
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.converting-", dir=out.parent))
-    sampler: FanSampler | None = None
-    rows: list[tuple[str, float]] = []
-    counts = dict.fromkeys(("mask", "mask_pixels", "box", "outside", "ignored"), 0)
-    frames_without_mask = 0
-    other_fans: list[int] = []
-    converted: list[int] = []
-    warnings: list[str] = []
-    params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
-    try:
-        (staging / "sonar").mkdir()
-        (staging / "truth" / "sonar").mkdir(parents=True)
-        for done, (number, path) in enumerate(frames, start=1):
-            image_name = f"{dataset.images_dir.name}/{path.name}"
-            image = _read_grey(path, image_name)
-            height, width = image.shape
-            if sampler is None:
-                sampler = FanSampler.build(dataset.fan, width, height)
-                if sampler.coverage() < 0.98:
-                    raise InputError(
-                        f"{100 * (1 - sampler.coverage()):.0f}% of the polar grid falls outside the "
-                        f"{width}x{height} image; check the apex, bearings and near/far radius",
-                        file=image_name,
-                        field="geometry",
-                    )
-            elif (width, height) != (sampler.width_px, sampler.height_px):
+    def of(self, image: Path, width: int, height: int) -> list[FanBox]:
+        """The fan boxes of one image (none when it has no box file)."""
+        folder, stem = self.folder, image.stem
+        if folder is None:
+            return []
+        if self.format == "voc":
+            xml_path = folder / f"{stem}.xml"
+            if not xml_path.is_file():
+                return []
+            items, size = read_voc_xml(xml_path, f"{folder.name}/{xml_path.name}")
+            if size is not None and size != (width, height):
                 raise InputError(
-                    f"image is {width}x{height}, the first image is {sampler.width_px}x{sampler.height_px}; "
-                    "all fan images must have one size",
-                    file=image_name,
+                    f"states a {size[0]}x{size[1]} image, but {image.name} is {width}x{height}",
+                    file=f"{folder.name}/{xml_path.name}",
+                    field="size",
                 )
-            if sampler.fan_agreement(image) < FAN_MATCH_IOU:
-                other_fans.append(number)
-                if dataset.skip_other_fans:
-                    continue
-            polar = sampler.polar(image)
-            stem = path.stem
-            if not cv2.imwrite(str(staging / "sonar" / f"{stem}.png"), polar, params):
-                raise InputError("could not write the polar frame", file=f"sonar/{stem}.png")
-            rows.append((f"{stem}.png", number / dataset.fps))
-            converted.append(number)
-
-            items: list[FanBox] = []
-            if dataset.boxes is not None:
-                if box_format == "voc":
-                    xml_path = dataset.boxes / f"{stem}.xml"
-                    if xml_path.is_file():
-                        items, size = read_voc_xml(xml_path, f"{dataset.boxes.name}/{xml_path.name}")
-                        if size is not None and size != (width, height):
-                            raise InputError(
-                                f"states a {size[0]}x{size[1]} image, but {path.name} is {width}x{height}",
-                                file=f"{dataset.boxes.name}/{xml_path.name}",
-                                field="size",
-                            )
-                elif box_format == "yolo":
-                    txt = dataset.boxes / f"{stem}.txt"
-                    if txt.is_file():
-                        name = f"{dataset.boxes.name}/{txt.name}"
-                        text = txt.read_text(encoding="utf-8")
-                        parsed = parse_yolo(text, width, height, classes, file=name)
-                        numbers = [
-                            i
-                            for i, raw in enumerate(text.splitlines(), start=1)
-                            if raw.strip() and not raw.strip().startswith("#")
-                        ]
-                        items = [
-                            FanBox(b.label, b.xyxy, name, n) for b, n in zip(parsed, numbers, strict=True)
-                        ]
-                else:
-                    items = coco.get(stem, [])
-                    if stem in coco_sizes and coco_sizes[stem] != (width, height):
-                        raise InputError(
-                            f"states a {coco_sizes[stem][0]}x{coco_sizes[stem][1]} image for {path.name}, "
-                            f"which is {width}x{height}",
-                            file=dataset.boxes.name,
-                            field="images",
-                        )
-            mask = polar_mask = None
-            if dataset.masks_dir is not None:
-                mask_path = next(
-                    (
-                        dataset.masks_dir / f"{stem}{s}"
-                        for s in (".png", ".bmp", ".tif", ".tiff")
-                        if (dataset.masks_dir / f"{stem}{s}").is_file()
-                    ),
-                    None,
-                )
-                if mask_path is None:
-                    frames_without_mask += 1
-                else:
-                    mask_name = f"{dataset.masks_dir.name}/{mask_path.name}"
-                    mask = _read_grey(mask_path, mask_name)
-                    if mask.shape != image.shape:
-                        raise InputError(
-                            f"mask is {mask.shape[1]}x{mask.shape[0]}, its image {path.name} is "
-                            f"{width}x{height}; "
-                            "masks must match their images pixel for pixel",
-                            file=mask_name,
-                        )
-                    top = int(mask.max())
-                    if top > len(classes):
-                        raise InputError(
-                            f"holds mask value {top}, but only {len(classes)} classes are given "
-                            f"(value k is the k-th of --classes); add the missing class names",
-                            file=mask_name,
-                        )
-                    polar_mask = sampler.polar(mask, nearest=True)
-            truth: list[Box] = []
-            for item in items:
-                if item.label not in values:
-                    raise InputError(
-                        f"unknown class {item.label!r}; the classes are {', '.join(classes)} "
-                        "(add it to --classes, or leave it out with --ignore-class)",
-                        file=item.file,
-                        line=item.line,
-                        field="name",
-                    )
-                _check_box(item, width, height)
-                if item.label in dataset.ignore:
-                    counts["ignored"] += 1
-                    continue
-                found, how = _truth_box(item, values[item.label], mask, polar_mask, sampler)
-                counts[how] += 1
-                if found is not None:
-                    truth.append(Box(*found, item.label))
-            lines = [
-                to_yolo_line(b, sampler.geometry.n_beams, sampler.geometry.n_ranges, kept) for b in truth
+            return items
+        if self.format == "yolo":
+            txt = folder / f"{stem}.txt"
+            if not txt.is_file():
+                return []
+            name = f"{folder.name}/{txt.name}"
+            text = txt.read_text(encoding="utf-8")
+            parsed = parse_yolo(text, width, height, self.classes, file=name)
+            numbers = [
+                i
+                for i, raw in enumerate(text.splitlines(), start=1)
+                if raw.strip() and not raw.strip().startswith("#")
             ]
-            (staging / "truth" / "sonar" / f"{stem}.txt").write_text(
-                "".join(line + "\n" for line in lines), encoding="utf-8"
+            return [FanBox(b.label, b.xyxy, name, n) for b, n in zip(parsed, numbers, strict=True)]
+        if stem in self.coco_sizes and self.coco_sizes[stem] != (width, height):
+            raise InputError(
+                f"states a {self.coco_sizes[stem][0]}x{self.coco_sizes[stem][1]} image for {image.name}, "
+                f"which is {width}x{height}",
+                file=folder.name,
+                field="images",
             )
-            if progress is not None:
-                progress("fan images", done, len(frames))
+        return self.coco.get(stem, [])
+
+
+class _Conversion:
+    """One conversion's state: the fan sampler (from the first image), what was written, the counts."""
+
+    def __init__(
+        self,
+        dataset: FanDataset,
+        classes: list[str],
+        kept: list[str],
+        boxes: _BoxSource,
+        staging: Path,
+        png_compression: int,
+    ) -> None:
+        self.dataset, self.classes, self.kept = dataset, classes, kept
+        self.boxes, self.staging = boxes, staging
+        self.values = {name: index + 1 for index, name in enumerate(classes)}
+        self.params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
+        self.sampler: FanSampler | None = None
+        self.rows: list[tuple[str, float]] = []
+        self.counts = dict.fromkeys(("mask", "mask_pixels", "box", "outside", "ignored"), 0)
+        self.frames_without_mask = 0
+        self.other_fans: list[int] = []
+        self.converted: list[int] = []
+
+    def _sampler_for(self, image: np.ndarray, image_name: str) -> FanSampler:
+        height, width = image.shape
+        if self.sampler is None:
+            self.sampler = FanSampler.build(self.dataset.fan, width, height)
+            if self.sampler.coverage() < 0.98:
+                raise InputError(
+                    f"{100 * (1 - self.sampler.coverage()):.0f}% of the polar grid falls outside the "
+                    f"{width}x{height} image; check the apex, bearings and near/far radius",
+                    file=image_name,
+                    field="geometry",
+                )
+        elif (width, height) != (self.sampler.width_px, self.sampler.height_px):
+            raise InputError(
+                f"image is {width}x{height}, the first image is "
+                f"{self.sampler.width_px}x{self.sampler.height_px}; all fan images must have one size",
+                file=image_name,
+            )
+        return self.sampler
+
+    def frame(self, number: int, path: Path) -> None:
+        """Convert one fan image: its polar frame and its truth boxes."""
+        dataset = self.dataset
+        image_name = f"{dataset.images_dir.name}/{path.name}"
+        image = _read_grey(path, image_name)
+        height, width = image.shape
+        sampler = self._sampler_for(image, image_name)
+        if sampler.fan_agreement(image) < FAN_MATCH_IOU:
+            self.other_fans.append(number)
+            if dataset.skip_other_fans:
+                return
+        stem = path.stem
+        if not cv2.imwrite(str(self.staging / "sonar" / f"{stem}.png"), sampler.polar(image), self.params):
+            raise InputError("could not write the polar frame", file=f"sonar/{stem}.png")
+        self.rows.append((f"{stem}.png", number / dataset.fps))
+        self.converted.append(number)
+        items = self.boxes.of(path, width, height)
+        mask, polar_mask = self._mask(stem, path, image, sampler)
+        truth: list[Box] = []
+        for item in items:
+            if item.label not in self.values:
+                raise InputError(
+                    f"unknown class {item.label!r}; the classes are {', '.join(self.classes)} "
+                    "(add it to --classes, or leave it out with --ignore-class)",
+                    file=item.file,
+                    line=item.line,
+                    field="name",
+                )
+            _check_box(item, width, height)
+            if item.label in dataset.ignore:
+                self.counts["ignored"] += 1
+                continue
+            found, how = _truth_box(item, self.values[item.label], mask, polar_mask, sampler)
+            self.counts[how] += 1
+            if found is not None:
+                truth.append(Box(*found, item.label))
+        geometry = sampler.geometry
+        lines = [to_yolo_line(b, geometry.n_beams, geometry.n_ranges, self.kept) for b in truth]
+        (self.staging / "truth" / "sonar" / f"{stem}.txt").write_text(
+            "".join(line + "\n" for line in lines), encoding="utf-8"
+        )
+
+    def _mask(
+        self, stem: str, path: Path, image: np.ndarray, sampler: FanSampler
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The image's class mask (fan and polar), or none when it has no mask file."""
+        masks_dir = self.dataset.masks_dir
+        if masks_dir is None:
+            return None, None
+        mask_path = next(
+            (
+                masks_dir / f"{stem}{suffix}"
+                for suffix in (".png", ".bmp", ".tif", ".tiff")
+                if (masks_dir / f"{stem}{suffix}").is_file()
+            ),
+            None,
+        )
+        if mask_path is None:
+            self.frames_without_mask += 1
+            return None, None
+        mask_name = f"{masks_dir.name}/{mask_path.name}"
+        mask = _read_grey(mask_path, mask_name)
+        if mask.shape != image.shape:
+            raise InputError(
+                f"mask is {mask.shape[1]}x{mask.shape[0]}, its image {path.name} is "
+                f"{image.shape[1]}x{image.shape[0]}; masks must match their images pixel for pixel",
+                file=mask_name,
+            )
+        top = int(mask.max())
+        if top > len(self.classes):
+            raise InputError(
+                f"holds mask value {top}, but only {len(self.classes)} classes are given "
+                f"(value k is the k-th of --classes); add the missing class names",
+                file=mask_name,
+            )
+        return mask, sampler.polar(mask, nearest=True)
+
+    def finish(self) -> dict[str, Any]:
+        """Write frames.csv, survey.json, sonar.json and sensor.json; returns the sensor metadata."""
+        dataset, sampler, staging = self.dataset, self.sampler, self.staging
         assert sampler is not None
-        if not rows:
+        if not self.rows:
             raise InputError(
                 f"no selected image is drawn with this geometry's fan (IOU >= {FAN_MATCH_IOU}); "
                 "check the geometry",
@@ -936,12 +1002,12 @@ def convert_fan_images(
             )
         with (staging / "sonar" / "frames.csv").open("w", encoding="utf-8") as fh:
             fh.write("file,timestamp\n")
-            for name, stamp in rows:
+            for name, stamp in self.rows:
                 fh.write(f"{name},{stamp!r}\n")
         geometry = sampler.geometry
         _write_json(
             staging / "survey.json",
-            {"name": dataset.name or dataset.images_dir.resolve().parent.name, "classes": kept},
+            {"name": dataset.name or dataset.images_dir.resolve().parent.name, "classes": self.kept},
         )
         _write_json(
             staging / "sonar.json",
@@ -952,25 +1018,15 @@ def convert_fan_images(
                 "bearings_deg": [round(float(b), 9) for b in geometry.bearings_deg],
             },
         )
-        if counts["outside"]:
-            warnings.append(
-                f"{counts['outside']} box(es) lie outside the fan's range window and were left out"
-            )
-        if other_fans and not dataset.skip_other_fans:
-            warnings.append(
-                f"{len(other_fans)} frame(s) are drawn with another fan than the geometry's (IOU < "
-                f"{FAN_MATCH_IOU}; first: {other_fans[0]}): another set-up? --skip-other-fans leaves them out"
-            )
-        if frames_without_mask:
-            warnings.append(f"{frames_without_mask} frame(s) have no mask; their truth covers the fan boxes")
+        counts = self.counts
         sensor = {
             "format": FAN_FORMAT,
             "source": str(dataset.images_dir),
-            "n_frames": len(rows),
+            "n_frames": len(self.rows),
             "frames": dataset.frames,
-            "first_frame": converted[0],
-            "last_frame": converted[-1],
-            "other_fan_frames": other_fans,
+            "first_frame": self.converted[0],
+            "last_frame": self.converted[-1],
+            "other_fan_frames": self.other_fans,
             "other_fans_skipped": dataset.skip_other_fans,
             "image_size_px": [sampler.width_px, sampler.height_px],
             "fan_geometry": dataset.fan.as_json(),
@@ -978,7 +1034,7 @@ def convert_fan_images(
             "n_ranges": geometry.n_ranges,
             "range_min_m": geometry.range_min_m,
             "range_max_m": geometry.range_max_m,
-            "boxes": {"format": box_format, "source": str(dataset.boxes) if dataset.boxes else None},
+            "boxes": {"format": self.boxes.format, "source": str(dataset.boxes) if dataset.boxes else None},
             "masks": str(dataset.masks_dir) if dataset.masks_dir else None,
             "ignored_classes": list(dataset.ignore),
             "truth_boxes": {
@@ -988,21 +1044,39 @@ def convert_fan_images(
                 "outside_fan": counts["outside"],
                 "ignored": counts["ignored"],
             },
-            "warnings": warnings,
+            "warnings": self._warnings(),
         }
         _write_json(staging / "sensor.json", {"sonar": sensor})
-        if out.exists():
-            # Replace an earlier conversion (checked above): move it aside, then drop it.
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.replace(staging, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    return sensor
+        return sensor
+
+    def _warnings(self) -> list[str]:
+        warnings = []
+        if self.counts["outside"]:
+            warnings.append(
+                f"{self.counts['outside']} box(es) lie outside the fan's range window and were left out"
+            )
+        if self.other_fans and not self.dataset.skip_other_fans:
+            warnings.append(
+                f"{len(self.other_fans)} frame(s) are drawn with another fan than the geometry's (IOU < "
+                f"{FAN_MATCH_IOU}; first: {self.other_fans[0]}): another set-up? --skip-other-fans leaves "
+                "them out"
+            )
+        if self.frames_without_mask:
+            warnings.append(
+                f"{self.frames_without_mask} frame(s) have no mask; their truth covers the fan boxes"
+            )
+        return warnings
+
+
+def _move_into_place(staging: Path, out: Path) -> None:
+    """The finished bundle to ``out``; an earlier conversion there (checked) is replaced."""
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+        os.replace(staging, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(staging, out)
 
 
 def class_list(text: str | Sequence[str] | None) -> list[str]:
