@@ -179,6 +179,7 @@ def _band_profile(
     edge_rows = int(round(params.window_edge_m / range_step))
     # Rows over which the profile's noise is correlated: the frame's smoothing plus the profile's.
     cell_rows = smooth_rows + odd_size(params.band_smooth_m / range_step) - 1
+    band_rad = math.radians(abs(float(geometry.bearing_deg_at(col1)) - float(geometry.bearing_deg_at(col0))))
     found = []
     for (a, b), weight in zip(runs, weights, strict=True):
         if weight is None:
@@ -193,7 +194,7 @@ def _band_profile(
         y0, echo_end = a + int(strong[0]), a + int(strong[-1]) + 1
         y1 = echo_end
         if params.min_depth_widths > 0:
-            y1 = far_edge(profile, echo_end, y0 + depth_rows(geometry, y0, col0, col1, params), params)
+            y1 = far_edge(profile, echo_end, y0 + depth_rows(geometry, y0, band_rad, params), params)
         # How much stands out, times how clearly: energy times peak contrast.
         score = mass * peak * weight
         if a < edge_rows or b > len(profile) - edge_rows:
@@ -293,10 +294,9 @@ def far_edge(profile: np.ndarray, echo_end: int, reach: int, params: TransferPar
     return echo_end + int(stops[0]) if len(stops) else reach
 
 
-def depth_rows(geometry: SonarGeometry, row: int, col0: int, col1: int, params: TransferParams) -> int:
-    """Rows of ``min_depth_widths`` x the band's cross-range width at ``row`` (arc length)."""
-    width_rad = math.radians(abs(float(geometry.bearing_deg_at(col1)) - float(geometry.bearing_deg_at(col0))))
-    width_m = float(geometry.range_m_at(row)) * width_rad
+def depth_rows(geometry: SonarGeometry, row: int, band_rad: float, params: TransferParams) -> int:
+    """Rows of ``min_depth_widths`` x the band's cross-range width (``band_rad`` of arc) at ``row``."""
+    width_m = float(geometry.range_m_at(row)) * band_rad
     return int(round(params.min_depth_widths * width_m / geometry.range_step_m))
 
 
