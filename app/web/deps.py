@@ -23,6 +23,7 @@ from app.jobs.runner import Executor
 from app.models import Role
 from app.services.accounts import Principal
 from app.services.errors import AuthRequiredError
+from app.web.responses import run_read
 
 
 async def app_settings(request: Request) -> Settings:
@@ -77,11 +78,14 @@ ExecutorDep = Annotated[Executor | None, Depends(get_executor)]
 SIGN_IN = "sign in first (POST /api/auth/login, or send 'Authorization: Bearer <token>')"
 
 
-def _principal(request: Request, settings: Settings) -> Principal | None:
-    """Resolve the caller once per request (a short read of sessions/tokens), then reuse it."""
+async def _principal(request: Request, settings: Settings) -> Principal | None:
+    """Resolve the caller once per request (a short read of sessions/tokens), then reuse it; on
+    PostgreSQL the read waits in the thread pool, not in the event loop (app.web.responses.run_read)."""
     if not hasattr(request.state, "principal"):
         with Session(get_engine()) as session:
-            principal = principal_of(request, session=session, settings=settings)
+            principal = await run_read(
+                session, lambda: principal_of(request, session=session, settings=settings)
+            )
         request.state.principal = principal
         request.state.user_id = principal.user_id if principal else None
     return request.state.principal  # type: ignore[no-any-return]
@@ -94,14 +98,14 @@ async def authorize(request: Request) -> None:
     needed = needed_role(request.method, path)
     if needed == PUBLIC:
         return
-    principal = _principal(request, request.app.state.settings)
+    principal = await _principal(request, request.app.state.settings)
     if principal is None:
         raise AuthRequiredError(SIGN_IN)
     check_role(principal, needed)
 
 
 async def current_principal(request: Request) -> Principal:
-    principal = _principal(request, request.app.state.settings)
+    principal = await _principal(request, request.app.state.settings)
     if principal is None:
         raise AuthRequiredError(SIGN_IN)
     return principal
@@ -113,7 +117,7 @@ PrincipalDep = Annotated[Principal, Depends(current_principal)]
 async def actor_names(request: Request) -> dict[int, str]:
     """{the caller's user id: name}, to name the author of a box this request saved without a query
     (a write session's query after its commit would take the write lock again)."""
-    principal = _principal(request, request.app.state.settings)
+    principal = await _principal(request, request.app.state.settings)
     return {principal.user_id: principal.name} if principal and principal.user_id is not None else {}
 
 
