@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -65,32 +64,9 @@ def truth_boxes(
 
 def start(work: Path, bundle: Path) -> tuple[subprocess.Popen[bytes], httpx.Client, str, list[int]]:
     """The real server on a free loopback port, with the bundle uploaded twice (one survey per run)."""
-    from tests.support.accounts import make_user
-    from tests.ui.server import PASSWORD, USER, free_port, zip_folder
+    from tests.ui.server import launch, zip_folder
 
-    data_dir = work / "data"
-    data_dir.mkdir(parents=True, exist_ok=True)
-    token = make_user(f"sqlite:///{(data_dir / 'knots.db').resolve()}", USER, "admin", PASSWORD)
-    port = free_port()
-    env = {**os.environ, "KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
-    log = open(work / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
-    process = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "--factory", "app.web.main:app_factory", "--host", "127.0.0.1",
-         "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
-    client = httpx.Client(base_url=url, timeout=120, headers={"Authorization": f"Bearer {token}"})
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            if client.get("/api/surveys").status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"server did not start: {(work / 'server.log').read_text()[-2000:]}")
-        time.sleep(0.2)
+    process, client, url = launch(work, work / "data", timeout_s=120)
     payload = zip_folder(bundle)
     surveys = []
     for _ in range(2):

@@ -65,6 +65,43 @@ class Server:
             self.process.kill()
 
 
+def launch(
+    workdir: Path, data_dir: Path, *, factory: str = "app.web.main:app_factory", timeout_s: float = 60
+) -> tuple[subprocess.Popen[bytes], httpx.Client, str]:
+    """The real server (uvicorn, one job worker) on a free loopback port over ``data_dir``, with an
+    admin account; returns the process, an API client signed in with its token, and the URL."""
+    from tests.support.accounts import make_user
+
+    data_dir.mkdir(parents=True, exist_ok=True)
+    # Login is on, as in production: the API client sends a token, the browser signs in (and so
+    # every write from the pages must carry the CSRF header).
+    token = make_user(f"sqlite:///{(data_dir / 'knots.db').resolve()}", USER, "admin", PASSWORD)
+    port = free_port()
+    env = {**os.environ, "KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
+    log = open(workdir / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
+    command = [sys.executable, "-m", "uvicorn", "--factory", factory, "--host", "127.0.0.1"]
+    process = subprocess.Popen(
+        [*command, "--port", str(port), "--log-level", "warning"],
+        cwd=ROOT,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}"
+    client = httpx.Client(base_url=url, timeout=timeout_s, headers={"Authorization": f"Bearer {token}"})
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if client.get("/api/surveys").status_code == 200:
+                return process, client, url
+        except httpx.TransportError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()
+            raise RuntimeError(f"server did not start: {(workdir / 'server.log').read_text()[-2000:]}")
+        time.sleep(0.2)
+
+
 def start_server(
     workdir: Path,
     *,
@@ -90,47 +127,8 @@ def start_server(
             name="ui test survey",
         ),
     )
-    from tests.support.accounts import make_user
-
     data_dir = workdir / "data"
-    data_dir.mkdir(parents=True, exist_ok=True)
-    # Login is on, as in production: the API client sends a token, the browser signs in (and so
-    # every write from the pages must carry the CSRF header).
-    token = make_user(f"sqlite:///{(data_dir / 'knots.db').resolve()}", USER, "admin", PASSWORD)
-    port = free_port()
-    env = {**os.environ, "KNOTS_DATA_DIR": str(data_dir), "KNOTS_WORKERS": "1"}
-    log = open(workdir / "server.log", "wb")  # noqa: SIM115 (lives as long as the process)
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "--factory",
-            factory,
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--log-level",
-            "warning",
-        ],
-        cwd=ROOT,
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    url = f"http://127.0.0.1:{port}"
-    client = httpx.Client(base_url=url, timeout=60, headers={"Authorization": f"Bearer {token}"})
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            if client.get("/api/surveys").status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"server did not start: {(workdir / 'server.log').read_text()[-2000:]}")
-        time.sleep(0.2)
+    process, client, url = launch(workdir, data_dir, factory=factory, timeout_s=60)
     server = Server(url, process, 0, client, f"sqlite:///{(data_dir / 'knots.db').resolve()}")
     try:
         resp = client.post(
