@@ -53,7 +53,11 @@ def test_a_late_stage_image_is_not_drawn_over_the_stage_asked_for(page: Any, ser
     page.keyboard.press("g")  # raw
     page.keyboard.press("g")  # brightened, answered at once
     page.wait_for_function("(window.sonarDrawn || '').includes('/image/stage/brightened')")
-    page.wait_for_function("n => n > 0", arg=len(held))
+    for _ in range(200):  # the route handler runs while Playwright waits: wait until it held one
+        if held:
+            break
+        page.wait_for_timeout(50)
+    assert held, "pressing v did not ask for the fan image"
     with page.expect_response("**/image/stage/raw*"):
         for route in held:
             route.continue_()
@@ -74,7 +78,11 @@ def test_a_late_fan_image_is_not_drawn_under_polar_boxes(page: Any, server: Serv
     page.route("**/image/sonar?view=fan*", held.append)
     page.keyboard.press("v")  # fan, held
     page.keyboard.press("v")  # polar again (already loaded)
-    page.wait_for_function("n => n > 0", arg=len(held))
+    for _ in range(200):  # the route handler runs while Playwright waits: wait until it held one
+        if held:
+            break
+        page.wait_for_timeout(50)
+    assert held, "pressing v did not ask for the fan image"
     with page.expect_response("**/image/sonar?view=fan*"):
         for route in held:
             route.continue_()
