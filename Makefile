@@ -81,7 +81,7 @@ node_modules/.installed: package.json package-lock.json
 	touch $@
 
 lint: install node_modules/.installed
-	$(BIN)/python -m ruff check app tests benchmarks
+	$(BIN)/python -m ruff check app tests benchmarks migrations
 	$(BIN)/python -m mypy app
 	npx --no-install eslint static/js tests/ui/js
 
