@@ -43,6 +43,15 @@ def drawn(page: Any) -> str:
     return str(page.evaluate("window.sonarDrawn || ''"))
 
 
+def wait_until_held(page: Any, held: list[Any], failure: str) -> None:
+    """Wait until a route has held a request: its handler runs only while Playwright waits."""
+    for _ in range(200):
+        if held:
+            return
+        page.wait_for_timeout(50)
+    raise AssertionError(failure)
+
+
 def test_a_late_stage_image_is_not_drawn_over_the_stage_asked_for(page: Any, server: Server) -> None:
     page.add_init_script(SPY)
     pid = pair_ids(server)[2]
@@ -53,11 +62,7 @@ def test_a_late_stage_image_is_not_drawn_over_the_stage_asked_for(page: Any, ser
     page.keyboard.press("g")  # raw
     page.keyboard.press("g")  # brightened, answered at once
     page.wait_for_function("(window.sonarDrawn || '').includes('/image/stage/brightened')")
-    for _ in range(200):  # the route handler runs while Playwright waits: wait until it held one
-        if held:
-            break
-        page.wait_for_timeout(50)
-    assert held, "pressing v did not ask for the fan image"
+    wait_until_held(page, held, "pressing g did not ask for the raw stage")
     with page.expect_response("**/image/stage/raw*"):
         for route in held:
             route.continue_()
@@ -78,11 +83,7 @@ def test_a_late_fan_image_is_not_drawn_under_polar_boxes(page: Any, server: Serv
     page.route("**/image/sonar?view=fan*", held.append)
     page.keyboard.press("v")  # fan, held
     page.keyboard.press("v")  # polar again (already loaded)
-    for _ in range(200):  # the route handler runs while Playwright waits: wait until it held one
-        if held:
-            break
-        page.wait_for_timeout(50)
-    assert held, "pressing v did not ask for the fan image"
+    wait_until_held(page, held, "pressing v did not ask for the fan image")
     with page.expect_response("**/image/sonar?view=fan*"):
         for route in held:
             route.continue_()
