@@ -15,10 +15,10 @@ from sqlmodel import Session, func, select
 from app.config import Settings
 from app.db import engine_for
 from app.migrate import upgrade_head
-from app.models import Box, BoxSource, Job, JobChunk, JobStatus, Pair, TransferOutcome
+from app.models import Job, JobChunk, JobStatus
 from app.services.ingest import ingest_bundle
 from tests.robustness import live
-from tests.support.bundles import make_bundle
+from tests.support.bundles import labels_per_pair, make_bundle
 
 N_PAIRS = 240
 CHUNK_PAIRS = 2
@@ -80,20 +80,8 @@ def test_killed_server_resumes_job_without_duplicates(tmp_path: Path) -> None:
     with Session(engine) as session:
         job_row = session.get(Job, job_id)
         assert job_row is not None and job_row.run_start_done >= done_at_kill  # resumed, not restarted
-        per_pair = dict(
-            session.exec(
-                select(Box.pair_id, func.count())
-                .where(Box.survey_id == survey_id, Box.source == BoxSource.auto)
-                .group_by(Box.pair_id)
-            ).all()
-        )
-        pair_ids = set(session.exec(select(Pair.id).where(Pair.survey_id == survey_id)).all())
+        per_pair, pair_ids, outcomes = labels_per_pair(session, survey_id)
         assert set(per_pair) == pair_ids and set(per_pair.values()) == {1}
-        outcomes = dict(
-            session.exec(
-                select(TransferOutcome.pair_id, func.count()).group_by(TransferOutcome.pair_id)
-            ).all()
-        )
         assert set(outcomes.values()) == {1}
         n_chunks = session.exec(
             select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job_id)

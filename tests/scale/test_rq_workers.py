@@ -16,9 +16,9 @@ from app.config import Settings
 from app.db import engine_for, write_session
 from app.jobs.rq_executor import RQExecutor
 from app.migrate import upgrade_head
-from app.models import Box, BoxSource, Job, JobChunk, JobKind, JobStatus, Pair, TransferOutcome
+from app.models import Job, JobChunk, JobKind, JobStatus
 from app.services.ingest import ingest_bundle
-from tests.support.bundles import make_bundle
+from tests.support.bundles import labels_per_pair, make_bundle
 from tests.support.servers import REDIS_URL, ServerRun, stop_worker, wait_for
 
 N_PAIRS = 160
@@ -102,20 +102,8 @@ def test_worker_killed_mid_chunk_the_job_completes_with_every_pair_labelled_once
         assert row is not None
         assert row.status == JobStatus.done, row.error
         assert row.done == row.total == N_PAIRS
-        per_pair = dict(
-            session.exec(
-                select(Box.pair_id, func.count())
-                .where(Box.survey_id == survey_id, Box.source == BoxSource.auto)
-                .group_by(Box.pair_id)
-            ).all()
-        )
-        pair_ids = set(session.exec(select(Pair.id).where(Pair.survey_id == survey_id)).all())
+        per_pair, pair_ids, outcomes = labels_per_pair(session, survey_id)
         assert set(per_pair) == pair_ids and set(per_pair.values()) == {1}
-        outcomes = dict(
-            session.exec(
-                select(TransferOutcome.pair_id, func.count()).group_by(TransferOutcome.pair_id)
-            ).all()
-        )
         assert set(outcomes) == pair_ids and set(outcomes.values()) == {1}
         assert session.exec(
             select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job_id)

@@ -6,6 +6,7 @@ import json
 import math
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -103,3 +104,24 @@ def zip_folder(folder: Path, out: Path) -> Path:
             if path.is_file():
                 archive.write(path, path.relative_to(folder).as_posix())
     return out
+
+
+def labels_per_pair(session: Any, survey_id: int) -> tuple[dict[int, int], set[int], dict[int, int]]:
+    """After an auto-label job: automatic boxes per pair, the survey's pair ids, and transfer
+    outcomes per pair (a chunk run twice would show as a pair with two)."""
+    from sqlmodel import func, select
+
+    from app.models import Box, BoxSource, Pair, TransferOutcome
+
+    per_pair = dict(
+        session.exec(
+            select(Box.pair_id, func.count())
+            .where(Box.survey_id == survey_id, Box.source == BoxSource.auto)
+            .group_by(Box.pair_id)
+        ).all()
+    )
+    pair_ids = set(session.exec(select(Pair.id).where(Pair.survey_id == survey_id)).all())
+    outcomes = dict(
+        session.exec(select(TransferOutcome.pair_id, func.count()).group_by(TransferOutcome.pair_id)).all()
+    )
+    return per_pair, pair_ids, outcomes
