@@ -19,9 +19,7 @@ import argparse
 import os
 import secrets
 import shutil
-import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -387,30 +385,11 @@ def _serve_and_measure(
     import random
     import threading
 
-    port = servers_free_port()
-    base = f"http://127.0.0.1:{port}"
-    env = os.environ | {
-        "KNOTS_DATA_DIR": str(settings.data_dir),
-        "KNOTS_DATABASE_URL": settings.db_url,
-        "KNOTS_RUN_JOBS": "false",
-    }
-    env.pop("KNOTS_QUEUE_URL", None)
-    server = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth", "--web-workers", "2"],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
+    from bench_server import start_api_server, stop_api_server
+
+    env = {"KNOTS_DATA_DIR": str(settings.data_dir), "KNOTS_DATABASE_URL": settings.db_url}
+    server, base = start_api_server(env, survey_id, web_workers=2, ready_timeout_s=5)
     try:
-        for _ in range(600):
-            try:
-                if httpx.get(f"{base}/api/surveys/{survey_id}", timeout=5).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
         n = args.pairs
         rng = random.Random(5)
         filters = [
@@ -491,19 +470,10 @@ def _serve_and_measure(
         for thread in threads:
             thread.join()
     finally:
-        os.killpg(server.pid, signal.SIGTERM)
-        server.wait(timeout=30)
+        stop_api_server(server)
     for kind in list(timings):
         timings[f"{kind} (server's own time)"] = server_ms[kind]
     return timings, dashboard_ms
-
-
-def servers_free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 # --- ingest -------------------------------------------------------------------------------------------

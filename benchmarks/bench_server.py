@@ -216,6 +216,39 @@ def build_big_survey(settings: Settings, source_survey_id: int, n_pairs: int) ->
         return int(sid)  # type: ignore[arg-type]
 
 
+def start_api_server(
+    env: dict[str, str], survey_id: int, web_workers: int, ready_timeout_s: float = 2
+) -> tuple[subprocess.Popen[bytes], str]:
+    """`knots serve` on a free loopback port without login (the benchmarks measure the API, not the
+    sign-in) and without a job runner; returns the process and its URL once the survey answers."""
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = os.environ | {"KNOTS_RUN_JOBS": "false"} | env
+    env.pop("KNOTS_QUEUE_URL", None)
+    command = [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth"]
+    server = subprocess.Popen(
+        [*command, "--web-workers", str(web_workers)],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    for _ in range(600):
+        try:
+            if httpx.get(f"{base}/api/surveys/{survey_id}", timeout=ready_timeout_s).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    return server, base
+
+
+def stop_api_server(server: subprocess.Popen[bytes]) -> None:
+    os.killpg(server.pid, signal.SIGTERM)
+    server.wait(timeout=30)
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -225,28 +258,8 @@ def _free_port() -> int:
 def bench_latency(
     data_dir: Path, survey_id: int, duration_s: float, web_workers: int
 ) -> dict[str, dict[str, float]]:
-    port = _free_port()
-    base = f"http://127.0.0.1:{port}"
-    env = os.environ | {"KNOTS_DATA_DIR": str(data_dir), "KNOTS_RUN_JOBS": "false"}
-    server = subprocess.Popen(
-        # Loopback without login: the benchmark measures the API, not the sign-in.
-        [
-            sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-auth",
-            "--web-workers", str(web_workers),
-        ],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
+    server, base = start_api_server({"KNOTS_DATA_DIR": str(data_dir)}, survey_id, web_workers)
     try:
-        for _ in range(600):
-            try:
-                if httpx.get(f"{base}/api/surveys/{survey_id}", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
         with httpx.Client(base_url=base) as probe:
             cursors = [None]
             page = probe.get(f"/api/surveys/{survey_id}/pairs", params={"limit": 100}).json()
@@ -302,8 +315,7 @@ def bench_latency(
         for thread in threads:
             thread.join()
     finally:
-        os.killpg(server.pid, signal.SIGTERM)
-        server.wait(timeout=30)
+        stop_api_server(server)
     out: dict[str, dict[str, float]] = {}
     for kind, values in timings.items():
         out[kind] = {
