@@ -28,7 +28,7 @@ from app.core.bundle import load_bundle  # noqa: E402
 from app.core.params import preset  # noqa: E402
 from app.core.transfer import PairResult, label_bundle  # noqa: E402
 from app.services.boxes import pair_confidence  # noqa: E402
-from app.services.confidence import REVIEW_SHARES, PairCheck, bad_boxes, review_curve  # noqa: E402
+from app.services.confidence import REVIEW_SHARES, PairChecks, bad_boxes, review_curve  # noqa: E402
 
 # Pair scores from a pair's transfer result: the app's, and the alternatives it was compared with.
 AGGREGATIONS: dict[str, Callable[[PairResult], float | None]] = {
@@ -57,14 +57,16 @@ def survey_pairs(path: Path, preset_name: str, workers: int) -> tuple[str, list[
 
 def curve(pairs: list[tuple[PairResult, int]], score: Callable[[PairResult], float | None]) -> dict[str, Any]:
     return review_curve(
-        [PairCheck(r.sonar_index, score(r), len(r.boxes), n_bad) for r, n_bad in pairs], REVIEW_SHARES
+        PairChecks.from_rows((r.sonar_index, score(r), len(r.boxes), n_bad) for r, n_bad in pairs),
+        REVIEW_SHARES,
     )
 
 
 def ceiling(pairs: list[tuple[PairResult, int]]) -> dict[str, Any]:
     """The best any order can do: pairs with the most bad boxes first (a score of -n_bad)."""
     return review_curve(
-        [PairCheck(r.sonar_index, -float(n_bad), len(r.boxes), n_bad) for r, n_bad in pairs], REVIEW_SHARES
+        PairChecks.from_rows((r.sonar_index, -float(n_bad), len(r.boxes), n_bad) for r, n_bad in pairs),
+        REVIEW_SHARES,
     )
 
 

@@ -368,7 +368,7 @@ def bench_survey(args: argparse.Namespace) -> None:
                 f"(+ VACUUM ANALYZE {analyse_s:.0f} s)",
                 flush=True,
             )
-        latency, dashboard_ms = _serve_and_measure(settings, survey_id, args)
+        latency, dashboard_ms, survey_list_ms = _serve_and_measure(settings, survey_id, args)
     print(f"survey of {args.pairs} pairs on PostgreSQL, {args.clients} clients for {args.duration_s:.0f} s:")
     for kind, values in latency.items():
         print(f"  {kind:46s} {_percentiles(values)}")
@@ -376,12 +376,13 @@ def bench_survey(args: argparse.Namespace) -> None:
         f"  dashboard ({counts[2]} reference pairs): {', '.join(f'{v:.0f}' for v in dashboard_ms)} ms "
         "(target < 1000 ms)"
     )
+    print(f"  survey list (every survey with its counts): {', '.join(f'{v:.0f}' for v in survey_list_ms)} ms")
     print(f"  load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 def _serve_and_measure(
     settings: Settings, survey_id: int, args: argparse.Namespace
-) -> tuple[dict[str, list[float]], list[float]]:
+) -> tuple[dict[str, list[float]], list[float], list[float]]:
     import random
     import threading
 
@@ -414,13 +415,17 @@ def _serve_and_measure(
                 page = probe.get(url, params=params).json()
                 if page["next_cursor"]:
                     deep.append(params | {"cursor": page["next_cursor"]})
-            dashboard_ms = []
+            dashboard_ms, survey_list_ms = [], []
             for _ in range(3):
-                start_s = time.perf_counter()
-                response = probe.get(f"/api/surveys/{survey_id}/dashboard")
-                dashboard_ms.append((time.perf_counter() - start_s) * 1000)
-                if response.status_code != 200:
-                    raise SystemExit(f"dashboard answered {response.status_code}: {response.text[:300]}")
+                for path, times in (
+                    (f"/api/surveys/{survey_id}/dashboard", dashboard_ms),
+                    ("/api/surveys", survey_list_ms),
+                ):
+                    start_s = time.perf_counter()
+                    response = probe.get(path)
+                    times.append((time.perf_counter() - start_s) * 1000)
+                    if response.status_code != 200:
+                        raise SystemExit(f"{path} answered {response.status_code}: {response.text[:300]}")
         timings: dict[str, list[float]] = {
             "pair list, filtered page 1": [],
             "pair list, deep page (filtered or not)": [],
@@ -473,7 +478,7 @@ def _serve_and_measure(
         stop_api_server(server)
     for kind in list(timings):
         timings[f"{kind} (server's own time)"] = server_ms[kind]
-    return timings, dashboard_ms
+    return timings, dashboard_ms, survey_list_ms
 
 
 # --- ingest -------------------------------------------------------------------------------------------

@@ -7,8 +7,11 @@ pair list's `order=confidence` walks them (ties by pair id, pairs without a conf
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, NamedTuple
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
 
 from app.core.boxes import Box
 from app.core.metrics import match_boxes
@@ -17,14 +20,38 @@ BAD_IOU = 0.5
 REVIEW_SHARES = (0.05, 0.10, 0.20, 0.30, 0.50)
 
 
-class PairCheck(NamedTuple):
-    """One pair as the curve sees it: its id, its confidence and how many automatic boxes are bad
-    (a tuple: the dashboard makes one per reference pair, 20 000 at a time)."""
+# The curve is drawn from at most this many points (exact where drawn): a chart has no more pixels.
+MAX_CURVE_POINTS = 501
 
-    pair_id: int
-    confidence: float | None
-    n_auto: int
-    n_bad: int
+
+@dataclass(frozen=True)
+class PairChecks:
+    """Pairs as the curve sees them, one array entry per pair: id, confidence (NaN: none) and how
+    many automatic boxes are bad. Columns, not objects: the dashboard has 20 000 pairs at a time."""
+
+    pair_id: np.ndarray
+    confidence: np.ndarray
+    n_auto: np.ndarray
+    n_bad: np.ndarray
+
+    @classmethod
+    def from_rows(cls, rows: Iterable[tuple[int, float | None, int, int]]) -> PairChecks:
+        """From (pair id, confidence or None, automatic boxes, bad boxes) per pair."""
+        columns = [list(c) for c in zip(*rows, strict=True)]
+        ids, confidences, n_auto, n_bad = columns or ([], [], [], [])
+        return cls(
+            np.asarray(ids, np.int64),
+            np.asarray([np.nan if c is None else c for c in confidences], np.float64),
+            np.asarray(n_auto, np.int64),
+            np.asarray(n_bad, np.int64),
+        )
+
+    @classmethod
+    def concat(cls, parts: Sequence[PairChecks]) -> PairChecks:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+
+    def __len__(self) -> int:
+        return int(self.pair_id.size)
 
 
 def bad_boxes(auto: Sequence[Box], reference: Sequence[Box]) -> int:
@@ -32,25 +59,26 @@ def bad_boxes(auto: Sequence[Box], reference: Sequence[Box]) -> int:
     return sum(1 for m in match_boxes(auto, reference) if m.auto_index is not None and m.iou < BAD_IOU)
 
 
-def confidence_order(pairs: Sequence[PairCheck]) -> list[PairCheck]:
-    """The pairs in the pair list's confidence order: least first, ties by id, no confidence last."""
-    return sorted(pairs, key=lambda p: (p.confidence is None, p.confidence or 0.0, p.pair_id))
+def confidence_order(pairs: PairChecks) -> np.ndarray:
+    """The pairs' positions in the pair list's confidence order: least first, ties by id, no
+    confidence last."""
+    missing = np.isnan(pairs.confidence)
+    return np.lexsort((pairs.pair_id, np.where(missing, 0.0, pairs.confidence), missing))
 
 
-def review_curve(pairs: Sequence[PairCheck], shares: Sequence[float] = REVIEW_SHARES) -> dict[str, Any]:
+def review_curve(pairs: PairChecks, shares: Sequence[float] = REVIEW_SHARES) -> dict[str, Any]:
     """Share of bad boxes met after reviewing each share of pairs, least confident first.
 
-    `points` is the whole curve (one point per pair reviewed, [share of pairs, share of bad boxes]);
-    `at` reads it at `shares`, beside a random order's expectation (k of N pairs meet k/N of the bad boxes).
+    `points` is the curve ([share of pairs, share of bad boxes] after k pairs), at every k up to
+    MAX_CURVE_POINTS points and evenly spread beyond; `at` reads it at `shares`, beside a random
+    order's expectation (k of N pairs meet k/N of the bad boxes).
     """
-    ordered = confidence_order(pairs)
-    n_pairs, n_bad = len(ordered), sum(p.n_bad for p in ordered)
-    met = [0]
-    for pair in ordered:
-        met.append(met[-1] + pair.n_bad)
+    n_pairs = len(pairs)
+    met = np.concatenate([[0], np.cumsum(pairs.n_bad[confidence_order(pairs)])])
+    n_bad = int(met[-1])
 
     def share_met(k: int) -> float | None:
-        return round(met[k] / n_bad, 4) if n_bad else None
+        return round(int(met[k]) / n_bad, 4) if n_bad else None
 
     at = []
     for share in shares:
@@ -59,11 +87,12 @@ def review_curve(pairs: Sequence[PairCheck], shares: Sequence[float] = REVIEW_SH
         at.append(
             {"pairs_share": share, "pairs": k, "bad_met_share": share_met(k), "random_share": random_share}
         )
+    drawn = np.unique(np.linspace(0, n_pairs, min(n_pairs + 1, MAX_CURVE_POINTS)).round().astype(np.int64))
     return {
         "n_pairs": n_pairs,
-        "n_auto_boxes": sum(p.n_auto for p in ordered),
+        "n_auto_boxes": int(pairs.n_auto.sum()),
         "n_bad_boxes": n_bad,
         "bad_iou": BAD_IOU,
         "at": at,
-        "points": [[round(k / n_pairs, 4), share_met(k)] for k in range(n_pairs + 1)] if n_pairs else [],
+        "points": [[round(int(k) / n_pairs, 4), share_met(int(k))] for k in drawn] if n_pairs else [],
     }

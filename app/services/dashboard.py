@@ -9,11 +9,11 @@ reference pairs (in memory, nothing stored), so two runs sit side by side.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, astuple, dataclass, field, replace
+from dataclasses import asdict, astuple, dataclass, field, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
-from sqlalchemy import func, select, union
+from sqlalchemy import and_, func, select, union
 from sqlmodel import Session, col
 
 from app.core import boxes as core_boxes
@@ -30,9 +30,9 @@ from app.services.autolabel import (
     read_grey,
     resolve_params,
 )
-from app.services.confidence import BAD_IOU, PairCheck, review_curve
+from app.services.confidence import BAD_IOU, PairChecks, review_curve
 from app.services.pairs import HAS_MANUAL
-from app.services.surveys import get_survey, survey_classes, survey_geometry
+from app.services.surveys import get_survey, review_counts, survey_classes, survey_geometry
 
 HIST_BINS = 10
 MAX_COMPARE_PAIRS = 2000
@@ -45,13 +45,38 @@ class Histogram:
     counts: dict[str, list[int]]  # per class and "all", one count per bin
 
 
-class RangePoint(NamedTuple):
-    """One matched reference box (a tuple: one per matched box, 20 000 and more)."""
+@dataclass(frozen=True)
+class RangePoints:
+    """The matched reference boxes for IOU against range, one array entry per box (20 000 and more:
+    columns, not objects)."""
 
-    label: str
-    iou: float
-    range_m: float
-    frame: int
+    label: np.ndarray
+    iou: np.ndarray
+    range_m: np.ndarray
+    frame: np.ndarray
+
+    @classmethod
+    def empty(cls) -> RangePoints:
+        return cls(np.zeros(0, str), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
+
+    @classmethod
+    def concat(cls, parts: Sequence[RangePoints]) -> RangePoints:
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+
+    def as_json(self) -> list[dict[str, Any]]:
+        labels = self.label.tolist()
+        return [
+            {"cls": label, "label": label, "iou": iou, "range_m": r_m, "frame": frame}
+            for label, iou, r_m, frame in zip(
+                labels,
+                self.iou.round(4).tolist(),
+                self.range_m.round(3).tolist(),
+                self.frame.tolist(),
+                strict=True,
+            )
+        ]
 
 
 @dataclass(frozen=True)
@@ -60,7 +85,7 @@ class IouSummary:
 
     table: dict[str, dict[str, float | int]]
     histogram: Histogram
-    iou_vs_range: list[RangePoint]
+    iou_vs_range: RangePoints
     n_false_positives: int
 
     def as_json(self) -> dict[str, Any]:
@@ -71,10 +96,7 @@ class IouSummary:
                 "edges": list(self.histogram.edges),
                 "counts": {name: list(c) for name, c in self.histogram.counts.items()},
             },
-            "iou_vs_range": [
-                {"cls": p.label, "label": p.label, "iou": p.iou, "range_m": p.range_m, "frame": p.frame}
-                for p in self.iou_vs_range
-            ],
+            "iou_vs_range": self.iou_vs_range.as_json(),
             "n_false_positives": self.n_false_positives,
         }
 
@@ -107,7 +129,7 @@ class SurveyDashboard:
     n_reference_pairs: int
     progress: Progress
     stored: Run  # the stored automatic boxes
-    checks: list[PairCheck]  # the reference pairs as the confidence curve sees them
+    checks: PairChecks  # the reference pairs as the confidence curve sees them
     runs: dict[str, Run] = field(default_factory=dict)  # per compared preset
 
     def as_json(self) -> dict[str, Any]:
@@ -141,7 +163,7 @@ class AllDashboards:
             "runs": {name: run.as_json() for name, run in self.runs.items()},
             "progress": asdict(self.progress),
             "n_reference_pairs": self.n_reference_pairs,
-            "confidence_curve": review_curve([c for d in self.surveys for c in d.checks]),
+            "confidence_curve": review_curve(PairChecks.concat([d.checks for d in self.surveys])),
         }
         return {"all": combined, "surveys": [d.as_json() for d in self.surveys]}
 
@@ -160,14 +182,13 @@ def survey_dashboard(
 ) -> SurveyDashboard:
     survey = get_survey(session=session, survey_id=survey_id)
     classes = survey_classes(session=session, survey_id=survey_id)
-    pair_ids, confidences = _reference_pairs(session, survey_id)
+    pair_ids, confidences, manual, auto = _reference(session, survey_id)
     if compare and len(pair_ids) > MAX_COMPARE_PAIRS:
         raise InputError(
             f"comparing presets re-runs the transfer; {len(pair_ids)} reference pairs is more "
             f"than {MAX_COMPARE_PAIRS}",
             field="compare",
         )
-    manual, auto = _sonar_boxes(session, survey_id, pair_ids)
     geometry = _geometry(survey)
 
     def run(automatic: FrameBoxes, matching: FrameMatching | None = None) -> Run:
@@ -202,7 +223,9 @@ def all_dashboards(*, session: Session, compare: Sequence[str], store: ImageStor
         n_reference_pairs=sum(d.n_reference_pairs for d in per),
         progress=sum((d.progress for d in per), Progress()),
         # Ranges need each survey's own sonar grid: the points of every survey together.
-        summary=replace(summary, iou_vs_range=[p for d in per for p in d.stored.summary.iou_vs_range]),
+        summary=replace(
+            summary, iou_vs_range=RangePoints.concat([d.stored.summary.iou_vs_range for d in per])
+        ),
         runs={name: together([d.runs[name] for d in per]) for name in compare},
         surveys=per,
     )
@@ -226,17 +249,13 @@ def summarise(
     counts[ALL] = np.bincount(bins, minlength=HIST_BINS).tolist()
     for name in classes:
         counts[name] = np.bincount(bins[labels == name], minlength=HIST_BINS).tolist()
-    points = []
+    points = RangePoints.empty()
     if geometry is not None:
         ref = manual.xyxy[matching.ref]
         range_m = np.asarray(geometry.range_m_at((ref[:, 1] + ref[:, 3]) / 2), dtype=np.float64).reshape(-1)
-        frames = manual.frame[matching.ref]
-        points = [
-            RangePoint(label, round(iou, 4), round(r_m, 3), frame)
-            for label, iou, r_m, frame in zip(
-                labels.tolist(), matching.iou.tolist(), range_m.tolist(), frames.tolist(), strict=True
-            )
-        ]
+        points = RangePoints(
+            labels, np.asarray(matching.iou, np.float64), range_m, manual.frame[matching.ref]
+        )
     return IouSummary(table, Histogram(edges, counts), points, int(matching.false_positives.size))
 
 
@@ -251,64 +270,72 @@ def _reference_select(survey_id: int) -> Any:
     return union(reviewed, with_manual).subquery("reference")
 
 
-def _reference_pairs(session: Session, survey_id: int) -> tuple[list[int], list[float | None]]:
-    """The reference pairs in time order, and their confidences."""
-    reference = _reference_select(survey_id)
-    query = select(reference.c.id, reference.c.confidence).order_by(reference.c.index)
-    rows = session.connection().execute(query).all()  # Core rows: no ORM result processing
-    return [r[0] for r in rows], [r[1] for r in rows]
+class Reference(NamedTuple):
+    """The reference pairs in time order (frame i: pair_ids[i]) with their confidences, and the
+    manual and the automatic sonar boxes of each."""
+
+    pair_ids: list[int]
+    confidences: list[float | None]
+    manual: FrameBoxes
+    auto: FrameBoxes
 
 
-def _sonar_boxes(session: Session, survey_id: int, pair_ids: Sequence[int]) -> tuple[FrameBoxes, FrameBoxes]:
-    """The manual and the automatic sonar boxes of the reference pairs (frame i: pair_ids[i]), read as plain
-    columns in one join (from ix_box_pair_source_coords alone: no box rows, no ORM objects) and grouped by
-    pair with numpy."""
+def _reference(session: Session, survey_id: int) -> Reference:
+    """The reference pairs and their sonar boxes in one query: the pairs from two index ranges, each
+    pair's boxes joined from ix_box_pair_source_coords alone (no box rows, no ORM objects; a pair without
+    boxes gives one row of NULLs), read as plain columns and grouped by pair with numpy."""
     reference = _reference_select(survey_id)
-    query = (
-        select(
-            col(Box.pair_id),
-            col(Box.id),
-            col(Box.source) == BoxSource.manual,
-            col(Box.x0),
-            col(Box.y0),
-            col(Box.x1),
-            col(Box.y1),
-            col(Box.label),
-        )
-        .join(reference, reference.c.id == col(Box.pair_id))
-        .where(col(Box.modality) == Modality.sonar, col(Box.source).in_([BoxSource.manual, BoxSource.auto]))
+    boxes = and_(
+        col(Box.pair_id) == reference.c.id,
+        col(Box.modality) == Modality.sonar,
+        col(Box.source).in_([BoxSource.manual, BoxSource.auto]),
     )
+    # A pair without boxes gives one row whose box columns are NULL: coalesced, so every column
+    # converts to a typed array at once (box id -1 marks that row).
+    query = select(
+        reference.c.id,
+        reference.c.index,
+        reference.c.confidence,
+        func.coalesce(col(Box.id), -1),
+        func.coalesce(col(Box.source) == BoxSource.manual, False),
+        *(func.coalesce(c, 0.0) for c in (col(Box.x0), col(Box.y0), col(Box.x1), col(Box.y1))),
+        func.coalesce(col(Box.label), ""),
+    ).select_from(reference.outerjoin(Box, boxes))
     rows = session.connection().execute(query).all()  # Core rows: no ORM result processing
-    columns = list(zip(*rows, strict=True)) if rows else [()] * 8
-    box_pair = np.array(columns[0], dtype=np.int64)
-    box_id = np.array(columns[1], dtype=np.int64)
-    is_manual = np.array(columns[2], dtype=bool)
-    xyxy = np.column_stack([np.array(c, dtype=np.float64) for c in columns[3:7]]).reshape(-1, 4)
-    label = np.array(columns[7], dtype=str)
-    ids = np.asarray(pair_ids, dtype=np.int64)
-    by_id = np.argsort(ids)
-    at = np.minimum(np.searchsorted(ids[by_id], box_pair), max(ids.size - 1, 0))
-    known = ids[by_id][at] == box_pair if ids.size else np.zeros(box_pair.size, bool)
-    frame = by_id[at] if ids.size else np.zeros(0, np.int64)
+    columns = list(zip(*rows, strict=True)) if rows else [()] * 10
+    box_id = np.array(columns[3], dtype=np.int64)
+    # Sorted here, not by the database: 40 000 rows overflow PostgreSQL's default sort memory.
+    order = np.lexsort((box_id, np.array(columns[1], dtype=np.int64)))  # time, then box id
+    row_pair = np.array(columns[0], dtype=np.int64)[order]
+    box_id = box_id[order]
+    first = np.ones(row_pair.size, bool)  # a pair's first row starts its frame
+    first[1:] = row_pair[1:] != row_pair[:-1]
+    frame = np.cumsum(first) - 1
+    pair_ids = row_pair[first].tolist()
+    confidences = [columns[2][i] for i in order[first].tolist()]
+    has_box = box_id >= 0
+    is_manual = np.array(columns[4], dtype=bool)[order]
+    xyxy = np.column_stack([np.array(c, dtype=np.float64)[order] for c in columns[5:9]]).reshape(-1, 4)
+    label = np.array(columns[9], dtype=str)[order]
 
     def side(mask: np.ndarray) -> FrameBoxes:
-        keep = np.flatnonzero(mask & known)
-        keep = keep[np.lexsort((box_id[keep], frame[keep]))]  # pair order, box id order within a pair
+        keep = np.flatnonzero(mask & has_box)
         return FrameBoxes(frame[keep], xyxy[keep], label[keep], len(pair_ids))
 
-    return side(is_manual), side(~is_manual)
+    return Reference(pair_ids, confidences, side(is_manual), side(~is_manual))
 
 
 def _pair_checks(
     pair_ids: Sequence[int], confidences: Sequence[float | None], auto: FrameBoxes, matching: FrameMatching
-) -> list[PairCheck]:
+) -> PairChecks:
     """The reference pairs with their confidence and how many of their automatic boxes are bad
     (IOU below 0.5 against the manual boxes, or matching none), for the confidence curve."""
     n_auto = np.bincount(auto.frame, minlength=len(pair_ids))
     low = matching.auto[(matching.auto >= 0) & (matching.iou < BAD_IOU)]
     bad = np.concatenate([low, matching.false_positives]).astype(np.int64)
     n_bad = np.bincount(auto.frame[bad], minlength=len(pair_ids))
-    return list(map(PairCheck, pair_ids, confidences, n_auto.tolist(), n_bad.tolist()))
+    confidence = np.array([np.nan if c is None else c for c in confidences], np.float64)
+    return PairChecks(np.asarray(pair_ids, np.int64), confidence, n_auto, n_bad)
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
@@ -319,21 +346,7 @@ def _geometry(survey: Survey) -> SonarGeometry | None:
 
 
 def _progress(session: Session, survey_id: int) -> Progress:
-    """The review counts from index entries only: a survey's pairs are numbered 0..n-1 in time order
-    (`index`, which the list's neighbours rely on too), so n is the last index + 1, and the reviewed and
-    skipped pairs are two ranges of ix_pair_status. Counting every pair took 0.15-0.4 s at 1M pairs."""
-    last = session.execute(select(func.max(col(Pair.index))).where(col(Pair.survey_id) == survey_id)).scalar()
-    rows = session.execute(
-        select(col(Pair.status), func.count())
-        .where(
-            col(Pair.survey_id) == survey_id,
-            col(Pair.status).in_([ReviewStatus.reviewed, ReviewStatus.skipped]),
-        )
-        .group_by(col(Pair.status))
-    ).all()
-    counts = {str(getattr(s, "value", s)): int(n) for s, n in rows}
-    pairs = 0 if last is None else int(last) + 1
-    reviewed, skipped = counts.get("reviewed", 0), counts.get("skipped", 0)
+    pairs, reviewed, skipped = review_counts(session=session, survey_id=survey_id)
     return Progress(pairs=pairs, reviewed=reviewed, skipped=skipped, unreviewed=pairs - reviewed - skipped)
 
 

@@ -64,17 +64,33 @@ def survey_classes(*, session: Session, survey_id: int) -> list[str]:
     )
 
 
+def _count_of_numbered(session: Session, position: Any, survey_column: Any, survey_id: int) -> int:
+    """Rows numbered 0..n-1 within a survey (ingest numbers them, and nothing deletes one): n is
+    the last number + 1, one entry of the (survey, number) index instead of a pass over n rows."""
+    last = session.execute(select(func.max(position)).where(survey_column == survey_id)).scalar()
+    return 0 if last is None else int(last) + 1
+
+
+def review_counts(*, session: Session, survey_id: int) -> tuple[int, int, int]:
+    """(pairs, reviewed, skipped) from index entries only: the reviewed and the skipped pairs are
+    two ranges of ix_pair_status. Counting every pair per status took 0.15-0.4 s at 1M pairs."""
+    pairs = _count_of_numbered(session, col(Pair.index), col(Pair.survey_id), survey_id)
+    rows = session.execute(
+        select(col(Pair.status), func.count())
+        .where(
+            col(Pair.survey_id) == survey_id,
+            col(Pair.status).in_([ReviewStatus.reviewed, ReviewStatus.skipped]),
+        )
+        .group_by(col(Pair.status))
+    ).all()
+    counts = {str(getattr(s, "value", s)): int(n) for s, n in rows}
+    return pairs, counts.get("reviewed", 0), counts.get("skipped", 0)
+
+
 def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
     sid = survey.id
-
-    def count(stmt: Any) -> int:
-        return int(session.execute(stmt).scalar() or 0)
-
-    status_counts = dict(
-        session.execute(
-            select(col(Pair.status), func.count()).where(col(Pair.survey_id) == sid).group_by(Pair.status)
-        ).all()
-    )
+    assert sid is not None, "a stored survey has an id"
+    pairs, reviewed, skipped = review_counts(session=session, survey_id=sid)
     box_counts = {
         (m, s): n
         for m, s, n in session.execute(
@@ -84,16 +100,14 @@ def survey_counts(*, session: Session, survey: Survey) -> SurveyCounts:
         ).all()
     }
     return SurveyCounts(
-        pairs=sum(status_counts.values()),
-        optical_frames=count(
-            select(func.count()).select_from(OpticalFrame).where(col(OpticalFrame.survey_id) == sid)
+        pairs=pairs,
+        optical_frames=_count_of_numbered(
+            session, col(OpticalFrame.position), col(OpticalFrame.survey_id), sid
         ),
-        sonar_frames=count(
-            select(func.count()).select_from(SonarFrame).where(col(SonarFrame.survey_id) == sid)
-        ),
+        sonar_frames=_count_of_numbered(session, col(SonarFrame.position), col(SonarFrame.survey_id), sid),
         unpaired_sonar=survey.n_unpaired_sonar,
-        reviewed=status_counts.get(ReviewStatus.reviewed, 0),
-        skipped=status_counts.get(ReviewStatus.skipped, 0),
+        reviewed=reviewed,
+        skipped=skipped,
         auto_boxes=box_counts.get((Modality.sonar, BoxSource.auto), 0),
         manual_boxes=box_counts.get((Modality.sonar, BoxSource.manual), 0),
         optical_boxes=sum(n for (m, _), n in box_counts.items() if m == Modality.optical),

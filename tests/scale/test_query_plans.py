@@ -21,6 +21,7 @@ from app.models import Pair
 from app.services.dashboard import survey_dashboard
 from app.services.ingest import ingest_bundle
 from app.services.pairs import PairFilters, PairOrder, list_pairs
+from app.services.surveys import surveys_public
 from tests.scale.rows import generate_survey
 from tests.support.bundles import make_bundle
 
@@ -227,13 +228,61 @@ def test_dashboard_reads_reference_pairs_boxes_and_progress_through_indexes(
         statements = _pair_statements(engine, build)
     assert dashboard["json"]["n_reference_pairs"] == PAIRS_PER_SURVEY // 25
     assert dashboard["json"]["progress"]["pairs"] == PAIRS_PER_SURVEY
-    box_reads = [(st, params) for st, params in statements if "FROM box" in st]
+    box_reads = [(st, params) for st, params in statements if "FROM box" in st or "JOIN box" in st]
     assert box_reads and all("ix_box_pair_source_coords" in _plan_text(engine, *read) for read in box_reads)
     scans = {
         statement: _sequential_scans_of_pair(engine, statement, parameters, ("pair", "box"), sorts=False)
         for statement, parameters in statements
     }
     assert {s: found for s, found in scans.items() if found} == {}
+
+
+def test_survey_list_counts_pairs_and_frames_without_a_pass_over_them(database: tuple[str, int]) -> None:
+    """The survey list's counts read pairs and frames through their indexes (the last number + 1,
+    the reviewed and skipped ranges): no sequential scan of the pair or frame tables."""
+    url, survey_id = database
+    engine = engine_for(url)
+    statements: list[tuple[str, Any]] = []
+
+    def capture(_conn: Any, _cursor: Any, statement: str, parameters: Any, _ctx: Any, _many: bool) -> None:
+        if statement.lstrip().upper().startswith("SELECT"):
+            statements.append((statement, parameters))
+
+    event.listen(engine, "before_cursor_execute", capture)
+    try:
+        with Session(engine) as session:
+            listed = surveys_public(session=session)
+    finally:
+        event.remove(engine, "before_cursor_execute", capture)
+    (survey,) = [s for s in listed.data if s.id == survey_id]
+    assert survey.counts.pairs == PAIRS_PER_SURVEY and survey.counts.sonar_frames == PAIRS_PER_SURVEY
+    scans = {
+        statement: _sequential_scans_of_pair(
+            engine, statement, parameters, ("pair", "optical_frame", "sonar_frame"), sorts=False
+        )
+        for statement, parameters in statements
+    }
+    assert {s: found for s, found in scans.items() if found} == {}
+    if engine.dialect.name == "postgresql":  # SQLite's plans do not say how many rows a step reads
+        tables = ("pair", "optical_frame", "sonar_frame")
+        read = {st: _rows_read(engine, st, parameters, tables) for st, parameters in statements}
+        # Counting by status or frames row by row reads the survey's 5 000 pairs and frames.
+        assert {s: n for s, n in read.items() if n >= PAIRS_PER_SURVEY // 2} == {}
+
+
+def _rows_read(engine: Engine, statement: str, parameters: Any, tables: tuple[str, ...]) -> int:
+    """Rows the scans of `tables` in a PostgreSQL plan read (EXPLAIN ANALYZE), summed."""
+    with engine.connect() as connection:
+        explain = f"EXPLAIN (ANALYZE, FORMAT JSON) {statement}"
+        plan = connection.exec_driver_sql(explain, parameters).scalar_one()
+    stack = [(plan if isinstance(plan, list) else json.loads(plan))[0]["Plan"]]
+    total = 0
+    while stack:
+        node = stack.pop()
+        if "Scan" in node["Node Type"] and node.get("Relation Name") in tables:
+            total += int(node["Actual Rows"]) * int(node.get("Actual Loops", 1))
+        stack.extend(node.get("Plans", []))
+    return total
 
 
 def test_a_spread_out_page_names_each_pairs_neighbours_in_time(database: tuple[str, int]) -> None:
