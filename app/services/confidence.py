@@ -48,6 +48,8 @@ class PairChecks:
 
     @classmethod
     def concat(cls, parts: Sequence[PairChecks]) -> PairChecks:
+        if not parts:
+            return cls.from_rows([])
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
     def __len__(self) -> int:

@@ -138,3 +138,11 @@ def test_progress_and_reference_pairs_follow_reviews_and_manual_boxes(
     }
     assert after["n_reference_pairs"] == before["n_reference_pairs"] + 1
     assert after["table"]["all"]["n"] == before["table"]["all"]["n"] + 1
+
+
+def test_the_dashboard_of_no_survey_is_empty_not_an_error(client: TestClient) -> None:
+    answer = client.get("/api/dashboard")
+    assert answer.status_code == 200, answer.text
+    together = answer.json()["all"]
+    assert together["n_reference_pairs"] == 0 and together["iou_vs_range"] == []
+    assert together["confidence_curve"]["points"] == [] and answer.json()["surveys"] == []

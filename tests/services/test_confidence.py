@@ -28,5 +28,6 @@ def test_a_long_curve_is_drawn_from_a_bounded_number_of_its_own_points() -> None
 
 
 def test_no_pairs_give_an_empty_curve() -> None:
-    curve = review_curve(PairChecks.from_rows([]))
-    assert curve["points"] == [] and curve["n_pairs"] == 0 and curve["n_bad_boxes"] == 0
+    for checks in (PairChecks.from_rows([]), PairChecks.concat([])):  # no survey at all: the latter
+        curve = review_curve(checks)
+        assert curve["points"] == [] and curve["n_pairs"] == 0 and curve["n_bad_boxes"] == 0
