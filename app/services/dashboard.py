@@ -282,8 +282,8 @@ class Reference(NamedTuple):
 
 def _reference(session: Session, survey_id: int) -> Reference:
     """The reference pairs and their sonar boxes in one query: the pairs from two index ranges, each
-    pair's boxes joined from ix_box_pair_source_coords alone (no box rows, no ORM objects; a pair without
-    boxes gives one row of NULLs), read as plain columns and grouped by pair with numpy."""
+    pair's boxes joined from ix_box_pair_source_coords alone (no box rows, no ORM objects), read as
+    plain columns and grouped by pair with numpy."""
     reference = _reference_select(survey_id)
     boxes = and_(
         col(Box.pair_id) == reference.c.id,
