@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any, Self
 
 import numpy as np
 
@@ -114,6 +115,22 @@ def match_boxes(auto: Sequence[Box], ref: Sequence[Box]) -> list[Match]:
 
 
 FramePairs = Iterable[tuple[Sequence[Box], Sequence[Box]]]
+
+
+class Columns:
+    """Mixin for a frozen dataclass of equal-length arrays, one per field (20 000 rows and more:
+    columns, not objects): ``empty()`` gives none, ``concat`` puts sets one after the other."""
+
+    @classmethod
+    def empty(cls) -> Self:
+        raise NotImplementedError
+
+    @classmethod
+    def concat(cls, parts: Sequence[Self]) -> Self:
+        none = cls.empty()
+        names = [f.name for f in fields(none)]  # type: ignore[arg-type]  # a dataclass by contract
+        arrays: list[Any] = [np.concatenate([getattr(x, n) for x in (none, *parts)]) for n in names]
+        return cls(*arrays)
 
 
 @dataclass(frozen=True)

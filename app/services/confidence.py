@@ -8,13 +8,13 @@ pair list's `order=confidence` walks them (ties by pair id, pairs without a conf
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from app.core.boxes import Box
-from app.core.metrics import match_boxes
+from app.core.metrics import Columns, match_boxes
 
 BAD_IOU = 0.5
 REVIEW_SHARES = (0.05, 0.10, 0.20, 0.30, 0.50)
@@ -25,9 +25,9 @@ MAX_CURVE_POINTS = 501
 
 
 @dataclass(frozen=True)
-class PairChecks:
+class PairChecks(Columns):
     """Pairs as the curve sees them, one array entry per pair: id, confidence (NaN: none) and how
-    many automatic boxes are bad. Columns, not objects: the dashboard has 20 000 pairs at a time."""
+    many automatic boxes are bad."""
 
     pair_id: np.ndarray
     confidence: np.ndarray
@@ -35,22 +35,30 @@ class PairChecks:
     n_bad: np.ndarray
 
     @classmethod
-    def from_rows(cls, rows: Iterable[tuple[int, float | None, int, int]]) -> PairChecks:
-        """From (pair id, confidence or None, automatic boxes, bad boxes) per pair."""
-        columns = [list(c) for c in zip(*rows, strict=True)]
-        ids, confidences, n_auto, n_bad = columns or ([], [], [], [])
+    def of(
+        cls,
+        pair_ids: Sequence[int],
+        confidences: Sequence[float | None],
+        n_auto: Sequence[int] | np.ndarray,
+        n_bad: Sequence[int] | np.ndarray,
+    ) -> PairChecks:
+        """From one value per pair in each column (a confidence of None: the pair has none)."""
         return cls(
-            np.asarray(ids, np.int64),
+            np.asarray(pair_ids, np.int64),
             np.asarray([np.nan if c is None else c for c in confidences], np.float64),
             np.asarray(n_auto, np.int64),
             np.asarray(n_bad, np.int64),
         )
 
     @classmethod
-    def concat(cls, parts: Sequence[PairChecks]) -> PairChecks:
-        if not parts:
-            return cls.from_rows([])
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+    def from_rows(cls, rows: Iterable[tuple[int, float | None, int, int]]) -> PairChecks:
+        """From (pair id, confidence or None, automatic boxes, bad boxes) per pair."""
+        columns = [list(c) for c in zip(*rows, strict=True)]
+        return cls.of(*(columns or ([], [], [], [])))
+
+    @classmethod
+    def empty(cls) -> PairChecks:
+        return cls.of([], [], [], [])
 
     def __len__(self) -> int:
         return int(self.pair_id.size)

@@ -9,7 +9,7 @@ reference pairs (in memory, nothing stored), so two runs sit side by side.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, astuple, dataclass, field, fields, replace
+from dataclasses import asdict, astuple, dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -19,7 +19,7 @@ from sqlmodel import Session, col
 from app.core import boxes as core_boxes
 from app.core.errors import InputError
 from app.core.geometry import SonarGeometry, SonarSpec
-from app.core.metrics import ALL, FrameBoxes, FrameMatching, match_frames, matching_table
+from app.core.metrics import ALL, Columns, FrameBoxes, FrameMatching, match_frames, matching_table
 from app.core.optics import CameraModel
 from app.image_store import ImageStore
 from app.models import Box, BoxSource, Modality, Pair, ReviewStatus, SonarFrame, Survey
@@ -46,9 +46,8 @@ class Histogram:
 
 
 @dataclass(frozen=True)
-class RangePoints:
-    """The matched reference boxes for IOU against range, one array entry per box (20 000 and more:
-    columns, not objects)."""
+class RangePoints(Columns):
+    """The matched reference boxes for IOU against range, one array entry per box."""
 
     label: np.ndarray
     iou: np.ndarray
@@ -58,12 +57,6 @@ class RangePoints:
     @classmethod
     def empty(cls) -> RangePoints:
         return cls(np.zeros(0, str), np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
-
-    @classmethod
-    def concat(cls, parts: Sequence[RangePoints]) -> RangePoints:
-        if not parts:
-            return cls.empty()
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
     def as_json(self) -> list[dict[str, Any]]:
         labels = self.label.tolist()
@@ -334,8 +327,7 @@ def _pair_checks(
     low = matching.auto[(matching.auto >= 0) & (matching.iou < BAD_IOU)]
     bad = np.concatenate([low, matching.false_positives]).astype(np.int64)
     n_bad = np.bincount(auto.frame[bad], minlength=len(pair_ids))
-    confidence = np.array([np.nan if c is None else c for c in confidences], np.float64)
-    return PairChecks(np.asarray(pair_ids, np.int64), confidence, n_auto, n_bad)
+    return PairChecks.of(pair_ids, confidences, n_auto, n_bad)
 
 
 def _geometry(survey: Survey) -> SonarGeometry | None:
