@@ -84,12 +84,13 @@ def database(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     return settings.db_url, ids[1]
 
 
-def _pair_statements(engine: Engine, run: Any) -> list[tuple[str, Any]]:
-    """The statements `run()` sends that read the pair table."""
+def _pair_statements(engine: Engine, run: Any, tables: tuple[str, ...] = ("pair",)) -> list[tuple[str, Any]]:
+    """The statements `run()` sends that read the pair table (or any of `tables`)."""
     seen: list[tuple[str, Any]] = []
 
     def capture(_conn: Any, _cursor: Any, statement: str, parameters: Any, _ctx: Any, _many: bool) -> None:
-        if " pair" in statement and statement.lstrip().upper().startswith("SELECT"):
+        reads = any(f" {table}" in statement for table in tables)
+        if reads and statement.lstrip().upper().startswith("SELECT"):
             seen.append((statement, parameters))
 
     event.listen(engine, "before_cursor_execute", capture)
@@ -113,20 +114,13 @@ def _sequential_scans_of_pair(
     """Sequential scans of `pair` (or of `tables`) in the plan; on SQLite also a sort of the page (the
     index gives its order; PostgreSQL rightly sorts the few rows of a selective filter read through a
     bitmap scan)."""
+    if engine.dialect.name == "postgresql":
+        return [
+            n["Node Type"]
+            for n in _plan_nodes(engine, statement, parameters)
+            if n["Node Type"] == "Seq Scan" and n["Relation Name"] in tables
+        ]
     with engine.connect() as connection:
-        if engine.dialect.name == "postgresql":
-            plan = connection.exec_driver_sql(f"EXPLAIN (FORMAT JSON) {statement}", parameters).scalar_one()
-            nodes: list[dict[str, Any]] = []
-            stack = [(plan if isinstance(plan, list) else json.loads(plan))[0]["Plan"]]
-            while stack:
-                node = stack.pop()
-                nodes.append(node)
-                stack.extend(node.get("Plans", []))
-            return [
-                n["Node Type"]
-                for n in nodes
-                if n["Node Type"] == "Seq Scan" and n["Relation Name"] in tables
-            ]
         rows = connection.exec_driver_sql(f"EXPLAIN QUERY PLAN {statement}", parameters).all()
         return [
             r[3]
@@ -134,6 +128,22 @@ def _sequential_scans_of_pair(
             if (r[3].split(" ")[:2] in [["SCAN", t] for t in tables] and "INDEX" not in r[3])
             or (sorts and "TEMP B-TREE FOR ORDER BY" in r[3])
         ]
+
+
+def _plan_nodes(
+    engine: Engine, statement: str, parameters: Any, *, analyse: bool = False
+) -> list[dict[str, Any]]:
+    """Every node of a PostgreSQL plan (EXPLAIN ... FORMAT JSON; with `analyse`, as run)."""
+    options = "ANALYZE, FORMAT JSON" if analyse else "FORMAT JSON"
+    with engine.connect() as connection:
+        plan = connection.exec_driver_sql(f"EXPLAIN ({options}) {statement}", parameters).scalar_one()
+    nodes: list[dict[str, Any]] = []
+    stack = [(plan if isinstance(plan, list) else json.loads(plan))[0]["Plan"]]
+    while stack:
+        node = stack.pop()
+        nodes.append(node)
+        stack.extend(node.get("Plans", []))
+    return nodes
 
 
 @pytest.mark.parametrize("order", ["time", "confidence"])
@@ -242,47 +252,30 @@ def test_survey_list_counts_pairs_and_frames_without_a_pass_over_them(database: 
     the reviewed and skipped ranges): no sequential scan of the pair or frame tables."""
     url, survey_id = database
     engine = engine_for(url)
-    statements: list[tuple[str, Any]] = []
-
-    def capture(_conn: Any, _cursor: Any, statement: str, parameters: Any, _ctx: Any, _many: bool) -> None:
-        if statement.lstrip().upper().startswith("SELECT"):
-            statements.append((statement, parameters))
-
-    event.listen(engine, "before_cursor_execute", capture)
-    try:
-        with Session(engine) as session:
-            listed = surveys_public(session=session)
-    finally:
-        event.remove(engine, "before_cursor_execute", capture)
-    (survey,) = [s for s in listed.data if s.id == survey_id]
+    tables = ("pair", "optical_frame", "sonar_frame")
+    with Session(engine) as session:
+        listed: dict[str, Any] = {}
+        statements = _pair_statements(
+            engine, lambda: listed.update(surveys=surveys_public(session=session)), tables
+        )
+    (survey,) = [s for s in listed["surveys"].data if s.id == survey_id]
     assert survey.counts.pairs == PAIRS_PER_SURVEY and survey.counts.sonar_frames == PAIRS_PER_SURVEY
     scans = {
-        statement: _sequential_scans_of_pair(
-            engine, statement, parameters, ("pair", "optical_frame", "sonar_frame"), sorts=False
-        )
+        statement: _sequential_scans_of_pair(engine, statement, parameters, tables, sorts=False)
         for statement, parameters in statements
     }
     assert {s: found for s, found in scans.items() if found} == {}
     if engine.dialect.name == "postgresql":  # SQLite's plans do not say how many rows a step reads
-        tables = ("pair", "optical_frame", "sonar_frame")
-        read = {st: _rows_read(engine, st, parameters, tables) for st, parameters in statements}
+        read = {
+            statement: sum(
+                int(n["Actual Rows"]) * int(n.get("Actual Loops", 1))
+                for n in _plan_nodes(engine, statement, parameters, analyse=True)
+                if "Scan" in n["Node Type"] and n.get("Relation Name") in tables
+            )
+            for statement, parameters in statements
+        }
         # Counting by status or frames row by row reads the survey's 5 000 pairs and frames.
         assert {s: n for s, n in read.items() if n >= PAIRS_PER_SURVEY // 2} == {}
-
-
-def _rows_read(engine: Engine, statement: str, parameters: Any, tables: tuple[str, ...]) -> int:
-    """Rows the scans of `tables` in a PostgreSQL plan read (EXPLAIN ANALYZE), summed."""
-    with engine.connect() as connection:
-        explain = f"EXPLAIN (ANALYZE, FORMAT JSON) {statement}"
-        plan = connection.exec_driver_sql(explain, parameters).scalar_one()
-    stack = [(plan if isinstance(plan, list) else json.loads(plan))[0]["Plan"]]
-    total = 0
-    while stack:
-        node = stack.pop()
-        if "Scan" in node["Node Type"] and node.get("Relation Name") in tables:
-            total += int(node["Actual Rows"]) * int(node.get("Actual Loops", 1))
-        stack.extend(node.get("Plans", []))
-    return total
 
 
 def test_a_spread_out_page_names_each_pairs_neighbours_in_time(database: tuple[str, int]) -> None:
