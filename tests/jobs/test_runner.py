@@ -16,6 +16,10 @@ from app.jobs import runner
 from app.jobs.base import ChunkSkipped, ChunkSpec
 from app.models import Job, JobKind, JobStatus
 
+# tests/jobs' own client runs a dispatcher, which would pick up the job this test hands its own executor
+# (and leave it running when shut down at the test's end): the server tests' client runs none.
+from tests.api.conftest import client  # noqa: F401
+
 
 class _OneChunkTask:
     """Plans one chunk; the chunk asks for a cancel itself (as a user would mid-run), then stops for it
