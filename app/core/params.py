@@ -64,6 +64,9 @@ BOUNDS: dict[str, tuple[float, float, str]] = {
     "window_edge_m": (0.0, 10.0, "metres"),
     "window_edge_factor": (0.0, 1.0, "share of the echo's score"),
     "shadow_weight": (0.0, 10.0, "share of the echo's score"),
+    "dark_detect_sigma": (0.0, 1000.0, "sigmas of the dark run's summed contrast"),
+    "dark_weight": (0.0, 10.0, "share of a bright echo's score"),
+    "dark_front_m": (0.0, 1.0, "metres"),
 }
 CLASS_SIZE_BOUNDS_M = (0.001, 100.0)
 
@@ -158,6 +161,16 @@ class TransferParams:
     # window_edge_factor of its score: kept, for when the band holds nothing else.
     window_edge_m: float = 0.4
     window_edge_factor: float = 0.2
+    # An object that returns less than the lit floor it lies on (soft plastic, a face turned away)
+    # shows as a dark shape: a run where the band's median is darker than its flanks', found like an
+    # echo, is a candidate when its summed darkness reaches dark_detect_sigma (0: never; shadows and
+    # darker patches of floor are common, so it is high), scoring dark_weight x its mass x its
+    # trough; a bright run ending within dark_front_m before it is the object's lit front and
+    # starts its box. On real frames 0-799 (shampoo and standing bottles, tyres on a lit floor):
+    # 0.645 -> 0.665 (docs/engine.md).
+    dark_detect_sigma: float = 0.0
+    dark_weight: float = 3.0
+    dark_front_m: float = 0.05
 
     def __post_init__(self) -> None:
         problems = self.problems()
@@ -333,6 +346,7 @@ _DEFAULT = dataclasses.replace(
     range_method="band",
     cluster_choice="range_prior",
     min_depth_widths=0.9,
+    dark_detect_sigma=15.0,
 )
 
 # The presets in one table.

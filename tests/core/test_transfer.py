@@ -172,9 +172,27 @@ def test_of_two_like_echoes_the_one_casting_an_acoustic_shadow_wins() -> None:
     image[138:150, 28:36] -= 40  # ... and its shadow on the floor behind it
     (found,) = transfer_azimuths(_clip(image), SMALL, [("Valve", -4.0, 4.0)], preset("default")).boxes
     assert 128 <= found.box.y0 <= 131
-    no_shadow = dataclasses.replace(preset("default"), shadow_weight=0.0)
+    # (Without the shadow's weight, and without taking the shadow for a dark object itself.)
+    no_shadow = dataclasses.replace(preset("default"), shadow_weight=0.0, dark_detect_sigma=0.0)
     (plain,) = transfer_azimuths(_clip(image), SMALL, [("Valve", -4.0, 4.0)], no_shadow).boxes
     assert plain.box.y0 < 100, plain.box  # without the shadow the patch, being as bright and nearer, wins
+
+
+def test_an_object_darker_than_the_lit_floor_it_lies_on_is_boxed_from_its_lit_front() -> None:
+    """Soft plastic on a bright floor returns less than the floor: a dark shape, with at most a thin
+    lit front. The box covers the shape, not the floor's own bright near edge."""
+    image = _speckle((200, 64), seed=5)
+    image[60:190, :] += 70  # the floor, lit across the sector; its near edge is bright
+    image[60:64, :] += 40
+    image[110:113, 28:36] += 40  # the object's lit front ...
+    image[113:150, 28:36] -= 60  # ... and its body, darker than the floor
+    (found,) = transfer_azimuths(_clip(image), SMALL, [("Bottle", -4.0, 4.0)], preset("default")).boxes
+    # From the lit front, not from where it darkens, to the far end of the shape.
+    assert 109 <= found.box.y0 <= 111 and 148 <= found.box.y1 <= 152, found.box
+    assert found.confidence > 0.5
+    bright_only = dataclasses.replace(preset("default"), dark_detect_sigma=0.0)
+    (plain,) = transfer_azimuths(_clip(image), SMALL, [("Bottle", -4.0, 4.0)], bright_only).boxes
+    assert iou(plain.box.xyxy, (28, 110, 36, 150)) < 0.3, plain.box
 
 
 def test_confidence_is_higher_for_a_clear_lone_echo_than_for_a_faint_one_with_a_rival() -> None:

@@ -9,11 +9,13 @@ beside it. An object's echo is bright over the band's bearings and not beside th
 spans the band and its flanks alike (the seabed or a tank floor, a wall, sidelobe arcs, near-field
 clutter, a noise floor rising with range) cancels. The profile, in units of its own robust spread,
 holds the candidates: runs above ``edge_sigma`` that reach ``seed_sigma``, joined over
-``join_gap_m``. Each scores its contrast mass (sum of the profile over its rows), weighted by the
-range prior when the survey gives the class's size, plus the acoustic shadow behind it (the band
-darker than its flanks), times its peak, times ``window_edge_factor`` for a run at either end of
-the range window (near-field clutter, or an echo the window cuts); the box spans the band and the
-run's rows within ``echo_peak_fraction`` of its peak.
+``join_gap_m``. An object that returns less than the lit floor it lies on is a dark shape instead:
+the same runs in the band's median profile turned over, kept when their summed darkness reaches
+``dark_detect_sigma``. Each bright run scores its contrast mass (sum of the profile over its
+rows), weighted by the range prior when the survey gives the class's size, plus the acoustic
+shadow behind it (the band darker than its flanks), times its peak, times ``window_edge_factor``
+for a run at either end of the range window (near-field clutter, or an echo the window cuts); the
+box spans the band and the run's rows within ``echo_peak_fraction`` of its peak.
 """
 
 from __future__ import annotations
@@ -127,12 +129,15 @@ def band_profiles(
     return [_normalised(i - o, rows) for i, o in zip(inside, outside, strict=True)]
 
 
-def flank_contrast(inside: np.ndarray, outside: np.ndarray, rows: tuple[int, int]) -> float:
+def flank_contrast(
+    inside: np.ndarray, outside: np.ndarray, rows: tuple[int, int], *, darker: bool = False
+) -> float:
     """How much brighter the band is than its flanks over ``rows`` (mean of the rows' levels), as a
-    share of the flanks' level: 0 for seabed lit alike across the band, ~1 for an echo twice as bright."""
+    share of the flanks' level: 0 for seabed lit alike across the band, ~1 for an echo twice as
+    bright. With ``darker``, how much darker (1: black on a lit floor)."""
     band = float(inside[rows[0] : rows[1]].mean())
     flanks = float(outside[rows[0] : rows[1]].mean())
-    return max(0.0, band - flanks) / max(flanks, 1.0)
+    return max(0.0, flanks - band if darker else band - flanks) / max(flanks, 1.0)
 
 
 def _normalised(diff_row: np.ndarray, rows: int) -> np.ndarray:
@@ -168,10 +173,10 @@ def _band_profile(
     smooth_rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
     profile, median_profile = (_normalised(i - o, smooth_rows) for i, o in zip(inside, outside, strict=True))
     range_step = geometry.range_step_m
-    runs = _merge(_segments(profile > params.edge_sigma), int(round(params.join_gap_m / range_step)))
-    min_rows = max(1, int(round(params.min_echo_m / range_step)))
-    runs = [(a, b) for a, b in runs if b - a >= min_rows and float(profile[a:b].max()) >= params.seed_sigma]
-    if not runs:
+    runs = _runs(profile, params, range_step)
+    darkness = -median_profile
+    dark_runs = _runs(darkness, params, range_step) if params.dark_detect_sigma > 0 else []
+    if not runs and not dark_runs:
         return Search.miss("no echo in the azimuth band stands out from its flanks")
     weights = prior_weights(runs, geometry, request, params)
     dark = np.maximum(-median_profile, 0.0) if params.shadow_weight > 0 else None
@@ -203,8 +208,26 @@ def _band_profile(
         # sum has over noise alone (the profile's unit sigma, correlated over cell_rows rows).
         echo_sigma = echo_mass / math.sqrt((b - a) * cell_rows)
         found.append(Candidate(score, (col0, y0, col1, y1), 0.0, echo_sigma, (y0, echo_end)))
+    front_rows = int(round(params.dark_front_m / range_step))
+    for (a, b), weight in zip(dark_runs, prior_weights(dark_runs, geometry, request, params), strict=True):
+        if weight is None:
+            continue
+        # A dark shape on a lit floor: found like an echo, on the median profile turned over.
+        mass = float(np.maximum(darkness[a:b], 0.0).sum())
+        echo_sigma = mass / math.sqrt((b - a) * cell_rows)
+        if echo_sigma < params.dark_detect_sigma:
+            continue  # shadows and darker patches of floor are common: only a clear shape counts
+        peak = float(darkness[a:b].max())
+        strong = np.flatnonzero(darkness[a:b] >= params.echo_peak_fraction * peak)
+        y0, y1 = a + int(strong[0]), a + int(strong[-1]) + 1
+        # A bright run that ends just before the shape is the object's lit front: the box starts there.
+        box_y0 = min((ra for ra, rb in runs if ra <= y0 and y0 - rb <= front_rows), default=y0)
+        score = params.dark_weight * mass * peak * weight
+        if a < edge_rows or b > len(profile) - edge_rows:
+            score *= params.window_edge_factor
+        found.append(Candidate(score, (col0, box_y0, col1, y1), 0.0, echo_sigma, (y0, y1), dark=True))
     if not found:
-        return Search.miss(_TOO_NEAR)
+        return Search.miss(_TOO_NEAR if runs else "no echo in the azimuth band stands out from its flanks")
     strongest = max(c.echo_sigma for c in found)
     found = [c for c in found if c.echo_sigma >= params.detect_sigma]
     if not found:
@@ -216,7 +239,10 @@ def _band_profile(
     for candidate in found[:MAX_RANKED]:  # the only ones the choice can keep
         # Clearly an echo when the band is much brighter than its flanks (half again: 0.63).
         rows = candidate.echo_rows or (candidate.box[1], candidate.box[3])
-        candidate.contrast = 1.0 - math.exp(-flank_contrast(inside[0], outside[0], rows) / 0.5)
+        # (A dark shape: how much darker the band's median is than its flanks'.)
+        level = 1 if candidate.dark else 0
+        ratio = flank_contrast(inside[level], outside[level], rows, darker=candidate.dark)
+        candidate.contrast = 1.0 - math.exp(-ratio / 0.5)
         # ... and sure when it is strong: a noise blip just past detect_sigma stays doubtful.
         candidate.contrast *= 1.0 - math.exp(-candidate.echo_sigma / params.sure_sigma)
     return Search(found)
@@ -298,6 +324,14 @@ def depth_rows(geometry: SonarGeometry, row: int, band_rad: float, params: Trans
     """Rows of ``min_depth_widths`` x the band's cross-range width (``band_rad`` of arc) at ``row``."""
     width_m = float(geometry.range_m_at(row)) * band_rad
     return int(round(params.min_depth_widths * width_m / geometry.range_step_m))
+
+
+def _runs(profile: np.ndarray, params: TransferParams, range_step_m: float) -> list[tuple[int, int]]:
+    """Runs of rows above ``edge_sigma`` that reach ``seed_sigma``, joined over ``join_gap_m``, at
+    least ``min_echo_m`` long."""
+    runs = _merge(_segments(profile > params.edge_sigma), int(round(params.join_gap_m / range_step_m)))
+    min_rows = max(1, int(round(params.min_echo_m / range_step_m)))
+    return [(a, b) for a, b in runs if b - a >= min_rows and float(profile[a:b].max()) >= params.seed_sigma]
 
 
 def _merge(segments: list[tuple[int, int]], gap_rows: int) -> list[tuple[int, int]]:

@@ -80,6 +80,7 @@ class Candidate:
     contrast: float
     echo_sigma: float = 0.0  # the detection statistic: the echo's summed contrast, in sigmas of such a sum
     echo_rows: tuple[int, int] | None = None  # the echo's own rows, where the box reaches farther
+    dark: bool = False  # a dark shape on a lit floor (darker than its flanks), not a bright echo
 
 
 @dataclass
