@@ -179,7 +179,7 @@ def _band_profile(
     if not runs and not dark_runs:
         return Search.miss("no echo in the azimuth band stands out from its flanks")
     weights = prior_weights(runs, geometry, request, params)
-    dark = np.maximum(-median_profile, 0.0) if params.shadow_weight > 0 else None
+    dark = np.maximum(darkness, 0.0) if params.shadow_weight > 0 else None
     shadow_rows = int(round(params.shadow_m / range_step))
     edge_rows = int(round(params.window_edge_m / range_step))
     # Rows over which the profile's noise is correlated: the frame's smoothing plus the profile's.
@@ -220,7 +220,8 @@ def _band_profile(
         peak = float(darkness[a:b].max())
         strong = np.flatnonzero(darkness[a:b] >= params.echo_peak_fraction * peak)
         y0, y1 = a + int(strong[0]), a + int(strong[-1]) + 1
-        # A bright run that ends just before the shape is the object's lit front: the box starts there.
+        # A bright run the shape starts inside or just behind is the object's lit front: the box
+        # starts there.
         box_y0 = min((ra for ra, rb in runs if ra <= y0 and y0 - rb <= front_rows), default=y0)
         score = params.dark_weight * mass * peak * weight
         if a < edge_rows or b > len(profile) - edge_rows:
