@@ -22,7 +22,9 @@ PASSWORD = "correct horse battery"
 
 
 @pytest.fixture(scope="module")
-def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:  # type: ignore[type-arg]
+def site(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:  # type: ignore[type-arg]
+    if request.config.getoption("--db") == "postgres":
+        request.getfixturevalue("server_run").hold_rows(request)  # the users serve every test here
     work = tmp_path_factory.mktemp("auth-ui")
     settings = Settings(data_dir=work / "data", workers=1)
     settings.ensure_dirs()

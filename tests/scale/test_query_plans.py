@@ -45,16 +45,8 @@ def database(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     tmp_path = tmp_path_factory.mktemp(f"plans-{request.param}")
     if request.param == "postgres":
         run = request.getfixturevalue("server_run")
-        # The run's database keeps these rows for this module's tests (it is emptied after each test
-        # otherwise), and is emptied once at the end.
         url = run.database_url
-        run.keep_rows = True
-
-        def release() -> None:
-            run.keep_rows = False
-            run.empty_tables()
-
-        request.addfinalizer(release)
+        run.hold_rows(request)  # for this module's tests
     else:
         url = f"sqlite:///{tmp_path / 'plans.db'}"
     settings = Settings(data_dir=tmp_path / "data", database_url=url)

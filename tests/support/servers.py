@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import create_engine, make_url, text
 from sqlalchemy.engine import Engine
@@ -133,6 +134,17 @@ class ServerRun:
 
     def worker_log(self) -> str:
         return "\n".join(path.read_text()[-2000:] for path in sorted(self.log_dir.glob("worker-*.log")))
+
+    def hold_rows(self, request: Any) -> None:
+        """Keep the database's rows until the end of ``request``'s scope (a module fixture's rows are
+        otherwise emptied after its first test), then empty it once."""
+        self.keep_rows = True
+
+        def release() -> None:
+            self.keep_rows = False
+            self.empty_tables()
+
+        request.addfinalizer(release)
 
     def empty_tables(self) -> None:
         """Between tests: drop what is queued and every row (ids keep counting, so a chunk of an earlier
