@@ -33,6 +33,7 @@ from app.core.transfer.results import Candidate, Search
 
 # Candidates beyond this rank are never kept (see assign.py), so their confidence is not computed.
 MAX_RANKED = 4
+_NO_ECHO = "no echo in the azimuth band stands out from its flanks"
 _TOO_NEAR = "every candidate is much nearer than the optical box size implies for its class"
 
 
@@ -173,37 +174,35 @@ def _band_profile(
     smooth_rows = odd_size(params.profile_smooth_m / geometry.range_step_m)
     profile, median_profile = (_normalised(i - o, smooth_rows) for i, o in zip(inside, outside, strict=True))
     range_step = geometry.range_step_m
+    # How much darker the band is than its flanks: the shadow behind an echo, or a dark shape.
+    dark = np.maximum(-median_profile, 0.0)
     runs = _runs(profile, params, range_step)
-    darkness = -median_profile
-    dark_runs = _runs(darkness, params, range_step) if params.dark_detect_sigma > 0 else []
+    dark_runs = _runs(dark, params, range_step) if params.dark_detect_sigma > 0 else []
     if not runs and not dark_runs:
-        return Search.miss("no echo in the azimuth band stands out from its flanks")
+        return Search.miss(_NO_ECHO)
     weights = prior_weights(runs, geometry, request, params)
-    dark = np.maximum(darkness, 0.0) if params.shadow_weight > 0 else None
     shadow_rows = int(round(params.shadow_m / range_step))
     edge_rows = int(round(params.window_edge_m / range_step))
     # Rows over which the profile's noise is correlated: the frame's smoothing plus the profile's.
     cell_rows = smooth_rows + odd_size(params.band_smooth_m / range_step) - 1
     band_rad = math.radians(abs(float(geometry.bearing_deg_at(col1)) - float(geometry.bearing_deg_at(col0))))
+
+    def edge_factor(a: int, b: int) -> float:  # near-field clutter, or an echo cut by the window
+        return params.window_edge_factor if a < edge_rows or b > len(profile) - edge_rows else 1.0
+
     found = []
     for (a, b), weight in zip(runs, weights, strict=True):
         if weight is None:
             continue
         echo_mass = float(np.maximum(profile[a:b], 0.0).sum())
-        mass = echo_mass  # the score adds the shadow; the detection test reads the echo alone
-        if dark is not None:
-            mass += params.shadow_weight * float(dark[b : b + shadow_rows].sum())
-        peak = float(profile[a:b].max())
-        # The echo's own rows: where the profile stays within echo_peak_fraction of its peak.
-        strong = np.flatnonzero(profile[a:b] >= params.echo_peak_fraction * peak)
-        y0, echo_end = a + int(strong[0]), a + int(strong[-1]) + 1
+        # The score adds the shadow; the detection test reads the echo alone.
+        mass = echo_mass + params.shadow_weight * float(dark[b : b + shadow_rows].sum())
+        peak, y0, echo_end = _peak_rows(profile, a, b, params.echo_peak_fraction)
         y1 = echo_end
         if params.min_depth_widths > 0:
             y1 = far_edge(profile, echo_end, y0 + depth_rows(geometry, y0, band_rad, params), params)
         # How much stands out, times how clearly: energy times peak contrast.
-        score = mass * peak * weight
-        if a < edge_rows or b > len(profile) - edge_rows:
-            score *= params.window_edge_factor  # near-field clutter, or an echo cut by the window
+        score = mass * peak * weight * edge_factor(a, b)
         # The detection test: the echo's contrast summed over its rows, against the spread such a
         # sum has over noise alone (the profile's unit sigma, correlated over cell_rows rows).
         echo_sigma = echo_mass / math.sqrt((b - a) * cell_rows)
@@ -213,22 +212,18 @@ def _band_profile(
         if weight is None:
             continue
         # A dark shape on a lit floor: found like an echo, on the median profile turned over.
-        mass = float(np.maximum(darkness[a:b], 0.0).sum())
+        mass = float(dark[a:b].sum())
         echo_sigma = mass / math.sqrt((b - a) * cell_rows)
         if echo_sigma < params.dark_detect_sigma:
             continue  # shadows and darker patches of floor are common: only a clear shape counts
-        peak = float(darkness[a:b].max())
-        strong = np.flatnonzero(darkness[a:b] >= params.echo_peak_fraction * peak)
-        y0, y1 = a + int(strong[0]), a + int(strong[-1]) + 1
+        peak, y0, y1 = _peak_rows(dark, a, b, params.echo_peak_fraction)
         # A bright run the shape starts inside or just behind is the object's lit front: the box
         # starts there.
         box_y0 = min((ra for ra, rb in runs if ra <= y0 and y0 - rb <= front_rows), default=y0)
-        score = params.dark_weight * mass * peak * weight
-        if a < edge_rows or b > len(profile) - edge_rows:
-            score *= params.window_edge_factor
+        score = params.dark_weight * mass * peak * weight * edge_factor(a, b)
         found.append(Candidate(score, (col0, box_y0, col1, y1), 0.0, echo_sigma, (y0, y1), dark=True))
     if not found:
-        return Search.miss(_TOO_NEAR if runs else "no echo in the azimuth band stands out from its flanks")
+        return Search.miss(_TOO_NEAR if runs else _NO_ECHO)
     strongest = max(c.echo_sigma for c in found)
     found = [c for c in found if c.echo_sigma >= params.detect_sigma]
     if not found:
@@ -325,6 +320,13 @@ def depth_rows(geometry: SonarGeometry, row: int, band_rad: float, params: Trans
     """Rows of ``min_depth_widths`` x the band's cross-range width (``band_rad`` of arc) at ``row``."""
     width_m = float(geometry.range_m_at(row)) * band_rad
     return int(round(params.min_depth_widths * width_m / geometry.range_step_m))
+
+
+def _peak_rows(values: np.ndarray, a: int, b: int, fraction: float) -> tuple[float, int, int]:
+    """A run's peak and its own rows, where ``values`` stay within ``fraction`` of that peak."""
+    peak = float(values[a:b].max())
+    strong = np.flatnonzero(values[a:b] >= fraction * peak)
+    return peak, a + int(strong[0]), a + int(strong[-1]) + 1
 
 
 def _runs(profile: np.ndarray, params: TransferParams, range_step_m: float) -> list[tuple[int, int]]:
